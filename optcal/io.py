@@ -1,0 +1,201 @@
+"""Input and output: problem loading, configuration files, atomic writes.
+
+Degrees appear only here, at the edges: configuration CSV files hold joint angles in degrees (columns
+``q1_deg, q2_deg, …``), and design JSON files hold ``configurations_deg``.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import OptcalError
+from .problem import Problem
+
+__all__ = ["load_problem", "problem_dirs", "list_problems", "read_configurations", "write_configurations_csv",
+           "atomic_write", "write_json", "to_json"]
+
+_REPO_PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
+
+
+def problem_dirs():
+    """Where problem names are looked up: ``$OPTCAL_PROBLEMS`` (path list), ./problems, the repository's."""
+    dirs = [Path(p) for p in os.environ.get("OPTCAL_PROBLEMS", "").split(os.pathsep) if p]
+    dirs += [Path.cwd() / "problems", _REPO_PROBLEMS]
+    seen, out = set(), []
+    for d in dirs:
+        key = d.resolve()
+        if key not in seen and d.is_dir():
+            seen.add(key)
+            out.append(d)
+    return out
+
+
+def list_problems():
+    """Names of the problem files found in :func:`problem_dirs`."""
+    names = set()
+    for d in problem_dirs():
+        names.update(p.stem for p in d.glob("*.py") if not p.name.startswith("_"))
+    return sorted(names)
+
+
+def _problem_path(spec):
+    path = Path(spec)
+    if path.suffix == ".py" or os.sep in spec or "/" in spec:
+        if not path.is_file():
+            raise OptcalError(f"problem file not found: {spec}")
+        return path
+    for d in problem_dirs():
+        candidate = d / f"{spec}.py"
+        if candidate.is_file():
+            return candidate
+    known = ", ".join(list_problems()) or "none"
+    raise OptcalError(f"unknown problem {spec!r} (known: {known}; or give a path to a problem file)")
+
+
+def load_problem(spec, **overrides) -> Problem:
+    """Load a problem by name (a file in ``problems/``) or by path, calling its ``make_problem(**overrides)``."""
+    if isinstance(spec, Problem):
+        return spec.replace(**overrides) if overrides else spec
+    path = _problem_path(str(spec))
+    module_name = f"optcal_problem_{path.stem}_{abs(hash(str(path.resolve())))}"
+    module = sys.modules.get(module_name)
+    if module is None:
+        spec_ = importlib.util.spec_from_file_location(module_name, path)
+        module = importlib.util.module_from_spec(spec_)
+        try:
+            spec_.loader.exec_module(module)
+        except OptcalError as exc:
+            raise OptcalError(f"problem {path.name}: {exc}") from None
+        except Exception as exc:  # a broken user file: name it, whatever it raised
+            raise OptcalError(f"problem {path.name} failed to load: {type(exc).__name__}: {exc}") from None
+        sys.modules[module_name] = module
+    make = getattr(module, "make_problem", None)
+    if not callable(make):
+        raise OptcalError(f"problem {path.name} defines no make_problem(**overrides)")
+    try:
+        problem = make(**overrides)
+    except OptcalError as exc:
+        raise OptcalError(f"problem {path.name}: {exc}") from None
+    except TypeError as exc:
+        raise OptcalError(f"problem {path.name}: {exc}") from None
+    if not isinstance(problem, Problem):
+        raise OptcalError(f"problem {path.name}: make_problem returned {type(problem).__name__}, not an optcal.Problem")
+    return problem
+
+
+def read_configurations(path, problem: Problem):
+    """Joint configurations in SI (radians), shape (n, d), from a CSV in degrees or a design JSON.
+
+    CSV: one configuration per row, ``d`` numbers in degrees; a header row (``q1_deg,q2_deg,…``) is
+    allowed. JSON: a design file with ``configurations_deg``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise OptcalError(f"configuration file not found: {path}")
+    d = problem.n_joints
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text())
+            rows = data["configurations_deg"]
+        except json.JSONDecodeError as exc:
+            raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+        except (KeyError, TypeError):
+            raise OptcalError(f"{path}: a design JSON needs a 'configurations_deg' list") from None
+        try:
+            q_deg = np.array(rows, dtype=float)
+        except (TypeError, ValueError):
+            raise OptcalError(f"{path}: 'configurations_deg' must be a list of numeric rows") from None
+        if q_deg.ndim != 2 or q_deg.shape[1] != d:
+            raise OptcalError(f"{path}: 'configurations_deg' must hold {d} angles per configuration, got shape {q_deg.shape}")
+    else:
+        with path.open(newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+        if rows and not _is_numeric(rows[0]):
+            header = [c.strip() for c in rows[0]]
+            if len(header) != d:
+                raise OptcalError(f"{path}: header has {len(header)} columns, the robot has {d} joints")
+            rows = rows[1:]
+        if not rows:
+            raise OptcalError(f"{path}: no configurations")
+        q_deg = np.empty((len(rows), d))
+        for i, row in enumerate(rows, 1):
+            if len(row) != d:
+                raise OptcalError(f"{path}: row {i} has {len(row)} columns, expected {d} (one angle per joint, degrees)")
+            for j, cell in enumerate(row):
+                try:
+                    q_deg[i - 1, j] = float(cell)
+                except ValueError:
+                    raise OptcalError(f"{path}: row {i}, column {j + 1}: {cell.strip()!r} is not a number") from None
+    if q_deg.shape[0] == 0:
+        raise OptcalError(f"{path}: no configurations")
+    return problem.check_configurations(np.radians(q_deg), what=f"{path}: configuration")
+
+
+def _is_numeric(row):
+    try:
+        [float(c) for c in row]
+        return True
+    except ValueError:
+        return False
+
+
+def atomic_write(path, text):
+    """Write ``text`` to ``path`` through a temporary file and a rename: no half-written file, ever."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OptcalError(f"cannot write {path}: {exc.strerror}") from None
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def to_json(obj):
+    """JSON text with numpy scalars and arrays converted, NaN refused, stable key order."""
+    def default(o):
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, Path):
+            return str(o)
+        raise TypeError(f"cannot serialise {type(o).__name__}")
+    return json.dumps(obj, indent=2, default=default, allow_nan=False) + "\n"
+
+
+def write_json(path, obj):
+    atomic_write(path, to_json(obj))
+
+
+def write_configurations_csv(path, problem: Problem, q):
+    """Configurations (SI, shape (n, d)) as a CSV in degrees with a ``q1_deg,…`` header."""
+    q_deg = np.degrees(np.asarray(q, dtype=float))
+    lines = [",".join(f"{name}_deg" for name in problem.joint_names)]
+    lines += [",".join(_fmt(v) for v in row) for row in q_deg]
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+def _fmt(value):
+    value = float(value)
+    rounded = round(value, 9)
+    return repr(0.0 if rounded == 0 else rounded) if math.isfinite(value) else "nan"

@@ -1,0 +1,297 @@
+"""Symbolic serial-chain kinematics in CasADi (SX) and exact identification Jacobians.
+
+The model takes the *full* kinematic parameter vector ``p`` (every parameter of the robot, in
+``robot.parameter_names`` order, SI) as an input, so a calibrated vector can be evaluated without
+rebuilding anything; the identification Jacobian is taken with respect to the identified subset.
+
+Measurement rows per configuration:
+
+- ``pose`` (6 rows): position [m], then the small-rotation vector [rad]: for a parameter change
+  ``dp`` the rotation changes as ``R(p + dp) ≈ (I + [J_rot dp]×) R(p)``, i.e. the rotation vector of
+  ``R_a R_bᵀ`` in the base frame (DOMAIN.md).
+- ``position`` (3 rows): position [m].
+
+Batched evaluation over many configurations goes through a compiled copy of each Function
+(:mod:`optcal._compile`), mapped over chunks and called through ``Function.buffer()`` so results land
+directly in numpy arrays.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import casadi as ca
+import numpy as np
+
+from ._compile import compile_function
+from .errors import OptcalError
+from .problem import MEASUREMENTS, Robot
+
+__all__ = ["KinematicModel", "rotation_vector", "pose_error"]
+
+_CHUNK = 8192
+
+
+def _rotx(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(1, 0, 0, 0), ca.horzcat(0, c, -s, 0), ca.horzcat(0, s, c, 0), ca.horzcat(0, 0, 0, 1))
+
+
+def _roty(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(c, 0, s, 0), ca.horzcat(0, 1, 0, 0), ca.horzcat(-s, 0, c, 0), ca.horzcat(0, 0, 0, 1))
+
+
+def _rotz(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(c, -s, 0, 0), ca.horzcat(s, c, 0, 0), ca.horzcat(0, 0, 1, 0), ca.horzcat(0, 0, 0, 1))
+
+
+def _trans(x, y, z):
+    return ca.vertcat(ca.horzcat(1, 0, 0, x), ca.horzcat(0, 1, 0, y), ca.horzcat(0, 0, 1, z), ca.horzcat(0, 0, 0, 1))
+
+
+def _link(convention, kind, params, q):
+    """Homogeneous transform of one link; ``params`` maps parameter kind to an SX scalar."""
+    theta, d = params["theta"], params["d"]
+    if kind == "revolute":
+        theta = theta + q
+    else:
+        d = d + q
+    if convention == "mdh":
+        return _rotx(params["alpha"]) @ _trans(params["a"], 0, 0) @ _rotz(theta) @ _trans(0, 0, d) @ _roty(params["beta"])
+    return _rotz(theta) @ _trans(0, 0, d) @ _trans(params["a"], 0, 0) @ _rotx(params["alpha"])
+
+
+def _frame(p):
+    return _trans(p[0], p[1], p[2]) @ _rotx(p[3]) @ _roty(p[4]) @ _rotz(p[5])
+
+
+class _Batch:
+    """Evaluate a single-configuration SX Function over many configurations through a compiled map.
+
+    The compiled function returns each output transposed, so that the mapped column-major result
+    ``(c x r·N)`` is exactly a C-ordered numpy array of shape ``(N, r, c)``: no copies or transposes.
+    """
+
+    def __init__(self, f: ca.Function):
+        q = ca.SX.sym("q", f.size1_in(0))
+        p = ca.SX.sym("p", f.size1_in(1))
+        outs = f(q, p)
+        outs = outs if isinstance(outs, (list, tuple)) else [outs]
+        self._f = ca.Function(f"{f.name()}_t", [q, p], [o.T for o in outs],
+                              f.name_in(), f.name_out())
+        self.shapes = [(f.size1_out(i), f.size2_out(i)) for i in range(f.n_out())]
+        self._compiled = None
+        self._maps = {}
+        self._lock = threading.Lock()
+
+    @property
+    def compiled(self):
+        if self._compiled is None:
+            self._compiled = compile_function(self._f)
+        return self._compiled
+
+    def _mapped(self, size):
+        entry = self._maps.get(size)
+        if entry is None:
+            f = self.compiled
+            mapped = f.map(size, [False, True], [False] * f.n_out())
+            buf, trigger = mapped.buffer()
+            q_pad = np.zeros((size, f.size1_in(0)))
+            outs_pad = [np.zeros((size,) + shape) for shape in self.shapes]
+            entry = [mapped, buf, trigger, q_pad, outs_pad, None]
+            self._maps[size] = entry
+        return entry
+
+    def __call__(self, q, p):
+        q = np.ascontiguousarray(q, dtype=float)
+        p = np.ascontiguousarray(p, dtype=float)
+        n = q.shape[0]
+        results = [np.empty((n,) + shape) for shape in self.shapes]
+        with self._lock:
+            start = 0
+            while start < n:
+                count = min(_CHUNK, n - start)
+                size = _CHUNK if count == _CHUNK else max(16, 1 << (count - 1).bit_length())
+                entry = self._mapped(size)
+                _, buf, trigger, q_pad, outs_pad, _ = entry
+                if count == size:  # write straight into the result arrays
+                    q_in, outs = q[start:start + count], [r[start:start + count] for r in results]
+                else:
+                    q_pad[:count] = q[start:start + count]
+                    q_pad[count:] = q[start]
+                    q_in, outs = q_pad, outs_pad
+                # The buffer keeps raw pointers: keep every array referenced until the call is done.
+                entry[5] = (q_in, p, outs)
+                buf.set_arg(0, memoryview(q_in))
+                buf.set_arg(1, memoryview(p))
+                for i, out in enumerate(outs):
+                    buf.set_res(i, memoryview(out))
+                trigger()
+                if count != size:
+                    for res, out in zip(results, outs):
+                        res[start:start + count] = out[:count]
+                entry[5] = None
+                start += count
+        return results
+
+
+class KinematicModel:
+    """CasADi model of a robot with a measurement model and a set of identified parameters.
+
+    Parameters
+    ----------
+    robot : Robot
+    parameters : sequence of str, optional
+        Identified parameters (default: all of the robot's parameters).
+    measurement : {"pose", "position"}
+
+    Attributes
+    ----------
+    fk : casadi.Function
+        ``fk(q[d], p[n_all]) -> T[4x4]``, the end-effector pose in the base frame.
+    predict : casadi.Function
+        ``predict(q, p) -> y``: position [m] (3), and for ``pose`` also the rotation matrix
+        column-major (9 more entries).
+    jacobian : casadi.Function
+        ``jacobian(q, p) -> J[n_rows x n_params]``, the exact identification Jacobian.
+    """
+
+    def __init__(self, robot: Robot, parameters=None, measurement: str = "pose"):
+        if measurement not in MEASUREMENTS:
+            raise OptcalError(f"unknown measurement model {measurement!r}; expected one of {tuple(MEASUREMENTS)}")
+        self.robot = robot
+        self.measurement = measurement
+        self.all_names = robot.parameter_names
+        names = self.all_names if parameters is None else tuple(parameters)
+        for name in names:
+            if name not in self.all_names:
+                raise OptcalError(f"parameter {name!r} does not exist in robot {robot.name!r}")
+        self.parameters = names
+        self.param_index = np.array([self.all_names.index(n) for n in names], dtype=int)
+        self.nominal = robot.nominal
+        self.n_rows = MEASUREMENTS[measurement]
+        self.n_params = len(names)
+        self.n_all = len(self.all_names)
+        self.n_joints = robot.n_joints
+
+        q = ca.SX.sym("q", self.n_joints)
+        p = ca.SX.sym("p", self.n_all)
+        T = self._chain(q, p)
+        pos, R = T[:3, 3], T[:3, :3]
+        p_sel = ca.vertcat(*[p[int(i)] for i in self.param_index])
+        J_pos = ca.jacobian(pos, p_sel)
+        if measurement == "pose":
+            dR = ca.jacobian(ca.vec(R), p_sel)
+            cols = []
+            for k in range(self.n_params):
+                S = ca.reshape(dR[:, k], 3, 3) @ R.T
+                cols.append(0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]))
+            J = ca.vertcat(J_pos, ca.horzcat(*cols))
+            y = ca.vertcat(pos, ca.vec(R))
+        else:
+            J = J_pos
+            y = pos
+        self._sym_q, self._sym_p = q, p
+        self.fk = ca.Function("fk", [q, p], [T], ["q", "p"], ["T"])
+        self.predict = ca.Function("predict", [q, p], [y], ["q", "p"], ["y"])
+        self.jacobian = ca.Function("jacobian", [q, p], [ca.densify(J)], ["q", "p"], ["J"])
+        self._batches = {}
+
+    def _chain(self, q, p):
+        names = self.all_names
+        T = ca.SX.eye(4)
+        if self.robot.base is not None:
+            T = _frame([p[names.index(f"base_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
+        for i, joint in enumerate(self.robot.joints, 1):
+            params = {kind: p[names.index(f"{kind}{i}")] for kind in joint.parameter_kinds}
+            params.setdefault("beta", 0)
+            T = T @ _link(joint.convention, joint.kind, params, q[i - 1])
+        if self.robot.tool is not None:
+            T = T @ _frame([p[names.index(f"tool_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
+        return T
+
+    def full_parameters(self, values=None):
+        """The full parameter vector: nominal, with the identified entries replaced by ``values``."""
+        p = self.nominal.copy()
+        if values is not None:
+            values = np.asarray(values, dtype=float)
+            if values.shape != (self.n_params,):
+                raise OptcalError(f"expected {self.n_params} identified parameter values, got shape {values.shape}")
+            p[self.param_index] = values
+        return p
+
+    def _params(self, p):
+        if p is None:
+            return self.nominal
+        p = np.asarray(p, dtype=float)
+        if p.shape != (self.n_all,):
+            raise OptcalError(f"expected the full parameter vector of {self.n_all} values, got shape {p.shape}")
+        return p
+
+    def _batch(self, name):
+        batch = self._batches.get(name)
+        if batch is None:
+            batch = self._batches[name] = _Batch(getattr(self, name))
+        return batch
+
+    def _configs(self, q):
+        q = np.asarray(q, dtype=float)
+        if q.ndim == 1:
+            q = q[None, :]
+        if q.ndim != 2 or q.shape[1] != self.n_joints:
+            raise OptcalError(f"configurations must have {self.n_joints} joint values each, got shape {q.shape}")
+        return q
+
+    def fk_batch(self, q, p=None):
+        """End-effector transforms, shape (N, 4, 4), for configurations ``q`` of shape (N, d)."""
+        return self._batch("fk")(self._configs(q), self._params(p))[0]
+
+    def predict_batch(self, q, p=None):
+        """Predicted measurements, shape (N, 3) or (N, 12); see :attr:`predict`."""
+        return self._batch("predict")(self._configs(q), self._params(p))[0][:, :, 0]
+
+    def jacobian_batch(self, q, p=None):
+        """Identification Jacobians, shape (N, n_rows, n_params), one block per configuration."""
+        return self._batch("jacobian")(self._configs(q), self._params(p))[0]
+
+    def stacked_jacobian(self, q, p=None):
+        """The stacked identification matrix X, shape (N * n_rows, n_params)."""
+        return self.jacobian_batch(q, p).reshape(-1, self.n_params)
+
+
+def rotation_vector(R):
+    """Rotation vector (axis · angle, angle in [0, π]) of rotation matrices, shape (..., 3, 3) -> (..., 3)."""
+    R = np.asarray(R, dtype=float)
+    w = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.linalg.norm(w, axis=-1)
+    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arctan2(s, c)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 1.0 + s**2 / 6.0)
+    out = w * scale[..., None]
+    # Near π the skew part vanishes: take the axis from the symmetric part.
+    near_pi = (c < -0.999) & (angle > 3.0)
+    if np.any(near_pi):
+        Rp = R[near_pi]
+        B = (Rp + np.swapaxes(Rp, -1, -2)) / 2.0 - np.eye(3) * ((np.trace(Rp, axis1=-2, axis2=-1) - 1) / 2)[:, None, None]
+        for k, (Bk, wk, ak) in enumerate(zip(B, w[near_pi], angle[near_pi])):
+            col = Bk[np.argmax(np.diag(Bk))]
+            axis = col / np.linalg.norm(col)
+            if axis @ wk < 0:
+                axis = -axis
+            idx = np.flatnonzero(near_pi.ravel())[k]
+            out.reshape(-1, 3)[idx] = axis * ak
+    return out
+
+
+def pose_error(T_a, T_b):
+    """Pose error of ``T_a`` relative to ``T_b``: position difference [m] and rotation vector of ``R_a R_bᵀ``.
+
+    Shapes (..., 4, 4) -> (..., 6).
+    """
+    T_a, T_b = np.asarray(T_a, dtype=float), np.asarray(T_b, dtype=float)
+    dp = T_a[..., :3, 3] - T_b[..., :3, 3]
+    dr = rotation_vector(T_a[..., :3, :3] @ np.swapaxes(T_b[..., :3, :3], -1, -2))
+    return np.concatenate([dp, dr], axis=-1)

@@ -1,0 +1,373 @@
+"""Problem declaration: robots, joints, frames, measurement models and calibration problems.
+
+Everything here is SI: metres and radians. The classes are frozen dataclasses that validate on
+construction and do no numerical work; the CasADi model is built lazily by :attr:`Problem.model`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import OptcalError
+
+__all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "MEASUREMENTS", "CONVENTIONS", "deg"]
+
+deg = math.pi / 180.0
+
+CONVENTIONS = ("mdh", "dh")
+"""Per-joint conventions: ``mdh`` (modified DH / Hayati, paper eq. 31) and ``dh`` (standard DH)."""
+
+MEASUREMENTS = {"pose": 6, "position": 3}
+"""Measurement models and their rows per configuration."""
+
+_JOINT_PARAMS = {"mdh": ("alpha", "a", "theta", "d", "beta"), "dh": ("theta", "d", "a", "alpha")}
+_FRAME_PARAMS = ("x", "y", "z", "rx", "ry", "rz")
+_UNITS = {"alpha": "rad", "a": "m", "theta": "rad", "d": "m", "beta": "rad",
+          "x": "m", "y": "m", "z": "m", "rx": "rad", "ry": "rad", "rz": "rad"}
+_FULL_TURN = 2.0 * math.pi
+
+
+def _finite(value, what):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise OptcalError(f"{what} must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise OptcalError(f"{what} must be finite, got {value}")
+    return value
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint and the link that follows it.
+
+    Parameters
+    ----------
+    alpha, a, theta, d, beta : float
+        Link parameters [rad, m, rad, m, rad]. ``beta`` exists only for ``convention="mdh"``.
+    convention : {"mdh", "dh"}
+        ``mdh``: ``rotx(alpha)·transx(a)·rotz(theta+q)·transz(d)·roty(beta)`` (paper eq. 31);
+        ``dh``: ``rotz(theta+q)·transz(d)·transx(a)·rotx(alpha)``.
+    kind : {"revolute", "prismatic"}
+        The joint variable q is added to ``theta`` (revolute, rad) or to ``d`` (prismatic, m).
+    limits : (float, float)
+        ``(q_min, q_max)`` [rad or m]. A revolute joint whose range spans a full turn is read as
+        ``(q_min, q_max]`` so that the candidate grid does not count the same angle twice.
+    """
+
+    alpha: float = 0.0
+    a: float = 0.0
+    theta: float = 0.0
+    d: float = 0.0
+    beta: float = 0.0
+    convention: str = "mdh"
+    kind: str = "revolute"
+    limits: tuple = (-math.pi, math.pi)
+
+    def __post_init__(self):
+        if self.convention not in CONVENTIONS:
+            raise OptcalError(f"unknown joint convention {self.convention!r}; expected one of {CONVENTIONS}")
+        if self.kind not in ("revolute", "prismatic"):
+            raise OptcalError(f"unknown joint kind {self.kind!r}; expected 'revolute' or 'prismatic'")
+        for name in ("alpha", "a", "theta", "d", "beta"):
+            object.__setattr__(self, name, _finite(getattr(self, name), f"joint parameter {name}"))
+        if self.convention == "dh" and self.beta != 0.0:
+            raise OptcalError("standard DH joints have no beta parameter; use convention='mdh'")
+        try:
+            lo, hi = self.limits
+        except (TypeError, ValueError):
+            raise OptcalError(f"joint limits must be a pair (q_min, q_max), got {self.limits!r}") from None
+        lo, hi = _finite(lo, "joint limit q_min"), _finite(hi, "joint limit q_max")
+        if not lo < hi:
+            raise OptcalError(f"joint limits need q_min < q_max, got ({lo}, {hi})")
+        object.__setattr__(self, "limits", (lo, hi))
+
+    @property
+    def parameter_kinds(self):
+        """Names of this joint's link parameters, without the joint index."""
+        return _JOINT_PARAMS[self.convention]
+
+    @property
+    def full_turn(self):
+        """True for a revolute joint whose range covers a whole revolution."""
+        lo, hi = self.limits
+        return self.kind == "revolute" and hi - lo >= _FULL_TURN - 1e-9
+
+    def grid(self, step):
+        """Candidate values of this joint at spacing ``step`` inside its limits, ascending."""
+        step = _finite(step, "grid step")
+        lo, hi = self.limits
+        if step <= 0:
+            raise OptcalError(f"grid step must be positive, got {step}")
+        count = math.floor((hi - lo) / step + 1e-9)
+        if self.full_turn:
+            # (lo, hi]: hi, hi - step, ... down to just above lo.
+            values = [hi - k * step for k in range(count) if hi - k * step > lo + 1e-12]
+            return np.array(sorted(values))
+        return np.array([lo + k * step for k in range(count + 1)])
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A fixed base or tool frame: translation [m] and a rotation ``rotx(rx)·roty(ry)·rotz(rz)`` [rad]."""
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    rx: float = 0.0
+    ry: float = 0.0
+    rz: float = 0.0
+
+    def __post_init__(self):
+        for name in _FRAME_PARAMS:
+            object.__setattr__(self, name, _finite(getattr(self, name), f"frame parameter {name}"))
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A serial chain: joints in order from the base, with optional base and tool frames.
+
+    The kinematic parameters are named ``alpha1, a1, theta1, d1, beta1, ...`` per joint (standard DH:
+    ``theta1, d1, a1, alpha1``), then ``base_x ... base_rz`` and ``tool_x ... tool_rz`` when those
+    frames are present. Frame parameters are fixed at nominal unless a problem declares them.
+    """
+
+    name: str
+    joints: tuple
+    base: Frame | None = None
+    tool: Frame | None = None
+
+    def __post_init__(self):
+        joints = tuple(self.joints)
+        if not joints:
+            raise OptcalError("a robot needs at least one joint")
+        for i, joint in enumerate(joints, 1):
+            if not isinstance(joint, Joint):
+                raise OptcalError(f"joint {i} must be an optcal.Joint, got {type(joint).__name__}")
+        for which in ("base", "tool"):
+            frame = getattr(self, which)
+            if frame is not None and not isinstance(frame, Frame):
+                raise OptcalError(f"{which} must be an optcal.Frame or None, got {type(frame).__name__}")
+        object.__setattr__(self, "joints", joints)
+
+    @property
+    def n_joints(self):
+        return len(self.joints)
+
+    @property
+    def joint_names(self):
+        return tuple(f"q{i}" for i in range(1, self.n_joints + 1))
+
+    @property
+    def limits(self):
+        """Joint limits, shape (d, 2)."""
+        return np.array([j.limits for j in self.joints])
+
+    @functools.cached_property
+    def parameters(self):
+        """All kinematic parameters as ``((name, nominal, unit), ...)`` in model order."""
+        out = []
+        for i, joint in enumerate(self.joints, 1):
+            for kind in joint.parameter_kinds:
+                out.append((f"{kind}{i}", getattr(joint, kind), _UNITS[kind]))
+        for which in ("base", "tool"):
+            frame = getattr(self, which)
+            if frame is not None:
+                for kind in _FRAME_PARAMS:
+                    out.append((f"{which}_{kind}", getattr(frame, kind), _UNITS[kind]))
+        return tuple(out)
+
+    @property
+    def parameter_names(self):
+        return tuple(p[0] for p in self.parameters)
+
+    @property
+    def nominal(self):
+        """Nominal values of all parameters, shape (n_all,), SI."""
+        return np.array([p[1] for p in self.parameters], dtype=float)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A calibration problem: robot, measurement model, identified parameters, design settings.
+
+    Parameters
+    ----------
+    name : str
+    robot : Robot
+    parameters : tuple of str
+        The declared identifiable parameters (a subset of ``robot.parameter_names``).
+    measurement : {"pose", "position"}
+        ``pose``: 6 rows per configuration (position [m], small-rotation vector [rad]);
+        ``position``: 3 rows (a laser tracker with one reflector).
+    grid_step : float or tuple of float
+        Spacing of the candidate grid [rad or m], one value or one per joint.
+    n_min, n_max : int
+        Smallest and largest configuration-set sizes studied (the paper's n_L and n_M).
+    source : str
+        Where the numbers come from.
+    """
+
+    name: str
+    robot: Robot
+    parameters: tuple
+    measurement: str = "pose"
+    grid_step: float | tuple = 30 * deg
+    n_min: int | None = None
+    n_max: int = 50
+    source: str = ""
+
+    def __post_init__(self):
+        if not isinstance(self.robot, Robot):
+            raise OptcalError(f"problem robot must be an optcal.Robot, got {type(self.robot).__name__}")
+        if self.measurement not in MEASUREMENTS:
+            raise OptcalError(f"unknown measurement model {self.measurement!r}; expected one of {tuple(MEASUREMENTS)}")
+        params = tuple(self.parameters)
+        known = set(self.robot.parameter_names)
+        for name in params:
+            if name not in known:
+                raise OptcalError(f"declared parameter {name!r} does not exist in robot {self.robot.name!r}")
+        if len(set(params)) != len(params):
+            raise OptcalError("declared parameters contain duplicates")
+        if not params:
+            raise OptcalError("a problem needs at least one declared parameter")
+        object.__setattr__(self, "parameters", params)
+        steps = self.grid_step
+        if np.ndim(steps) == 0:
+            steps = (steps,) * self.robot.n_joints
+        steps = tuple(_finite(s, "grid step") for s in steps)
+        if len(steps) != self.robot.n_joints:
+            raise OptcalError(f"grid_step has {len(steps)} entries for {self.robot.n_joints} joints")
+        if any(s <= 0 for s in steps):
+            raise OptcalError(f"grid step must be positive, got {steps}")
+        object.__setattr__(self, "grid_step", steps if len(set(steps)) > 1 else steps[0])
+        n_min = self.n_min if self.n_min is not None else math.ceil(len(params) / self.n_rows)
+        for what, value in (("n_min", n_min), ("n_max", self.n_max)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise OptcalError(f"{what} must be a positive integer, got {value!r}")
+        if n_min * self.n_rows < len(params):
+            raise OptcalError(f"n_min = {n_min} gives {n_min * self.n_rows} rows for {len(params)} parameters")
+        if self.n_max < n_min:
+            raise OptcalError(f"n_max = {self.n_max} is below n_min = {n_min}")
+        object.__setattr__(self, "n_min", int(n_min))
+        object.__setattr__(self, "n_max", int(self.n_max))
+
+    def replace(self, **changes):
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def n_rows(self):
+        """Measurement rows per configuration (6 for pose, 3 for position)."""
+        return MEASUREMENTS[self.measurement]
+
+    @property
+    def n_params(self):
+        """Number of declared identifiable parameters (the paper's m)."""
+        return len(self.parameters)
+
+    @property
+    def n_joints(self):
+        return self.robot.n_joints
+
+    @property
+    def joint_names(self):
+        return self.robot.joint_names
+
+    @property
+    def param_index(self):
+        """Positions of the declared parameters in the robot's full parameter vector."""
+        names = self.robot.parameter_names
+        return np.array([names.index(p) for p in self.parameters], dtype=int)
+
+    @property
+    def steps(self):
+        """Grid step per joint, shape (d,)."""
+        step = self.grid_step
+        return np.array(step if isinstance(step, tuple) else (step,) * self.n_joints, dtype=float)
+
+    def joint_grids(self):
+        """Candidate values per joint: a list of d ascending arrays."""
+        return [joint.grid(step) for joint, step in zip(self.robot.joints, self.steps)]
+
+    @property
+    def pool_size(self):
+        return int(np.prod([len(g) for g in self.joint_grids()]))
+
+    def candidates(self):
+        """The candidate pool: every grid combination, shape (N, d), joint 1 varying slowest."""
+        grids = self.joint_grids()
+        return np.array(list(itertools.product(*grids)), dtype=float).reshape(-1, self.n_joints)
+
+    @functools.cached_property
+    def model(self):
+        """The CasADi kinematic model for this problem's robot, parameters and measurement."""
+        from .kinematics import KinematicModel
+
+        return KinematicModel(self.robot, self.parameters, self.measurement)
+
+    def check_configurations(self, q, *, what="configuration"):
+        """Validate joint configurations, shape (n, d) in SI; raise OptcalError naming the first bad one."""
+        q = np.asarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.n_joints:
+            raise OptcalError(f"{what}s must have {self.n_joints} joint values each, got shape {q.shape}")
+        if not np.all(np.isfinite(q)):
+            row = int(np.argwhere(~np.isfinite(q))[0, 0])
+            raise OptcalError(f"{what} {row + 1} contains a non-finite joint value")
+        lims = self.robot.limits
+        tol = 1e-9
+        bad = (q < lims[:, 0] - tol) | (q > lims[:, 1] + tol)
+        if bad.any():
+            row, col = (int(v) for v in np.argwhere(bad)[0])
+            raise OptcalError(f"{what} {row + 1}: joint q{col + 1} = {q[row, col]:.6g} is outside its limits "
+                              f"[{lims[col, 0]:.6g}, {lims[col, 1]:.6g}]")
+        return q
+
+
+def robot_from_table(name, table, *, convention="mdh", limits=(-math.pi, math.pi), kinds=None,
+                     base=None, tool=None):
+    """A :class:`Robot` from a parameter table, one row per joint.
+
+    Parameters
+    ----------
+    name : str
+    table : array-like, shape (d, 5) for ``mdh`` (alpha, a, theta, d, beta) or (d, 4) for ``dh``
+        (theta, d, a, alpha); SI units.
+    convention : {"mdh", "dh"}
+    limits : (q_min, q_max) for every joint, or a sequence of d such pairs.
+    kinds : sequence of {"revolute", "prismatic"}, optional (default: all revolute).
+    base, tool : Frame, optional
+    """
+    if convention not in CONVENTIONS:
+        raise OptcalError(f"unknown joint convention {convention!r}; expected one of {CONVENTIONS}")
+    width = len(_JOINT_PARAMS[convention])
+    try:
+        rows = [tuple(float(v) for v in row) for row in table]
+    except (TypeError, ValueError):
+        raise OptcalError(f"robot {name!r}: the parameter table must be numeric rows") from None
+    if not rows or any(len(r) != width for r in rows):
+        shape = np.shape(table) if rows and len({len(r) for r in rows}) == 1 else "ragged"
+        raise OptcalError(f"robot {name!r}: a {convention} table needs {width} columns "
+                          f"{_JOINT_PARAMS[convention]} per joint, got shape {shape}")
+    lim = np.asarray(limits, dtype=float)
+    if lim.shape == (2,):
+        lim = np.tile(lim, (len(rows), 1))
+    if lim.shape != (len(rows), 2):
+        raise OptcalError(f"robot {name!r}: limits must be one (q_min, q_max) pair or one per joint, got shape {lim.shape}")
+    kinds = ("revolute",) * len(rows) if kinds is None else tuple(kinds)
+    if len(kinds) != len(rows):
+        raise OptcalError(f"robot {name!r}: {len(kinds)} joint kinds for {len(rows)} joints")
+    joints = []
+    for i, (row, (lo, hi), kind) in enumerate(zip(rows, lim, kinds), 1):
+        values = dict(zip(_JOINT_PARAMS[convention], row))
+        try:
+            joints.append(Joint(convention=convention, kind=kind, limits=(lo, hi), **values))
+        except OptcalError as exc:
+            raise OptcalError(f"robot {name!r}, joint {i}: {exc}") from None
+    return Robot(name=name, joints=tuple(joints), base=base, tool=tool)
