@@ -1,0 +1,61 @@
+"""``optcal info PROBLEM``: robot, joints, declared parameters, measurement model, pool size."""
+
+from __future__ import annotations
+
+import math
+
+from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+
+
+def register(sub):
+    p = sub.add_parser("info", help="describe a problem")
+    add_problem_argument(p)
+    add_json_argument(p)
+    p.set_defaults(func=run)
+
+
+def problem_summary(problem):
+    robot = problem.robot
+    units = {name: unit for name, _, unit in robot.parameters}
+    nominal = dict(zip(robot.parameter_names, robot.nominal))
+    return {
+        "problem": problem.name,
+        "robot": robot.name,
+        "joints": [{"name": n, "convention": j.convention, "kind": j.kind,
+                    "limits": list(j.limits), "limits_deg": [math.degrees(v) for v in j.limits]
+                    if j.kind == "revolute" else None, "grid_size": len(g)}
+                   for n, j, g in zip(problem.joint_names, robot.joints, problem.joint_grids())],
+        "base_frame": robot.base is not None,
+        "tool_frame": robot.tool is not None,
+        "measurement": problem.measurement,
+        "rows_per_configuration": problem.n_rows,
+        "m": problem.n_params,
+        "parameters": [{"name": n, "nominal": nominal[n], "unit": units[n]} for n in problem.parameters],
+        "fixed_parameters": [n for n in robot.parameter_names if n not in problem.parameters],
+        "grid_step_deg": [math.degrees(s) for s in problem.steps],
+        "pool_size": problem.pool_size,
+        "n_min": problem.n_min,
+        "n_max": problem.n_max,
+        "source": problem.source.splitlines()[0] if problem.source else "",
+    }
+
+
+def run(args):
+    problem = problem_from_args(args)
+    s = problem_summary(problem)
+    joints = table([[j["name"], j["convention"], j["kind"],
+                     f"({j['limits_deg'][0]:g}°, {j['limits_deg'][1]:g}°]" if j["limits_deg"] else str(j["limits"]),
+                     j["grid_size"]] for j in s["joints"]], ["joint", "convention", "kind", "limits", "grid"])
+    params = table([[p["name"], f"{p['nominal']:.6g}" + (f"  ({math.degrees(p['nominal']):.6g}°)" if p["unit"] == "rad" else ""),
+                     p["unit"]] for p in s["parameters"]], ["parameter", "nominal", "unit"])
+    text = (f"problem      {s['problem']}  ({s['source']})\n"
+            f"robot        {s['robot']}, {len(s['joints'])} joints"
+            f"{', base frame' if s['base_frame'] else ''}{', tool frame' if s['tool_frame'] else ''}\n"
+            f"measurement  {s['measurement']} ({s['rows_per_configuration']} rows per configuration)\n"
+            f"m            {s['m']} declared identifiable parameters\n"
+            f"pool         {s['pool_size']} candidate configurations "
+            f"(grid step {', '.join(f'{v:g}°' for v in s['grid_step_deg'])})\n"
+            f"sizes        n_min = {s['n_min']}, n_max = {s['n_max']}\n\n{joints}\n\n{params}\n"
+            f"\nfixed at nominal: {', '.join(s['fixed_parameters']) or 'none'}")
+    emit(args, s, text)
+    return 0
