@@ -1,0 +1,75 @@
+"""An independent plain-numpy implementation of the kinematics, for checking the CasADi model.
+
+Nothing here imports optcal's kinematics: transforms are written out again from the conventions in
+DOMAIN.md, and Jacobians are central finite differences.
+"""
+
+import numpy as np
+
+
+def rotx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def roty(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1.0]])
+
+
+def rotz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def trans(x, y, z):
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def fk(robot, q, p):
+    """End-effector transform from the full parameter vector p (robot.parameter_names order)."""
+    values = dict(zip(robot.parameter_names, p))
+    T = np.eye(4)
+    if robot.base is not None:
+        b = [values[f"base_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")]
+        T = trans(*b[:3]) @ rotx(b[3]) @ roty(b[4]) @ rotz(b[5])
+    for i, joint in enumerate(robot.joints, 1):
+        v = {k: values[f"{k}{i}"] for k in joint.parameter_kinds}
+        theta, d = v["theta"], v["d"]
+        if joint.kind == "revolute":
+            theta += q[i - 1]
+        else:
+            d += q[i - 1]
+        if joint.convention == "mdh":
+            A = rotx(v["alpha"]) @ trans(v["a"], 0, 0) @ rotz(theta) @ trans(0, 0, d) @ roty(v["beta"])
+        else:
+            A = rotz(theta) @ trans(0, 0, d) @ trans(v["a"], 0, 0) @ rotx(v["alpha"])
+        T = T @ A
+    if robot.tool is not None:
+        t = [values[f"tool_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")]
+        T = T @ trans(*t[:3]) @ rotx(t[3]) @ roty(t[4]) @ rotz(t[5])
+    return T
+
+
+def _log_small(R):
+    """Rotation vector of a rotation close to the identity (exact log map)."""
+    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = np.linalg.norm(w)
+    angle = np.arctan2(s, (np.trace(R) - 1) / 2)
+    return w if s < 1e-15 else w * angle / s
+
+
+def jacobian_fd(robot, q, p, index, measurement="pose", h=1e-6):
+    """Identification Jacobian by central differences: position rows, then rotation-vector rows."""
+    cols = []
+    for k in index:
+        dp = np.zeros_like(p)
+        dp[k] = h
+        Tp, Tm = fk(robot, q, p + dp), fk(robot, q, p - dp)
+        col = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
+        if measurement == "pose":
+            col = np.concatenate([col, _log_small(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * h)])
+        cols.append(col)
+    return np.array(cols).T
