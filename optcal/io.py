@@ -119,7 +119,7 @@ def read_configurations(path, problem: Problem):
     else:
         with path.open(newline="") as fh:
             rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-        if rows and not _is_numeric(rows[0]):
+        if rows and not any(_is_number(c) for c in rows[0]):  # a header row: no cell is a number
             header = [c.strip() for c in rows[0]]
             if len(header) != d:
                 raise OptcalError(f"{path}: header has {len(header)} columns, the robot has {d} joints")
@@ -140,9 +140,9 @@ def read_configurations(path, problem: Problem):
     return problem.check_configurations(np.radians(q_deg), what=f"{path}: configuration")
 
 
-def _is_numeric(row):
+def _is_number(cell):
     try:
-        [float(c) for c in row]
+        float(cell)
         return True
     except ValueError:
         return False

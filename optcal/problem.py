@@ -325,8 +325,12 @@ class Problem:
         bad = (q < lims[:, 0] - tol) | (q > lims[:, 1] + tol)
         if bad.any():
             row, col = (int(v) for v in np.argwhere(bad)[0])
-            raise OptcalError(f"{what} {row + 1}: joint q{col + 1} = {q[row, col]:.6g} is outside its limits "
-                              f"[{lims[col, 0]:.6g}, {lims[col, 1]:.6g}]")
+            if self.robot.joints[col].kind == "revolute":
+                value, lo, hi = np.degrees([q[row, col], lims[col, 0], lims[col, 1]])
+                raise OptcalError(f"{what} {row + 1}: joint q{col + 1} = {value:.6g}° is outside its limits "
+                                  f"[{lo:.6g}°, {hi:.6g}°]")
+            raise OptcalError(f"{what} {row + 1}: joint q{col + 1} = {q[row, col]:.6g} m is outside its limits "
+                              f"[{lims[col, 0]:.6g} m, {lims[col, 1]:.6g} m]")
         return q
 
 

@@ -1,0 +1,123 @@
+"""The core commands: info, identifiability, indices; bad input gives one line and exit code 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import optcal as oc
+from optcal.cli import main
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_info_json(capsys):
+    code, out, err = run(capsys, "info", "paper_4dof", "--json")
+    assert code == 0 and err == ""
+    data = json.loads(out)
+    assert data["m"] == 16 and data["pool_size"] == 20736 and data["measurement"] == "pose"
+    assert [p["name"] for p in data["parameters"]][:4] == ["alpha1", "a1", "theta1", "d1"]
+    assert data["parameters"][4] == {"name": "alpha2", "nominal": pytest.approx(-np.pi / 2), "unit": "rad"}
+
+
+def test_info_text(capsys):
+    code, out, _ = run(capsys, "info", "paper_3dof")
+    assert code == 0 and "12 declared identifiable parameters" in out and "1728 candidate" in out
+
+
+def test_identifiability_json(capsys):
+    code, out, _ = run(capsys, "identifiability", "paper_4dof", "--json")
+    data = json.loads(out)
+    assert code == 0
+    assert data["declared"] == {"count": 16, "rank": 16, "full_rank": True,
+                                "parameters": list(oc.load_problem("paper_4dof").parameters), "redundant": []}
+    assert data["full"]["count"] == 20 and data["full"]["rank"] == len(data["full"]["identifiable"])
+    code, out, _ = run(capsys, "identifiability", "paper_4dof", "--measurement", "position", "--json")
+    data = json.loads(out)
+    assert data["declared"]["full_rank"] is False and data["declared"]["rank"] == 13
+
+
+def test_indices_from_csv_matches_library(capsys, tmp_path):
+    problem = oc.load_problem("paper_4dof")
+    q_deg = np.degrees(problem.candidates()[[5, 900, 4000, 7000, 12000, 15000, 20000]])
+    path = tmp_path / "c.csv"
+    path.write_text("q1_deg,q2_deg,q3_deg,q4_deg\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in q_deg))
+    code, out, _ = run(capsys, "indices", "paper_4dof", "--configs", str(path), "--json")
+    data = json.loads(out)
+    want = oc.observability_indices(problem.model.jacobian_batch(np.radians(q_deg)))
+    assert code == 0 and data["n"] == 7 and data["m"] == 16
+    for k in ("O1", "O2", "O3", "O4", "O5"):
+        assert data[k] == pytest.approx(want[k], rel=1e-12)
+    # a design JSON gives the same answer
+    design = tmp_path / "d.json"
+    design.write_text(json.dumps({"configurations_deg": q_deg.tolist()}))
+    code, out2, _ = run(capsys, "indices", "paper_4dof", "--configs", str(design), "--json")
+    assert code == 0 and json.loads(out2) == pytest.approx(data)
+
+
+BAD_PROBLEMS = {
+    "convention": ("import optcal as oc\ndef make_problem():\n"
+                   "    j = oc.Joint(convention='hayati2')\n"
+                   "    return oc.Problem('x', oc.Robot('x', (j,)), ('a1',))\n", "unknown joint convention 'hayati2'"),
+    "shape": ("import optcal as oc\ndef make_problem():\n"
+              "    r = oc.robot_from_table('x', [(0, 0, 0, 0)])\n"
+              "    return oc.Problem('x', r, ('a1',))\n", "mdh table needs 5 columns"),
+    "nan": ("import optcal as oc\ndef make_problem():\n"
+            "    r = oc.robot_from_table('x', [(0, float('nan'), 0, 0, 0)])\n"
+            "    return oc.Problem('x', r, ('a1',))\n", "must be finite"),
+    "limits": ("import optcal as oc\ndef make_problem():\n"
+               "    r = oc.robot_from_table('x', [(0, 0.1, 0, 0, 0)], limits=(1.0, -1.0))\n"
+               "    return oc.Problem('x', r, ('a1',))\n", "q_min < q_max"),
+    "param": ("import optcal as oc\ndef make_problem():\n"
+              "    r = oc.robot_from_table('x', [(0, 0.1, 0, 0, 0)])\n"
+              "    return oc.Problem('x', r, ('a1', 'tool_z'))\n", "declared parameter 'tool_z' does not exist"),
+    "syntax": ("def make_problem(:\n", "failed to load: SyntaxError"),
+    "nofactory": ("X = 1\n", "defines no make_problem"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_PROBLEMS))
+def test_malformed_problem_file(capsys, tmp_path, kind):
+    source, message = BAD_PROBLEMS[kind]
+    path = tmp_path / f"bad_{kind}.py"
+    path.write_text(source)
+    code, out, err = run(capsys, "info", str(path))
+    assert code == 2 and out == ""
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("content, message", [
+    ("q1_deg,q2_deg,q3_deg\n0,0,0\n", "header has 3 columns"),
+    ("0,0,0,0\n1,2,3\n", "row 2 has 3 columns, expected 4"),
+    ("0,0,abc,0\n", "row 1, column 3: 'abc' is not a number"),
+    ("0,0,nan,0\n", "non-finite"),
+    ("0,0,0,200\n", "joint q4 = 200° is outside its limits"),
+    ("q1_deg,q2_deg,q3_deg,q4_deg\n", "no configurations"),
+])
+def test_bad_configuration_csv(capsys, tmp_path, content, message):
+    path = tmp_path / "c.csv"
+    path.write_text(content)
+    code, out, err = run(capsys, "indices", "paper_4dof", "--configs", str(path))
+    assert code == 2 and out == "" and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_missing_file_and_bad_arguments(capsys, tmp_path):
+    code, _, err = run(capsys, "indices", "paper_4dof", "--configs", str(tmp_path / "none.csv"))
+    assert code == 2 and "configuration file not found" in err
+    with pytest.raises(SystemExit) as exc:
+        main(["identifiability", "paper_4dof", "--measurement", "sonar"])
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_entry_point_has_no_traceback(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "optcal", "info", "nonexistent_problem"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
