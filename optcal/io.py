@@ -21,7 +21,7 @@ from .errors import OptcalError
 from .problem import Problem
 
 __all__ = ["load_problem", "problem_dirs", "list_problems", "read_configurations", "write_configurations_csv",
-           "atomic_write", "write_json", "to_json"]
+           "atomic_write", "atomic_write_bytes", "write_json", "to_json"]
 
 _REPO_PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
@@ -150,6 +150,15 @@ def _is_number(cell):
 
 def atomic_write(path, text):
     """Write ``text`` to ``path`` through a temporary file and a rename: no half-written file, ever."""
+    _atomic(path, text, "w")
+
+
+def atomic_write_bytes(path, data):
+    """Binary twin of :func:`atomic_write` (images, archives)."""
+    _atomic(path, data, "wb")
+
+
+def _atomic(path, content, mode):
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
@@ -159,8 +168,8 @@ def atomic_write(path, text):
     except OSError as exc:
         raise OptcalError(f"cannot write {path}: {exc.strerror}") from None
     try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
+        with os.fdopen(fd, mode, **({"newline": ""} if mode == "w" else {})) as fh:
+            fh.write(content)
         os.replace(tmp, path)
     except BaseException:
         try:

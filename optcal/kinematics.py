@@ -198,19 +198,40 @@ class KinematicModel:
         self.predict = ca.Function("predict", [q, p], [y], ["q", "p"], ["y"])
         self.jacobian = ca.Function("jacobian", [q, p], [ca.densify(J)], ["q", "p"], ["J"])
         self._batches = {}
+        self._origins = None
 
-    def _chain(self, q, p):
+    def _chain(self, q, p, frames=None):
+        """End-effector transform; appends every intermediate frame to ``frames`` if given."""
         names = self.all_names
         T = ca.SX.eye(4)
         if self.robot.base is not None:
             T = _frame([p[names.index(f"base_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
+        if frames is not None:
+            frames.append(T)
         for i, joint in enumerate(self.robot.joints, 1):
             params = {kind: p[names.index(f"{kind}{i}")] for kind in joint.parameter_kinds}
             params.setdefault("beta", 0)
             T = T @ _link(joint.convention, joint.kind, params, q[i - 1])
+            if frames is not None:
+                frames.append(T)
         if self.robot.tool is not None:
             T = T @ _frame([p[names.index(f"tool_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
+            if frames is not None:
+                frames.append(T)
         return T
+
+    @property
+    def origins(self):
+        """``origins(q, p) -> P[3 x k]``: origins of the base frame, every link frame and the tool frame.
+
+        For drawing the robot as a stick figure (k = d + 1, or d + 2 with a tool frame).
+        """
+        if self._origins is None:
+            frames = []
+            self._chain(self._sym_q, self._sym_p, frames)
+            P = ca.horzcat(*[F[:3, 3] for F in frames])
+            self._origins = ca.Function("origins", [self._sym_q, self._sym_p], [P], ["q", "p"], ["P"])
+        return self._origins
 
     def full_parameters(self, values=None):
         """The full parameter vector: nominal, with the identified entries replaced by ``values``."""
