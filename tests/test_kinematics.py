@@ -178,3 +178,14 @@ def test_pose_error_of_identical_poses_is_zero_and_signed():
     Ta[:, :3, :3] = dR @ T[:, :3, :3]
     Ta[:, :3, 3] += [1e-3, 0, 0]
     np.testing.assert_allclose(oc.pose_error(Ta, T), np.tile([1e-3, 0, 0, 0, 0, 1e-3], (5, 1)), atol=1e-15)
+
+
+def test_origins_follow_the_chain():
+    robot = oc.robot_from_table("t", [(0, 0, 0, 0.1, 0), (-math.pi / 2, 0.2, 0, 0, 0), (0, 0.5, 0, 0, 0.1)],
+                                base=oc.Frame(z=0.3), tool=oc.Frame(x=0.05))
+    model = KinematicModel(robot, None, "pose")
+    q = np.array([0.3, -0.7, 1.2])
+    P = np.array(model.origins(q, robot.nominal))
+    assert P.shape == (3, 5)  # base, three links, tool
+    np.testing.assert_allclose(P[:, 0], [0, 0, 0.3], atol=1e-15)
+    np.testing.assert_allclose(P[:, -1], ref.fk(robot, q, robot.nominal)[:3, 3], atol=1e-14)
