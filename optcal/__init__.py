@@ -13,6 +13,7 @@ from .indices import (indices_from_singular_values, information_matrix, lambda_m
                       observability_indices, singular_values)
 from .identifiability import IdentifiabilityResult, analyse_identifiability, identifiability_report
 from .io import list_problems, load_problem, read_configurations
+from .codegen import compile_codegen, generate_c
 
 __version__ = "0.1.0"
 
@@ -21,5 +22,5 @@ __all__ = [
     "robot_from_table", "KinematicModel", "pose_error", "rotation_vector", "indices_from_singular_values",
     "information_matrix", "lambda_min", "log_det", "observability_indices", "singular_values",
     "IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "list_problems",
-    "load_problem", "read_configurations", "__version__",
+    "load_problem", "read_configurations", "compile_codegen", "generate_c", "__version__",
 ]

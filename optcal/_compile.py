@@ -18,7 +18,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "cache_dir", "c_compiler"]
+__all__ = ["compile_function", "compile_source", "cache_dir", "c_compiler"]
 
 _CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
 _loaded = {}
@@ -51,22 +51,44 @@ def compile_function(f: ca.Function) -> ca.Function:
         cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cgen.add(f)
         source_path = Path(cgen.generate(tmp + os.sep))
-        source = source_path.read_bytes()
-        key = hashlib.sha256(source + " ".join((cc,) + _CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+        key = _cache_key(source_path.read_bytes(), cc)
         if key in _loaded:
             return _loaded[key]
-        target_dir = cache_dir()
-        library = target_dir / f"{name}_{key}.so"
+        library = cache_dir() / f"{name}_{key}.so"
         if not library.exists():
             try:
-                target_dir.mkdir(parents=True, exist_ok=True)
-                partial = target_dir / f".{library.name}.{os.getpid()}.tmp"
-                subprocess.run([cc, *_CFLAGS, str(source_path), "-o", str(partial), "-lm"],
-                               check=True, capture_output=True, timeout=600)
-                os.replace(partial, library)  # atomic: concurrent builders never see a partial file
+                _build(cc, source_path, library)
             except (OSError, subprocess.SubprocessError) as exc:
                 warnings.warn(f"optcal: compiling {name} failed ({exc}); using interpreted CasADi", RuntimeWarning)
                 return f
     compiled = ca.external(name, str(library))
     _loaded[key] = compiled
     return compiled
+
+
+def _cache_key(source: bytes, cc: str) -> str:
+    return hashlib.sha256(source + " ".join((cc,) + _CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+
+
+def _build(cc, source_path, library):
+    library.parent.mkdir(parents=True, exist_ok=True)
+    partial = library.parent / f".{library.name}.{os.getpid()}.tmp"
+    subprocess.run([cc, *_CFLAGS, str(source_path), "-o", str(partial), "-lm"],
+                   check=True, capture_output=True, timeout=600)
+    os.replace(partial, library)  # atomic: concurrent builders never see a partial file
+
+
+def compile_source(source_path, name: str, cc=None) -> Path:
+    """Compile a C file to a shared library in :func:`cache_dir` (cached by content) and return its path.
+
+    Same compiler, flags and cache as :func:`compile_function`. Raises ``FileNotFoundError`` when no
+    compiler is found and ``subprocess.CalledProcessError`` (with ``stderr``) when compilation fails.
+    """
+    cc = cc or c_compiler()
+    if cc is None:
+        raise FileNotFoundError("no C compiler found ($CC, cc, gcc, clang)")
+    source_path = Path(source_path)
+    library = cache_dir() / f"{name}_{_cache_key(source_path.read_bytes(), cc)}.so"
+    if not library.exists():
+        _build(cc, source_path, library)
+    return library

@@ -15,6 +15,7 @@ from ..errors import OptcalError, SolverError
 
 # Sub-command modules, in the order ``optcal --help`` lists them.
 COMMANDS = ["info", "identifiability", "indices"]
+COMMANDS.append("codegen")  # optcal/cli/codegen.py
 
 
 class _Parser(argparse.ArgumentParser):
