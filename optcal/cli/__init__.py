@@ -16,6 +16,7 @@ from ..errors import OptcalError, SolverError
 # Sub-command modules, in the order ``optcal --help`` lists them.
 COMMANDS = ["info", "identifiability", "indices"]
 COMMANDS.append("codegen")  # optcal/cli/codegen.py
+COMMANDS += ["identify", "measure", "simulate"]  # optcal/cli/{identify,measure,simulate}.py
 
 
 class _Parser(argparse.ArgumentParser):

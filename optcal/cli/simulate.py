@@ -1,0 +1,116 @@
+"""``optcal simulate PROBLEM --designs A.json [B.json ...]``: the paper's Monte-Carlo calibration study."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OptcalError
+from ..io import read_configurations, to_json
+from ..problem import deg
+from ..simulation import plot_study, plot_sweep, random_design, simulate_study, size_sweep
+from ._common import add_json_argument, add_problem_argument, problem_from_args
+from .measure import add_error_arguments, add_noise_arguments
+
+
+def register(sub):
+    p = sub.add_parser("simulate", help="Monte-Carlo calibration study of designs (paper Figures 10-16)")
+    add_problem_argument(p)
+    p.add_argument("--designs", nargs="+", default=[], metavar="FILE",
+                   help="design JSON files (configurations_deg) or CSVs of joint angles in degrees")
+    p.add_argument("--random", nargs="+", type=int, default=[], metavar="N",
+                   help="add random designs of N configurations from the candidate pool (drawn with --seed)")
+    p.add_argument("--sweep", action="store_true",
+                   help="also run the size sweep (random designs of each size, Figures 11-12)")
+    p.add_argument("--sizes", metavar="A:B[:STEP]", help="sweep sizes (default n_min:n_max of the problem)")
+    p.add_argument("--runs", type=int, default=500, help="runs per design / size (default 500)")
+    p.add_argument("--validation", type=int, default=100, metavar="N",
+                   help="validation configurations from the pool (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="worker processes (default: the machine's cores)")
+    add_noise_arguments(p)
+    add_error_arguments(p)
+    p.add_argument("--method", choices=("lls", "ipopt"), default="lls",
+                   help="identification method in each run (default lls)")
+    p.add_argument("--weighting", choices=("sigma", "unweighted"), default="sigma",
+                   help="identification weights: the noise sigmas (default) or 1 m / 1 rad")
+    p.add_argument("--plot", metavar="FILE.png", help="write Figures 13-16 style plots (sweep: FILE_sweep.png)")
+    add_json_argument(p)
+    p.set_defaults(func=run)
+
+
+def _sizes(text, problem):
+    if text is None:
+        return np.arange(problem.n_min, problem.n_max + 1)
+    try:
+        parts = [int(v) for v in text.split(":")]
+    except ValueError:
+        raise OptcalError(f"--sizes must look like A:B or A:B:STEP (integers), got {text!r}") from None
+    if len(parts) not in (2, 3) or parts[0] < 1 or parts[1] < parts[0] or (len(parts) == 3 and parts[2] < 1):
+        raise OptcalError(f"--sizes must look like A:B or A:B:STEP with 1 <= A <= B, STEP >= 1, got {text!r}")
+    return np.arange(parts[0], parts[1] + 1, parts[2] if len(parts) == 3 else 1)
+
+
+def run(args):
+    problem = problem_from_args(args)
+    if not (args.designs or args.random or args.sweep):
+        raise OptcalError("nothing to simulate: give --designs, --random N or --sweep")
+    if args.runs < 1 or args.workers < 1 or args.seed < 0:
+        raise OptcalError("--runs and --workers must be positive and --seed non-negative")
+    designs, seen = [], set()
+    for path in args.designs:
+        q = read_configurations(path, problem)
+        name = Path(path).stem
+        while name in seen:
+            name += "'"
+        seen.add(name)
+        designs.append((name, q))
+    for k, n in enumerate(args.random):
+        rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(1000 + k,)))
+        name = f"random-{n}" + ("'" * sum(1 for x in seen if x.startswith(f"random-{n}")))
+        seen.add(name)
+        designs.append((name, random_design(problem, n, rng)))
+    sizes = _sizes(args.sizes, problem) if args.sweep else None
+    if args.plot:
+        plot_dir = Path(args.plot).parent if str(Path(args.plot).parent) else Path(".")
+        if not plot_dir.is_dir():
+            raise OptcalError(f"cannot write {args.plot}: directory {plot_dir} does not exist")
+    common = dict(runs=args.runs, n_validation=args.validation, rng=args.seed, workers=args.workers,
+                  noise=args.noise, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot, sigma_enc=args.sigma_enc,
+                  angle_error=args.angle_error * deg, length_error=args.length_error,
+                  error_distribution=args.error_distribution, method=args.method, weighting=args.weighting,
+                  progress=sys.stderr.isatty() and not args.json)
+    study = simulate_study(problem, designs, **common) if designs else None
+    sweep = size_sweep(problem, sizes, **common) if args.sweep else None
+    if args.plot:
+        if study is not None:
+            plot_study(study, args.plot)
+        if sweep is not None:
+            p = Path(args.plot)
+            plot_sweep(sweep, p if study is None else p.with_name(f"{p.stem}_sweep{p.suffix or '.png'}"))
+    if args.json:
+        data = {}
+        if study is not None:
+            data["study"] = study.to_json()
+        if sweep is not None:
+            data["sweep"] = sweep.to_json()
+        sys.stdout.write(to_json(data))
+        return 0
+    out = []
+    if study is not None:
+        s = study.settings
+        out.append(f"{problem.name}: {args.runs} runs, {args.validation} validation configurations, noise "
+                   f"sigma_pos {s['sigma_pos']:g} m, sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
+                   f"errors {args.angle_error:g} deg / {args.length_error:g} m ({args.error_distribution}), "
+                   f"{args.method}, weighting {args.weighting}, seed {args.seed}")
+        out.append(study.table())
+    if sweep is not None:
+        out.append(sweep.table())
+    if args.plot:
+        out.append(f"wrote {args.plot}" + (" and its _sweep figure" if study is not None and sweep is not None else ""))
+    print("\n\n".join(out))
+    return 0

@@ -1,0 +1,586 @@
+"""The paper's Monte-Carlo calibration study (Section 5.3, Figure 10; evaluation of Section 5.4).
+
+One *run* for one design (a fixed set of measurement configurations):
+
+1. actual parameters = nominal + errors (:func:`optcal.measurements.parameter_errors`; the paper's
+   4-DOF study: 0.1° on angles, 0.01 m on lengths, here with a random sign per parameter by default);
+2. measurements of the design's configurations with the actual parameters, encoder noise on the
+   joints and measurement noise on positions and orientations
+   (:func:`optcal.measurements.simulate_measurements`; noise presets and the reading of the paper's
+   "N(0, 10⁻³)" in :mod:`optcal.measurements`);
+3. identification from the nominal parameters (:func:`optcal.identify`, LLS by default), weighted by
+   the measurement σ (for the ``paper`` preset this equals the paper's unweighted least squares in mm
+   and rad, because σ_pos = 10⁻³ mm and σ_rot = 10⁻³ rad are equal in those units);
+4. evaluation:
+   - identification accuracy (eq. 34) ``P_Ω[i] = |Ω_c[i] − Ω_true[i]| / |δΩ[i]| · 100 %`` over the
+     declared parameters; per run its mean and (population) variance over the parameters;
+   - position error (eq. 35) ``δ_D = ‖p(q, Ω_c) − p(q, Ω_true)‖`` [mm] on the validation
+     configurations (100 drawn once per study from the candidate pool, the same for every design and
+     run); per run its mean and variance.
+
+Randomness: one ``np.random.SeedSequence`` per study; the validation set and each run get their own
+spawned child, so run ``r`` draws the same actual parameters (and, for designs of equal size, the same
+noise) for every design (common random numbers), and no result depends on how runs are distributed over
+workers. Runs go through any :class:`concurrent.futures.Executor` (``executor=``; e.g. a Dask client's
+``get_executor()``) or a process pool of ``workers`` processes (spawned, with single-threaded BLAS).
+
+A run whose identification fails (rank-deficient design, no convergence) is recorded as failed (NaN
+metrics) and counted; summaries use the successful runs.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import dataclasses
+import math
+import multiprocessing
+import os
+
+import numpy as np
+
+from .errors import OptcalError, SolverError
+from .identification import identify
+from .indices import observability_indices
+from .measurements import PAPER_ERRORS, noise_levels, parameter_errors, simulate_measurements
+from .problem import Problem
+
+__all__ = ["DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult", "plot_study",
+           "plot_sweep", "random_design"]
+
+_METRICS = ("delta_mean", "delta_var", "p_mean", "p_var")
+_LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
+           "p_mean": "mean P_Ω [%]", "p_var": "var P_Ω [%²]"}
+_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+# ----------------------------------------------------------------------------------------------
+# settings and seeds
+
+
+@dataclasses.dataclass(frozen=True)
+class _Settings:
+    sigma_pos: float
+    sigma_rot: float
+    sigma_enc: float
+    angle_error: float
+    length_error: float
+    error_distribution: str
+    method: str
+    weight_pos: float
+    weight_rot: float
+
+    def as_dict(self):
+        return dataclasses.asdict(self)
+
+
+def _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error, error_distribution, method,
+              weighting):
+    s_pos, s_rot, s_enc = noise_levels(noise, sigma_pos, sigma_rot, sigma_enc)
+    if method not in ("lls", "ipopt"):
+        raise OptcalError(f"unknown identification method {method!r}; expected 'lls' or 'ipopt'")
+    if weighting == "sigma":
+        w_pos = s_pos if s_pos > 0 else 1e-6
+        w_rot = s_rot if s_rot > 0 else 1e-3
+    elif weighting == "unweighted":
+        w_pos, w_rot = 1.0, 1.0
+    else:
+        raise OptcalError(f"unknown weighting {weighting!r}; expected 'sigma' or 'unweighted'")
+    if error_distribution not in ("sign", "normal"):
+        raise OptcalError(f"unknown error distribution {error_distribution!r}; expected 'sign' or 'normal'")
+    for what, v in (("angle error", angle_error), ("length error", length_error)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise OptcalError(f"{what} must be a positive number, got {v!r}")
+    return _Settings(s_pos, s_rot, s_enc, float(angle_error), float(length_error), error_distribution, method,
+                     w_pos, w_rot)
+
+
+def _seed_sequence(rng):
+    if isinstance(rng, np.random.SeedSequence):
+        return rng
+    if isinstance(rng, np.random.Generator):
+        return np.random.SeedSequence(int(rng.integers(2**63)))
+    if rng is None:
+        return np.random.SeedSequence()
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng >= 0:
+        return np.random.SeedSequence(int(rng))
+    raise OptcalError(f"seed must be a non-negative integer, a Generator or None, got {rng!r}")
+
+
+def random_design(problem: Problem, n, rng=None):
+    """``n`` distinct configurations drawn uniformly from the candidate pool, shape (n, d) [rad]."""
+    pool = problem.candidates()
+    if not (isinstance(n, (int, np.integer)) and 1 <= n <= len(pool)):
+        raise OptcalError(f"a random design needs 1 <= n <= {len(pool)} configurations, got {n!r}")
+    rng = np.random.default_rng(rng)
+    return pool[np.sort(rng.choice(len(pool), int(n), replace=False))]
+
+
+# ----------------------------------------------------------------------------------------------
+# one run, and chunks of runs (the unit of work sent to an executor)
+
+
+def _portable(problem):
+    """A copy of the problem without its cached CasADi model (so it pickles)."""
+    return dataclasses.replace(problem)
+
+
+_WORKER_PROBLEMS = {}
+
+
+def _local_problem(problem):
+    """One problem object (so one compiled model) and candidate pool per distinct problem and process."""
+    cached = _WORKER_PROBLEMS.get(problem)
+    if cached is None:
+        cached = _WORKER_PROBLEMS[problem] = (problem, [None])
+    return cached
+
+
+def _one_run(problem, pool_box, settings, q_valid, design, size, seed, keep):
+    g = np.random.default_rng(seed)
+    delta = parameter_errors(problem, angle=settings.angle_error, length=settings.length_error,
+                             distribution=settings.error_distribution, rng=g)
+    model = problem.model
+    p_true = model.nominal + delta
+    if design is None:
+        if pool_box[0] is None:
+            pool_box[0] = problem.candidates()
+        pool = pool_box[0]
+        design = pool[np.sort(g.choice(len(pool), size, replace=False))]
+    meas = simulate_measurements(problem, design, p_true, sigma_pos=settings.sigma_pos,
+                                 sigma_rot=settings.sigma_rot, sigma_enc=settings.sigma_enc, rng=g)
+    out = {"success": False, "nit": 0, **{k: math.nan for k in _METRICS}}
+    try:
+        res = identify(problem, design, meas, method=settings.method, sigma_pos=settings.weight_pos,
+                       sigma_rot=settings.weight_rot, check_limits=False)
+    except (OptcalError, SolverError):
+        return out
+    out["nit"] = res.nit
+    if not res.success:
+        return out
+    idx = problem.param_index
+    P = np.abs(res.x - p_true[idx]) / np.abs(delta[idx]) * 100.0
+    pos_id = model.fk_batch(q_valid, res.p)[:, :3, 3]
+    pos_true = model.fk_batch(q_valid, p_true)[:, :3, 3]
+    dD = np.linalg.norm(pos_id - pos_true, axis=1) * 1e3
+    out.update(success=True, delta_mean=float(dD.mean()), delta_var=float(dD.var()), p_mean=float(P.mean()),
+               p_var=float(P.var()))
+    if keep:
+        out["typical_delta"] = dD
+        out["typical_p"] = P
+    return out
+
+
+def _run_chunk(problem, settings, q_valid, design, size, seeds, first):
+    problem, pool_box = _local_problem(problem)
+    return [_one_run(problem, pool_box, settings, q_valid, design, size, s, keep=(first and k == 0))
+            for k, s in enumerate(seeds)]
+
+
+def _init_worker():
+    for key in _BLAS_ENV:
+        os.environ[key] = "1"
+
+
+@contextlib.contextmanager
+def _single_thread_blas():
+    """Spawned workers inherit this environment, so their numpy starts with one BLAS thread."""
+    old = {k: os.environ.get(k) for k in _BLAS_ENV}
+    for k in _BLAS_ENV:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _execute(tasks, executor, workers, progress):
+    """Run ``tasks`` (tuples of _run_chunk arguments); results in task order."""
+    if executor is None and (workers is None or workers <= 1):
+        return [_run_chunk(*t) for t in _progress(tasks, progress)]
+    own = executor is None
+    if own:
+        with _single_thread_blas():  # workers are spawned during the submits below
+            executor = concurrent.futures.ProcessPoolExecutor(
+                max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
+            futures = [executor.submit(_run_chunk, *t) for t in tasks]
+    else:
+        futures = [executor.submit(_run_chunk, *t) for t in tasks]
+    try:
+        index = {f: i for i, f in enumerate(futures)}
+        results = [None] * len(futures)
+        for f in _progress(concurrent.futures.as_completed(futures), progress, total=len(futures)):
+            results[index[f]] = f.result()
+    finally:
+        if own:
+            executor.shutdown(cancel_futures=True)
+    return results
+
+
+def _progress(iterable, progress, total=None):
+    if not progress:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc="runs", unit="chunk", leave=False)
+
+
+def _chunks(n, size):
+    return [(a, min(n, a + size)) for a in range(0, n, size)]
+
+
+# ----------------------------------------------------------------------------------------------
+# results
+
+
+def _summary(values):
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {k: math.nan for k in ("mean", "var", "p5", "p25", "median", "p75", "p95")}
+    p = np.percentile(v, [5, 25, 50, 75, 95])
+    return {"mean": float(v.mean()), "var": float(v.var()), "p5": float(p[0]), "p25": float(p[1]),
+            "median": float(p[2]), "p75": float(p[3]), "p95": float(p[4])}
+
+
+@dataclasses.dataclass
+class DesignStudy:
+    """Per-run results for one design.
+
+    Attributes
+    ----------
+    name : str
+    q : ndarray, shape (n, d) or None
+        The design [rad] (None for random designs drawn per run).
+    n : int
+    delta_mean, delta_var : ndarray, shape (R,)
+        Mean [mm] and variance [mm²] of δ_D over the validation configurations, per run (NaN: failed).
+    p_mean, p_var : ndarray, shape (R,)
+        Mean [%] and variance [%²] of P_Ω over the parameters, per run.
+    success : ndarray of bool, shape (R,)
+    nit : ndarray of int, shape (R,)
+    typical_delta : ndarray, shape (n_validation,)
+        δ_D per validation configuration in run 0 (Figure 13 style).
+    typical_p : ndarray, shape (m,)
+        P_Ω per parameter in run 0 (Figure 14 style).
+    indices : dict
+        O1 … O5 of the design at the nominal parameters (fixed designs only).
+    """
+
+    name: str
+    q: np.ndarray | None
+    n: int
+    delta_mean: np.ndarray
+    delta_var: np.ndarray
+    p_mean: np.ndarray
+    p_var: np.ndarray
+    success: np.ndarray
+    nit: np.ndarray
+    typical_delta: np.ndarray | None = None
+    typical_p: np.ndarray | None = None
+    indices: dict | None = None
+
+    @property
+    def failures(self):
+        return int((~self.success).sum())
+
+    def summary(self):
+        """``{metric: {mean, var, p5, p25, median, p75, p95}}`` over the successful runs."""
+        return {k: _summary(getattr(self, k)) for k in _METRICS}
+
+    def to_json(self, per_run=False):
+        data = {"name": self.name, "n": self.n, "runs": int(self.success.size), "failures": self.failures,
+                "summary": self.summary()}
+        if self.indices is not None:
+            data["indices"] = {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5")}
+        if self.q is not None:
+            data["configurations_deg"] = np.degrees(self.q).tolist()
+        if per_run:
+            data["per_run"] = {k: [None if not np.isfinite(v) else float(v) for v in getattr(self, k)]
+                               for k in _METRICS}
+        if self.typical_delta is not None:
+            data["typical_run"] = {"delta_D_mm": self.typical_delta.tolist(), "P_percent": self.typical_p.tolist()}
+        return data
+
+
+def _collect(name, q, n, rows, indices):
+    rows = list(rows)
+    arr = {k: np.array([r[k] for r in rows], dtype=float) for k in _METRICS}
+    first = rows[0] if rows else {}
+    return DesignStudy(name=name, q=q, n=n, success=np.array([r["success"] for r in rows], dtype=bool),
+                       nit=np.array([r["nit"] for r in rows], dtype=int), typical_delta=first.get("typical_delta"),
+                       typical_p=first.get("typical_p"), indices=indices, **arr)
+
+
+@dataclasses.dataclass
+class StudyResult:
+    """Result of :func:`simulate_study`: one :class:`DesignStudy` per design, plus the settings."""
+
+    problem: str
+    designs: list
+    settings: dict
+    runs: int
+    q_validation: np.ndarray
+    parameters: tuple
+
+    def to_json(self, per_run=False):
+        return {"problem": self.problem, "runs": self.runs, "n_validation": int(self.q_validation.shape[0]),
+                "settings": self.settings, "parameters": list(self.parameters),
+                "designs": [d.to_json(per_run) for d in self.designs]}
+
+    def table(self):
+        """Text tables: one block per design, metrics × (mean, var, percentiles) over the runs."""
+        blocks = []
+        for d in self.designs:
+            head = f"{d.name}: n = {d.n}, runs = {d.success.size}, failed = {d.failures}"
+            if d.indices is not None:
+                head += f", O1 = {d.indices['O1']:.4f}, O3 = {d.indices['O3']:.4f}"
+            lines = [head, f"  {'metric':<16}{'mean':>11}{'var':>11}{'p5':>11}{'median':>11}{'p95':>11}"]
+            for k, s in d.summary().items():
+                lines.append(f"  {_LABELS[k]:<16}" + "".join(f"{s[c]:>11.4g}" for c in ("mean", "var", "p5", "median", "p95")))
+            blocks.append("\n".join(lines))
+        return "\n\n".join(blocks)
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """Result of :func:`size_sweep`: random designs of each size (Figures 11–12)."""
+
+    problem: str
+    sizes: np.ndarray
+    studies: list
+    settings: dict
+    runs: int
+
+    def to_json(self):
+        return {"problem": self.problem, "runs": self.runs, "settings": self.settings,
+                "sizes": [int(s) for s in self.sizes],
+                "results": [{"n": int(s.n), "failures": s.failures, "summary": s.summary()} for s in self.studies]}
+
+    def table(self):
+        lines = [f"random designs, {self.runs} runs per size (mean over runs; failed runs excluded)",
+                 f"{'n':>4}{'mean δ_D mm':>14}{'p95 δ_D mm':>13}{'mean P_Ω %':>13}{'p95 P_Ω %':>12}{'failed':>8}"]
+        for s in self.studies:
+            sm = s.summary()
+            lines.append(f"{s.n:>4}{sm['delta_mean']['mean']:>14.4g}{sm['delta_mean']['p95']:>13.4g}"
+                         f"{sm['p_mean']['mean']:>13.4g}{sm['p_mean']['p95']:>12.4g}{s.failures:>8}")
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# public entry points
+
+
+def _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error,
+            error_distribution, method, weighting, workers):
+    if not isinstance(problem, Problem):
+        raise OptcalError(f"expected an optcal.Problem, got {type(problem).__name__}")
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise OptcalError(f"runs must be a positive integer, got {runs!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise OptcalError(f"workers must be a positive integer, got {workers!r}")
+    settings = _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error, error_distribution,
+                         method, weighting)
+    root = _seed_sequence(rng)
+    valid_ss, runs_ss = root.spawn(2)
+    pool = problem.candidates()
+    if not (isinstance(n_validation, (int, np.integer)) and 1 <= n_validation <= len(pool)):
+        raise OptcalError(f"n_validation must be between 1 and {len(pool)}, got {n_validation!r}")
+    q_valid = random_design(problem, int(n_validation), np.random.default_rng(valid_ss))
+    seeds = runs_ss.spawn(int(runs))
+    return settings, q_valid, seeds
+
+
+def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng=None, executor=None, workers=None,
+                   noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None,
+                   angle_error=PAPER_ERRORS["angle"], length_error=PAPER_ERRORS["length"],
+                   error_distribution="sign", method="lls", weighting="sigma", chunk=50, progress=False):
+    """Monte-Carlo calibration study of fixed designs side by side (paper Section 5.3, Figures 13–16).
+
+    Parameters
+    ----------
+    problem : Problem
+    designs : dict {name: array (n, d) [rad]} or sequence of (name, array)
+    runs : int
+        Runs per design (the paper: 500).
+    n_validation : int
+        Validation configurations drawn from the candidate pool (the paper: 100).
+    rng : int, SeedSequence, Generator or None
+    executor : concurrent.futures.Executor, optional
+        Where runs execute (any Executor: thread or process pool, a Dask client's executor). The
+        problem and settings are pickled to it.
+    workers : int, optional
+        Without ``executor``: number of spawned worker processes (1 or None: in this process).
+    noise : {"paper", "paper-variance", "none"}
+        Noise preset (:data:`optcal.measurements.NOISE_PRESETS`); ``sigma_pos`` [m], ``sigma_rot``
+        [rad], ``sigma_enc`` [rad] override single values.
+    angle_error, length_error : float
+        Parameter error sizes [rad], [m] (default 0.1°, 0.01 m).
+    error_distribution : {"sign", "normal"}
+        ± size with random sign, or N(0, size²).
+    method : {"lls", "ipopt"}
+    weighting : {"sigma", "unweighted"}
+        Identification weights: the noise σ (default) or 1 m / 1 rad (the plain SI pseudo-inverse).
+    chunk : int
+        Runs per task sent to the executor (does not change results).
+    progress : bool
+        Show a tqdm progress bar on stderr.
+
+    Returns
+    -------
+    StudyResult
+    """
+    settings, q_valid, seeds = _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma_enc,
+                                       angle_error, length_error, error_distribution, method, weighting, workers)
+    items = list(designs.items()) if isinstance(designs, dict) else list(designs)
+    if not items:
+        raise OptcalError("no designs to study")
+    prepared = []
+    for name, q in items:
+        q = problem.check_configurations(np.asarray(q, dtype=float), what=f"design {name!r}: configuration")
+        prepared.append((str(name), q))
+    portable = _portable(problem) if executor is not None or (workers or 1) > 1 else problem
+    tasks, spans = [], []
+    for name, q in prepared:
+        spans.append([])
+        for a, b in _chunks(len(seeds), max(1, int(chunk))):
+            spans[-1].append(len(tasks))
+            tasks.append((portable, settings, q_valid, q, q.shape[0], seeds[a:b], a == 0))
+    results = _execute(tasks, executor, workers, progress)
+    studies = []
+    for (name, q), span in zip(prepared, spans):
+        rows = [r for i in span for r in results[i]]
+        idx = observability_indices(problem.model.jacobian_batch(q))
+        studies.append(_collect(name, q, q.shape[0], rows, idx))
+    return StudyResult(problem=problem.name, designs=studies, settings=_settings_json(settings, noise, weighting),
+                       runs=int(runs), q_validation=q_valid, parameters=tuple(problem.parameters))
+
+
+def size_sweep(problem: Problem, sizes=None, *, runs=100, n_validation=100, rng=None, executor=None, workers=None,
+               noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None,
+               angle_error=PAPER_ERRORS["angle"], length_error=PAPER_ERRORS["length"],
+               error_distribution="sign", method="lls", weighting="sigma", chunk=50, progress=False):
+    """Random designs of each size (Figures 11–12): a fresh random design from the pool in every run.
+
+    ``sizes`` defaults to ``problem.n_min … problem.n_max``; other parameters as :func:`simulate_study`.
+    Run ``r`` draws the same actual parameters at every size.
+
+    Returns
+    -------
+    SweepResult
+    """
+    settings, q_valid, seeds = _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma_enc,
+                                       angle_error, length_error, error_distribution, method, weighting, workers)
+    pool_size = problem.pool_size
+    sizes = np.arange(problem.n_min, problem.n_max + 1) if sizes is None else np.asarray(sizes, dtype=int).ravel()
+    if sizes.size == 0 or sizes.min() < 1 or sizes.max() > pool_size:
+        raise OptcalError(f"sizes must lie between 1 and the pool size {pool_size}")
+    portable = _portable(problem) if executor is not None or (workers or 1) > 1 else problem
+    tasks, spans = [], []
+    for n in sizes:
+        spans.append([])
+        for a, b in _chunks(len(seeds), max(1, int(chunk))):
+            spans[-1].append(len(tasks))
+            tasks.append((portable, settings, q_valid, None, int(n), seeds[a:b], a == 0))
+    results = _execute(tasks, executor, workers, progress)
+    studies = [_collect(f"random n={n}", None, int(n), [r for i in span for r in results[i]], None)
+               for n, span in zip(sizes, spans)]
+    return SweepResult(problem=problem.name, sizes=sizes, studies=studies,
+                       settings=_settings_json(settings, noise, weighting), runs=int(runs))
+
+
+def _settings_json(settings, noise, weighting):
+    d = settings.as_dict()
+    d.update(noise=noise, weighting=weighting)
+    return d
+
+
+# ----------------------------------------------------------------------------------------------
+# figures
+
+
+def plot_study(result: StudyResult, path):
+    """Figures 13–16 style: run 0's δ_D per validation configuration and P_Ω per parameter, and the
+    distributions over runs of the per-run means and variances. Written atomically as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
+    names = [d.name for d in result.designs]
+    ax = axes[0, 0]
+    for d in result.designs:
+        if d.typical_delta is not None:
+            ax.plot(np.arange(1, d.typical_delta.size + 1), d.typical_delta, marker=".", lw=0.8, label=d.name)
+    ax.set(title="run 1: position error per validation configuration", xlabel="validation configuration",
+           ylabel="δ_D [mm]")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    m = len(result.parameters)
+    width = 0.8 / max(1, len(result.designs))
+    for k, d in enumerate(result.designs):
+        if d.typical_p is not None:
+            ax.bar(np.arange(m) + k * width, d.typical_p, width=width, label=d.name)
+    ax.set_xticks(np.arange(m) + 0.4 - width / 2, result.parameters, rotation=90, fontsize=7)
+    ax.set(title="run 1: identification accuracy per parameter", ylabel="P_Ω [%]")
+    ax.legend(fontsize=8)
+    for ax, key in zip([axes[0, 1], axes[0, 2], axes[1, 1], axes[1, 2]], ["delta_mean", "delta_var", "p_mean", "p_var"]):
+        data = [getattr(d, key)[np.isfinite(getattr(d, key))] for d in result.designs]
+        ax.boxplot(data, whis=(5, 95), showfliers=False)
+        ax.set_xticks(np.arange(1, len(names) + 1), names, fontsize=8)
+        ax.set(title=f"{_LABELS[key]} over {result.runs} runs (whiskers 5–95 %)", ylabel=_LABELS[key])
+    fig.suptitle(f"{result.problem}: calibration study, {result.runs} runs, "
+                 f"{result.q_validation.shape[0]} validation configurations")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_sweep(result: SweepResult, path):
+    """Figures 11–12 style: δ_D and P_Ω against the size of random designs (median and 5–95 % band)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    n = np.array([s.n for s in result.studies])
+    for ax, key in zip(axes, ["delta_mean", "p_mean"]):
+        sm = [s.summary()[key] for s in result.studies]
+        ax.fill_between(n, [x["p5"] for x in sm], [x["p95"] for x in sm], alpha=0.25, label="5–95 %")
+        ax.plot(n, [x["median"] for x in sm], label="median")
+        ax.plot(n, [x["mean"] for x in sm], ls="--", label="mean")
+        ax.set(xlabel="configurations n", ylabel=_LABELS[key], yscale="log", title=f"{_LABELS[key]} vs n")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{result.problem}: random designs, {result.runs} runs per size")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _save(fig, path):
+    """Save a figure through a temporary file and a rename (never a half-written image)."""
+    import io as _io
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
+    buf = _io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png", dpi=110)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(buf.getvalue())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
