@@ -496,8 +496,10 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=DE
     w = np.array([1 / sigma_pos] * 3 + ([1 / sigma_rot] * 3 if rows == 6 else []))
 
     J0 = (model.jacobian_batch(q, p_start) * w[None, :, None]).reshape(-1, model.n_params)
-    s0 = np.linalg.svd(J0 / np.maximum(np.linalg.norm(J0, axis=0), 1e-300), compute_uv=False)
-    rank0 = int(np.sum(s0 > 1e-9 * s0[0]))
+    norms = np.linalg.norm(J0, axis=0)
+    scale = np.where(norms > 1e-12 * max(norms.max(), 1e-300), norms, np.inf)  # a zero column stays zero
+    s0 = np.linalg.svd(J0 / scale, compute_uv=False)
+    rank0 = int(np.sum(s0 > 1e-9 * s0[0])) if s0[0] > 0 else 0
     if rank0 < model.n_params:
         raise OptcalError(f"these {n} configurations do not identify the {model.n_params} parameters: the "
                           f"identification matrix has rank {rank0} (choose other or more configurations)")

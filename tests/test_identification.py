@@ -1,0 +1,215 @@
+"""Identification: synthetic truth, covariance against Monte-Carlo spread, wrap-around, failures."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import optcal as oc
+from optcal.identification import identify, matrix_to_quaternion, min_measurements, quaternion_to_matrix
+from optcal.measurements import Measurements, parameter_errors, simulate_measurements
+from optcal.simulation import random_design
+
+TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
+              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
+              [-90, 180, 180, 180], [148.5, 0, -158, 30]]
+
+
+@pytest.fixture(scope="module")
+def p4():
+    return oc.load_problem("paper_4dof")
+
+
+@pytest.fixture(scope="module")
+def table5():
+    return np.radians(TABLE5_DEG)
+
+
+def _truth(problem, scale, seed):
+    return problem.model.nominal + scale * parameter_errors(problem, rng=seed)
+
+
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+@pytest.mark.parametrize("scale", [1, 10])
+def test_noise_free_truth_is_recovered(p4, table5, method, scale):
+    p_true = _truth(p4, scale, seed=scale)
+    T = p4.model.fk_batch(table5, p_true)
+    res = identify(p4, table5, T, method=method)
+    assert res.success, res.message
+    idx = p4.param_index
+    np.testing.assert_allclose(res.x, p_true[idx], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.p, p_true, rtol=0, atol=1e-9)  # undeclared parameters stay nominal
+    np.testing.assert_allclose(res.x_error, p_true[idx] - p4.model.nominal[idx], atol=1e-9)
+    assert res.rms_position_mm < 1e-9 and res.rms_rotation_deg < 1e-9
+    assert set(res.parameters) == set(p4.parameters)
+
+
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+def test_noise_free_position_only(method):
+    # Position measurement: alpha4, theta4, beta4 only rotate the end effector (README), so drop them.
+    base = oc.load_problem("paper_4dof")
+    params = [p for p in base.parameters if p not in ("alpha4", "theta4", "beta4")]
+    problem = oc.load_problem("paper_4dof", measurement="position", parameters=params, n_min=5)
+    q = random_design(problem, 12, rng=3)
+    p_true = problem.model.nominal + parameter_errors(problem, rng=4)
+    meas = simulate_measurements(problem, q, p_true)
+    res = identify(problem, q, meas, method=method)
+    assert res.success and res.residuals.shape == (12, 3)
+    np.testing.assert_allclose(res.x, p_true[problem.param_index], atol=1e-9)
+
+
+def test_position_problem_with_unidentifiable_parameters_is_refused(p4):
+    problem = oc.load_problem("paper_4dof", measurement="position", parameters=p4.parameters, n_min=6)
+    assert problem.n_params == 16
+    q = random_design(problem, 20, rng=0)
+    with pytest.raises(oc.OptcalError, match="rank 13"):
+        identify(problem, q, problem.model.fk_batch(q)[:, :3, 3])
+
+
+def test_measured_formats_agree(p4, table5):
+    p_true = _truth(p4, 1, seed=5)
+    T = p4.model.fk_batch(table5, p_true)
+    quat = Rotation.from_matrix(T[:, :3, :3]).as_quat()[:, [3, 0, 1, 2]]  # scipy is scalar-last
+    quat[::2] *= -1  # q and -q are the same rotation
+    rows = np.hstack([T[:, :3, 3], quat])
+    a = identify(p4, table5, T, method="lls")
+    b = identify(p4, table5, rows, method="lls")
+    np.testing.assert_allclose(a.x, b.x, atol=1e-12)
+
+
+def test_quaternion_conversions_against_scipy():
+    rng = np.random.default_rng(0)
+    R = Rotation.random(200, random_state=1).as_matrix()
+    R[0] = Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()          # 180° rotations
+    R[1] = Rotation.from_rotvec([0, np.pi, 0]).as_matrix()
+    R[2] = Rotation.from_rotvec(np.pi * np.array([1, 1, 0]) / np.sqrt(2)).as_matrix()
+    quat = matrix_to_quaternion(R)
+    ref = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    ref *= np.where(ref[:, :1] < 0, -1, 1)
+    sign = np.sign(np.sum(quat * ref, axis=1))[:, None]   # qw = 0 leaves the sign free
+    np.testing.assert_allclose(quat, sign * ref, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_matrix(quat), R, atol=1e-12)
+    q = rng.standard_normal((50, 4))
+    np.testing.assert_allclose(quaternion_to_matrix(q), Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(), atol=1e-12)
+
+
+def test_covariance_matches_monte_carlo_spread(p4, table5):
+    """Spread of LLS estimates over 400 noisy runs equals the reported standard errors (within 15 %)."""
+    sigma_pos, sigma_rot = 1e-5, 1e-3
+    p_true = _truth(p4, 1, seed=11)
+    idx = p4.param_index
+    estimates, stds, s2 = [], [], []
+    rng = np.random.default_rng(12)
+    for _ in range(400):
+        meas = simulate_measurements(p4, table5, p_true, sigma_pos=sigma_pos, sigma_rot=sigma_rot, rng=rng)
+        res = identify(p4, table5, meas, method="lls", sigma_pos=sigma_pos, sigma_rot=sigma_rot)
+        assert res.success
+        estimates.append(res.x)
+        stds.append(res.x_std)
+        s2.append(res.s2)
+    estimates = np.array(estimates)
+    empirical = estimates.std(axis=0, ddof=1)
+    reported = np.sqrt(np.mean(np.square(stds), axis=0))
+    np.testing.assert_allclose(empirical / reported, 1.0, atol=0.15)
+    # cov_sigma (σ known exactly) is the covariance itself; s² is chi²/dof with mean 1
+    np.testing.assert_allclose(empirical / np.sqrt(np.diag(res.cov_sigma)), 1.0, atol=0.15)
+    assert abs(np.mean(s2) - 1.0) < 0.05
+    # unbiased: the mean estimate lies within 4 standard errors of the mean of the truth
+    assert np.all(np.abs(estimates.mean(axis=0) - p_true[idx]) < 4 * empirical / np.sqrt(len(estimates)))
+
+
+def test_ipopt_and_lls_agree_with_noise(p4, table5):
+    p_true = _truth(p4, 1, seed=21)
+    meas = simulate_measurements(p4, table5, p_true, sigma_pos=1e-5, sigma_rot=1e-3, rng=22)
+    a = identify(p4, table5, meas, method="lls", sigma_pos=1e-5, sigma_rot=1e-3)
+    b = identify(p4, table5, meas, method="ipopt", sigma_pos=1e-5, sigma_rot=1e-3)
+    assert a.success and b.success
+    # the smooth (sin-angle) rotation residual and the rotation vector agree to first order
+    assert np.all(np.abs(a.x - b.x) < 1e-2 * a.x_std)
+    np.testing.assert_allclose(a.x_std, b.x_std, rtol=1e-3)
+
+
+def _yaw_deg(T):
+    return np.degrees(np.arctan2(T[..., 1, 0], T[..., 0, 0]))
+
+
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+def test_orientations_near_180_degrees_yaw(p4, method):
+    """Measured yaw on both sides of ±180°: no wrap-around trouble.
+
+    DOMAIN.md counts 913 grid configurations within 0.5° of ±180° yaw; with yaw = atan2(R10, R00) (Z-Y-X)
+    we count 1440 (a different yaw definition, probably); either way there are many.
+    """
+    pool = p4.candidates()
+    T_nom = p4.model.fk_batch(pool)
+    yaw = _yaw_deg(T_nom)
+    near = np.flatnonzero(np.abs(np.abs(yaw) - 180) < 0.5)
+    assert len(near) > 100
+    rng = np.random.default_rng(31)
+    q = pool[rng.choice(near, 16, replace=False)]
+    p_true = _truth(p4, 1, seed=32)
+    meas = simulate_measurements(p4, q, p_true, sigma_pos=1e-6, sigma_rot=1e-3, rng=33)
+    measured_yaw = _yaw_deg(meas.rotation)
+    predicted_yaw = _yaw_deg(p4.model.fk_batch(q))
+    # the data really straddle the cut: measured and nominal yaw differ by ~360° for some configurations
+    assert np.any(np.abs(measured_yaw - predicted_yaw) > 300)
+    assert (measured_yaw > 179).any() and (measured_yaw < -179).any()
+    res = identify(p4, q, meas, method=method, sigma_pos=1e-6, sigma_rot=1e-3)
+    assert res.success, res.message
+    assert res.rms_rotation_deg < 0.5  # residuals are small rotations, not 360° jumps
+    z = (res.x - p_true[p4.param_index]) / res.x_std
+    assert np.all(np.abs(z) < 5)
+
+
+def test_robust_loss_resists_an_outlier(p4, table5):
+    q = np.vstack([table5, random_design(p4, 10, rng=41)])
+    p_true = _truth(p4, 1, seed=42)
+    meas = simulate_measurements(p4, q, p_true, sigma_pos=1e-5, sigma_rot=1e-4, rng=43)
+    pos = meas.position.copy()
+    pos[3] += [0.005, -0.004, 0.003]  # one bad measurement: ~7 mm off
+    bad = Measurements(q=meas.q, position=pos, rotation=meas.rotation)
+    lin = identify(p4, q, bad, method="lls", sigma_pos=1e-5, sigma_rot=1e-4)
+    for method in ("lls", "ipopt"):
+        hub = identify(p4, q, bad, method=method, sigma_pos=1e-5, sigma_rot=1e-4, loss="huber")
+        assert hub.success
+        err_lin = np.abs(lin.x - p_true[p4.param_index]).max()
+        err_hub = np.abs(hub.x - p_true[p4.param_index]).max()
+        assert err_hub < 0.1 * err_lin
+        assert np.argmax(hub.residual_position_mm) == 3
+
+
+def test_non_convergence_is_reported(p4, table5):
+    p_true = _truth(p4, 10, seed=51)
+    T = p4.model.fk_batch(table5, p_true)
+    for method in ("lls", "ipopt"):
+        res = identify(p4, table5, T, method=method, max_iter=1)
+        assert not res.success and res.status == -1
+        with pytest.raises(oc.SolverError, match="did not converge"):
+            identify(p4, table5, T, method=method, max_iter=1, raise_on_failure=True)
+
+
+def test_bad_input(p4, table5):
+    T = p4.model.fk_batch(table5)
+    need = min_measurements(p4)
+    assert need == 3  # 3 poses give 18 > 16 rows
+    with pytest.raises(oc.OptcalError, match="at least 3 are needed"):
+        identify(p4, table5[:2], T[:2])
+    with pytest.raises(oc.OptcalError, match="orientations are missing"):
+        identify(p4, table5, T[:, :3, 3])
+    with pytest.raises(oc.OptcalError, match="expected 10 measured positions"):
+        identify(p4, table5, T[:9])
+    rows = np.hstack([T[:, :3, 3], np.tile([1.0, 0.1, 0, 0], (10, 1))])
+    with pytest.raises(oc.OptcalError, match="quaternion norm"):
+        identify(p4, table5, rows)
+    T_nan = T.copy()
+    T_nan[4, 0, 3] = np.nan
+    with pytest.raises(oc.OptcalError, match="measurement 5 contains a non-finite"):
+        identify(p4, table5, T_nan)
+    with pytest.raises(oc.OptcalError, match="outside its limits"):
+        identify(p4, table5 + np.radians([0, 0, 0, 200]), T)
+    with pytest.raises(oc.OptcalError, match="unknown identification method"):
+        identify(p4, table5, T, method="newton")
+    with pytest.raises(oc.OptcalError, match="sigma_pos"):
+        identify(p4, table5, T, sigma_pos=0)
+    same = np.tile(table5[:1], (10, 1))
+    with pytest.raises(oc.OptcalError, match="do not identify"):
+        identify(p4, same, p4.model.fk_batch(same))
