@@ -1,0 +1,82 @@
+"""``optcal design PROBLEM``: choose the configurations to measure (modified DETMAX and baselines)."""
+
+from __future__ import annotations
+
+import sys
+
+from ..design import METHODS, design
+from ..errors import OptcalError
+from ..io import to_json, write_configurations_csv, write_json
+from ._common import add_json_argument, add_problem_argument, problem_from_args, table
+
+
+def _count(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise OptcalError(f"--n-poses must be a whole number of configurations, got {text!r}") from None
+    if value < 1:
+        raise OptcalError(f"--n-poses must be a positive number of configurations, got {value}")
+    return value
+
+
+def _number(text):
+    try:
+        return float(text)
+    except ValueError:
+        raise OptcalError(f"--o1-min must be a number, got {text!r}") from None
+
+
+def register(sub):
+    p = sub.add_parser("design", help="design the measurement configurations (modified DETMAX)")
+    add_problem_argument(p)
+    p.add_argument("--n-poses", metavar="N", help="number of configurations (default: size selection)")
+    p.add_argument("--o1-min", metavar="X", help="O1 lower limit O1s (default: size selection)")
+    p.add_argument("--method", default="proposed",
+                   help="proposed (max O3 s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
+    p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
+    p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")
+    p.add_argument("--tries", type=int, default=6, metavar="T", help="initial-set tries (default 6)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--out", metavar="FILE.json", help="write the design JSON here")
+    p.add_argument("--csv", metavar="FILE.csv", help="write the configurations (degrees, with header) here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json_argument(p)
+    p.set_defaults(func=run)
+
+
+def summary(result):
+    d = result.to_dict()
+    c = d["certificate"] or {}
+    rows = [[str(i + 1)] + [f"{v:.2f}" for v in row] for i, row in enumerate(d["configurations_deg"])]
+    lines = [f"problem {d['problem']}, method {d['method']}, n = {d['n']}, seed {d['seed']}"
+             + (f", O1_min = {d['O1_min']:.4f}" if d["O1_min"] is not None else ""),
+             table(rows, ["#"] + [f"{n}_deg" for n in d["joint_names"]]), "",
+             "  ".join(f"{k} = {v:.6g}" for k, v in d["indices"].items())]
+    if c:
+        lines.append(f"certificate ({c['pool']}): O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %), "
+                     f"O1 <= {c['O1_upper']:.6g}")
+        lines.append(f"  {c['note']}")
+    lines.append(f"status: {d['status']}; {d['message']}")
+    lines.append("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in d["timings"].items()))
+    return "\n".join(lines)
+
+
+def run(args):
+    method = args.method
+    if method not in METHODS:
+        raise OptcalError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    n = _count(args.n_poses) if args.n_poses is not None else None
+    o1_min = _number(args.o1_min) if args.o1_min is not None else None
+    problem = problem_from_args(args)
+    progress = not args.quiet and sys.stderr.isatty()
+    result = design(problem, n, o1_min, method, shrink=not args.no_shrink, polish=not args.no_polish,
+                    n_tries=args.tries, rng=args.seed, progress=progress)
+    data = result.to_dict()
+    text = to_json(data)  # validated (serialisable) before anything is written
+    if args.out:
+        write_json(args.out, data)
+    if args.csv:
+        write_configurations_csv(args.csv, problem, result.Q)
+    sys.stdout.write(text if args.json else summary(result) + "\n")
+    return 0 if result.success else 1

@@ -1,0 +1,73 @@
+"""``optcal size PROBLEM``: O1/O3 of random sets against their size, the selected n and O1s."""
+
+from __future__ import annotations
+
+import io as _io
+import os
+import tempfile
+from pathlib import Path
+
+from ..design import select_size
+from ..errors import OptcalError
+from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+
+
+def register(sub):
+    p = sub.add_parser("size", help="choose the number of configurations (O1 convergence of random sets)")
+    add_problem_argument(p)
+    p.add_argument("--sets", type=int, default=None, metavar="K",
+                   help="random sets per size (default 30; 1 = the paper's single draw)")
+    p.add_argument("--threshold", type=float, default=None, metavar="T",
+                   help="relative convergence tolerance of the O1 curve (default 0.05)")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--plot", metavar="FILE.png", help="save the O1/O3 curves as a PNG")
+    add_json_argument(p)
+    p.set_defaults(func=run)
+
+
+def plot(result, path, title=""):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax1 = plt.subplots(figsize=(7, 4))
+    ax1.plot(result.sizes, result.o1_mean, "b.-", label="O1 (mean)")
+    ax1.axvline(result.n, color="r", ls=":")
+    ax1.axhline(result.o1_min, color="r", ls=":")
+    ax1.set_xlabel("size of the configuration set h")
+    ax1.set_ylabel("O1", color="b")
+    ax2 = ax1.twinx()
+    ax2.plot(result.sizes, result.o3_mean, "g.-", label="O3 (mean)")
+    ax2.set_ylabel("O3", color="g")
+    ax1.set_title(f"{title}: n = {result.n}, O1s = {result.o1_min:.4f}")
+    fig.tight_layout()
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        plt.close(fig)
+        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def run(args):
+    if args.sets is not None and args.sets < 1:
+        raise OptcalError(f"--sets must be a positive integer, got {args.sets}")
+    if args.threshold is not None and not 0 < args.threshold < 1:
+        raise OptcalError(f"--threshold must be between 0 and 1, got {args.threshold}")
+    problem = problem_from_args(args)
+    r = select_size(problem, n_sets=args.sets, threshold=args.threshold, rng=args.seed)
+    if args.plot:
+        plot(r, args.plot, problem.name)
+    data = {"problem": problem.name, **r.to_dict()}
+    rows = [[int(h), f"{a:.4f}", f"{b:.4f}"] for h, a, b in zip(r.sizes, r.o1_mean, r.o3_mean)]
+    text = (f"problem {problem.name}: n = {r.n}, O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
+            f"rule: {r.rule}\n\n" + table(rows, ["h", "O1 mean", "O3 mean"]))
+    emit(args, data, text)
+    return 0

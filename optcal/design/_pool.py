@@ -1,0 +1,161 @@
+"""The candidate pool and the numerical kernels shared by the design stages.
+
+A :class:`Pool` holds the candidate configurations (N, d) [rad] and their identification Jacobian
+blocks J_c (N, q, m), computed once through the compiled batched Jacobian. The m×m blocks
+B_c = J_cᵀJ_c are never stored for the whole pool (248 832 × 20 × 20 doubles would be 800 MB);
+they are formed in chunks only for the candidates that are evaluated exactly.
+
+Conventions used by every stage: for an n-configuration set with information matrix M,
+
+- O1 = det(M)^(1/2m) / √n, so ``O1 ≥ O1ˢ`` ⇔ ``log det M ≥ 2m·log(O1ˢ·√n)`` (:func:`logdet_threshold`);
+- O3 = √λmin(M).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_CHUNK = 8192  # candidates per chunk when m×m matrices are formed
+
+
+def logdet_threshold(o1_min, n, m):
+    """The log det M that an n-configuration set needs for O1 ≥ ``o1_min`` (−inf for o1_min ≤ 0)."""
+    if o1_min is None or o1_min <= 0:
+        return -math.inf
+    return 2.0 * m * math.log(o1_min * math.sqrt(n))
+
+
+def o1_from_logdet(logdet, n, m):
+    """O1 of an n-configuration set from log det M."""
+    logdet = np.asarray(logdet, dtype=float)
+    with np.errstate(over="ignore", under="ignore"):
+        out = np.exp(logdet / (2.0 * m)) / np.sqrt(n)
+    return float(out) if out.ndim == 0 else out
+
+
+def information(J_blocks):
+    """M = Σ J_iᵀJ_i of blocks (k, q, m), shape (m, m), symmetrised."""
+    J = np.asarray(J_blocks, dtype=float)
+    M = np.einsum("kri,krj->ij", J, J)
+    return 0.5 * (M + M.T)
+
+
+def slogdet_pd(M):
+    """log det of symmetric matrices (..., m, m); −inf where not positive definite."""
+    sign, value = np.linalg.slogdet(M)
+    return np.where(sign > 0, value, -np.inf)
+
+
+def lmin(M):
+    """Smallest eigenvalue of symmetric matrices (..., m, m)."""
+    return np.linalg.eigvalsh(M)[..., 0]
+
+
+def add_lmin_exact(M, J_sub):
+    """λmin(M + J_cᵀJ_c) for blocks J_sub (k, q, m), computed in chunks: shape (k,).
+
+    This one function is used by the pruned search and by brute force, so both see identical values.
+    """
+    k = J_sub.shape[0]
+    out = np.empty(k)
+    for s in range(0, k, _CHUNK):
+        Jc = J_sub[s:s + _CHUNK]
+        A = M[None, :, :] + np.matmul(np.swapaxes(Jc, 1, 2), Jc)
+        out[s:s + _CHUNK] = lmin(A)
+    return out
+
+
+def add_logdet_exact(M, J_sub):
+    """log det(M + J_cᵀJ_c) by direct m×m determinants, in chunks: shape (k,) (the slow reference)."""
+    k = J_sub.shape[0]
+    out = np.empty(k)
+    for s in range(0, k, _CHUNK):
+        Jc = J_sub[s:s + _CHUNK]
+        out[s:s + _CHUNK] = slogdet_pd(M[None, :, :] + np.matmul(np.swapaxes(Jc, 1, 2), Jc))
+    return out
+
+
+def whitened(M, J_sub):
+    """Y_c = J_c L⁻ᵀ for M = L Lᵀ, shape (k, q, m); None when M is not positive definite."""
+    try:
+        L = np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        return None
+    Linv_T = np.linalg.inv(L).T
+    k, q, m = J_sub.shape
+    return (J_sub.reshape(k * q, m) @ Linv_T).reshape(k, q, m)
+
+
+def add_logdet_lemma(M, J_sub, logdet_M=None, Y=None):
+    """log det(M + J_cᵀJ_c) = log det M + log det(I_q + J_c M⁻¹ J_cᵀ): q×q determinants, shape (k,).
+
+    Falls back to :func:`add_logdet_exact` when M is singular.
+    """
+    if Y is None:
+        Y = whitened(M, J_sub)
+    if Y is None:
+        return add_logdet_exact(M, J_sub)
+    if logdet_M is None:
+        logdet_M = float(slogdet_pd(M))
+    q = Y.shape[1]
+    G = np.matmul(Y, np.swapaxes(Y, 1, 2))
+    G += np.eye(q)[None]
+    return logdet_M + slogdet_pd(G)
+
+
+def remove_scores(M, J_set):
+    """λmin and log det of M − J_iᵀJ_i for each member i of a set with blocks J_set (k, q, m)."""
+    A = M[None, :, :] - np.matmul(np.swapaxes(J_set, 1, 2), J_set)
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    return lmin(A), slogdet_pd(A)
+
+
+def rayleigh_ritz_upper(M, J_sub, p=3):
+    """Upper bounds on λmin(M + J_cᵀJ_c), shape (k,).
+
+    With V_p the p lowest eigenvectors of M (eigenvalues Λ_p), the Rayleigh–Ritz value
+    λmin(Λ_p + (J_c V_p)ᵀ(J_c V_p)) is the smallest eigenvalue of M + B_c restricted to span V_p, hence
+    ≥ the true smallest eigenvalue (Courant–Fischer). p = 1 gives the Rayleigh bound λ1 + ‖J_c v1‖².
+    """
+    w, V = np.linalg.eigh(M)
+    p = max(1, min(p, M.shape[0]))
+    Vp = V[:, :p]
+    k, q, m = J_sub.shape
+    K = (J_sub.reshape(k * q, m) @ Vp).reshape(k, q, p)
+    if p == 1:
+        return w[0] + np.einsum("kr,kr->k", K[:, :, 0], K[:, :, 0])
+    P = np.matmul(np.swapaxes(K, 1, 2), K)
+    P[:, np.arange(p), np.arange(p)] += w[:p]
+    return lmin(P)
+
+
+class Pool:
+    """Candidate configurations and their Jacobian blocks.
+
+    Parameters
+    ----------
+    problem : optcal.Problem
+    Q : array-like, shape (N, d), optional
+        Candidate configurations [rad] (default: ``problem.candidates()``).
+    J : array-like, shape (N, q, m), optional
+        Their Jacobian blocks (default: computed with ``problem.model.jacobian_batch``).
+    """
+
+    def __init__(self, problem, Q=None, J=None):
+        self.problem = problem
+        self.Q = np.ascontiguousarray(problem.candidates() if Q is None else Q, dtype=float)
+        if J is None:
+            J = problem.model.jacobian_batch(self.Q)
+        self.J = np.ascontiguousarray(J, dtype=float)
+        self.size, self.n_rows, self.m = self.J.shape
+
+    def M(self, idx):
+        """Information matrix of the candidates ``idx`` (computed afresh, in sorted order)."""
+        return information(self.J[np.sort(np.asarray(idx, dtype=int))])
+
+    def describe(self):
+        p = self.problem
+        steps = ", ".join(f"{math.degrees(s):g}°" for s in np.unique(p.steps))
+        return f"grid pool of {self.size} candidate configurations (grid step {steps})"

@@ -1,0 +1,106 @@
+"""Beyond the paper: the O1–O3 trade-off for a design size n.
+
+:func:`pareto_front` sweeps O1ˢ from the O1 of the best unconstrained-O3 design up to the O1 of the
+DETMAX-O1 design, solves problem (28) on the grid pool for each (exchange, optionally set shrinking),
+and keeps the non-dominated (O1, O3) points. :func:`max_o1_at_best_o3` finds, among designs reaching
+the best O3 found, the one with the largest O1 (an exchange maximising log det subject to
+λmin ≥ (1 − rtol)·λmin*).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._pool import information, o1_from_logdet, remove_scores, slogdet_pd
+from .exchange import ExchangeResult, _pool_logdets, exchange_design
+from .shrink import shrink as _shrink
+
+__all__ = ["pareto_front", "max_o1_at_best_o3", "non_dominated"]
+
+
+def non_dominated(points):
+    """Indices of the points (O1, O3) not dominated by another (larger or equal in both, larger in one)."""
+    P = np.asarray(points, dtype=float)
+    keep = []
+    for i, p in enumerate(P):
+        dominated = np.any(np.all(P >= p, axis=1) & np.any(P > p, axis=1))
+        if not dominated:
+            keep.append(i)
+    return keep
+
+
+def max_o1_at_best_o3(J, n, *, rtol=1e-9, rng=0, n_tries=6, start=None, max_iter=1000):
+    """Among n-point designs from the pool with O3 at least the best O3 found, one with the largest O1.
+
+    Starts from the best unconstrained-O3 exchange design (or ``start``, pool indices) and exchanges:
+    add the candidate maximising log det (additions never lower λmin), remove the member whose removal
+    keeps the largest log det with λmin ≥ (1 − rtol)·λmin*. Returns (ExchangeResult, λmin*).
+    """
+    if start is None:
+        start = exchange_design(J, n, None, "O3", n_tries=n_tries, rng=rng).indices
+    S = np.sort(np.asarray(start, dtype=int))
+    m = J.shape[2]
+    M = information(J[S])
+    lmin_star = float(np.linalg.eigvalsh(M)[0])
+    floor = lmin_star * (1 - rtol)
+    iterations = 0
+    for _ in range(max_iter):
+        ld_all = _pool_logdets(M, J)
+        ld_all[S] = -np.inf
+        a = int(np.argmax(ld_all))
+        S1 = np.sort(np.append(S, a))
+        M1 = M + J[a].T @ J[a]
+        lm, ld = remove_scores(M1, J[S1])
+        score = np.where(lm >= floor, ld, -np.inf)
+        best = score.max()
+        ties = S1[score == best]
+        r = a if a in ties else int(ties.min())
+        if r == a:
+            break
+        S = S1[S1 != r]
+        M = information(J[S])
+        iterations += 1
+    lm = float(np.linalg.eigvalsh(M)[0])
+    ld = float(slogdet_pd(M))
+    res = ExchangeResult(S, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), True, iterations,
+                         init="best-O3")
+    return res, lmin_star
+
+
+def pareto_front(J, n, *, n_points=8, rng=0, n_tries=4, problem=None, shrink=False, K=3):
+    """The (O1, O3) trade-off for n-point designs: a sweep of O1ˢ, non-dominated points kept.
+
+    Parameters
+    ----------
+    J : ndarray (N, q, m)      pool Jacobian blocks
+    n : int
+    n_points : int             O1ˢ values swept (evenly between the two extremes)
+    shrink : bool              refine each point by set shrinking (needs ``problem``; pool indices then
+                               refer to the exchange result before shrinking)
+
+    Returns
+    -------
+    list of dict ``{"O1_min", "O1", "O3", "indices"}`` (plus ``"Q"`` [rad] with shrinking), sorted by O1,
+    non-dominated only.
+    """
+    lo = exchange_design(J, n, None, "O3", n_tries=n_tries, rng=rng)
+    best_lo, _ = max_o1_at_best_o3(J, n, start=lo.indices)
+    hi = exchange_design(J, n, None, "O1", n_tries=n_tries, rng=rng)
+    points = [{"O1_min": None, "O1": best_lo.o1, "O3": best_lo.o3, "indices": best_lo.indices.tolist()},
+              {"O1_min": hi.o1, "O1": hi.o1, "O3": hi.o3, "indices": hi.indices.tolist()}]
+    for o1s in np.linspace(best_lo.o1, hi.o1, n_points + 2)[1:-1]:
+        r = exchange_design(J, n, float(o1s), "O3", n_tries=n_tries, rng=rng)
+        if not r.feasible:
+            continue
+        pt = {"O1_min": float(o1s), "O1": r.o1, "O3": r.o3, "indices": r.indices.tolist()}
+        points.append(pt)
+    if shrink and problem is not None:
+        Qp = problem.candidates()
+        for pt in points:
+            sh = _shrink(problem, Qp[pt["indices"]], pt["O1_min"], K=K)
+            if sh.lmin >= pt["O3"] ** 2:
+                pt.update(O1=sh.o1, O3=sh.o3, Q=sh.Q.tolist())
+    keep = non_dominated([(p["O1"], p["O3"]) for p in points])
+    return sorted((points[i] for i in keep), key=lambda p: p["O1"])

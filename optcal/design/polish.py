@@ -1,0 +1,163 @@
+"""IPOPT polish of the continuous joint angles: maximise O3 subject to O1 ≥ O1ˢ and the joint limits.
+
+The max-min-eigenvalue problem is written in the smooth epigraph form (DOMAIN.md)::
+
+    maximise  t
+    over      q (n·d joint angles), t, L, L2 (lower triangular m×m)
+    s.t.      M(q) − t·I = L·Lᵀ,        diag L ≥ 0       (so t ≤ λmin M(q))
+              M(q) = L2·L2ᵀ,             diag L2 ≥ ε
+              2·Σ log diag L2 ≥ 2m·log(O1ˢ·√n)             (log det M(q): O1 ≥ O1ˢ)
+              q_min ≤ q ≤ q_max
+
+with M(q) = Σ_i J(q_i)ᵀJ(q_i) built symbolically from the model's exact identification Jacobian at
+the nominal parameters, so IPOPT gets exact first and second derivatives. L and L2 start from
+Cholesky factors of M(q0) − t0·I and M(q0). The result is evaluated afresh; the polish keeps the
+better of start and result (O3 higher and O1 ≥ O1ˢ), so it never returns a worse design.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
+
+__all__ = ["PolishResult", "polish"]
+
+
+@dataclass
+class PolishResult:
+    """Outcome of :func:`polish`.
+
+    Attributes
+    ----------
+    Q : ndarray (n, d)      the kept configurations [rad]
+    lmin, logdet, o1, o3 : float
+    improved : bool         the IPOPT result was kept (better than the start)
+    success : bool          IPOPT reported success (or an acceptable level)
+    status : str            IPOPT's return status
+    message : str
+    iterations : int
+    """
+
+    Q: np.ndarray
+    lmin: float
+    logdet: float
+    o1: float
+    o3: float
+    improved: bool
+    success: bool
+    status: str
+    message: str
+    iterations: int
+
+
+def _lower(name, m):
+    """Symbolic lower-triangular m×m matrix and its free entries (column-major lower part)."""
+    x = ca.SX.sym(name, m * (m + 1) // 2)
+    L = ca.SX.zeros(m, m)
+    k = 0
+    for j in range(m):
+        for i in range(j, m):
+            L[i, j] = x[k]
+            k += 1
+    return L, x
+
+
+def _lower_values(L):
+    m = L.shape[0]
+    return np.concatenate([L[j:, j] for j in range(m)])
+
+
+def _indices(Q, jac, thr):
+    J = jac(Q)
+    M = information(J)
+    lm = float(np.linalg.eigvalsh(M)[0])
+    ld = float(slogdet_pd(M))
+    return lm, ld, ld >= thr
+
+
+def polish(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6):
+    """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
+
+    ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
+    when evaluated afresh.
+    """
+    model = problem.model
+    Q0 = np.array(Q0, dtype=float)
+    n, d = Q0.shape
+    m = model.n_params
+    thr = logdet_threshold(o1_min, n, m)
+    lm0, ld0, ok0 = _indices(Q0, model.jacobian_batch, thr)
+    p_nom = model.nominal
+
+    q = ca.SX.sym("q", n * d)
+    t = ca.SX.sym("t")
+    M = ca.SX.zeros(m, m)
+    for i in range(n):
+        Ji = model.jacobian(q[i * d:(i + 1) * d], p_nom)
+        M = M + Ji.T @ Ji
+    L, xL = _lower("L", m)
+    L2, xL2 = _lower("L2", m)
+    tril = [(i, j) for j in range(m) for i in range(j, m)]
+    R1 = M - t * ca.SX.eye(m) - L @ L.T
+    R2 = M - L2 @ L2.T
+    g_eq = ca.vertcat(*[R1[i, j] for i, j in tril], *[R2[i, j] for i, j in tril])
+    diag_idx = [k for k, (i, j) in enumerate(tril) if i == j]
+    logdet = 2 * ca.sum1(ca.vertcat(*[ca.log(xL2[k]) for k in diag_idx]))
+    use_o1 = np.isfinite(thr)
+    g = ca.vertcat(g_eq, logdet) if use_o1 else g_eq
+    x = ca.vertcat(q, t, xL, xL2)
+    nlp = {"x": x, "f": -t, "g": g}
+    opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
+            "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
+    solver = ca.nlpsol("optcal_polish", "ipopt", nlp, opts)
+
+    # Start: t0 a little below λmin, Cholesky factors of M0 − t0 I and M0.
+    M0 = information(model.jacobian_batch(Q0))
+    t0 = lm0 * (1 - 1e-3) if lm0 > 0 else lm0 - 1e-6
+    L0 = np.linalg.cholesky(M0 - t0 * np.eye(m))
+    L20 = np.linalg.cholesky(M0)
+    x0 = np.concatenate([Q0.ravel(), [t0], _lower_values(L0), _lower_values(L20)])
+    lims = problem.robot.limits
+    nL = m * (m + 1) // 2
+    lbx = np.full(x.numel(), -np.inf)
+    ubx = np.full(x.numel(), np.inf)
+    lbx[:n * d] = np.tile(lims[:, 0], n)
+    ubx[:n * d] = np.tile(lims[:, 1], n)
+    off = n * d + 1
+    lbx[[off + k for k in diag_idx]] = 0.0
+    lbx[[off + nL + k for k in diag_idx]] = 1e-8
+    lbg = np.zeros(g.numel())
+    ubg = np.zeros(g.numel())
+    if use_o1:
+        lbg[-1], ubg[-1] = thr + margin, np.inf
+    x0 = np.clip(x0, lbx, ubx)
+    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    stats = solver.stats()
+    status = str(stats.get("return_status", "unknown"))
+    success = bool(stats.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
+    iterations = int(stats.get("iter_count", 0))
+    Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
+    lm1, ld1, ok1 = _indices(Q1, model.jacobian_batch, thr)
+    if not ok1 and ok0:
+        # Constraint met only to IPOPT's tolerance: step back along the segment from the start.
+        for alpha in (0.999, 0.99, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2):
+            Qa = Q0 + alpha * (Q1 - Q0)
+            lma, lda, oka = _indices(Qa, model.jacobian_batch, thr)
+            if oka and lma > lm0:
+                Q1, lm1, ld1, ok1 = Qa, lma, lda, oka
+                break
+    improved = bool(np.isfinite(lm1) and ok1 and lm1 > lm0)
+    if improved:
+        Q, lm, ld = Q1, lm1, ld1
+        message = f"IPOPT {status} after {iterations} iterations: O3 {math.sqrt(max(lm0, 0)):.6g} -> {math.sqrt(lm1):.6g}"
+    else:
+        Q, lm, ld = Q0, lm0, ld0
+        why = "O1 constraint violated" if not ok1 else "no O3 gain"
+        message = f"IPOPT {status} after {iterations} iterations; start kept ({why})"
+    return PolishResult(Q, lm, ld, o1_from_logdet(ld, n, m), float(math.sqrt(max(lm, 0.0))), improved,
+                        success, status, message, iterations)

@@ -1,0 +1,138 @@
+"""Size selection (paper step (1), Figures 4–6) and the V_P spread of random sets (eq. 33, Figures 7–9).
+
+For every size h = n_L … n_M, O1 and O3 of ``n_sets`` random h-configuration sets from the pool
+(distinct configurations; ``n_sets=1`` is the paper's single draw). The O1 curve is the mean over the
+sets of each size.
+
+Convergence rule (the paper leaves it to the eye): the *plateau* is the mean of the O1 curve over the
+upper half of the sizes, h ≥ (n_L + n_M)/2; n is the smallest size from which the curve stays within
+``threshold`` (default 5 %) below the plateau, i.e. O1(h') ≥ (1 − threshold)·plateau for every h' ≥ n.
+O1ˢ is the mean of the curve over n ≤ h ≤ n_M (paper step (1), Step 6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import OptcalError
+from ..indices import indices_from_singular_values
+
+__all__ = ["SizeResult", "select_size", "random_set_indices", "spread", "o1_min_for"]
+
+DEFAULT_THRESHOLD = 0.05
+DEFAULT_SETS = 30
+
+
+@dataclass
+class SizeResult:
+    """Outcome of :func:`select_size`.
+
+    Attributes
+    ----------
+    sizes : ndarray (H,)           h = n_L … n_M
+    o1, o3 : ndarray (H, n_sets)   indices of every random set
+    o1_mean, o3_mean : ndarray (H,)
+    plateau : float                mean O1 over the upper half of the sizes
+    threshold : float              relative convergence tolerance
+    n : int                        the selected size
+    o1_min : float                 O1ˢ, mean O1 over n ≤ h ≤ n_M
+    rule : str                     the rule in words
+    """
+
+    sizes: np.ndarray
+    o1: np.ndarray
+    o3: np.ndarray
+    o1_mean: np.ndarray
+    o3_mean: np.ndarray
+    plateau: float
+    threshold: float
+    n: int
+    o1_min: float
+    rule: str
+
+    def to_dict(self):
+        return {"n": self.n, "O1_min": self.o1_min, "plateau": self.plateau, "threshold": self.threshold,
+                "rule": self.rule, "n_sets": int(self.o1.shape[1]), "sizes": self.sizes.tolist(),
+                "O1_mean": self.o1_mean.tolist(), "O3_mean": self.o3_mean.tolist()}
+
+
+def random_set_indices(N, h, rng):
+    """``h`` distinct pool indices drawn at random."""
+    return rng.choice(N, size=h, replace=False)
+
+
+def _indices_of(J, S):
+    s = np.linalg.svd(J[S].reshape(-1, J.shape[2]), compute_uv=False)
+    idx = indices_from_singular_values(s, len(S))
+    return idx["O1"], idx["O3"]
+
+
+def select_size(J, n_min, n_max, *, n_sets=DEFAULT_SETS, threshold=DEFAULT_THRESHOLD, rng=None):
+    """Random-set O1/O3 curves over h = n_min … n_max and the selected n and O1ˢ.
+
+    Parameters
+    ----------
+    J : ndarray, shape (N, q, m)      pool Jacobian blocks
+    n_min, n_max : int                the paper's n_L and n_M
+    n_sets : int                      random sets per size (1 = the paper's single draw)
+    threshold : float                 relative tolerance of the convergence rule (0 < threshold < 1)
+    rng : int, Generator or None
+    """
+    N = J.shape[0]
+    if isinstance(n_sets, bool) or not isinstance(n_sets, (int, np.integer)) or n_sets < 1:
+        raise OptcalError(f"n_sets must be a positive integer, got {n_sets!r}")
+    if not 0 < threshold < 1:
+        raise OptcalError(f"threshold must be between 0 and 1, got {threshold}")
+    n_max = min(n_max, N)
+    if n_max < n_min:
+        raise OptcalError(f"n_max = {n_max} is below n_min = {n_min}")
+    rng = np.random.default_rng(rng)
+    sizes = np.arange(n_min, n_max + 1)
+    o1 = np.empty((sizes.size, n_sets))
+    o3 = np.empty((sizes.size, n_sets))
+    for a, h in enumerate(sizes):
+        for b in range(n_sets):
+            o1[a, b], o3[a, b] = _indices_of(J, random_set_indices(N, int(h), rng))
+    o1_mean, o3_mean = o1.mean(axis=1), o3.mean(axis=1)
+    upper = sizes >= (sizes[0] + sizes[-1]) / 2.0
+    plateau = float(o1_mean[upper].mean())
+    ok = o1_mean >= (1.0 - threshold) * plateau
+    # smallest k with ok[k:] all true
+    bad = np.flatnonzero(~ok)
+    k = int(bad[-1] + 1) if bad.size else 0
+    k = min(k, sizes.size - 1)
+    n = int(sizes[k])
+    o1_min = float(o1_mean[k:].mean())
+    rule = (f"n = smallest size from which the mean O1 of {n_sets} random sets stays within "
+            f"{100 * threshold:g} % of the plateau (mean O1 over h >= {(sizes[0] + sizes[-1]) / 2:g}); "
+            f"O1_min = mean O1 over n <= h <= {int(sizes[-1])}")
+    return SizeResult(sizes, o1, o3, o1_mean, o3_mean, plateau, float(threshold), n, o1_min, rule)
+
+
+def o1_min_for(size_result, n):
+    """O1ˢ for a user-chosen size n: the mean of the O1 curve over n ≤ h ≤ n_M."""
+    sel = size_result.sizes >= n
+    if not sel.any():
+        raise OptcalError(f"n = {n} is above the largest size studied ({int(size_result.sizes[-1])})")
+    return float(size_result.o1_mean[sel].mean())
+
+
+def spread(J, sizes=(5, 10, 20), *, n_sets=50, rng=None):
+    """The paper's V_P (eq. 33) of O1 and O3 over ``n_sets`` random sets of each size.
+
+    V_P = (max − min) / min · 100 %. Returns ``{h: {"V_P_O1": ..., "V_P_O3": ..., "O1": [...],
+    "O3": [...]}}`` with the samples sorted by O1 (as in Figures 7–9).
+    """
+    rng = np.random.default_rng(rng)
+    out = {}
+    for h in sizes:
+        h = int(h)
+        vals = np.array([_indices_of(J, random_set_indices(J.shape[0], h, rng)) for _ in range(n_sets)])
+        order = np.argsort(vals[:, 0], kind="stable")
+        vals = vals[order]
+        v_p = lambda x: float((x.max() - x.min()) / x.min() * 100.0) if x.min() > 0 else float("inf")
+        out[h] = {"V_P_O1": v_p(vals[:, 0]), "V_P_O3": v_p(vals[:, 1]),
+                  "O1": vals[:, 0].tolist(), "O3": vals[:, 1].tolist()}
+    return out
