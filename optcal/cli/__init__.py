@@ -17,6 +17,7 @@ from ..errors import OptcalError, SolverError
 COMMANDS = ["info", "identifiability", "indices"]
 COMMANDS.append("codegen")  # optcal/cli/codegen.py
 COMMANDS += ["identify", "measure", "simulate"]  # optcal/cli/{identify,measure,simulate}.py
+COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
 
 
 class _Parser(argparse.ArgumentParser):
