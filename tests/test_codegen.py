@@ -395,3 +395,54 @@ def test_params_not_json_or_missing(tmp_path, capsys):
 def test_compile_codegen_refuses_non_package(tmp_path):
     with pytest.raises(oc.OptcalError, match="not an optcal codegen package"):
         oc.compile_codegen(tmp_path)
+
+
+@needs_cc
+@pytest.mark.parametrize("case", ["paper_4dof", "paper_4dof_position"])
+def test_readme_controller_code_recalibrates_in_c(packages, case, tmp_path):
+    """The package README's C snippets compile warning-free and recover synthetic truth, all in C."""
+    pkg = packages[case]
+    problem, directory = pkg.problem, pkg.directory
+    P, U = pkg.lib.manifest["prefix"], pkg.lib.manifest["prefix"].upper()
+    snippets = re.findall(r"```c\n(.*?)```", (directory / "README.md").read_text(), re.S)
+    assert len(snippets) == 2
+    main_c = f"""
+#include <stdio.h>
+int main(void) {{
+  static casadi_real q[64][{U}_N_Q], y[64][{U}_N_Y];
+  casadi_real p[{U}_N_ALL], T[16];
+  int n, i, k, it;
+  if (scanf("%d", &n) != 1 || n > 64) return 1;
+  for (i = 0; i < n; ++i) {{
+    for (k = 0; k < {U}_N_Q; ++k) if (scanf("%lf", &q[i][k]) != 1) return 1;
+    for (k = 0; k < {U}_N_Y; ++k) if (scanf("%lf", &y[i][k]) != 1) return 1;
+  }}
+  memcpy(p, {P}_nominal, sizeof p);
+  it = recalibrate(n, q, y, p);
+  printf("%d\\n", it);
+  for (k = 0; k < {U}_N_ALL; ++k) printf("%.17g\\n", p[k]);
+  memcpy(p_cal, p, sizeof p);
+  pose_of(q[0], T);
+  for (k = 0; k < 16; ++k) printf("%.17g\\n", T[k]);
+  return 0;
+}}
+"""
+    source = tmp_path / "controller.c"
+    source.write_text("\n".join(snippets) + main_c)
+    exe = tmp_path / "controller"
+    r = subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-I", str(directory), "-o", str(exe),
+                        str(source), str(directory / f"{P}.c"), "-lm"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    rng = np.random.default_rng(8)
+    p_true = problem.model.nominal.copy()
+    p_true[problem.param_index] += rng.normal(0.0, 1e-3, problem.n_params)
+    Q = _random_q(problem, 12, seed=8)
+    Y = problem.model.predict_batch(Q, p_true)
+    data = f"{len(Q)}\n" + "\n".join(" ".join(repr(float(v)) for v in np.r_[q, y]) for q, y in zip(Q, Y)) + "\n"
+    r = subprocess.run([str(exe)], input=data, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    values = [float(v) for v in r.stdout.split()]
+    iterations, p, T = int(values[0]), np.array(values[1:1 + len(p_true)]), np.array(values[1 + len(p_true):])
+    assert 1 <= iterations <= 10
+    np.testing.assert_allclose(p, p_true, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(T.reshape(4, 4).T, problem.model.fk_batch(Q[:1], p_true)[0], rtol=0, atol=1e-12)
