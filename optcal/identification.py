@@ -542,7 +542,10 @@ def _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, mess
         # stationarity: component of the weighted residual in the column space of Jr
         g = U.T @ (rw * sw)
         norm_r = float(np.linalg.norm(rw * sw))
-        stationary = norm_r < 1e-8 or float(np.linalg.norm(g)) <= 1e-6 * norm_r
+        # IPOPT minimises the sin(angle) form of the rotation residual, whose optimum differs from the
+        # rotation-vector optimum by a relative O(angle²): allow for it.
+        gtol = 1e-6 + (float(np.max(np.abs(r[:, 3:]))) ** 2 if rows == 6 else 0.0)
+        stationary = norm_r < 1e-8 or float(np.linalg.norm(g)) <= gtol * norm_r
     else:
         rank, cov_sigma, s2, stationary = 0, np.full((m, m), np.nan), math.nan, False
     cov = s2 * cov_sigma

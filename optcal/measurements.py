@@ -355,7 +355,7 @@ def read_measurements(path, problem: Problem, *, allow_outside_limits=False):
     bad = (q < lims[:, 0] - 1e-9) | (q > lims[:, 1] + 1e-9)
     if bad.any():
         r, c = (int(v) for v in np.argwhere(bad)[0])
-        msg = (f"{path}: line {r + 2}: joint {problem.joint_names[c]} = {values[r, c]:.6g} is outside its limits "
+        msg = (f"{path}: line {r + 2}: joint {problem.joint_names[c]} = {values[r, c]:.10g} is outside its limits "
                f"[{math.degrees(lims[c, 0]):.6g}, {math.degrees(lims[c, 1]):.6g}] deg")
         if not allow_outside_limits:
             raise OptcalError(msg + " (--allow-outside-limits accepts it)")

@@ -117,15 +117,18 @@ def test_covariance_matches_monte_carlo_spread(p4, table5):
     assert np.all(np.abs(estimates.mean(axis=0) - p_true[idx]) < 4 * empirical / np.sqrt(len(estimates)))
 
 
-def test_ipopt_and_lls_agree_with_noise(p4, table5):
-    p_true = _truth(p4, 1, seed=21)
-    meas = simulate_measurements(p4, table5, p_true, sigma_pos=1e-5, sigma_rot=1e-3, rng=22)
-    a = identify(p4, table5, meas, method="lls", sigma_pos=1e-5, sigma_rot=1e-3)
-    b = identify(p4, table5, meas, method="ipopt", sigma_pos=1e-5, sigma_rot=1e-3)
-    assert a.success and b.success
-    # the smooth (sin-angle) rotation residual and the rotation vector agree to first order
-    assert np.all(np.abs(a.x - b.x) < 1e-2 * a.x_std)
-    np.testing.assert_allclose(a.x_std, b.x_std, rtol=1e-3)
+@pytest.mark.parametrize("noise", [(1e-5, 1e-3, 1e-5, 1e-3), (1e-6, 1e-3, 1e-4, 1e-3), (3e-5, 0.03, 3e-5, 0.03)])
+def test_ipopt_and_lls_agree_with_noise(p4, table5, noise):
+    sigma_pos, sigma_rot, w_pos, w_rot = noise  # data noise, and the weights used (not always the same)
+    for seed in range(10):
+        p_true = _truth(p4, 1, seed=21 + seed)
+        meas = simulate_measurements(p4, table5, p_true, sigma_pos=sigma_pos, sigma_rot=sigma_rot, rng=seed)
+        a = identify(p4, table5, meas, method="lls", sigma_pos=w_pos, sigma_rot=w_rot)
+        b = identify(p4, table5, meas, method="ipopt", sigma_pos=w_pos, sigma_rot=w_rot)
+        assert a.success and b.success, (a.message, b.message)
+        # the smooth (sin-angle) rotation residual and the rotation vector agree to first order
+        assert np.all(np.abs(a.x - b.x) < 0.05 * a.x_std)
+        np.testing.assert_allclose(a.x_std, b.x_std, rtol=0.02)
 
 
 def _yaw_deg(T):
