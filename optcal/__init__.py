@@ -14,6 +14,9 @@ from .indices import (indices_from_singular_values, information_matrix, lambda_m
 from .identifiability import IdentifiabilityResult, analyse_identifiability, identifiability_report
 from .io import list_problems, load_problem, read_configurations
 from .codegen import compile_codegen, generate_c
+from .identification import IdentificationResult, identify
+from .measurements import Measurements, read_measurements, simulate_measurements, write_measurements
+from .simulation import simulate_study, size_sweep
 
 __version__ = "0.1.0"
 
@@ -24,3 +27,5 @@ __all__ = [
     "IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "list_problems",
     "load_problem", "read_configurations", "compile_codegen", "generate_c", "__version__",
 ]
+__all__ += ["IdentificationResult", "identify", "Measurements", "read_measurements", "simulate_measurements",
+            "write_measurements", "simulate_study", "size_sweep"]

@@ -43,8 +43,6 @@ import threading
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import OptimizeResult
-
 from .errors import OptcalError, SolverError
 from .kinematics import rotation_vector
 from .problem import Problem
@@ -61,7 +59,7 @@ DEFAULT_SIGMA_ROT = 1e-3
 """Default standard deviation of measured orientations [rad] (about 0.057°)."""
 
 
-class IdentificationResult(OptimizeResult):
+class IdentificationResult(dict):
     """Result of :func:`identify` (a dict with attribute access, like scipy's ``OptimizeResult``).
 
     Attributes
@@ -105,6 +103,20 @@ class IdentificationResult(OptimizeResult):
     rank : int
         Numerical rank of X_w at the solution.
     """
+
+    def __getattr__(self, name):
+        try:
+            return self[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __dir__(self):
+        return list(self.keys())
+
+    def __repr__(self):
+        return (f"IdentificationResult(success={self.get('success')}, status={self.get('status')}, "
+                f"message={self.get('message')!r}, nit={self.get('nit')}, "
+                f"rms_position_mm={self.get('rms_position_mm', float('nan')):.4g})")
 
     def to_json(self):
         """A JSON-ready dict: the params.json layout written by ``optcal identify --out``."""

@@ -1,0 +1,160 @@
+"""The Monte-Carlo calibration study: reproducibility, worker independence, linear theory, CLI."""
+
+import concurrent.futures
+import json
+
+import numpy as np
+import pytest
+
+import optcal as oc
+from optcal.cli import main
+from optcal.simulation import plot_study, plot_sweep, random_design, simulate_study, size_sweep
+
+TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
+              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
+              [-90, 180, 180, 180], [148.5, 0, -158, 30]]
+
+
+@pytest.fixture(scope="module")
+def p4():
+    return oc.load_problem("paper_4dof")
+
+
+@pytest.fixture(scope="module")
+def designs(p4):
+    return {"table5": np.radians(TABLE5_DEG), "random": random_design(p4, 10, rng=1)}
+
+
+def _arrays(result):
+    return [np.concatenate([getattr(d, k) for k in ("delta_mean", "delta_var", "p_mean", "p_var")])
+            for d in result.designs]
+
+
+def test_same_seed_same_result_with_1_and_2_workers(p4, designs):
+    serial = simulate_study(p4, designs, runs=12, rng=7, workers=1, chunk=5)
+    parallel = simulate_study(p4, designs, runs=12, rng=7, workers=2, chunk=3)
+    with concurrent.futures.ThreadPoolExecutor(2) as ex:
+        threaded = simulate_study(p4, designs, runs=12, rng=7, executor=ex, chunk=4)
+    for a, b, c in zip(_arrays(serial), _arrays(parallel), _arrays(threaded)):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+    np.testing.assert_array_equal(serial.designs[0].typical_delta, parallel.designs[0].typical_delta)
+    other = simulate_study(p4, designs, runs=12, rng=8)
+    assert not np.array_equal(_arrays(serial)[0], _arrays(other)[0])
+
+
+def test_ipopt_in_threads(p4, designs):
+    """IPOPT solvers are per thread: a thread pool running IPOPT gives the serial result."""
+    serial = simulate_study(p4, designs, runs=6, rng=3, method="ipopt")
+    with concurrent.futures.ThreadPoolExecutor(2) as ex:
+        threaded = simulate_study(p4, designs, runs=6, rng=3, method="ipopt", executor=ex, chunk=1)
+    for a, b in zip(_arrays(serial), _arrays(threaded)):
+        np.testing.assert_allclose(a, b, rtol=1e-10)
+    lls = simulate_study(p4, designs, runs=6, rng=3, method="lls")
+    for a, b in zip(_arrays(serial), _arrays(lls)):
+        np.testing.assert_allclose(a, b, rtol=1e-2)
+
+
+def test_noise_free_study_recovers_the_truth(p4, designs):
+    res = simulate_study(p4, designs, runs=5, rng=0, noise="none")
+    for d in res.designs:
+        assert d.failures == 0
+        assert np.nanmax(d.delta_mean) < 1e-9  # mm
+        assert np.nanmax(d.p_mean) < 1e-6      # %
+
+
+def test_study_matches_linear_theory(p4, designs):
+    """Mean δ_D² and mean P_Ω over runs equal the values predicted from the covariance (σ² (XᵀWX)⁻¹)."""
+    runs = 300
+    res = simulate_study(p4, designs, runs=runs, rng=11)
+    model = p4.model
+    Jv = model.jacobian_batch(res.q_validation)[:, :3, :]   # position rows at the validation set
+    w = np.array([1 / 1e-6] * 3 + [1 / 1e-3] * 3)            # the 'paper' noise preset
+    idx = p4.param_index
+    err = np.abs(oc.measurements.parameter_errors(p4, rng=0)[idx])  # sizes (signs do not matter)
+    for d in res.designs:
+        Xw = (model.jacobian_batch(d.q) * w[None, :, None]).reshape(-1, model.n_params)
+        C = np.linalg.inv(Xw.T @ Xw)
+        expected_d2 = np.mean(np.einsum("vij,jk,vik->v", Jv, C, Jv)) * 1e6           # mm²
+        simulated_d2 = np.mean(d.delta_var + d.delta_mean**2)
+        assert simulated_d2 == pytest.approx(expected_d2, rel=0.10)
+        expected_p = np.mean(np.sqrt(2 / np.pi) * np.sqrt(np.diag(C)) / err) * 100    # E|N(0, s²)| = s √(2/π)
+        assert np.mean(d.p_mean) == pytest.approx(expected_p, rel=0.10)
+        assert d.indices["m"] == 16 and d.failures == 0
+
+
+def test_size_sweep_and_plots(p4, tmp_path):
+    sweep = size_sweep(p4, [3, 6, 20], runs=25, rng=2)
+    med = [s.summary()["delta_mean"]["median"] for s in sweep.studies]
+    assert med[0] > med[1] > med[2]
+    assert sum(s.success.size for s in sweep.studies) == 75
+    data = sweep.to_json()
+    assert data["sizes"] == [3, 6, 20] and len(data["results"]) == 3
+    plot_sweep(sweep, tmp_path / "sweep.png")
+    study = simulate_study(p4, {"a": random_design(p4, 10, rng=0)}, runs=5, rng=0)
+    plot_study(study, tmp_path / "study.png")
+    for name in ("sweep.png", "study.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rank_deficient_runs_are_counted_as_failures(p4):
+    same = np.tile(np.radians([[10.0, 20, 30, 40]]), (4, 1))
+    res = simulate_study(p4, {"degenerate": same}, runs=3, rng=0)
+    d = res.designs[0]
+    assert d.failures == 3 and np.all(np.isnan(d.delta_mean))
+    assert np.isnan(d.summary()["delta_mean"]["mean"])
+
+
+def test_bad_arguments(p4, designs):
+    with pytest.raises(oc.OptcalError, match="runs must be a positive integer"):
+        simulate_study(p4, designs, runs=0)
+    with pytest.raises(oc.OptcalError, match="unknown noise preset"):
+        simulate_study(p4, designs, runs=1, noise="loud")
+    with pytest.raises(oc.OptcalError, match="outside its limits"):
+        simulate_study(p4, {"x": np.full((10, 4), 4.0)}, runs=1)
+    with pytest.raises(oc.OptcalError, match="no designs"):
+        simulate_study(p4, {}, runs=1)
+
+
+# ------------------------------------------------------------------------------------------- CLI
+
+
+def _design_file(path, q_deg):
+    path.write_text(json.dumps({"configurations_deg": q_deg}))
+    return path
+
+
+def test_cli_simulate(tmp_path, capsys):
+    a = _design_file(tmp_path / "table5.json", TABLE5_DEG)
+    plot = tmp_path / "fig.png"
+    assert main(["simulate", "paper_4dof", "--designs", str(a), "--random", "10", "--runs", "8", "--workers", "1",
+                 "--plot", str(plot)]) == 0
+    text = capsys.readouterr().out
+    assert "table5: n = 10, runs = 8" in text and "random-10" in text and "mean δ_D [mm]" in text
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+    assert main(["simulate", "paper_4dof", "--designs", str(a), "--runs", "4", "--workers", "1", "--json",
+                 "--sweep", "--sizes", "3:5", "--seed", "1"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["study"]["designs"][0]["runs"] == 4 and data["study"]["settings"]["sigma_pos"] == 1e-6
+    assert [r["n"] for r in data["sweep"]["results"]] == [3, 4, 5]
+    # the Python API with the same seed gives the same numbers
+    p4 = oc.load_problem("paper_4dof")
+    api = simulate_study(p4, {"table5": np.radians(TABLE5_DEG)}, runs=4, rng=1)
+    assert data["study"]["designs"][0]["summary"]["delta_mean"]["mean"] == pytest.approx(
+        api.designs[0].summary()["delta_mean"]["mean"], rel=1e-12)
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["--designs", "MISSING.json"], "configuration file not found"),
+    ([], "nothing to simulate"),
+    (["--random", "10", "--runs", "0"], "--runs and --workers must be positive"),
+    (["--sweep", "--sizes", "5:3"], "--sizes must look like"),
+    (["--random", "10", "--noise", "none", "--sigma-rot", "-2"], "sigma_rot must be finite"),
+])
+def test_cli_simulate_bad_input(args, expect, tmp_path, capsys):
+    plot = tmp_path / "fig.png"
+    args = [a.replace("MISSING", str(tmp_path / "missing")) for a in args]
+    assert main(["simulate", "paper_4dof", "--workers", "1", "--plot", str(plot)] + args) == 2
+    err = capsys.readouterr().err
+    assert expect in err and err.count("\n") == 1
+    assert not plot.exists()
