@@ -1,0 +1,78 @@
+"""``optcal size`` and ``optcal design``: outputs, determinism, bad input (exit 2, nothing written)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import optcal as oc
+from optcal.cli import main
+
+FAST = ["--n-poses", "5", "--o1-min", "0.9", "--tries", "2", "--quiet"]
+
+
+def test_design_json_csv_and_indices_roundtrip(tmp_path, capsys):
+    out, csv = tmp_path / "d.json", tmp_path / "d.csv"
+    assert main(["design", "paper_3dof", *FAST, "--out", str(out), "--csv", str(csv)]) == 0
+    text = capsys.readouterr().out
+    assert "certificate" in text and "O3 =" in text
+    d = json.loads(out.read_text())
+    for key in ("problem", "method", "seed", "n", "joint_names", "configurations_deg", "indices", "O1_min",
+                "certificate", "status", "timings", "optcal_version"):
+        assert key in d
+    assert set(d["indices"]) == {"O1", "O2", "O3", "O4", "O5"}
+    assert {"O3_upper", "O1_upper", "O3_gap_percent", "pool"} <= set(d["certificate"])
+    assert d["n"] == 5 and len(d["configurations_deg"]) == 5 and d["indices"]["O1"] >= 0.9
+    problem = oc.load_problem("paper_3dof")
+    q = oc.read_configurations(csv, problem)
+    np.testing.assert_allclose(np.degrees(q), d["configurations_deg"], atol=1e-8)
+    assert csv.read_text().splitlines()[0] == "q1_deg,q2_deg,q3_deg"
+    assert main(["indices", "paper_3dof", "--configs", str(out), "--json"]) == 0
+    idx = json.loads(capsys.readouterr().out)
+    assert idx["O3"] == pytest.approx(d["indices"]["O3"], rel=1e-9)
+
+
+def test_same_seed_same_json_apart_from_timings(tmp_path):
+    texts = []
+    for k in range(2):
+        path = tmp_path / f"d{k}.json"
+        assert main(["design", "paper_3dof", *FAST, "--seed", "3", "--out", str(path)]) == 0
+        d = json.loads(path.read_text())
+        assert d.pop("timings")
+        texts.append(json.dumps(d, sort_keys=True))
+    assert texts[0] == texts[1]
+
+
+def test_design_json_on_stdout_and_methods(capsys):
+    for method in ("detmax-o1", "random"):
+        assert main(["design", "paper_3dof", "--n-poses", "5", "--method", method, "--json", "--quiet"]) == 0
+        d = json.loads(capsys.readouterr().out)
+        assert d["method"] == method and d["O1_min"] is None
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--n-poses", "1"], "below n_L = 2"),
+    (["--n-poses", "-4"], "positive number"),
+    (["--n-poses", "2.5"], "whole number"),
+    (["--n-poses", "5", "--method", "greedy"], "unknown method 'greedy'"),
+    (["--n-poses", "5", "--o1-min", "3"], "cannot be met with n = 5"),
+    (["--n-poses", "5", "--o1-min", "abc"], "--o1-min must be a number"),
+])
+def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, args, message):
+    out, csv = tmp_path / "d.json", tmp_path / "d.csv"
+    code = main(["design", "paper_3dof", *args, "--tries", "1", "--quiet", "--out", str(out), "--csv", str(csv)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and not csv.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_size_command_json_and_plot(tmp_path, capsys):
+    png = tmp_path / "size.png"
+    assert main(["size", "paper_3dof", "--sets", "3", "--json", "--plot", str(png)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["problem"] == "paper_3dof" and d["sizes"][0] == 2 and d["sizes"][-1] == 50
+    assert d["n"] in d["sizes"] and 0 < d["O1_min"] < 2 and "5 %" in d["rule"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["size", "paper_3dof", "--sets", "0"]) == 2
