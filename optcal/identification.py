@@ -395,7 +395,7 @@ def _ipopt_solver(model, n, loss, f_scale, max_iter):
     f = 0.5 * f_scale**2 * ca.sum1(ca.vertcat(*terms)) / n
     nlp = {"x": x, "p": ca.vertcat(ca.vec(Q), ca.vec(Y), W, base), "f": f}
     opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
-            "ipopt.tol": 1e-14, "ipopt.acceptable_tol": 1e-10, "ipopt.acceptable_iter": 5}
+            "ipopt.tol": 1e-11, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 5}
     solver = ca.nlpsol("optcal_identify", "ipopt", nlp, opts)
     cache[key] = (model, solver)
     while len(cache) > _CACHE_SIZE:

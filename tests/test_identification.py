@@ -216,3 +216,22 @@ def test_bad_input(p4, table5):
     same = np.tile(table5[:1], (10, 1))
     with pytest.raises(oc.OptcalError, match="do not identify"):
         identify(p4, same, p4.model.fk_batch(same))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+def test_covariance_thorough(p4, method):
+    """2000 runs on a random 12-configuration design: spread vs reported std within 6 % (both solvers)."""
+    q = random_design(p4, 12, rng=61)
+    sigma_pos, sigma_rot = 1e-5, 2e-3
+    p_true = _truth(p4, 1, seed=62)
+    rng = np.random.default_rng(63)
+    est, var = [], []
+    for _ in range(2000):
+        meas = simulate_measurements(p4, q, p_true, sigma_pos=sigma_pos, sigma_rot=sigma_rot, rng=rng)
+        res = identify(p4, q, meas, method=method, sigma_pos=sigma_pos, sigma_rot=sigma_rot)
+        assert res.success
+        est.append(res.x)
+        var.append(np.diag(res.cov))
+    ratio = np.array(est).std(axis=0, ddof=1) / np.sqrt(np.mean(var, axis=0))
+    np.testing.assert_allclose(ratio, 1.0, atol=0.06)
