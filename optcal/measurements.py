@@ -274,8 +274,10 @@ def measurements_csv(problem: Problem, meas: Measurements):
     quat = matrix_to_quaternion(meas.rotation) if problem.measurement == "pose" else None
     if problem.measurement == "pose" and meas.rotation is None:
         raise OptcalError("pose measurements need orientations")
+    prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
+    q_out = np.where(prismatic, meas.q, np.degrees(meas.q))  # degrees; prismatic joints in metres
     for i in range(len(meas)):
-        row = [_fmt(round(v, 12)) for v in np.degrees(meas.q[i])] + [_fmt(v) for v in meas.position[i]]
+        row = [_fmt(round(v, 12)) for v in q_out[i]] + [_fmt(v) for v in meas.position[i]]
         if quat is not None:
             row += [_fmt(v) for v in quat[i]]
         lines.append(",".join(row))

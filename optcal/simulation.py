@@ -132,6 +132,8 @@ def _local_problem(problem):
     """One problem object (so one compiled model) and candidate pool per distinct problem and process."""
     cached = _WORKER_PROBLEMS.get(problem)
     if cached is None:
+        if len(_WORKER_PROBLEMS) >= 4:
+            _WORKER_PROBLEMS.clear()
         cached = _WORKER_PROBLEMS[problem] = (problem, [None])
     return cached
 

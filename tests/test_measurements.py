@@ -278,3 +278,16 @@ def test_measure_bad_input(design, tmp_path, capsys):
     assert main(["measure", "paper_4dof", "--design", str(bad_design), "--truth-errors", "paper",
                  "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_prismatic_joint_columns_are_metres(tmp_path):
+    robot = oc.robot_from_table("rp", [(0, 0.3, 0, 0.1, 0), (0, 0.2, 0, 0.0, 0)], kinds=("revolute", "prismatic"),
+                                limits=[(-np.pi, np.pi), (0.0, 0.5)])
+    problem = oc.Problem(name="rp", robot=robot, parameters=("a1", "d1", "a2"), measurement="position")
+    q = np.array([[0.3, 0.25], [-1.0, 0.1], [2.0, 0.4]])
+    meas = simulate_measurements(problem, q)
+    path = tmp_path / "rp.csv"
+    write_measurements(path, problem, meas)
+    assert path.read_text().splitlines()[1].split(",")[1] == "0.25"
+    back = read_measurements(path, problem)
+    np.testing.assert_allclose(back.q, q, atol=1e-13)
