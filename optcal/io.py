@@ -170,6 +170,7 @@ def _atomic(path, content, mode):
     try:
         with os.fdopen(fd, mode, **({"newline": ""} if mode == "w" else {})) as fh:
             fh.write(content)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -177,6 +178,12 @@ def _atomic(path, content, mode):
         except OSError:
             pass
         raise
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def to_json(obj):

@@ -121,3 +121,18 @@ def test_entry_point_has_no_traceback(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+def test_atomic_write_follows_the_umask(tmp_path):
+    import os
+    import stat
+
+    from optcal.io import atomic_write
+
+    old = os.umask(0o022)
+    try:
+        atomic_write(tmp_path / "x.txt", "hello\n")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "x.txt").stat().st_mode) == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == ["x.txt"]
