@@ -11,6 +11,7 @@ parameters that are redundant with each other, the earlier one stays.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,11 @@ class IdentifiabilityResult:
         return self.rank == len(self.parameters)
 
 
+@functools.lru_cache(maxsize=32)
+def _model(robot, names, measurement):
+    return KinematicModel(robot, names, measurement)
+
+
 def _random_configurations(robot, n, rng):
     lims = robot.limits
     return rng.uniform(lims[:, 0], lims[:, 1], size=(n, robot.n_joints))
@@ -83,13 +89,16 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     """
     names = robot.parameter_names if parameters is None else tuple(parameters)
     rng = np.random.default_rng(rng)
-    model = KinematicModel(robot, names, measurement)
+    model = _model(robot, names, measurement)
     q = _random_configurations(robot, n_configurations, rng)
     X = model.stacked_jacobian(q)
     norms = np.linalg.norm(X, axis=0)
     zero = norms <= 1e-12 * max(norms.max(), 1.0)
     Xs = X / np.where(zero, 1.0, norms)
     Xs[:, zero] = 0.0
+    # Xs = Q·R with orthonormal Q: R has the same column dependencies and singular values, and is
+    # small (m x m), so the rank tests below run on it.
+    Xs = scipy.linalg.qr(Xs, mode="r")[0][: Xs.shape[1]]
     rank = _rank(Xs, rtol)
     order = [names.index(p) for p in prefer if p in names]
     order += [i for i in range(len(names)) if i not in order]
