@@ -131,6 +131,29 @@ def rayleigh_ritz_upper(M, J_sub, p=3):
     return lmin(P)
 
 
+def beats(M, J_sub, beta, eig=None):
+    """Exact test λmin(M + J_cᵀJ_c) > β for every block, with q×q matrices only: bool array (k,).
+
+    In the eigenbasis of M (eigenvalues Λ, none equal to β), D = Λ − βI and K_c = J_c V. Haynsworth's
+    inertia formula on [[D, K_cᵀ], [K_c, −I]] gives #neg(D + K_cᵀK_c) = #neg(D) − #neg(G_c) with
+    G_c = I_q + K_c D⁻¹ K_cᵀ, so M + B_c − βI ≻ 0 exactly when G_c has #neg(D) negative eigenvalues.
+    One 6×6 symmetric eigenvalue problem per candidate instead of an m×m one.
+    """
+    w, V = np.linalg.eigh(M) if eig is None else eig
+    dinv = 1.0 / (w - beta)
+    n_neg = int(np.sum(w < beta))
+    k, q, m = J_sub.shape
+    K = (J_sub.reshape(k * q, m) @ V).reshape(k, q, m)
+    G = np.matmul(K * dinv[None, None, :], np.swapaxes(K, 1, 2))
+    G += np.eye(q)[None]
+    if n_neg == 0:
+        return np.ones(k, dtype=bool)
+    if n_neg == 1:  # exactly one negative eigenvalue of G <=> det G < 0 (G has at most one)
+        sign, _ = np.linalg.slogdet(G)
+        return sign < 0
+    return np.sum(np.linalg.eigvalsh(G) < 0, axis=1) == n_neg
+
+
 class Pool:
     """Candidate configurations and their Jacobian blocks.
 

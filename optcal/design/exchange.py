@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import (_CHUNK, add_lmin_exact, add_logdet_exact, add_logdet_lemma, information, logdet_threshold,
+from ._pool import (_CHUNK, add_lmin_exact, beats, add_logdet_exact, add_logdet_lemma, information, logdet_threshold,
                     o1_from_logdet, rayleigh_ritz_upper, remove_scores, slogdet_pd)
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
@@ -137,7 +137,21 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
     tol = _tol(M)
     best_i, best_v = None, -math.inf
     pos, batch = 0, 16
+    eig = np.linalg.eigh(M)
+    filtered_at = None
     while pos < order.size and ub[order[pos]] >= best_v - tol:
+        rest = order[pos:]
+        if best_i is not None and rest.size > 2048 and filtered_at != best_v:
+            filtered_at = best_v
+            # Many survivors of the bound: keep only those that provably reach best_v − δ (inertia
+            # test, q×q), so ties with best_v are still evaluated exactly below.
+            rest = rest[ub[rest] >= best_v - tol]
+            beta = best_v - max(1e-7 * abs(best_v), tol)
+            if not np.any(np.isclose(eig[0], beta, rtol=1e-9, atol=0)):
+                keep = np.concatenate([beats(M, J[rest[s:s + _BIG]], beta, eig) for s in range(0, rest.size, _BIG)])
+                stats["scored"] = stats.get("scored", 0) + rest.size
+                order = np.concatenate([order[:pos], rest[keep]])
+                continue
         chunk = order[pos:pos + batch]
         vals = add_lmin_exact(M, J[chunk])
         stats["evaluated"] = stats.get("evaluated", 0) + chunk.size
