@@ -52,25 +52,40 @@ def _project_spectrahedron(W):
     return (U * w) @ U.T
 
 
-def _subgradient(P, n, W, p, iters=150, step=0.2):
-    """Best top-n-sum value found by projected subgradient descent (each value exact for its W)."""
+def _subgradient(P, n, W, p, iters=150, step=0.2, inner=10):
+    """Best top-n-sum value found by projected subgradient descent (each value exact for its W).
+
+    The steps are taken on a working set (the 100·n highest-scoring candidates at the last full
+    evaluation, refreshed every ``inner`` steps); every value that can become the bound is a full-pool
+    evaluation, so the working set only steers the search.
+    """
     best = _top_sum(P @ W.ravel(), n)
-    for it in range(iters):
+    it = 0
+    while it < iters:
         s = P @ W.ravel()
-        top = np.argpartition(s, s.size - n)[s.size - n:]
-        value = float(s[top].sum())
-        best = min(best, value)
-        G = P[top].sum(axis=0).reshape(p, p)
-        G = 0.5 * (G + G.T)
-        G -= np.trace(G) / p * np.eye(p)  # tangent to tr W = 1
-        norm = np.linalg.norm(G)
-        if norm == 0:
-            break
-        W = _project_spectrahedron(W - step / np.sqrt(it + 1.0) * G / norm)
+        k = min(s.size, 100 * n)
+        work = P[np.argpartition(s, s.size - k)[s.size - k:]]
+        W_best, v_best = W, math.inf
+        for _ in range(inner):
+            sw = work @ W.ravel()
+            top = np.argpartition(sw, sw.size - n)[sw.size - n:]
+            v = float(sw[top].sum())
+            if v < v_best:
+                W_best, v_best = W, v
+            G = work[top].sum(axis=0).reshape(p, p)
+            G = 0.5 * (G + G.T)
+            G -= np.trace(G) / p * np.eye(p)  # tangent to tr W = 1
+            norm = np.linalg.norm(G)
+            it += 1
+            if norm == 0:
+                it = iters
+                break
+            W = _project_spectrahedron(W - step / np.sqrt(it) * G / norm)
+        best = min(best, _top_sum(P @ W_best.ravel(), n), _top_sum(P @ W.ravel(), n))
     return best
 
 
-def o3_upper_bound(J, n, M_ref, *, p=6, subgradient_iters=200):
+def o3_upper_bound(J, n, M_ref, *, p=4, subgradient_iters=200):
     """Upper bound on O3 of any n-point design from the pool ``J`` (N, q, m).
 
     Returns a dict: ``O3_upper`` (top-n E bound, minimised over E), ``O3_upper_nmax`` (the n·max bound,
@@ -111,7 +126,7 @@ def o1_upper_bound(J, n, M_refs):
     return o1_from_logdet(best, n, m) if np.isfinite(best) else math.inf
 
 
-def certificate(J, n, M_design, o3, o1=None, *, M_refs=(), pool_label="candidate pool", off_grid=False, p=6):
+def certificate(J, n, M_design, o3, o1=None, *, M_refs=(), pool_label="candidate pool", off_grid=False, p=4):
     """O3 and O1 upper bounds with the design's gaps (percent of the bound).
 
     Parameters
