@@ -1,7 +1,25 @@
 """Figures (matplotlib, no display needed). Each function takes results and returns a Figure.
 
-Nothing here shows a window: figures are built on ``matplotlib.figure.Figure`` directly, so they work
-under any backend and in worker processes; save them with ``fig.savefig(path)``.
+Nothing here shows a window: figures are built on ``matplotlib.figure.Figure`` directly (no pyplot
+state), so they work under any backend, in notebooks and in worker processes; save them with
+:func:`save_figure` (atomic) or ``fig.savefig(path)``.
+
+=====================================  ==================================================================
+function                               shows (paper figure)
+=====================================  ==================================================================
+:func:`plot_size_curves`               O1 and O3 of random sets against their size h, n and O1ˢ marked (4–6)
+:func:`plot_spread`                    O1 and O3 of random sets sorted by O1, with V_P (eq. 33) (7–9)
+:func:`plot_design_indices`            O1 / O3 of several designs side by side, quoted values as markers
+:func:`plot_pareto`                    the O1–O3 trade-off of n-point designs, designs marked
+:func:`plot_design_robot`              the robot drawn in each configuration of a design (3-D)
+:func:`plot_sweep`                     δ_D and P_Ω of random designs against n (11–12)
+:func:`plot_study_typical`             one run's δ_D per validation configuration and P_Ω per parameter (13–14)
+:func:`plot_study_distributions`       the per-run means and variances over all runs (15–16)
+:func:`plot_study`                     13–16 in one figure
+=====================================  ==================================================================
+
+Lines and markers carry labels (``"O1 mean"``, ``"n"``, ``"O1_min"``, a design's name, …) so that a
+figure can be checked programmatically (the tests do).
 """
 
 from __future__ import annotations
@@ -9,7 +27,216 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-__all__ = ["plot_design_robot", "save_figure"]
+__all__ = ["plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
+           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "save_figure",
+           "figure_png"]
+
+_METRIC_LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
+                  "p_mean": "mean P_Ω [%]", "p_var": "var P_Ω [%²]"}
+_MARK = dict(color="tab:red", ls=":", lw=1.5)
+
+
+# ----------------------------------------------------------------------------------------------
+# size selection and V_P (Figures 4–9)
+
+
+def _size_arrays(size):
+    """(sizes, o1_mean, o3_mean, o1 (H,K) or None, o3 or None, n, o1_min) of a SizeResult or its dict."""
+    if isinstance(size, dict):
+        get = size.get
+        sizes = np.asarray(get("sizes"), dtype=float)
+        o1m, o3m = np.asarray(get("O1_mean"), dtype=float), np.asarray(get("O3_mean"), dtype=float)
+        return sizes, o1m, o3m, None, None, get("n"), get("O1_min")
+    return (np.asarray(size.sizes, dtype=float), np.asarray(size.o1_mean), np.asarray(size.o3_mean),
+            np.asarray(size.o1), np.asarray(size.o3), size.n, size.o1_min)
+
+
+def plot_size_curves(size, *, title=None, show_sets=True, o1_min=None, n=None):
+    """O1 and O3 of random configuration sets against the set size h (paper Figures 4–6).
+
+    Parameters
+    ----------
+    size : SizeResult or dict
+        :func:`optcal.design.select_size` result, or its ``to_dict()`` (``sizes``, ``O1_mean``,
+        ``O3_mean``, ``n``, ``O1_min``).
+    title : str, optional
+    show_sets : bool
+        Also draw every random set's value (grey dots) when there is more than one set per size.
+    o1_min, n : float, int, optional
+        Override the marked O1ˢ and n (e.g. the paper's O1ˢ = 0.934 for a chosen n).
+
+    Returns
+    -------
+    Figure
+        Two axes sharing h: O1 (top) with lines ``"O1 mean"``, ``"n"`` (vertical) and ``"O1_min"``
+        (horizontal), O3 (bottom) with ``"O3 mean"`` and ``"n"``.
+    """
+    sizes, o1m, o3m, o1, o3, n_sel, o1s = _size_arrays(size)
+    n_sel = n_sel if n is None else n
+    o1s = o1s if o1_min is None else o1_min
+    fig = Figure(figsize=(7.5, 6), layout="constrained")
+    ax1, ax3 = fig.subplots(2, 1, sharex=True)
+    for ax, mean, every, name, colour in ((ax1, o1m, o1, "O1", "tab:blue"), (ax3, o3m, o3, "O3", "tab:green")):
+        if show_sets and every is not None and every.ndim == 2 and every.shape[1] > 1:
+            ax.plot(np.repeat(sizes, every.shape[1]), every.ravel(), ".", color="0.7", ms=2,
+                    label=f"{name} of each set ({every.shape[1]} per size)", zorder=1)
+        ax.plot(sizes, mean, ".-", color=colour, lw=1.5, label=f"{name} mean" if every is None or every.shape[1] > 1
+                else f"{name} mean", zorder=3)
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+        if n_sel is not None:
+            ax.axvline(n_sel, label="n", **_MARK)
+    if o1s is not None:
+        ax1.axhline(o1s, label="O1_min", **_MARK)
+    marks = []
+    if n_sel is not None:
+        marks.append(f"n = {int(n_sel)}")
+    if o1s is not None:
+        marks.append(f"O1ˢ = {o1s:.4f}")
+    ax1.set_title(("" if title is None else f"{title}: ") + ", ".join(marks), fontsize=10)
+    ax1.legend(fontsize=7, loc="lower right")
+    ax3.set_xlabel("size of the configuration set h")
+    ax3.legend(fontsize=7, loc="lower right")
+    return fig
+
+
+def plot_spread(spread, *, title=None):
+    """O1 and O3 of random sets of fixed sizes, sorted by O1, with V_P (eq. 33) (paper Figures 7–9).
+
+    Parameters
+    ----------
+    spread : dict
+        ``{h: {"O1": [...], "O3": [...], "V_P_O1": %, "V_P_O3": %}}`` as returned by
+        :func:`optcal.design.size_spread` (samples sorted by O1).
+
+    Returns
+    -------
+    Figure
+        One column per size. Top: O1 (left axis, line ``"O1"``) and O3 (right axis, line ``"O3"``)
+        against the sample rank. Bottom: O3 against O1 of the same sets (line ``"sets"``), with the
+        correlation coefficient.
+    """
+    sizes = sorted(spread)
+    fig = Figure(figsize=(4.2 * len(sizes), 6.5), layout="constrained")
+    axes = fig.subplots(2, len(sizes), squeeze=False)
+    for k, h in enumerate(sizes):
+        s = spread[h]
+        o1, o3 = np.asarray(s["O1"], dtype=float), np.asarray(s["O3"], dtype=float)
+        rank = np.arange(1, o1.size + 1)
+        ax = axes[0, k]
+        ax.plot(rank, o1, ".-", color="tab:blue", label="O1")
+        ax.set_ylabel("O1", color="tab:blue")
+        ax.set_xlabel("configuration set (sorted by O1)")
+        tw = ax.twinx()
+        tw.plot(rank, o3, ".-", color="tab:green", label="O3")
+        tw.set_ylabel("O3", color="tab:green")
+        ax.set_title(f"n = {h}: V_P(O1) = {s['V_P_O1']:.1f} %, V_P(O3) = {s['V_P_O3']:.1f} %", fontsize=9)
+        ax = axes[1, k]
+        ax.plot(o1, o3, "o", ms=3, color="tab:purple", label="sets")
+        r = float(np.corrcoef(o1, o3)[0, 1]) if o1.size > 2 and o1.std() > 0 and o3.std() > 0 else float("nan")
+        ax.set(xlabel="O1", ylabel="O3", title=f"same sets: correlation r = {r:.2f}")
+        ax.title.set_fontsize(9)
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# designs
+
+
+def _index_dict(obj):
+    """O1…O5 of a DesignResult / DesignStudy (``.indices``), a design JSON dict or an indices dict."""
+    if hasattr(obj, "indices") and isinstance(obj.indices, dict):
+        return obj.indices
+    if isinstance(obj, dict):
+        return obj["indices"] if "indices" in obj else obj
+    o1, o3 = obj
+    return {"O1": float(o1), "O3": float(o3)}
+
+
+def plot_design_indices(designs, *, reference=None, indices=("O1", "O3"), title=None):
+    """Observability indices of several designs side by side, quoted values as markers.
+
+    Parameters
+    ----------
+    designs : dict {name: DesignResult | design dict | {"O1": .., "O3": ..} | (O1, O3)}
+    reference : dict {name: {"O1": .., "O3": ..}}, optional
+        Values to compare with (e.g. the paper's quoted indices), drawn as black bars ``"reference"``
+        over the matching design's bar.
+    indices : sequence of str
+        Which indices, one axes each.
+
+    Returns
+    -------
+    Figure
+        One axes per index; bar ``k`` of each axes (label = design name) has height = that index.
+    """
+    names = list(designs)
+    vals = {name: _index_dict(designs[name]) for name in names}
+    fig = Figure(figsize=(3.2 * len(indices) + 1.5, 3.8), layout="constrained")
+    axes = fig.subplots(1, len(indices), squeeze=False)[0]
+    colours = [f"C{k}" for k in range(len(names))]
+    x = np.arange(len(names))
+    for ax, key in zip(axes, indices):
+        for k, name in enumerate(names):
+            v = float(vals[name][key])
+            ax.bar(x[k], v, color=colours[k], width=0.6, label=name)
+            ax.annotate(f"{v:.4f}", (x[k], v), ha="center", va="bottom", fontsize=7, xytext=(0, 2),
+                        textcoords="offset points")
+        if reference:
+            rx = [x[k] for k, name in enumerate(names) if name in reference and key in reference[name]]
+            ry = [float(reference[name][key]) for name in names if name in reference and key in reference[name]]
+            if rx:
+                ax.plot(rx, ry, "_", color="k", ms=28, mew=2.5, label="reference", linestyle="none")
+        ax.set_xticks(x, names, rotation=20, fontsize=8)
+        ax.set_title(key)
+        ax.grid(axis="y", alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    if reference:
+        axes[0].legend([h for h, l in zip(handles, labels) if l == "reference"],
+                       ["quoted value"], fontsize=7, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def plot_pareto(front, *, designs=None, o1_min=None, title=None):
+    """The O1–O3 trade-off of n-point designs (:func:`optcal.design.pareto_front`), designs marked.
+
+    Parameters
+    ----------
+    front : list of dict with "O1", "O3"
+        Non-dominated points (sorted by O1 or not).
+    designs : dict {name: DesignResult | indices dict | (O1, O3)}, optional
+        Drawn as single markers labelled with the name.
+    o1_min : float, optional
+        O1ˢ, drawn as a vertical line ``"O1_min"``.
+
+    Returns
+    -------
+    Figure
+        One axes; the front is the line ``"Pareto front"`` (O1 on x, O3 on y, sorted by O1).
+    """
+    pts = sorted(((float(p["O1"]), float(p["O3"])) for p in front))
+    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+    ax = fig.subplots()
+    if pts:
+        P = np.array(pts)
+        ax.plot(P[:, 0], P[:, 1], "o-", color="0.3", ms=4, label="Pareto front")
+    markers = "s^vDP*X"
+    for k, (name, d) in enumerate((designs or {}).items()):
+        v = _index_dict(d)
+        ax.plot([float(v["O1"])], [float(v["O3"])], markers[k % len(markers)], ms=9, color=f"C{k}", label=name,
+                linestyle="none")
+    if o1_min is not None:
+        ax.axvline(o1_min, label="O1_min", **_MARK)
+    ax.set(xlabel="O1 (D-optimality)", ylabel="O3 = σ_min (E-optimality)")
+    ax.set_title(title or "O1–O3 trade-off", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig
 
 
 def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
@@ -24,6 +251,12 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
         Full parameter vector (default nominal).
     columns : int
         Axes per row.
+
+    Returns
+    -------
+    Figure
+        Axes k: the first line runs through the frame origins (base to end effector), a red square
+        marks the end effector, short red/green/blue lines its frame axes.
     """
     q = problem.check_configurations(np.atleast_2d(q))
     model = problem.model
@@ -47,18 +280,157 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
         ax.set_zlim(-reach, reach)
         ax.set_box_aspect((1, 1, 1))
         ax.tick_params(labelsize=5)
-        ax.set_title(f"{k + 1}: (" + ", ".join(f"{v:.0f}" for v in np.degrees(qi)) + ")°", fontsize=7)
+        unit = "°" if all(j.kind == "revolute" for j in problem.robot.joints) else ""
+        ax.set_title(f"{k + 1}: (" + ", ".join(f"{v:.0f}" for v in _joint_display(problem, qi)) + f"){unit}",
+                     fontsize=7)
     fig.suptitle(title or f"{problem.name}: {n} measurement configurations", fontsize=10)
     return fig
 
 
-def save_figure(fig, path):
-    """Save a figure atomically (a failed save never leaves a partial image)."""
+def _joint_display(problem, qi):
+    """Joint values for a title: degrees for revolute joints, millimetres for prismatic ones."""
+    out = []
+    for joint, v in zip(problem.robot.joints, qi):
+        out.append(v * 1000.0 if joint.kind == "prismatic" else np.degrees(v))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the calibration study (Figures 11–16)
+
+
+def plot_sweep(result, *, title=None):
+    """δ_D and P_Ω of random designs against their size n (paper Figures 11–12).
+
+    Parameters
+    ----------
+    result : SweepResult
+        :func:`optcal.size_sweep` result.
+
+    Returns
+    -------
+    Figure
+        Two axes (δ_D, P_Ω), each with lines ``"median"``, ``"mean"`` over the runs and a 5–95 % band.
+    """
+    fig = Figure(figsize=(12, 4.5), layout="constrained")
+    axes = fig.subplots(1, 2)
+    n = np.array([s.n for s in result.studies])
+    for ax, key in zip(axes, ["delta_mean", "p_mean"]):
+        sm = [s.summary()[key] for s in result.studies]
+        ax.fill_between(n, [x["p5"] for x in sm], [x["p95"] for x in sm], alpha=0.25, label="5–95 %")
+        ax.plot(n, [x["median"] for x in sm], label="median")
+        ax.plot(n, [x["mean"] for x in sm], ls="--", label="mean")
+        ax.set(xlabel="configurations n", ylabel=_METRIC_LABELS[key], yscale="log",
+               title=f"{_METRIC_LABELS[key]} vs n")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    fig.suptitle(title or f"{result.problem}: random designs, {result.runs} runs per size")
+    return fig
+
+
+def _draw_typical_delta(ax, result):
+    for d in result.designs:
+        if d.typical_delta is not None:
+            ax.plot(np.arange(1, d.typical_delta.size + 1), d.typical_delta, marker=".", lw=0.8, label=d.name)
+    ax.set(title="run 1: position error per validation configuration", xlabel="validation configuration",
+           ylabel="δ_D [mm]")
+    ax.legend(fontsize=8)
+
+
+def _draw_typical_p(ax, result):
+    m = len(result.parameters)
+    width = 0.8 / max(1, len(result.designs))
+    for k, d in enumerate(result.designs):
+        if d.typical_p is not None:
+            ax.bar(np.arange(m) + k * width, d.typical_p, width=width, label=d.name)
+    ax.set_xticks(np.arange(m) + 0.4 - width / 2, result.parameters, rotation=90, fontsize=7)
+    ax.set(title="run 1: identification accuracy per parameter", ylabel="P_Ω [%]")
+    ax.legend(fontsize=8)
+
+
+def _draw_distribution(ax, result, key):
+    names = [d.name for d in result.designs]
+    data = [getattr(d, key)[np.isfinite(getattr(d, key))] for d in result.designs]
+    ax.boxplot(data, whis=(5, 95), showfliers=False)
+    ax.set_xticks(np.arange(1, len(names) + 1), names, fontsize=8)
+    ax.set(title=f"{_METRIC_LABELS[key]} over {result.runs} runs (whiskers 5–95 %)", ylabel=_METRIC_LABELS[key])
+    ax.title.set_fontsize(9)
+
+
+def plot_study_typical(result, *, title=None):
+    """One run of the study (run 1): δ_D per validation configuration and P_Ω per parameter (Figures 13–14).
+
+    Returns
+    -------
+    Figure
+        Axes 0: one line per design (label = name) through δ_D [mm] of the validation configurations;
+        axes 1: grouped bars of P_Ω [%] per declared parameter.
+    """
+    fig = Figure(figsize=(12, 4.5), layout="constrained")
+    a, b = fig.subplots(1, 2)
+    _draw_typical_delta(a, result)
+    _draw_typical_p(b, result)
+    fig.suptitle(title or f"{result.problem}: a typical calibration (run 1)")
+    return fig
+
+
+def plot_study_distributions(result, *, title=None):
+    """Distribution over all runs of the per-run mean and variance of δ_D and P_Ω (Figures 15–16).
+
+    Returns
+    -------
+    Figure
+        2×2 box plots (whiskers 5–95 %): mean δ_D, var δ_D (top), mean P_Ω, var P_Ω (bottom); one box per
+        design.
+    """
+    fig = Figure(figsize=(11, 8), layout="constrained")
+    axes = fig.subplots(2, 2)
+    for ax, key in zip(axes.ravel(), ["delta_mean", "delta_var", "p_mean", "p_var"]):
+        _draw_distribution(ax, result, key)
+    fig.suptitle(title or f"{result.problem}: {result.runs} calibration runs per design")
+    return fig
+
+
+def plot_study(result, *, title=None):
+    """Figures 13–16 in one figure: run 1 (left column) and the distributions over the runs.
+
+    Returns
+    -------
+    Figure
+        2×3 axes: [0,0] δ_D of run 1, [1,0] P_Ω of run 1, then box plots of mean δ_D, var δ_D (top) and
+        mean P_Ω, var P_Ω (bottom).
+    """
+    fig = Figure(figsize=(15, 8.5), layout="constrained")
+    axes = fig.subplots(2, 3)
+    _draw_typical_delta(axes[0, 0], result)
+    _draw_typical_p(axes[1, 0], result)
+    for ax, key in zip([axes[0, 1], axes[0, 2], axes[1, 1], axes[1, 2]], ["delta_mean", "delta_var", "p_mean", "p_var"]):
+        _draw_distribution(ax, result, key)
+    fig.suptitle(title or f"{result.problem}: calibration study, {result.runs} runs, "
+                 f"{result.q_validation.shape[0]} validation configurations")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# output
+
+
+def figure_png(fig, dpi=120):
+    """The figure as PNG bytes."""
+    import io as _io
+
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def save_figure(fig, path, dpi=120):
+    """Save a figure atomically (a failed save never leaves a partial image); format from the suffix."""
     import io as _io
 
     from .io import atomic_write_bytes
 
     buf = _io.BytesIO()
     suffix = str(path).rsplit(".", 1)[-1].lower() if "." in str(path) else "png"
-    fig.savefig(buf, format=suffix, dpi=120)
+    fig.savefig(buf, format=suffix, dpi=dpi)
     atomic_write_bytes(path, buf.getvalue())

@@ -507,62 +507,21 @@ def _settings_json(settings, noise, weighting):
 
 def plot_study(result: StudyResult, path):
     """Figures 13–16 style: run 0's δ_D per validation configuration and P_Ω per parameter, and the
-    distributions over runs of the per-run means and variances. Written atomically as PNG."""
-    import matplotlib
+    distributions over runs of the per-run means and variances. Written atomically as PNG.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    The figure itself is :func:`optcal.plots.plot_study` (returns a Figure)."""
+    from .plots import plot_study as _figure
 
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
-    names = [d.name for d in result.designs]
-    ax = axes[0, 0]
-    for d in result.designs:
-        if d.typical_delta is not None:
-            ax.plot(np.arange(1, d.typical_delta.size + 1), d.typical_delta, marker=".", lw=0.8, label=d.name)
-    ax.set(title="run 1: position error per validation configuration", xlabel="validation configuration",
-           ylabel="δ_D [mm]")
-    ax.legend(fontsize=8)
-    ax = axes[1, 0]
-    m = len(result.parameters)
-    width = 0.8 / max(1, len(result.designs))
-    for k, d in enumerate(result.designs):
-        if d.typical_p is not None:
-            ax.bar(np.arange(m) + k * width, d.typical_p, width=width, label=d.name)
-    ax.set_xticks(np.arange(m) + 0.4 - width / 2, result.parameters, rotation=90, fontsize=7)
-    ax.set(title="run 1: identification accuracy per parameter", ylabel="P_Ω [%]")
-    ax.legend(fontsize=8)
-    for ax, key in zip([axes[0, 1], axes[0, 2], axes[1, 1], axes[1, 2]], ["delta_mean", "delta_var", "p_mean", "p_var"]):
-        data = [getattr(d, key)[np.isfinite(getattr(d, key))] for d in result.designs]
-        ax.boxplot(data, whis=(5, 95), showfliers=False)
-        ax.set_xticks(np.arange(1, len(names) + 1), names, fontsize=8)
-        ax.set(title=f"{_LABELS[key]} over {result.runs} runs (whiskers 5–95 %)", ylabel=_LABELS[key])
-    fig.suptitle(f"{result.problem}: calibration study, {result.runs} runs, "
-                 f"{result.q_validation.shape[0]} validation configurations")
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    _save(_figure(result), path)
 
 
 def plot_sweep(result: SweepResult, path):
-    """Figures 11–12 style: δ_D and P_Ω against the size of random designs (median and 5–95 % band)."""
-    import matplotlib
+    """Figures 11–12 style: δ_D and P_Ω against the size of random designs (median and 5–95 % band).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    The figure itself is :func:`optcal.plots.plot_sweep` (returns a Figure)."""
+    from .plots import plot_sweep as _figure
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    n = np.array([s.n for s in result.studies])
-    for ax, key in zip(axes, ["delta_mean", "p_mean"]):
-        sm = [s.summary()[key] for s in result.studies]
-        ax.fill_between(n, [x["p5"] for x in sm], [x["p95"] for x in sm], alpha=0.25, label="5–95 %")
-        ax.plot(n, [x["median"] for x in sm], label="median")
-        ax.plot(n, [x["mean"] for x in sm], ls="--", label="mean")
-        ax.set(xlabel="configurations n", ylabel=_LABELS[key], yscale="log", title=f"{_LABELS[key]} vs n")
-        ax.legend(fontsize=8)
-    fig.suptitle(f"{result.problem}: random designs, {result.runs} runs per size")
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    _save(_figure(result), path)
 
 
 def _save(fig, path):
