@@ -5,7 +5,9 @@ E bound (O3). For any symmetric E ⪰ 0 with tr E = 1 and any design S of n dist
 pool) ≤ n · max_c s_c. So O3 ≤ √(top-n-sum of s(E)) for every such E. E is restricted to the span of
 the p lowest eigenvectors V_p of a reference design's M, E = V_p W V_pᵀ with W ⪰ 0, tr W = 1, and the
 (convex) top-n-sum is minimised over W by projected subgradient descent; whatever W the search ends
-with, the bound is valid, because it is evaluated exactly for that W.
+with, the bound is valid, because it is evaluated exactly for that W. A rank-one E = v vᵀ with v anywhere
+in R^m is also searched (subgradient steps on the unit sphere from the lowest eigenvector); on
+paper_4dof this is the one that certifies O3 = 1.08267 for n = 10 as optimal.
 
 D bound (O1). log det is concave, so for the best design M* and any M ≻ 0 and c > 0,
 log det M* ≤ log det(cM) + tr((cM)⁻¹M*) − m. With U = top-n-sum of tr(M⁻¹B_c) ≥ tr(M⁻¹M*) and the
@@ -85,6 +87,47 @@ def _subgradient(P, n, W, p, iters=150, step=0.2, inner=10):
     return best
 
 
+def _rank_one_scores(J, v):
+    """s_c = ‖J_c v‖² for every candidate (E = v vᵀ, ‖v‖ = 1), shape (N,)."""
+    N, q, m = J.shape
+    out = np.empty(N)
+    for s in range(0, N, 4 * _CHUNK):
+        y = (J[s:s + 4 * _CHUNK].reshape(-1, m) @ v).reshape(-1, q)
+        out[s:s + 4 * _CHUNK] = np.einsum("kr,kr->k", y, y)
+    return out
+
+
+def _sphere_bound(J, n, v, iters=300, step=0.1, inner=10):
+    """Best top-n-sum of ‖J_c v‖² over unit vectors v found by subgradient steps on the sphere.
+
+    Rank-one E = v vᵀ in the full parameter space (not restricted to a subspace). Steps use a working
+    set refreshed every ``inner`` steps; every candidate bound is a full-pool evaluation.
+    """
+    N = J.shape[0]
+    v = v / np.linalg.norm(v)
+    best = math.inf
+    it = 0
+    while it < iters:
+        s = _rank_one_scores(J, v)
+        best = min(best, _top_sum(s, n))
+        k = min(N, 100 * n)
+        work = J[np.argpartition(s, N - k)[N - k:]]
+        for _ in range(inner):
+            y = np.einsum("krm,m->kr", work, v)
+            sw = np.einsum("kr,kr->k", y, y)
+            top = np.argpartition(sw, sw.size - n)[sw.size - n:]
+            g = 2.0 * np.einsum("krm,kr->m", work[top], y[top])
+            g -= (g @ v) * v
+            ng = np.linalg.norm(g)
+            it += 1
+            if ng == 0:
+                it = iters
+                break
+            v = v - step / np.sqrt(it) * g / ng
+            v /= np.linalg.norm(v)
+    return min(best, _top_sum(_rank_one_scores(J, v), n))
+
+
 def o3_upper_bound(J, n, M_ref, *, p=4, subgradient_iters=200):
     """Upper bound on O3 of any n-point design from the pool ``J`` (N, q, m).
 
@@ -103,6 +146,9 @@ def o3_upper_bound(J, n, M_ref, *, p=4, subgradient_iters=200):
     for W0 in (W1, np.eye(p) / p):
         out["top"] = min(out["top"], _subgradient(P, n, W0, p, iters=subgradient_iters))
         out["nmax"] = min(out["nmax"], n * _subgradient(P, 1, W0, p, iters=subgradient_iters // 2))
+    # Rank-one E = v vᵀ anywhere in R^m, from the lowest eigenvector of M_ref.
+    inner = 1 if J.shape[0] <= 50000 else 4  # full-pool steps where affordable
+    out["top"] = min(out["top"], _sphere_bound(J, n, V[:, 0], iters=subgradient_iters, step=0.05, inner=inner))
     out["top"] = min(out["top"], out["nmax"])
     return {"O3_upper": math.sqrt(max(out["top"], 0.0)), "O3_upper_nmax": math.sqrt(max(out["nmax"], 0.0)),
             "lambda_upper": out["top"], "p": p}
@@ -126,7 +172,8 @@ def o1_upper_bound(J, n, M_refs):
     return o1_from_logdet(best, n, m) if np.isfinite(best) else math.inf
 
 
-def certificate(J, n, M_design, o3, o1=None, *, M_refs=(), pool_label="candidate pool", off_grid=False, p=4):
+def certificate(J, n, M_design, o3, o1=None, *, M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False,
+                p=4):
     """O3 and O1 upper bounds with the design's gaps (percent of the bound).
 
     Parameters
@@ -136,8 +183,12 @@ def certificate(J, n, M_design, o3, o1=None, *, M_refs=(), pool_label="candidate
     M_design : ndarray (m, m)   the design's information matrix (chooses E; any M gives a valid bound)
     o3, o1 : float              the design's indices
     M_refs : sequence           further matrices for the D bound (e.g. a high-O1 design)
+    E_refs : sequence           further matrices whose low eigenvectors span E (e.g. a high-O3 design);
+                                the smallest bound is kept (each is valid)
     """
-    e = o3_upper_bound(J, n, M_design, p=p)
+    bounds = [o3_upper_bound(J, n, M, p=p) for M in (M_design, *E_refs)]
+    e = {"O3_upper": min(b["O3_upper"] for b in bounds), "O3_upper_nmax": min(b["O3_upper_nmax"] for b in bounds),
+         "p": p}
     o1_up = o1_upper_bound(J, n, [M_design, *M_refs])
     gap = 100.0 * (e["O3_upper"] - o3) / e["O3_upper"] if e["O3_upper"] > 0 else 0.0
     cert = {
