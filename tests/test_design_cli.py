@@ -76,3 +76,19 @@ def test_size_command_json_and_plot(tmp_path, capsys):
     assert d["n"] in d["sizes"] and 0 < d["O1_min"] < 2 and "5 %" in d["rule"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["size", "paper_3dof", "--sets", "0"]) == 2
+
+
+def test_pareto_flag_json(tmp_path, capsys):
+    out = tmp_path / "front.json"
+    assert main(["design", "paper_3dof", "--n-poses", "4", "--pareto", "3", "--tries", "2", "--json",
+                 "--out", str(out)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d == json.loads(out.read_text())
+    o1 = [p["O1"] for p in d["front"]]
+    o3 = [p["O3"] for p in d["front"]]
+    assert o1 == sorted(o1) and o3 == sorted(o3, reverse=True)
+    problem = oc.load_problem("paper_3dof")
+    for p in d["front"]:
+        idx = oc.observability_indices(problem.model.jacobian_batch(np.radians(p["configurations_deg"])))
+        assert idx["O3"] == pytest.approx(p["O3"], rel=1e-9)
+    assert d["max_O1_at_best_O3"]["O3"] >= max(o3) * (1 - 1e-9)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import sys
 
-from ..design import METHODS, design
+import numpy as np
+
+from ..design import METHODS, Pool, check_size, design, max_o1_at_best_o3, pareto_front, select_size
 from ..errors import OptcalError
 from ..io import to_json, write_configurations_csv, write_json
 from ._common import add_json_argument, add_problem_argument, problem_from_args, table
@@ -40,6 +42,9 @@ def register(sub):
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     p.add_argument("--out", metavar="FILE.json", help="write the design JSON here")
     p.add_argument("--csv", metavar="FILE.csv", help="write the configurations (degrees, with header) here")
+    p.add_argument("--pareto", type=int, nargs="?", const=6, default=None, metavar="K",
+                   help="instead of one design: the (O1, O3) Pareto front of grid designs, sweeping O1s over "
+                        "K values (default 6), and the max-O1 design among the best-O3 ones")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json_argument(p)
     p.set_defaults(func=run)
@@ -69,6 +74,8 @@ def run(args):
     n = _count(args.n_poses) if args.n_poses is not None else None
     o1_min = _number(args.o1_min) if args.o1_min is not None else None
     problem = problem_from_args(args)
+    if args.pareto is not None:
+        return run_pareto(args, problem, n)
     progress = not args.quiet and sys.stderr.isatty()
     result = design(problem, n, o1_min, method, shrink=not args.no_shrink, polish=not args.no_polish,
                     n_tries=args.tries, rng=args.seed, progress=progress)
@@ -80,3 +87,28 @@ def run(args):
         write_configurations_csv(args.csv, problem, result.Q)
     sys.stdout.write(text if args.json else summary(result) + "\n")
     return 0 if result.success else 1
+
+
+def run_pareto(args, problem, n):
+    if args.pareto < 1:
+        raise OptcalError(f"--pareto needs a positive number of O1s values, got {args.pareto}")
+    pool = Pool(problem)
+    n = select_size(pool, rng=args.seed).n if n is None else check_size(problem, n, pool.size)
+    front = pareto_front(pool.J, n, n_points=args.pareto, rng=args.seed, n_tries=args.tries)
+    best, _ = max_o1_at_best_o3(pool.J, n, rng=args.seed, n_tries=args.tries)
+    for pt in front:
+        pt["configurations_deg"] = [[float(v) for v in row] for row in
+                                    np.degrees(pool.Q[pt.pop("indices")])]
+    data = {"problem": problem.name, "n": n, "seed": args.seed, "pool": pool.describe(),
+            "front": front, "max_O1_at_best_O3": {"O1": best.o1, "O3": best.o3, "configurations_deg":
+                                                  [[float(v) for v in row] for row in np.degrees(pool.Q[best.indices])]}}
+    text = to_json(data)
+    if args.out:
+        write_json(args.out, data)
+    rows = [[f"{pt['O1_min']:.4f}" if pt["O1_min"] is not None else "-", f"{pt['O1']:.4f}", f"{pt['O3']:.5f}"]
+            for pt in front]
+    summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of grid designs ({pool.describe()})\n"
+                    + table(rows, ["O1_min", "O1", "O3"])
+                    + f"\nmax O1 among designs with the best O3 found: O1 = {best.o1:.4f}, O3 = {best.o3:.5f}")
+    sys.stdout.write(text if args.json else summary_text + "\n")
+    return 0

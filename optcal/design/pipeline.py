@@ -276,13 +276,13 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
         if certify:
             t = time.perf_counter()
             bar.stage("certificate")
-            # E from the design itself, its grid exchange result and a quick unconstrained-O3 design (every
-            # choice gives a valid bound; the smallest is kept), D from the design and the grid result.
+            # E from the design itself and from a quick unconstrained-O3 grid design (every
+            # choice gives a valid bound; the smallest is kept); D from the design and its grid exchange result.
             refs = [pool.M(ex.indices)]
-            e_refs = list(refs)
+            e_refs = []
             if method != "proposed" or (o1_min_used or 0) > 0:
-                quick = exchange_design(J, n, None, "O3", n_tries=2, n_start=problem.n_min,
-                                        rng=np.random.default_rng(12345))
+                quick = exchange_design(J, n, None, "O3", n_tries=1 if pool.size > 50000 else 2,
+                                        n_start=problem.n_min, rng=np.random.default_rng(12345))
                 e_refs.append(pool.M(quick.indices))
             cert = _certificate(J, n, information(J_design), idx["O3"], idx["O1"], M_refs=refs, E_refs=e_refs,
                                 pool_label=pool.describe(), off_grid=off_grid)
