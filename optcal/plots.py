@@ -175,28 +175,33 @@ def plot_design_indices(designs, *, reference=None, indices=("O1", "O3"), title=
     """
     names = list(designs)
     vals = {name: _index_dict(designs[name]) for name in names}
-    fig = Figure(figsize=(3.2 * len(indices) + 1.5, 3.8), layout="constrained")
+    fig = Figure(figsize=(3.2 * len(indices) + 1.5, 4.2), layout="constrained")
     axes = fig.subplots(1, len(indices), squeeze=False)[0]
     colours = [f"C{k}" for k in range(len(names))]
     x = np.arange(len(names))
     for ax, key in zip(axes, indices):
+        top = 0.0
         for k, name in enumerate(names):
             v = float(vals[name][key])
+            top = max(top, v)
             ax.bar(x[k], v, color=colours[k], width=0.6, label=name)
-            ax.annotate(f"{v:.4f}", (x[k], v), ha="center", va="bottom", fontsize=7, xytext=(0, 2),
-                        textcoords="offset points")
+            ax.text(x[k], 0.5 * v, f"{v:.4f}", ha="center", va="center", fontsize=7, color="white",
+                    rotation=90, fontweight="bold")
         if reference:
-            rx = [x[k] for k, name in enumerate(names) if name in reference and key in reference[name]]
-            ry = [float(reference[name][key]) for name in names if name in reference and key in reference[name]]
-            if rx:
-                ax.plot(rx, ry, "_", color="k", ms=28, mew=2.5, label="reference", linestyle="none")
-        ax.set_xticks(x, names, rotation=20, fontsize=8)
+            pairs = [(x[k], float(reference[name][key])) for k, name in enumerate(names)
+                     if name in reference and key in reference[name]]
+            if pairs:
+                rx, ry = zip(*pairs)
+                top = max(top, *ry)
+                ax.plot(rx, ry, "_", color="k", ms=30, mew=2.5, label="reference", linestyle="none")
+        ax.set_ylim(0, 1.12 * top if top > 0 else 1)
+        ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
         ax.set_title(key)
         ax.grid(axis="y", alpha=0.3)
-    handles, labels = axes[0].get_legend_handles_labels()
     if reference:
-        axes[0].legend([h for h, l in zip(handles, labels) if l == "reference"],
-                       ["quoted value"], fontsize=7, loc="lower right")
+        ref = [ln for ln in axes[0].get_lines() if ln.get_label() == "reference"]
+        if ref:
+            fig.legend(ref, ["quoted (reference) value"], fontsize=7, loc="outside lower center")
     if title:
         fig.suptitle(title, fontsize=10)
     return fig

@@ -1,0 +1,460 @@
+"""Write the notebooks in this folder from the cell texts below (nbformat 4, no outputs).
+
+    python notebooks/make_notebooks.py          # rewrite every notebook
+    python notebooks/make_notebooks.py --check  # exit 1 if a notebook differs from this script
+
+The notebooks use only optcal's public API and ``problems/``. Each reads ``OPTCAL_NOTEBOOK_QUICK=1``
+(set by the test suite) to run with small settings; without it they use the paper's settings and run
+in a few minutes.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+SETUP = '''\
+import os
+import numpy as np
+import optcal as oc
+
+QUICK = os.environ.get("OPTCAL_NOTEBOOK_QUICK") == "1"  # the test suite's small settings
+np.set_printoptions(precision=4, suppress=True)'''
+
+TABLE5 = '''\
+# Table 5 of the paper: its proposed 10-configuration design for the 4-DOF robot, degrees
+TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
+              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
+              [-90, 180, 180, 180], [148.5, 0, -158, 30]]'''
+
+NOTEBOOKS = {}
+
+# ------------------------------------------------------------------------------------------------
+NOTEBOOKS["01_set_size"] = [
+    ("md", """\
+# 1. How many configurations? Observability against the size of the set (paper Figures 4–6)
+
+For each of the paper's three robots we draw random configuration sets of every size h = n_L … 50 from
+the candidate pool (each joint on a 30° grid), compute the observability indices O1 (D-optimality,
+(σ1⋯σm)^(1/m)/√n) and O3 (the smallest singular value σm) of each set, and plot them against h.
+
+The paper's observation: **O1 rises and then levels off, O3 keeps rising**. The size n is chosen where
+O1 has converged, and O1ˢ, the level it converges to, becomes the lower limit on O1 when the design then
+maximises O3. The paper draws one set per size; we average `N_SETS` sets per size so that the curve is
+smooth enough for a rule to read n from it (the rule is printed below: the smallest size from which the
+mean O1 stays within 5 % of its plateau)."""),
+    ("code", SETUP + '''
+from optcal.design import select_size
+from optcal.plots import plot_size_curves
+
+N_SETS = 3 if QUICK else 30   # random sets per size (the paper: 1)'''),
+    ("code", '''\
+results = {}
+for name in ["paper_3dof", "paper_4dof", "paper_5dof"]:
+    problem = oc.load_problem(name)
+    results[name] = size = select_size(problem, n_sets=N_SETS, rng=0)
+    print(f"{name}: m = {problem.n_params}, pool {problem.pool_size} configurations, "
+          f"h = {problem.n_min}..{problem.n_max}:  n = {size.n},  O1s = {size.o1_min:.4f}")
+print()
+print(results["paper_4dof"].rule)'''),
+    ("md", """\
+### 3-DOF robot (Figure 4)
+The grey dots are the individual random sets, the blue line their mean; the red dotted lines mark the
+selected n and O1ˢ."""),
+    ("code", 'plot_size_curves(results["paper_3dof"], title="3-DOF robot")'),
+    ("md", """\
+### 4-DOF robot (Figure 5)
+The paper reads n = 10 and O1ˢ = 0.934 from its Figure 5. With 30 sets per size our rule gives the same
+n = 10 and O1ˢ ≈ 0.934 (with `QUICK` settings the curve is noisier and the numbers move a little)."""),
+    ("code", 'plot_size_curves(results["paper_4dof"], title="4-DOF robot")'),
+    ("md", """\
+### 5-DOF robot (Figure 6)
+The 5-DOF pool has 12⁵ = 248 832 configurations; O1 levels off lower (about 0.79) and later than for the
+smaller robots."""),
+    ("code", 'plot_size_curves(results["paper_5dof"], title="5-DOF robot")'),
+    ("md", """\
+### One draw per size, as in the paper
+With a single random set per size the O1 curve is already recognisable, but n read from it depends on
+the draw; that is why `optcal size` averages several sets (`--sets`)."""),
+    ("code", '''\
+single = select_size(oc.load_problem("paper_4dof"), n_sets=1, rng=0)
+print(f"one set per size: n = {single.n}, O1s = {single.o1_min:.4f}")
+plot_size_curves(single, title="4-DOF robot, one random set per size")'''),
+    ("md", """\
+**What to look at.** In all three figures O1 climbs steeply over the first few sizes and is flat from
+n on, while O3 keeps growing with h (it is a sum-like quantity: more configurations always add
+information in the weakest direction). This is the paper's basis for choosing n from O1 and then
+optimising O3. The same numbers come from the command line: `optcal size paper_4dof --plot size.png`."""),
+]
+
+# ------------------------------------------------------------------------------------------------
+NOTEBOOKS["02_o1_vs_o3"] = [
+    ("md", """\
+# 2. O1 and O3 on the same sets (paper Figures 7–9, V_P of eq. 33)
+
+For the 4-DOF robot, 50 random sets of each size n = 5, 10, 20 are drawn, sorted by O1, and both indices
+are plotted for each set. The spread of an index over the 50 sets is measured by
+
+V_P = (O_max − O_min) / O_min × 100 %   (eq. 33).
+
+The paper's point: **the composition of a set changes O3 far more than O1**, and the two are hardly
+related, so maximising O1 (classical DETMAX) does not give a good O3."""),
+    ("code", SETUP + '''
+from optcal.design import size_spread
+from optcal.plots import plot_spread
+
+N_SETS = 50   # as in the paper (cheap: one SVD per set)
+problem = oc.load_problem("paper_4dof")
+spread = size_spread(problem, (5, 10, 20), n_sets=N_SETS, rng=0)'''),
+    ("code", '''\
+PAPER_VP = {5: (27.9, 224.3), 10: (9.8, 137.2), 20: (7.7, 73.6)}   # quoted in the paper's Section 5.2
+print(f"{'n':>3} {'V_P(O1) ours':>13} {'paper':>7} {'V_P(O3) ours':>13} {'paper':>7}  corr(O1, O3)")
+for h, s in spread.items():
+    r = np.corrcoef(s["O1"], s["O3"])[0, 1]
+    print(f"{h:>3} {s['V_P_O1']:>12.1f}% {PAPER_VP[h][0]:>6.1f}% {s['V_P_O3']:>12.1f}% {PAPER_VP[h][1]:>6.1f}%  {r:8.2f}")'''),
+    ("md", """\
+The table compares our V_P with the values quoted in the paper. V_P is a range statistic over 50 random
+draws, so it changes from seed to seed (try another `rng`); the pattern is what carries over: V_P of O3
+is several times V_P of O1 at every size, and both shrink as n grows. The correlation column shows that
+O1 and O3 of the same set are only loosely related."""),
+    ("code", 'plot_spread(spread, title="4-DOF robot: 50 random sets per size, sorted by O1")'),
+    ("md", """\
+**What to look at.** Top row: the blue O1 curve rises gently (it is sorted), the green O3 curve of the
+same sets jumps up and down over a much wider relative range. Bottom row: O3 against O1 is a cloud, not a
+line. Hence the paper's design problem (28): maximise O3 subject to O1 ≥ O1ˢ."""),
+]
+
+# ------------------------------------------------------------------------------------------------
+NOTEBOOKS["03_design_4dof"] = [
+    ("md", """\
+# 3. Designing the 4-DOF measurement set: proposed vs DETMAX-O1 vs random
+
+The paper's comparison (Section 5.4): n = 10 configurations for the 4-DOF robot, designed by
+
+* **proposed**: modified DETMAX maximising O3 subject to O1 ≥ O1ˢ = 0.934, then set shrinking (here also
+  an IPOPT polish off the grid);
+* **DETMAX-O1**: classical DETMAX maximising O1 (D-optimality) only;
+* **random**: n configurations drawn from the pool.
+
+We also evaluate the paper's own Table 5 configurations with our model."""),
+    ("code", SETUP + '''
+from optcal.design import Pool, design, pareto_front
+from optcal.plots import plot_design_indices, plot_design_robot, plot_pareto
+
+N_TRIES = 2 if QUICK else 6        # initial-set tries of the exchange
+PARETO_POINTS = 2 if QUICK else 6  # O1s values swept for the Pareto front
+
+problem = oc.load_problem("paper_4dof")
+pool = Pool(problem)               # the 20 736 grid configurations and their Jacobian blocks, once
+print(problem.name, problem.n_params, "parameters,", problem.pool_size, "candidates")'''),
+    ("code", '''\
+designs = {
+    "proposed": design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool),
+    "DETMAX-O1": design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool),
+    "random": design(problem, 10, method="random", rng=0, pool=pool),
+}
+for name, d in designs.items():
+    print(f"{name:10s} success={d.success}  status: {d.status}  ({sum(d.timings.values()):.1f} s)")'''),
+    ("code", TABLE5 + '''
+q_table5 = np.radians(TABLE5_DEG)
+table5 = oc.observability_indices(problem.model.jacobian_batch(q_table5))
+
+PAPER = {"proposed": {"O1": 0.9389, "O3": 1.0827}, "DETMAX-O1": {"O1": 0.8442, "O3": 0.5925},
+         "random": {"O1": 0.7270, "O3": 0.4051}, "paper Table 5": {"O1": 0.9389, "O3": 1.0827}}
+ours = {name: d.indices for name, d in designs.items()}
+ours["paper Table 5"] = table5
+print(f"{'design':<14}{'O1 ours':>9}{'O1 paper':>10}{'O3 ours':>9}{'O3 paper':>10}")
+for name, idx in ours.items():
+    print(f"{name:<14}{idx['O1']:>9.4f}{PAPER[name]['O1']:>10.4f}{idx['O3']:>9.4f}{PAPER[name]['O3']:>10.4f}")'''),
+    ("md", """\
+**Reading the table.** The paper quotes O1 / O3 = 0.9389 / 1.0827 for its proposed design (Table 5),
+0.8442 / 0.5925 for DETMAX-O1 and 0.7270 / 0.4051 for random selection.
+
+* Evaluated with our model, the paper's Table 5 gives **O3 = 1.0827, exactly the quoted value** (so model
+  and units agree), but **O1 = 0.909, not 0.9389**, and 0.909 is below the paper's own limit O1ˢ = 0.934.
+  Dropping single parameters does not give 0.9389 either: the quoted O1 is not reproducible from the
+  published table.
+* Our proposed design satisfies O1 ≥ 0.934 and reaches an O3 close to Table 5's (and above it when the
+  exchange finds a better start; the certificate below bounds what is possible on the grid).
+* Our DETMAX-O1 design has a *higher* O1 than the paper's (it is the D-optimal design: 0.95–0.96 against
+  0.8442), with a much lower O3 than the proposed design, as in the paper. Random sets of 10 have
+  O1 ≈ 0.83–0.94 here (mean 0.897), above the paper's 0.7270.
+
+The ordering the paper reports holds: in O3, proposed > DETMAX-O1 > random."""),
+    ("code", '''plot_design_indices(ours, reference=PAPER, title="4-DOF robot, n = 10: our indices (bars) and the paper's (black)")'''),
+    ("md", """\
+### Certificate: how far from the best possible?
+For designs made of n grid configurations, `optcal` computes upper bounds on O3 and O1 that **no** design
+from the pool can exceed (E- and D-certificates, see `optcal.design.certificate`). The gap between a
+design and the bound says how much could still be gained. The proposed design is off the grid (set
+shrinking / IPOPT polish), which the bound does not strictly cover; it is still the right yardstick."""),
+    ("code", '''\
+for name, d in designs.items():
+    c = d.certificate
+    print(f"{name:10s} O3 = {d.indices['O3']:.4f} <= {c['O3_upper']:.4f} (gap {c['O3_gap_percent']:5.1f} %)   "
+          f"O1 = {d.indices['O1']:.4f} <= {c['O1_upper']:.4f} (gap {c['O1_gap_percent']:5.1f} %)")
+print()
+print(designs["proposed"].certificate["note"])'''),
+    ("md", """\
+### The O1–O3 trade-off (beyond the paper)
+Raising O1ˢ forces the exchange towards D-optimal sets and lowers the best O3 reachable. `pareto_front`
+sweeps O1ˢ between the best-O3 design and the D-optimal design and keeps the non-dominated (O1, O3)
+points; the designs above are marked on it. The red dotted line is the paper's O1ˢ = 0.934."""),
+    ("code", '''\
+front = pareto_front(pool.J, 10, n_points=PARETO_POINTS, n_tries=1, rng=0)
+for p in front:
+    print(f"O1 = {p['O1']:.4f}  O3 = {p['O3']:.4f}")
+marks = {**ours}
+plot_pareto(front, designs=marks, o1_min=0.934, title="4-DOF robot, n = 10: O1–O3 trade-off on the 30° grid")'''),
+    ("md", """\
+### What will be measured
+The robot drawn in each of the proposed configurations (base at the origin, red square: the end effector,
+short red/green/blue lines: its frame). Well-spread, dissimilar poses are what makes σmin large."""),
+    ("code", '''plot_design_robot(problem, designs["proposed"].Q, title="proposed design (degrees)")'''),
+    ("code", '''\
+import tempfile
+from pathlib import Path
+from optcal.io import write_json, write_configurations_csv
+
+out = Path(tempfile.mkdtemp(prefix="optcal_nb3_"))
+write_json(out / "proposed.json", designs["proposed"].to_dict())        # the file `optcal design --out` writes
+write_configurations_csv(out / "proposed.csv", problem, designs["proposed"].Q)
+print((out / "proposed.csv").read_text())'''),
+    ("md", """\
+The same designs come from the command line, e.g.
+`optcal design paper_4dof --n-poses 10 --o1-min 0.934 --out proposed.json --csv proposed.csv`,
+and `optcal report paper_4dof --design proposed.json --out report.html` turns the JSON into a page to
+share (indices, certificate, configuration table and the stick figures)."""),
+]
+
+# ------------------------------------------------------------------------------------------------
+NOTEBOOKS["04_calibration_study"] = [
+    ("md", """\
+# 4. The calibration study (paper Figures 11–16)
+
+Each *run* of the Monte-Carlo study (paper Figure 10): actual parameters = nominal + errors (0.1° on
+angles, 0.01 m on lengths, random signs), simulated measurements of the design's configurations with
+encoder and instrument noise, least-squares identification, then
+
+* P_Ω (eq. 34): |identified − actual| / |error| per parameter, in %;
+* δ_D (eq. 35): the end-effector position error [mm] on 100 validation configurations.
+
+The paper repeats 500 runs. Set `RUNS = 500` below for the paper's setting (a few minutes); the default
+is fewer runs so the notebook finishes quickly.
+
+Noise: the paper's "N(0, 10⁻³), mm and rad" is read as standard deviations (`noise="paper"`:
+σ_pos = 10⁻⁶ m, σ_rot = 10⁻³ rad, σ_enc = 10⁻⁸ rad)."""),
+    ("code", SETUP + '''
+from optcal.design import Pool, design
+from optcal.plots import plot_study_distributions, plot_study_typical, plot_sweep
+
+RUNS = 500 if not QUICK else 20          # runs per design (the paper: 500)
+SWEEP_RUNS = 100 if not QUICK else 5     # runs per size for Figures 11-12
+SWEEP_SIZES = list(range(3, 21)) + [25, 30, 40, 50] if not QUICK else [3, 4, 5, 10, 20]
+problem = oc.load_problem("paper_4dof")'''),
+    ("md", """\
+### Figures 11–12: random designs of growing size
+A fresh random design of size n in every run. The errors fall steeply from n = 3 (barely more rows than
+parameters) and level off: beyond n ≈ 10 more configurations buy little."""),
+    ("code", '''\
+sweep = oc.size_sweep(problem, SWEEP_SIZES, runs=SWEEP_RUNS, rng=0)
+print(sweep.table())'''),
+    ("code", "plot_sweep(sweep)"),
+    ("md", """\
+### Figures 13–16: the three designs, plus the paper's Table 5
+The designs of notebook 3 (same seeds), without the certificates."""),
+    ("code", TABLE5 + '''
+pool = Pool(problem)
+N_TRIES = 2 if QUICK else 6
+designs = {
+    "proposed": design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
+    "DETMAX-O1": design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
+    "random": design(problem, 10, method="random", rng=0, pool=pool, certify=False).Q,
+    "paper Table 5": np.radians(TABLE5_DEG),
+}
+study = oc.simulate_study(problem, designs, runs=RUNS, rng=0)
+print(study.table())'''),
+    ("code", "plot_study_typical(study)"),
+    ("code", "plot_study_distributions(study)"),
+    ("code", '''\
+PAPER_MEAN_DELTA_MM = {"proposed": 0.70, "DETMAX-O1": 1.0, "random": 2.1}   # paper, Figure 13(a)
+print(f"{'design':<14}{'O1':>8}{'O3':>8}{'mean dD [mm]':>14}{'paper':>8}{'mean P [%]':>12}")
+for d in study.designs:
+    s = d.summary()
+    paper = PAPER_MEAN_DELTA_MM.get(d.name)
+    print(f"{d.name:<14}{d.indices['O1']:>8.4f}{d.indices['O3']:>8.4f}{s['delta_mean']['mean']:>14.4g}"
+          f"{'' if paper is None else paper:>8}{s['p_mean']['mean']:>12.3g}")'''),
+    ("md", """\
+**How this compares with the paper.** The paper reports mean position errors of 0.70 / 1.0 / 2.1 mm
+(proposed / DETMAX-O1 / random) from a single typical run. With noise σ_pos = 10⁻⁶ m our errors are a
+few micrometres: the absolute values depend entirely on the noise reading, which the paper leaves
+ambiguous (`noise="paper-variance"` or `sigma_pos=1e-3` give millimetres). What carries over is the
+ordering by design: random designs are the worst, by a factor of about 1.5 in our 500-run study (not 3);
+the O1-maximising design is as good as, or slightly better than, the proposed one in δ_D, while the
+identification accuracy P_Ω is similar for all designs (the paper also found similar P_Ω in Figure 14).
+The box plots (Figures 15–16) show the spread over runs; a single run (Figures 13–14) can rank the
+designs differently, which is the paper's own caution."""),
+]
+
+# ------------------------------------------------------------------------------------------------
+NOTEBOOKS["05_your_own_robot"] = [
+    ("md", """\
+# 5. Your own robot: formulating a new calibration problem
+
+This notebook walks through a problem that is *not* in the paper: a 4-axis articulated arm (waist,
+shoulder, elbow, wrist pitch) with a tool offset, measured by a **laser tracker** (position only, one
+reflector on the tool), with **restricted joint ranges** (cables, the floor). Steps:
+
+1. write the robot table (modified DH / Hayati, paper eq. 31), joint limits and tool frame;
+2. check which parameters can be identified with position measurements;
+3. choose the number of configurations and design them;
+4. rehearse the calibration in simulation;
+5. export the configurations (CSV, design JSON) and C code for the controller.
+
+To make this a reusable problem file, put the same lines in `problems/my_arm.py` with a
+`make_problem(**overrides)` function (see `problems/paper_4dof.py`); then every `optcal` command accepts
+`my_arm` as PROBLEM."""),
+    ("code", SETUP + '''
+import tempfile
+from pathlib import Path
+from optcal import deg
+from optcal.design import design, select_size
+from optcal.plots import plot_design_robot, plot_size_curves
+
+RUNS = 200 if not QUICK else 10
+N_SETS = 20 if not QUICK else 3
+OUT = Path(tempfile.mkdtemp(prefix="optcal_my_arm_"))   # where the exported files go'''),
+    ("md", """\
+### 1. The robot table
+Modified DH / Hayati: each link is `rotx(α)·transx(a)·rotz(θ+q)·transz(d)·roty(β)`, SI units. Shoulder,
+elbow and wrist axes are parallel, which is exactly where Hayati's β is needed (standard DH,
+`convention="dh"`, has no β and its parameters are ill-conditioned for parallel axes). The tool frame
+puts the reflector 0.12 m beyond the wrist and 0.03 m off its axis."""),
+    ("code", '''\
+#        alpha [rad]   a [m]  theta [rad]  d [m]  beta [rad]
+TABLE = [(0 * deg,      0.0,   0 * deg,     0.35,  0 * deg),    # waist
+         (-90 * deg,    0.05, -90 * deg,    0.0,   0 * deg),    # shoulder
+         (0 * deg,      0.40,  90 * deg,    0.0,   0 * deg),    # elbow
+         (0 * deg,      0.35,  0 * deg,     0.0,   0 * deg)]    # wrist pitch
+LIMITS = [(-170 * deg, 170 * deg), (-60 * deg, 90 * deg), (-120 * deg, 120 * deg), (-120 * deg, 120 * deg)]
+robot = oc.robot_from_table("my_arm", TABLE, limits=LIMITS, tool=oc.Frame(x=0.12, y=0.03))
+print(robot.n_joints, "joints;", len(robot.parameter_names), "kinematic parameters:")
+print(", ".join(robot.parameter_names))'''),
+    ("md", """\
+### 2. What can a laser tracker identify?
+Start from every parameter and let the rank-revealing QR pick a maximal identifiable subset. With position
+measurements, parameters that only rotate the tool frame, and combinations along parallel axes, drop out."""),
+    ("code", '''\
+full = oc.analyse_identifiability(robot, None, "position", rng=0)
+print(f"{full.count} parameters, rank {full.rank}")
+print("identifiable:", ", ".join(full.identifiable))
+print("redundant:   ", ", ".join(full.redundant))'''),
+    ("code", '''\
+problem = oc.Problem(name="my_arm", robot=robot, parameters=tuple(full.identifiable), measurement="position",
+                     grid_step=20 * deg, n_max=40)
+check = oc.analyse_identifiability(robot, problem.parameters, "position", rng=1)
+assert check.full_rank   # the declared set is identifiable (a different random stack agrees)
+print(f"{problem.n_params} declared parameters, {problem.n_rows} rows per configuration, "
+      f"n_L = {problem.n_min}; candidate pool: {problem.pool_size} configurations on a 20° grid")'''),
+    ("md", """\
+### 3. How many configurations, and which?
+Random-set O1 against the size (as in notebook 1), then the proposed design at the selected n and O1ˢ."""),
+    ("code", '''\
+size = select_size(problem, n_sets=N_SETS, rng=0)
+print(f"n = {size.n}, O1s = {size.o1_min:.4f}")
+plot_size_curves(size, title="my_arm, position only")'''),
+    ("code", '''\
+proposed = design(problem, size.n, size.o1_min, "proposed", n_tries=2 if QUICK else 6, rng=0)
+random_set = design(problem, size.n, method="random", rng=0)
+for name, d in (("proposed", proposed), ("random", random_set)):
+    c = d.certificate
+    print(f"{name:9s} O1 = {d.indices['O1']:.4f}  O3 = {d.indices['O3']:.4g}  "
+          f"(certified O3 <= {c['O3_upper']:.4g}, gap {c['O3_gap_percent']:.1f} %)  {d.status}")
+print(np.degrees(proposed.Q).round(1))'''),
+    ("code", 'plot_design_robot(problem, proposed.Q, title="my_arm: proposed configurations")'),
+    ("md", """\
+### 4. Rehearse the calibration
+First one calibration by hand: the "true" robot differs from the nominal one by 0.1° / 1 mm errors, a
+tracker with σ = 20 µm measures the designed configurations, and `oc.identify` recovers the parameters.
+Then the Monte-Carlo study compares the proposed design with a random one."""),
+    ("code", '''\
+from optcal.measurements import parameter_errors
+
+p_true = problem.model.nominal + parameter_errors(problem, angle=0.1 * deg, length=1e-3, rng=1)
+meas = oc.simulate_measurements(problem, proposed.Q, p_true, sigma_pos=20e-6, rng=2)
+oc.write_measurements(OUT / "measurements.csv", problem, meas)        # what the tracker software would export
+fit = oc.identify(problem, oc.read_measurements(OUT / "measurements.csv", problem), sigma_pos=20e-6)
+print(f"success={fit.success}: {fit.message} | RMS residual {fit.rms_position_mm * 1000:.1f} um")
+true_error = (p_true - problem.model.nominal)[problem.param_index]
+print(f"{'parameter':<10}{'true error':>12}{'identified':>12}{'std':>10}")
+for name, t, e, s in zip(fit.names, true_error, fit.x_error, fit.x_std):
+    print(f"{name:<10}{t:>12.3e}{e:>12.3e}{s:>10.1e}")
+print("worst |identified - true| / std:", f"{np.max(np.abs(fit.x_error - true_error) / fit.x_std):.1f}")'''),
+    ("code", '''\
+study = oc.simulate_study(problem, {"proposed": proposed.Q, "random": random_set.Q}, runs=RUNS, rng=0,
+                          sigma_pos=20e-6, length_error=1e-3)
+print(study.table())'''),
+    ("md", """\
+### 5. Export
+The configurations in degrees for the robot program, the design JSON (input of `optcal report`,
+`optcal measure`, `optcal simulate --designs`), and a C99 package of the model (forward kinematics,
+prediction, identification Jacobian, Gauss–Newton step) for the controller."""),
+    ("code", '''\
+from optcal.io import write_configurations_csv, write_json
+
+write_configurations_csv(OUT / "my_arm_design.csv", problem, proposed.Q)
+write_json(OUT / "my_arm_design.json", proposed.to_dict())
+c_dir = OUT / "my_arm_c"
+oc.generate_c(problem, c_dir, prefix="my_arm", params=fit.p)   # the identified vector
+print(sorted(p.name for p in OUT.iterdir()))
+print(sorted(p.name for p in c_dir.iterdir()))
+print((OUT / "my_arm_design.csv").read_text().splitlines()[:3])'''),
+    ("md", """\
+`c_dir` now holds `my_arm.c`, `my_arm.h`, `parameters.h` (with the identified vector), a demo and a
+Makefile (`make -C <dir>`). The generated code computes exactly the Python model (the test suite checks it
+to 1e-12)."""),
+]
+
+
+def notebook(cells):
+    out = []
+    for kind, text in cells:
+        lines = text.splitlines(keepends=True)
+        if kind == "md":
+            out.append({"cell_type": "markdown", "metadata": {}, "source": lines})
+        else:
+            out.append({"cell_type": "code", "execution_count": None, "metadata": {}, "outputs": [],
+                        "source": lines})
+    return {"cells": out,
+            "metadata": {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
+                         "language_info": {"name": "python"}},
+            "nbformat": 4, "nbformat_minor": 5}
+
+
+def render(name):
+    nb = notebook(NOTEBOOKS[name])
+    for k, cell in enumerate(nb["cells"]):
+        cell["id"] = f"{name[:2]}-{k:02d}"
+    return json.dumps(nb, indent=1, ensure_ascii=False) + "\n"
+
+
+def main(argv):
+    check = "--check" in argv
+    stale = []
+    for name in NOTEBOOKS:
+        path = HERE / f"{name}.ipynb"
+        text = render(name)
+        if check:
+            if not path.exists() or path.read_text() != text:
+                stale.append(path.name)
+        else:
+            path.write_text(text)
+    if stale:
+        print("out of date (run python notebooks/make_notebooks.py):", ", ".join(stale))
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

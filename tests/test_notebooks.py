@@ -1,0 +1,66 @@
+"""Every notebook in notebooks/ runs top to bottom (small settings) and draws its figures.
+
+Each notebook runs in its own process through ``tests/run_notebook.py`` with
+``OPTCAL_NOTEBOOK_QUICK=1``; figures the notebook displays are saved as PNG into a temporary folder.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+RUNNER = ROOT / "tests" / "run_notebook.py"
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _displayed_figures(nb):
+    """Code cells (1-based among code cells) whose last line is a plot_* call: they display a figure."""
+    cells = [c for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code"]
+    out = []
+    for k, cell in enumerate(cells, 1):
+        lines = [ln for ln in "".join(cell["source"]).splitlines() if ln.strip()]
+        if lines and lines[-1].lstrip().startswith("plot_"):
+            out.append(k)
+    return out
+
+
+def test_there_are_five_notebooks_without_outputs():
+    assert [nb.name for nb in NOTEBOOKS] == ["01_set_size.ipynb", "02_o1_vs_o3.ipynb", "03_design_4dof.ipynb",
+                                            "04_calibration_study.ipynb", "05_your_own_robot.ipynb"]
+    for nb in NOTEBOOKS:
+        data = json.loads(nb.read_text())
+        assert data["nbformat"] == 4
+        for cell in data["cells"]:
+            if cell["cell_type"] == "code":
+                assert cell["outputs"] == [] and cell["execution_count"] is None, nb.name
+
+
+def test_notebooks_match_their_generator():
+    r = subprocess.run([sys.executable, str(ROOT / "notebooks" / "make_notebooks.py"), "--check"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_notebooks_use_the_public_api_only():
+    for nb in NOTEBOOKS:
+        source = "".join("".join(c["source"]) for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code")
+        assert "optcal._" not in source and "from optcal.design." not in source, nb.name
+
+
+@pytest.mark.parametrize("nb", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_runs_and_draws(nb, tmp_path):
+    env = dict(os.environ, OPTCAL_NOTEBOOK_QUICK="1", MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, str(RUNNER), str(nb), str(tmp_path)], capture_output=True, text=True,
+                       env=env, timeout=300)
+    assert r.returncode == 0, f"{nb.name} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    expected = _displayed_figures(nb)
+    assert expected, f"{nb.name} displays no figure"
+    produced = sorted(tmp_path.glob("*.png"))
+    assert {f"{nb.stem}-cell{k}.png" for k in expected} <= {p.name for p in produced}
+    for p in produced:
+        assert p.read_bytes()[:8] == PNG and p.stat().st_size > 5000, p.name
