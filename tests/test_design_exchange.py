@@ -64,7 +64,7 @@ def test_pruned_addition_equals_brute_force(request, which, o1s, seed):
     M = information(pool.J[S])
     # "tight": the median O1 of the enlarged sets, so half the pool is infeasible
     ld = add_logdet_exact(M, pool.J)
-    thr = -math.inf if o1s is None else float(np.median(ld))
+    thr = -math.inf if o1s is None else float(np.median(ld)) + 1e-7  # no candidate within rounding of it
     stats = {}
     fast = best_addition(pool.J, S, M, "O3", thr, prune=True, p=3, stats=stats)
     brute = best_addition(pool.J, S, M, "O3", thr, prune=False)

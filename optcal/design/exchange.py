@@ -13,12 +13,15 @@ classical DETMAX maximising det M (the paper's control group).
 
 Scoring is fast and exact:
 
-- O1 of every addition by the determinant lemma, det(M + J_cᵀJ_c) = det M · det(I_q + J_c M⁻¹ J_cᵀ),
-  i.e. one q×q determinant per candidate, batched;
+- O1 of an addition by the determinant lemma, det(M + J_cᵀJ_c) = det M · det(I_q + J_c M⁻¹ J_cᵀ),
+  i.e. one q×q determinant per candidate, batched (the whole pool for O1 steps; for O3 steps only the
+  candidates that reach the exact evaluation);
 - O3 of additions: the Rayleigh–Ritz bound λmin(M + B_c) ≤ λmin(V_pᵀ(M + B_c)V_p) on the p lowest
-  eigenvectors of M sorts the feasible candidates; exact batched ``eigvalsh`` is evaluated in that order
-  only until the bound drops below the best exact value found. Ties are broken by the smallest pool
-  index, so the choice is exactly the brute-force choice (``prune=False`` gives brute force).
+  eigenvectors of M sorts the candidates; an exact inertia test with q×q matrices
+  (:func:`optcal.design._pool.beats`) removes those that cannot reach the best value found so far;
+  exact batched ``eigvalsh`` is evaluated in bound order only until the bound drops below the best
+  exact value. Ties are broken by the smallest pool index, so the choice is exactly the brute-force
+  choice (``prune=False`` gives brute force).
 """
 
 from __future__ import annotations
@@ -114,8 +117,8 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
     mask = np.ones(N, dtype=bool)
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
-    need_ld = criterion == "O1" or np.isfinite(logdet_min)
-    if need_ld:
+    constrained = np.isfinite(logdet_min)
+    if criterion == "O1" or (constrained and not prune):
         ld = _pool_logdets(M, J)
         stats["scored"] = stats.get("scored", 0) + N
         if criterion == "O1":
@@ -131,6 +134,16 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
         stats["evaluated"] = stats.get("evaluated", 0) + cand.size
         k = int(np.argmax(vals))  # first maximum = smallest index (cand is sorted)
         return int(cand[k]), float(vals[k])
+    # Pruned search. The O1 constraint is checked lazily (determinant lemma) only for the candidates
+    # that reach the exact evaluation; infeasible ones are skipped, so the result is the brute-force one.
+    ld_M = float(slogdet_pd(M))
+    if constrained and not np.isfinite(ld_M):
+        ld_all = _pool_logdets(M, J)
+        feasible_of = lambda idx: ld_all[idx] >= logdet_min  # noqa: E731
+    elif constrained:
+        feasible_of = lambda idx: add_logdet_lemma(M, J[idx], logdet_M=ld_M) >= logdet_min  # noqa: E731
+    else:
+        feasible_of = None
     ub = _chunked(rayleigh_ritz_upper, M, J, p=p)
     stats["scored"] = stats.get("scored", 0) + N
     order = cand[np.argsort(-ub[cand], kind="stable")]
@@ -153,13 +166,17 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
                 order = np.concatenate([order[:pos], rest[keep]])
                 continue
         chunk = order[pos:pos + batch]
+        pos += batch
+        batch = min(2 * batch, 4096)
+        if feasible_of is not None:
+            chunk = chunk[feasible_of(chunk)]
+            if chunk.size == 0:
+                continue
         vals = add_lmin_exact(M, J[chunk])
         stats["evaluated"] = stats.get("evaluated", 0) + chunk.size
         for i, v in zip(chunk.tolist(), vals.tolist()):
             if v > best_v or (v == best_v and i < best_i):
                 best_i, best_v = i, v
-        pos += batch
-        batch = min(2 * batch, 4096)
     return best_i, best_v
 
 

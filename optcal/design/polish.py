@@ -151,10 +151,13 @@ def polish(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6):
             if oka and lma > lm0:
                 Q1, lm1, ld1, ok1 = Qa, lma, lda, oka
                 break
-    improved = bool(np.isfinite(lm1) and ok1 and lm1 > lm0)
+    # Kept when it meets O1ˢ and beats the start, or when the start did not meet O1ˢ at all.
+    improved = bool(np.isfinite(lm1) and ok1 and (lm1 > lm0 or not ok0))
     if improved:
         Q, lm, ld = Q1, lm1, ld1
         message = f"IPOPT {status} after {iterations} iterations: O3 {math.sqrt(max(lm0, 0)):.6g} -> {math.sqrt(lm1):.6g}"
+        if not ok0:
+            message += " (the start did not meet O1_min)"
     else:
         Q, lm, ld = Q0, lm0, ld0
         why = "O1 constraint violated" if not ok1 else "no O3 gain"
