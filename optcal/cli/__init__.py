@@ -18,6 +18,7 @@ COMMANDS = ["info", "identifiability", "indices"]
 COMMANDS.append("codegen")  # optcal/cli/codegen.py
 COMMANDS += ["identify", "measure", "simulate"]  # optcal/cli/{identify,measure,simulate}.py
 COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
+COMMANDS.append("report")  # optcal/cli/report.py
 
 
 class _Parser(argparse.ArgumentParser):

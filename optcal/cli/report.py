@@ -1,0 +1,23 @@
+"""``optcal report PROBLEM --design FILE``: one self-contained HTML page about a design."""
+
+from __future__ import annotations
+
+from ..report import write_report
+from ._common import add_problem_argument, problem_from_args
+
+
+def register(sub):
+    p = sub.add_parser("report", help="an HTML page with a design's indices, certificate, configurations and figures")
+    add_problem_argument(p)
+    p.add_argument("--design", required=True, metavar="FILE",
+                   help="a design JSON (optcal design --out) or a CSV of configurations in degrees")
+    p.add_argument("--out", default="report.html", metavar="FILE.html", help="output page (default report.html)")
+    p.add_argument("--title", default=None, help="page title")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    problem = problem_from_args(args)
+    text = write_report(args.out, problem, args.design, title=args.title)
+    print(f"wrote {args.out} ({len(text.encode()) // 1024} KB)")
+    return 0

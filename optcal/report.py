@@ -1,0 +1,273 @@
+"""A self-contained HTML page about one design, to share with a colleague (``optcal report``).
+
+    import optcal as oc
+    from optcal.report import design_report, write_report
+    html = design_report(oc.load_problem("paper_4dof"), "design.json")
+    write_report("report.html", oc.load_problem("paper_4dof"), "design.json")
+
+The page holds: the problem (robot, measurement, declared parameters), the design's settings and status,
+the observability indices O1–O5 recomputed from the configurations (next to the values stored in the
+design file, when there are any), the certificate (upper bounds over the candidate pool), the
+configuration table in degrees, the per-stage indices, and figures embedded as base64 PNG: the robot in
+each configuration and, when the design file carries size-selection curves, O1/O3 against the set size.
+No external file, script or style sheet is referenced, so the page opens anywhere.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .errors import OptcalError
+from .indices import observability_indices
+from .io import atomic_write, read_configurations
+
+__all__ = ["load_design", "design_report", "write_report"]
+
+_INDEX_NAMES = ("O1", "O2", "O3", "O4", "O5")
+_INDEX_MEANING = {"O1": "D-optimality, (σ1⋯σm)^(1/m)/√n", "O2": "inverse condition number σm/σ1",
+                  "O3": "smallest singular value σm (E-optimality)", "O4": "noise amplification σm²/σ1",
+                  "O5": "1/Σ(1/σi)"}
+
+_CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;max-width:1100px;margin:2em auto;
+padding:0 1em;color:#222;line-height:1.4}
+h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:.5em 0;font-size:.92em}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f2f2f2}
+td.l,th.l{text-align:left}.muted{color:#666;font-size:.9em}.bad{color:#b00;font-weight:bold}
+.ok{color:#070;font-weight:bold}img{max-width:100%;border:1px solid #eee}
+"""
+
+
+def _fmt(value, digits=6):
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return f"{v:.{digits}g}" if math.isfinite(v) else str(v)
+    return str(value)
+
+
+def _esc(value, digits=6):
+    return html.escape(_fmt(value, digits))
+
+
+def _png_tag(fig, alt, dpi=100):
+    from .plots import figure_png
+
+    data = base64.b64encode(figure_png(fig, dpi=dpi)).decode("ascii")
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _number_dict(value, what):
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise OptcalError(f"design file: {what!r} must be an object, got {type(value).__name__}")
+    return value
+
+
+def load_design(problem, design):
+    """The configurations and metadata of a design.
+
+    Parameters
+    ----------
+    problem : Problem
+    design : path-like, dict or DesignResult
+        A design JSON file (``optcal design --out``), a CSV of configurations in degrees, the JSON's
+        dict, or a :class:`optcal.design.DesignResult`.
+
+    Returns
+    -------
+    (Q, meta) : ndarray (n, d) [rad], dict
+        ``meta`` is the design JSON's dict (empty for a CSV).
+
+    Raises
+    ------
+    OptcalError
+        Missing or malformed file, configurations that do not fit the problem, a design made for another
+        problem, malformed ``indices`` / ``certificate`` / ``stages`` / ``size_selection`` fields.
+    """
+    if hasattr(design, "to_dict") and hasattr(design, "Q"):
+        meta = design.to_dict()
+        Q = problem.check_configurations(np.asarray(design.Q, dtype=float), what="design configuration")
+    elif isinstance(design, dict):
+        meta = design
+        try:
+            q_deg = np.array(meta["configurations_deg"], dtype=float)
+        except KeyError:
+            raise OptcalError("design: a 'configurations_deg' list is needed") from None
+        except (TypeError, ValueError):
+            raise OptcalError("design: 'configurations_deg' must be a list of numeric rows") from None
+        if q_deg.ndim != 2 or q_deg.shape[1] != problem.n_joints:
+            raise OptcalError(f"design: 'configurations_deg' must hold {problem.n_joints} angles per configuration, "
+                              f"got shape {q_deg.shape}")
+        Q = problem.check_configurations(np.radians(q_deg), what="design configuration")
+    else:
+        path = Path(design)
+        meta = {}
+        if path.suffix.lower() == ".json" and path.is_file():
+            try:
+                meta = json.loads(path.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                meta = {}  # read_configurations names the problem
+            if isinstance(meta, dict) and meta.get("problem") not in (None, problem.name):
+                raise OptcalError(f"{path}: the design was made for problem {meta['problem']!r}, not {problem.name!r}")
+        Q = read_configurations(path, problem)  # validates existence, format, shape, limits
+        if path.suffix.lower() == ".json" and not isinstance(meta, dict):
+            raise OptcalError(f"{path}: a design JSON must be an object")
+    name = meta.get("problem")
+    if name is not None and name != problem.name:
+        raise OptcalError(f"the design was made for problem {name!r}, not {problem.name!r}")
+    for key in ("indices", "certificate", "stages", "size_selection"):
+        _number_dict(meta.get(key), key)
+    for k, v in (meta.get("indices") or {}).items():
+        if k in _INDEX_NAMES and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise OptcalError(f"design file: indices.{k} must be a number, got {v!r}")
+    return Q, meta
+
+
+def _table(header, rows, left=()):
+    head = "".join(f'<th class="{"l" if i in left else ""}">{html.escape(h)}</th>' for i, h in enumerate(header))
+    body = "".join("<tr>" + "".join(f'<td class="{"l" if i in left else ""}">{c}</td>' for i, c in enumerate(r))
+                   + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def design_report(problem, design, *, title=None, figures=True):
+    """The HTML page (a string) for ``design`` of ``problem``; see the module docstring.
+
+    Parameters
+    ----------
+    problem : Problem
+    design : path-like, dict or DesignResult
+        As :func:`load_design`.
+    title : str, optional
+    figures : bool
+        Embed the figures (stick figures, size curves).
+
+    Returns
+    -------
+    str
+        A complete HTML5 document. The configuration table has ``id="configurations"``, one row per
+        configuration, angles in degrees (prismatic joints in mm).
+    """
+    Q, meta = load_design(problem, design)
+    from . import __version__
+
+    J = problem.model.jacobian_batch(Q)
+    idx = observability_indices(J)
+    stored = meta.get("indices") or {}
+    n, d = Q.shape
+    title = title or f"optcal design report: {problem.name}, n = {n}"
+    parts = [f"<h1>{html.escape(title)}</h1>",
+             f'<p class="muted">generated by optcal {html.escape(__version__)}; angles in degrees</p>']
+
+    # --- summary
+    robot = problem.robot
+    conv = ", ".join(sorted({j.convention for j in robot.joints}))
+    rows = [["problem", html.escape(problem.name)],
+            ["robot", html.escape(f"{robot.name}: {d} joints ({conv}), "
+                                  + ", ".join(j.kind for j in robot.joints))],
+            ["measurement", html.escape(f"{problem.measurement} ({problem.n_rows} rows per configuration)")],
+            ["declared parameters", html.escape(f"{problem.n_params}: " + ", ".join(problem.parameters))],
+            ["configurations n", str(n)]]
+    for key, label in (("method", "method"), ("seed", "seed"), ("O1_min", "O1ˢ (lower limit on O1)"),
+                       ("status", "status"), ("message", "message")):
+        if key in meta:
+            rows.append([label, _esc(meta[key])])
+    if "success" in meta:
+        ok = bool(meta["success"])
+        rows.append(["success", f'<span class="{"ok" if ok else "bad"}">{"yes" if ok else "no"}</span>'])
+    o1s = meta.get("O1_min")
+    if isinstance(o1s, (int, float)) and not isinstance(o1s, bool):
+        met = idx["O1"] >= float(o1s) * (1 - 1e-9)
+        rows.append(["O1 ≥ O1ˢ", f'<span class="{"ok" if met else "bad"}">{"met" if met else "violated"}</span>'])
+    parts += ["<h2>Design</h2>", _table(["", ""], rows, left=(0, 1))]
+
+    # --- indices
+    irows = []
+    for k in _INDEX_NAMES:
+        s = stored.get(k)
+        agree = "" if s is None else ("✓" if math.isclose(float(s), idx[k], rel_tol=1e-6, abs_tol=1e-12)
+                                      else '<span class="bad">differs</span>')
+        irows.append([k, _esc(idx[k]), _esc(s), agree, html.escape(_INDEX_MEANING[k])])
+    parts += ["<h2>Observability indices</h2>",
+              f'<p class="muted">recomputed from the configurations with the nominal parameters '
+              f'(m = {idx["m"]} parameters, n = {idx["n"]} configurations)</p>',
+              _table(["index", "value", "in the design file", "", "meaning"], irows, left=(0, 4))]
+
+    # --- certificate
+    cert = meta.get("certificate")
+    parts.append("<h2>Certificate</h2>")
+    if cert:
+        crow = []
+        for key, label in (("O3_upper", "O3 upper bound"), ("O3_gap_percent", "O3 gap [%]"),
+                           ("O1_upper", "O1 upper bound"), ("O1_gap_percent", "O1 gap [%]")):
+            if key in cert:
+                crow.append([label, _esc(cert[key])])
+        for key, value in cert.items():
+            if key not in ("O3_upper", "O3_gap_percent", "O1_upper", "O1_gap_percent", "note", "pool"):
+                crow.append([html.escape(key), _esc(value)])
+        parts.append(_table(["", ""], crow, left=(0,)))
+        for key in ("pool", "note"):
+            if cert.get(key):
+                parts.append(f'<p class="muted">{html.escape(str(cert[key]))}</p>')
+    else:
+        parts.append('<p class="muted">no certificate in the design file</p>')
+
+    # --- configurations
+    units = ["mm" if j.kind == "prismatic" else "°" for j in robot.joints]
+    shown = np.array([[v * 1000.0 if u == "mm" else np.degrees(v) for v, u in zip(row, units)] for row in Q])
+    crow = [[str(i + 1)] + [f"{v:.3f}" for v in row] for i, row in enumerate(shown)]
+    header = ["#"] + [f"{name} [{u}]" for name, u in zip(problem.joint_names, units)]
+    parts += ["<h2>Configurations</h2>", _table(header, crow).replace("<table>", '<table id="configurations">', 1)]
+
+    # --- stages
+    stages = meta.get("stages") or {}
+    srows = []
+    for name, st in stages.items():
+        if isinstance(st, dict) and ("O1" in st or "O3" in st):
+            extra = ", ".join(f"{k} {_fmt(v)}" for k, v in st.items()
+                              if k not in ("O1", "O3", "pool_indices", "tries", "message") and not isinstance(v, (list, dict)))
+            srows.append([html.escape(name), _esc(st.get("O1")), _esc(st.get("O3")), html.escape(extra)])
+    if srows:
+        parts += ["<h2>Stages</h2>", _table(["stage", "O1", "O3", "details"], srows, left=(0, 3))]
+
+    # --- figures
+    if figures:
+        from .plots import plot_design_robot, plot_size_curves
+
+        parts += ["<h2>What will be measured</h2>",
+                  '<p class="muted">the robot (nominal parameters) in each configuration; red square: end '
+                  "effector, red/green/blue: its frame axes</p>",
+                  _png_tag(plot_design_robot(problem, Q), "stick figures of the configurations")]
+        size = meta.get("size_selection") or {}
+        if all(k in size for k in ("sizes", "O1_mean", "O3_mean")):
+            try:
+                fig = plot_size_curves({**size, "n": size.get("n"), "O1_min": size.get("O1_min")},
+                                       title=problem.name)
+            except (TypeError, ValueError):
+                raise OptcalError("design file: size_selection curves must be numeric lists of equal length") from None
+            parts += ["<h2>Size selection</h2>", _png_tag(fig, "O1 and O3 against the set size")]
+
+    body = "\n".join(parts)
+    return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+            f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n")
+
+
+def write_report(path, problem, design, **kwargs):
+    """Build the page (everything validated first) and write it atomically to ``path``; returns the HTML."""
+    text = design_report(problem, design, **kwargs)
+    atomic_write(path, text)
+    return text
