@@ -2,6 +2,9 @@
 
 import base64
 import json
+import shutil
+import subprocess
+import tempfile
 from html.parser import HTMLParser
 
 import numpy as np
@@ -160,3 +163,21 @@ def test_load_design_from_a_result_object(p3):
     Q, meta = load_design(p3, r)
     np.testing.assert_array_equal(Q, r.Q)
     assert meta["method"] == "random"
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium is not installed (apt-get install -y chromium)")
+def test_report_opens_in_headless_chromium(design3, tmp_path):
+    """The page renders in a browser: the screenshot has the window's size and is not blank."""
+    from matplotlib.image import imread
+
+    page, png = tmp_path / "report.html", tmp_path / "shot.png"
+    assert main(["report", "paper_3dof", "--design", str(design3), "--out", str(page)]) == 0
+    with tempfile.TemporaryDirectory() as profile:
+        subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={profile}", "--window-size=1000,1400", f"--screenshot={png}",
+                        page.resolve().as_uri()], check=True, capture_output=True, timeout=120)
+    img = imread(png)
+    assert img.shape[:2] == (1400, 1000)
+    ink = (img[..., :3].mean(axis=2) < 0.5).mean()  # dark pixels: text, table lines, the robot
+    assert ink > 0.005
