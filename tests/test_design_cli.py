@@ -75,7 +75,9 @@ def test_size_command_json_and_plot(tmp_path, capsys):
     assert d["problem"] == "paper_3dof" and d["sizes"][0] == 2 and d["sizes"][-1] == 50
     assert d["n"] in d["sizes"] and 0 < d["O1_min"] < 2 and "5 %" in d["rule"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert set(d["V_P"]) == {"5", "10", "20"} and all(v["O3_percent"] > 0 for v in d["V_P"].values())
     assert main(["size", "paper_3dof", "--sets", "0"]) == 2
+    assert main(["size", "paper_3dof", "--vp-sizes", "1"]) == 2
 
 
 def test_pareto_flag_json(tmp_path, capsys):

@@ -79,6 +79,24 @@ def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
     assert again.o3 >= r.indices["O3"] - 1e-12 and again.o1 >= 0.9
 
 
+def test_polish_repairs_an_infeasible_start():
+    problem = oc.load_problem("paper_4dof")
+    pool = Pool(problem)
+    r = design(problem, 10, 0.0, rng=0, pool=pool, shrink=False, polish=False, certify=False, n_tries=2)
+    assert r.indices["O1"] < 0.934  # the max-O3 grid design (O1 ≈ 0.91) misses the paper's O1s
+    po = polish(problem, r.Q, 0.934)
+    assert po.improved and po.o1 >= 0.934 and po.status  # IPOPT may stop at max_iter; reported, not hidden
+
+
+@pytest.mark.slow
+def test_paper_5dof_pipeline_meets_o1_and_certificate():
+    problem = oc.load_problem("paper_5dof")
+    r = design(problem, rng=0)
+    assert r.success and r.indices["O1"] >= r.o1_min
+    assert r.certificate["O3_upper"] >= r.stages["exchange"]["O3"]
+    assert r.certificate["O1_upper"] >= r.stages["exchange"]["O1"]
+
+
 def test_infeasible_o1_min_names_the_best_reachable(problem3, pool3):
     with pytest.raises(oc.OptcalError, match=r"cannot be met with n = 5.*best design found reaches O1 = "):
         design(problem3, 5, 3.0, rng=0, pool=pool3)

@@ -7,7 +7,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from ..design import select_size
+from ..design import select_size, size_spread
 from ..errors import OptcalError
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
 
@@ -21,6 +21,8 @@ def register(sub):
                    help="relative convergence tolerance of the O1 curve (default 0.05)")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--plot", metavar="FILE.png", help="save the O1/O3 curves as a PNG")
+    p.add_argument("--vp-sizes", default="5,10,20", metavar="H,H,...",
+                   help="sizes for the V_P spread of 50 random sets (paper eq. 33; default 5,10,20; '' for none)")
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -61,13 +63,25 @@ def run(args):
         raise OptcalError(f"--sets must be a positive integer, got {args.sets}")
     if args.threshold is not None and not 0 < args.threshold < 1:
         raise OptcalError(f"--threshold must be between 0 and 1, got {args.threshold}")
+    try:
+        vp_sizes = [int(v) for v in args.vp_sizes.split(",") if v.strip()]
+    except ValueError:
+        raise OptcalError(f"--vp-sizes must be comma-separated whole numbers, got {args.vp_sizes!r}") from None
     problem = problem_from_args(args)
+    for h in vp_sizes:
+        if not problem.n_min <= h <= problem.pool_size:
+            raise OptcalError(f"--vp-sizes: {h} is outside n_L = {problem.n_min} ... pool size {problem.pool_size}")
     r = select_size(problem, n_sets=args.sets, threshold=args.threshold, rng=args.seed)
     if args.plot:
         plot(r, args.plot, problem.name)
-    data = {"problem": problem.name, **r.to_dict()}
+    vp = size_spread(problem, vp_sizes, n_sets=50, rng=args.seed) if vp_sizes else {}
+    data = {"problem": problem.name, **r.to_dict(),
+            "V_P": {str(h): {"O1_percent": v["V_P_O1"], "O3_percent": v["V_P_O3"]} for h, v in vp.items()}}
     rows = [[int(h), f"{a:.4f}", f"{b:.4f}"] for h, a, b in zip(r.sizes, r.o1_mean, r.o3_mean)]
     text = (f"problem {problem.name}: n = {r.n}, O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
             f"rule: {r.rule}\n\n" + table(rows, ["h", "O1 mean", "O3 mean"]))
+    if vp:
+        text += "\n\nV_P (eq. 33) over 50 random sets:\n" + table(
+            [[h, f"{v['V_P_O1']:.1f} %", f"{v['V_P_O3']:.1f} %"] for h, v in vp.items()], ["h", "O1", "O3"])
     emit(args, data, text)
     return 0
