@@ -45,7 +45,6 @@ maximises O3. The paper draws one set per size; we average `N_SETS` sets per siz
 smooth enough for a rule to read n from it (the rule is printed below: the smallest size from which the
 mean O1 stays within 5 % of its plateau)."""),
     ("code", SETUP + '''
-from optcal.design import select_size
 from optcal.plots import plot_size_curves
 
 N_SETS = 3 if QUICK else 30   # random sets per size (the paper: 1)'''),
@@ -53,7 +52,7 @@ N_SETS = 3 if QUICK else 30   # random sets per size (the paper: 1)'''),
 results = {}
 for name in ["paper_3dof", "paper_4dof", "paper_5dof"]:
     problem = oc.load_problem(name)
-    results[name] = size = select_size(problem, n_sets=N_SETS, rng=0)
+    results[name] = size = oc.select_size(problem, n_sets=N_SETS, rng=0)
     print(f"{name}: m = {problem.n_params}, pool {problem.pool_size} configurations, "
           f"h = {problem.n_min}..{problem.n_max}:  n = {size.n},  O1s = {size.o1_min:.4f}")
 print()
@@ -78,7 +77,7 @@ smaller robots."""),
 With a single random set per size the O1 curve is already recognisable, but n read from it depends on
 the draw; that is why `optcal size` averages several sets (`--sets`)."""),
     ("code", '''\
-single = select_size(oc.load_problem("paper_4dof"), n_sets=1, rng=0)
+single = oc.select_size(oc.load_problem("paper_4dof"), n_sets=1, rng=0)
 print(f"one set per size: n = {single.n}, O1s = {single.o1_min:.4f}")
 plot_size_curves(single, title="4-DOF robot, one random set per size")'''),
     ("md", """\
@@ -101,12 +100,11 @@ V_P = (O_max − O_min) / O_min × 100 %   (eq. 33).
 The paper's point: **the composition of a set changes O3 far more than O1**, and the two are hardly
 related, so maximising O1 (classical DETMAX) does not give a good O3."""),
     ("code", SETUP + '''
-from optcal.design import size_spread
 from optcal.plots import plot_spread
 
 N_SETS = 50   # as in the paper (cheap: one SVD per set)
 problem = oc.load_problem("paper_4dof")
-spread = size_spread(problem, (5, 10, 20), n_sets=N_SETS, rng=0)'''),
+spread = oc.size_spread(problem, (5, 10, 20), n_sets=N_SETS, rng=0)'''),
     ("code", '''\
 PAPER_VP = {5: (27.9, 224.3), 10: (9.8, 137.2), 20: (7.7, 73.6)}   # quoted in the paper's Section 5.2
 print(f"{'n':>3} {'V_P(O1) ours':>13} {'paper':>7} {'V_P(O3) ours':>13} {'paper':>7}  corr(O1, O3)")
@@ -139,7 +137,7 @@ The paper's comparison (Section 5.4): n = 10 configurations for the 4-DOF robot,
 
 We also evaluate the paper's own Table 5 configurations with our model."""),
     ("code", SETUP + '''
-from optcal.design import Pool, design, pareto_front
+from optcal.design import Pool
 from optcal.plots import plot_design_indices, plot_design_robot, plot_pareto
 
 N_TRIES = 2 if QUICK else 6        # initial-set tries of the exchange
@@ -150,9 +148,9 @@ pool = Pool(problem)               # the 20 736 grid configurations and their Ja
 print(problem.name, problem.n_params, "parameters,", problem.pool_size, "candidates")'''),
     ("code", '''\
 designs = {
-    "proposed": design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool),
-    "DETMAX-O1": design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool),
-    "random": design(problem, 10, method="random", rng=0, pool=pool),
+    "proposed": oc.design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool),
+    "DETMAX-O1": oc.design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool),
+    "random": oc.design(problem, 10, method="random", rng=0, pool=pool),
 }
 for name, d in designs.items():
     print(f"{name:10s} success={d.success}  status: {d.status}  ({sum(d.timings.values()):.1f} s)")'''),
@@ -175,8 +173,10 @@ for name, idx in ours.items():
   and units agree), but **O1 = 0.909, not 0.9389**, and 0.909 is below the paper's own limit O1ˢ = 0.934.
   Dropping single parameters does not give 0.9389 either: the quoted O1 is not reproducible from the
   published table.
-* Our proposed design satisfies O1 ≥ 0.934 and reaches an O3 close to Table 5's (and above it when the
-  exchange finds a better start; the certificate below bounds what is possible on the grid).
+* Our proposed design meets the constraint with O1 = 0.934 exactly (the constraint is active) and reaches
+  O3 ≈ 1.06. Table 5 has a larger O3 (1.0827), but only because it does not meet the paper's own
+  constraint (its O1 is 0.909 < 0.934); on the Pareto plot below it lies left of the red O1ˢ line, in the
+  region where larger O3 is possible.
 * Our DETMAX-O1 design has a *higher* O1 than the paper's (it is the D-optimal design: 0.95–0.96 against
   0.8442), with a much lower O3 than the proposed design, as in the paper. Random sets of 10 have
   O1 ≈ 0.83–0.94 here (mean 0.897), above the paper's 0.7270.
@@ -202,7 +202,7 @@ Raising O1ˢ forces the exchange towards D-optimal sets and lowers the best O3 r
 sweeps O1ˢ between the best-O3 design and the D-optimal design and keeps the non-dominated (O1, O3)
 points; the designs above are marked on it. The red dotted line is the paper's O1ˢ = 0.934."""),
     ("code", '''\
-front = pareto_front(pool.J, 10, n_points=PARETO_POINTS, n_tries=1, rng=0)
+front = oc.pareto_front(pool.J, 10, n_points=PARETO_POINTS, n_tries=1, rng=0)
 for p in front:
     print(f"O1 = {p['O1']:.4f}  O3 = {p['O3']:.4f}")
 marks = {**ours}
@@ -220,12 +220,16 @@ from optcal.io import write_json, write_configurations_csv
 out = Path(tempfile.mkdtemp(prefix="optcal_nb3_"))
 write_json(out / "proposed.json", designs["proposed"].to_dict())        # the file `optcal design --out` writes
 write_configurations_csv(out / "proposed.csv", problem, designs["proposed"].Q)
-print((out / "proposed.csv").read_text())'''),
+print((out / "proposed.csv").read_text())
+
+from optcal.report import write_report
+write_report(out / "report.html", problem, out / "proposed.json")   # what `optcal report` writes
+print("report:", out / "report.html")'''),
     ("md", """\
 The same designs come from the command line, e.g.
 `optcal design paper_4dof --n-poses 10 --o1-min 0.934 --out proposed.json --csv proposed.csv`,
-and `optcal report paper_4dof --design proposed.json --out report.html` turns the JSON into a page to
-share (indices, certificate, configuration table and the stick figures)."""),
+and `optcal report paper_4dof --design proposed.json --out report.html` turns the JSON into the page
+written above (indices, certificate, configuration table and the stick figures), to share."""),
 ]
 
 # ------------------------------------------------------------------------------------------------
@@ -246,7 +250,7 @@ is fewer runs so the notebook finishes quickly.
 Noise: the paper's "N(0, 10⁻³), mm and rad" is read as standard deviations (`noise="paper"`:
 σ_pos = 10⁻⁶ m, σ_rot = 10⁻³ rad, σ_enc = 10⁻⁸ rad)."""),
     ("code", SETUP + '''
-from optcal.design import Pool, design
+from optcal.design import Pool
 from optcal.plots import plot_study_distributions, plot_study_typical, plot_sweep
 
 RUNS = 500 if not QUICK else 20          # runs per design (the paper: 500)
@@ -268,9 +272,9 @@ The designs of notebook 3 (same seeds), without the certificates."""),
 pool = Pool(problem)
 N_TRIES = 2 if QUICK else 6
 designs = {
-    "proposed": design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
-    "DETMAX-O1": design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
-    "random": design(problem, 10, method="random", rng=0, pool=pool, certify=False).Q,
+    "proposed": oc.design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
+    "DETMAX-O1": oc.design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
+    "random": oc.design(problem, 10, method="random", rng=0, pool=pool, certify=False).Q,
     "paper Table 5": np.radians(TABLE5_DEG),
 }
 study = oc.simulate_study(problem, designs, runs=RUNS, rng=0)
@@ -293,6 +297,8 @@ ambiguous (`noise="paper-variance"` or `sigma_pos=1e-3` give millimetres). What 
 ordering by design: random designs are the worst, by a factor of about 1.5 in our 500-run study (not 3);
 the O1-maximising design is as good as, or slightly better than, the proposed one in δ_D, while the
 identification accuracy P_Ω is similar for all designs (the paper also found similar P_Ω in Figure 14).
+The paper's Table 5, which has the largest O3 of all, does about as poorly as the random design in δ_D:
+in this study a large O3 alone does not predict a small position error.
 The box plots (Figures 15–16) show the spread over runs; a single run (Figures 13–14) can rank the
 designs differently, which is the paper's own caution."""),
 ]
@@ -319,7 +325,6 @@ To make this a reusable problem file, put the same lines in `problems/my_arm.py`
 import tempfile
 from pathlib import Path
 from optcal import deg
-from optcal.design import design, select_size
 from optcal.plots import plot_design_robot, plot_size_curves
 
 RUNS = 200 if not QUICK else 10
@@ -361,12 +366,12 @@ print(f"{problem.n_params} declared parameters, {problem.n_rows} rows per config
 ### 3. How many configurations, and which?
 Random-set O1 against the size (as in notebook 1), then the proposed design at the selected n and O1ˢ."""),
     ("code", '''\
-size = select_size(problem, n_sets=N_SETS, rng=0)
+size = oc.select_size(problem, n_sets=N_SETS, rng=0)
 print(f"n = {size.n}, O1s = {size.o1_min:.4f}")
 plot_size_curves(size, title="my_arm, position only")'''),
     ("code", '''\
-proposed = design(problem, size.n, size.o1_min, "proposed", n_tries=2 if QUICK else 6, rng=0)
-random_set = design(problem, size.n, method="random", rng=0)
+proposed = oc.design(problem, size.n, size.o1_min, "proposed", n_tries=2 if QUICK else 6, rng=0)
+random_set = oc.design(problem, size.n, method="random", rng=0)
 for name, d in (("proposed", proposed), ("random", random_set)):
     c = d.certificate
     print(f"{name:9s} O1 = {d.indices['O1']:.4f}  O3 = {d.indices['O3']:.4g}  "
