@@ -100,32 +100,41 @@ def _rank_one_scores(J, v):
 def _sphere_bound(J, n, v, iters=300, step=0.1, inner=10):
     """Best top-n-sum of ‖J_c v‖² over unit vectors v found by subgradient steps on the sphere.
 
-    Rank-one E = v vᵀ in the full parameter space (not restricted to a subspace). Steps use a working
-    set refreshed every ``inner`` steps; every candidate bound is a full-pool evaluation.
+    Rank-one E = v vᵀ in the full parameter space (not restricted to a subspace): a phase of ``iters``
+    steps of length ``step``/√k, then a phase of ``iters // 2`` steps of a fifth of that length from the
+    best v found. Steps use a working set refreshed every ``inner`` steps; every candidate bound is a
+    full-pool evaluation.
     """
     N = J.shape[0]
     v = v / np.linalg.norm(v)
-    best = math.inf
-    it = 0
-    while it < iters:
-        s = _rank_one_scores(J, v)
-        best = min(best, _top_sum(s, n))
-        k = min(N, 100 * n)
-        work = J[np.argpartition(s, N - k)[N - k:]]
-        for _ in range(inner):
-            y = np.einsum("krm,m->kr", work, v)
-            sw = np.einsum("kr,kr->k", y, y)
-            top = np.argpartition(sw, sw.size - n)[sw.size - n:]
-            g = 2.0 * np.einsum("krm,kr->m", work[top], y[top])
-            g -= (g @ v) * v
-            ng = np.linalg.norm(g)
-            it += 1
-            if ng == 0:
-                it = iters
-                break
-            v = v - step / np.sqrt(it) * g / ng
-            v /= np.linalg.norm(v)
-    return min(best, _top_sum(_rank_one_scores(J, v), n))
+    best, best_v = math.inf, v
+    for phase_iters, phase_step in ((iters, step), (iters // 2, step / 5.0)):
+        v = best_v
+        it = 0
+        while it < phase_iters:
+            s = _rank_one_scores(J, v)
+            value = _top_sum(s, n)
+            if value < best:
+                best, best_v = value, v
+            k = min(N, 100 * n)
+            work = J[np.argpartition(s, N - k)[N - k:]]
+            for _ in range(inner):
+                y = np.einsum("krm,m->kr", work, v)
+                sw = np.einsum("kr,kr->k", y, y)
+                top = np.argpartition(sw, sw.size - n)[sw.size - n:]
+                g = 2.0 * np.einsum("krm,kr->m", work[top], y[top])
+                g -= (g @ v) * v
+                ng = np.linalg.norm(g)
+                it += 1
+                if ng == 0:
+                    it = phase_iters
+                    break
+                v = v - phase_step / np.sqrt(it) * g / ng
+                v /= np.linalg.norm(v)
+        value = _top_sum(_rank_one_scores(J, v), n)
+        if value < best:
+            best, best_v = value, v
+    return best
 
 
 def o3_upper_bound(J, n, M_ref, *, p=4, subgradient_iters=200):
