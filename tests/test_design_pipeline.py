@@ -1,7 +1,5 @@
 """The design pipeline: constraint, monotone stages, joint limits, certificates, baselines, Pareto front."""
 
-import math
-
 import numpy as np
 import pytest
 

@@ -13,8 +13,6 @@ bounds), :mod:`.pareto` (O1–O3 trade-off), :mod:`.pipeline` (all of it).
 
 from __future__ import annotations
 
-import numpy as np
-
 from ._pool import Pool
 from .certificate import certificate, o1_upper_bound, o3_upper_bound
 from .exchange import ExchangeResult, detmax, exchange_design, random_design

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import (_CHUNK, add_lmin_exact, beats, add_logdet_exact, add_logdet_lemma, information, logdet_threshold,
+from ._pool import (add_lmin_exact, beats, add_logdet_lemma, information, logdet_threshold,
                     o1_from_logdet, rayleigh_ritz_upper, remove_scores, slogdet_pd)
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",

@@ -152,7 +152,7 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
     ----------
     problem : optcal.Problem
     n_poses : int, optional          design size n (default: size selection)
-    o1_min : float, optional         O1ˢ (default: size selection; "proposed" only)
+    o1_min : float, optional         O1ˢ (default: size selection; "proposed" only; 0 = no O1 constraint)
     method : {"proposed", "detmax-o1", "random"}
     shrink, polish : bool            the set-shrinking and IPOPT stages ("proposed" only)
     K : int                          window halvings per angle in set shrinking
