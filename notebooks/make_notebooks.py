@@ -202,7 +202,7 @@ Raising O1ˢ forces the exchange towards D-optimal sets and lowers the best O3 r
 sweeps O1ˢ between the best-O3 design and the D-optimal design and keeps the non-dominated (O1, O3)
 points; the designs above are marked on it. The red dotted line is the paper's O1ˢ = 0.934."""),
     ("code", '''\
-front = oc.pareto_front(pool.J, 10, n_points=PARETO_POINTS, n_tries=1, rng=0)
+front = oc.pareto_front(pool.J, 10, n_points=PARETO_POINTS, n_tries=1 if QUICK else 4, rng=0)
 for p in front:
     print(f"O1 = {p['O1']:.4f}  O3 = {p['O3']:.4f}")
 marks = {**ours}

@@ -9,7 +9,8 @@ The page holds: the problem (robot, measurement, declared parameters), the desig
 the observability indices O1–O5 recomputed from the configurations (next to the values stored in the
 design file, when there are any), the certificate (upper bounds over the candidate pool), the
 configuration table in degrees, the per-stage indices, and figures embedded as base64 PNG: the robot in
-each configuration and, when the design file carries size-selection curves, O1/O3 against the set size.
+each configuration and, given size-selection curves (``optcal size --json`` output, or a design file
+that carries them), O1/O3 against the set size.
 No external file, script or style sheet is referenced, so the page opens anywhere.
 """
 
@@ -27,7 +28,7 @@ from .errors import OptcalError
 from .indices import observability_indices
 from .io import atomic_write, read_configurations
 
-__all__ = ["load_design", "design_report", "write_report"]
+__all__ = ["load_design", "load_size", "design_report", "write_report"]
 
 _INDEX_NAMES = ("O1", "O2", "O3", "O4", "O5")
 _INDEX_MEANING = {"O1": "D-optimality, (σ1⋯σm)^(1/m)/√n", "O2": "inverse condition number σm/σ1",
@@ -145,7 +146,41 @@ def _table(header, rows, left=()):
     return f"<table>{thead}<tbody>{body}</tbody></table>"
 
 
-def design_report(problem, design, *, title=None, figures=True):
+def load_size(problem, size):
+    """Size-selection curves for the report: ``optcal size --json`` output (path) or its dict.
+
+    Returns a dict with ``sizes``, ``O1_mean``, ``O3_mean`` (equal-length numeric lists), ``n``, ``O1_min``.
+    """
+    if not isinstance(size, dict):
+        path = Path(size)
+        if not path.is_file():
+            raise OptcalError(f"size file not found: {path}")
+        try:
+            size = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise OptcalError(f"{path}: not valid JSON ({exc})") from None
+        if not isinstance(size, dict):
+            raise OptcalError(f"{path}: a size file must be a JSON object (optcal size --json)")
+    name = size.get("problem")
+    if name is not None and name != problem.name:
+        raise OptcalError(f"the size curves were made for problem {name!r}, not {problem.name!r}")
+    try:
+        arrays = [np.asarray(size[k], dtype=float) for k in ("sizes", "O1_mean", "O3_mean")]
+    except KeyError as exc:
+        raise OptcalError(f"size curves need 'sizes', 'O1_mean' and 'O3_mean' (missing {exc})") from None
+    except (TypeError, ValueError):
+        raise OptcalError("size curves: 'sizes', 'O1_mean' and 'O3_mean' must be numeric lists") from None
+    if any(a.ndim != 1 for a in arrays) or len({a.size for a in arrays}) != 1 or arrays[0].size == 0:
+        raise OptcalError("size curves: 'sizes', 'O1_mean' and 'O3_mean' must be lists of the same length")
+    for k in ("n", "O1_min"):
+        v = size.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise OptcalError(f"size curves: {k!r} must be a number, got {v!r}")
+    return {"sizes": arrays[0], "O1_mean": arrays[1], "O3_mean": arrays[2], "n": size.get("n"),
+            "O1_min": size.get("O1_min")}
+
+
+def design_report(problem, design, *, title=None, figures=True, size=None):
     """The HTML page (a string) for ``design`` of ``problem``; see the module docstring.
 
     Parameters
@@ -156,6 +191,9 @@ def design_report(problem, design, *, title=None, figures=True):
     title : str, optional
     figures : bool
         Embed the figures (stick figures, size curves).
+    size : path-like or dict, optional
+        Size-selection curves (``optcal size --json`` output) to draw; by default the design file's
+        ``size_selection`` curves, when it has them.
 
     Returns
     -------
@@ -164,6 +202,11 @@ def design_report(problem, design, *, title=None, figures=True):
         configuration, angles in degrees (prismatic joints in mm).
     """
     Q, meta = load_design(problem, design)
+    if size is not None:
+        size = load_size(problem, size)
+    else:
+        sel = meta.get("size_selection") or {}
+        size = load_size(problem, sel) if all(k in sel for k in ("sizes", "O1_mean", "O3_mean")) else None
     from . import __version__
 
     J = problem.model.jacobian_batch(Q)
@@ -253,14 +296,11 @@ def design_report(problem, design, *, title=None, figures=True):
                   '<p class="muted">the robot (nominal parameters) in each configuration; red square: end '
                   "effector, red/green/blue: its frame axes</p>",
                   _png_tag(plot_design_robot(problem, Q), "stick figures of the configurations")]
-        size = meta.get("size_selection") or {}
-        if all(k in size for k in ("sizes", "O1_mean", "O3_mean")):
-            try:
-                fig = plot_size_curves({**size, "n": size.get("n"), "O1_min": size.get("O1_min")},
-                                       title=problem.name)
-            except (TypeError, ValueError):
-                raise OptcalError("design file: size_selection curves must be numeric lists of equal length") from None
-            parts += ["<h2>Size selection</h2>", _png_tag(fig, "O1 and O3 against the set size")]
+        if size is not None:
+            parts += ["<h2>Size selection</h2>",
+                      '<p class="muted">O1 and O3 of random configuration sets against their size (paper '
+                      "Figures 4–6); red dotted: the selected n and O1ˢ</p>",
+                      _png_tag(plot_size_curves(size, title=problem.name), "O1 and O3 against the set size")]
 
     body = "\n".join(parts)
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"

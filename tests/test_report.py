@@ -124,6 +124,29 @@ def test_report_from_a_csv_and_a_size_curve(p3, tmp_path):
     assert len(page.images) == 2 and "Size selection" in design_report(p3, meta)
 
 
+def test_report_with_size_curves_from_optcal_size(design3, tmp_path, capsys):
+    size_json = tmp_path / "size.json"
+    assert main(["size", "paper_3dof", "--sets", "2", "--json"]) == 0
+    size_json.write_text(capsys.readouterr().out)
+    out = tmp_path / "r.html"
+    assert main(["report", "paper_3dof", "--design", str(design3), "--size", str(size_json), "--out", str(out)]) == 0
+    page = _parse(out.read_text())
+    assert len(page.images) == 2
+    for src in page.images:
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == PNG
+    # bad size files: one line, exit 2, nothing written
+    out.unlink()
+    capsys.readouterr()
+    for content, message in (('{"sizes": [1, 2], "O1_mean": [1], "O3_mean": [1, 2]}', "same length"),
+                             ('{"problem": "paper_4dof", "sizes": [1], "O1_mean": [1], "O3_mean": [1]}',
+                              "made for problem 'paper_4dof'"), ("[1]", "JSON object")):
+        size_json.write_text(content)
+        assert main(["report", "paper_3dof", "--design", str(design3), "--size", str(size_json), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()
+
+
 def test_report_flags_stored_indices_that_differ(p3):
     q = p3.candidates()[[5, 300, 700, 1100, 1500]]
     meta = {"configurations_deg": np.degrees(q).tolist(), "indices": {"O1": 0.5, "O3": 9.0}, "O1_min": 10.0}

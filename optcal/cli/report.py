@@ -12,12 +12,13 @@ def register(sub):
     p.add_argument("--design", required=True, metavar="FILE",
                    help="a design JSON (optcal design --out) or a CSV of configurations in degrees")
     p.add_argument("--out", default="report.html", metavar="FILE.html", help="output page (default report.html)")
+    p.add_argument("--size", metavar="SIZE.json", help="size-selection curves to include (optcal size PROBLEM --json > SIZE.json)")
     p.add_argument("--title", default=None, help="page title")
     p.set_defaults(func=run)
 
 
 def run(args):
     problem = problem_from_args(args)
-    text = write_report(args.out, problem, args.design, title=args.title)
+    text = write_report(args.out, problem, args.design, title=args.title, size=args.size)
     print(f"wrote {args.out} ({len(text.encode()) // 1024} KB)")
     return 0
