@@ -2,7 +2,8 @@
 
 Nothing here shows a window: figures are built on ``matplotlib.figure.Figure`` directly (no pyplot
 state), so they work under any backend, in notebooks and in worker processes; save them with
-:func:`save_figure` (atomic) or ``fig.savefig(path)``.
+:func:`save_figure` (atomic) or ``fig.savefig(path)``. They are :class:`OptcalFigure` (a ``Figure``
+with ``_repr_png_``), so a figure that ends a Jupyter cell is shown without ``%matplotlib inline``.
 
 =====================================  ==================================================================
 function                               shows (paper figure)
@@ -27,9 +28,16 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-__all__ = ["plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
+__all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
            "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "save_figure",
            "figure_png"]
+
+class OptcalFigure(Figure):
+    """A matplotlib Figure that shows itself in Jupyter (``_repr_png_``) without a pyplot backend."""
+
+    def _repr_png_(self):
+        return figure_png(self, dpi=100)
+
 
 _METRIC_LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
                   "p_mean": "mean P_Ω [%]", "p_var": "var P_Ω [%²]"}
@@ -74,7 +82,7 @@ def plot_size_curves(size, *, title=None, show_sets=True, o1_min=None, n=None):
     sizes, o1m, o3m, o1, o3, n_sel, o1s = _size_arrays(size)
     n_sel = n_sel if n is None else n
     o1s = o1s if o1_min is None else o1_min
-    fig = Figure(figsize=(7.5, 6), layout="constrained")
+    fig = OptcalFigure(figsize=(7.5, 6), layout="constrained")
     ax1, ax3 = fig.subplots(2, 1, sharex=True)
     for ax, mean, every, name, colour in ((ax1, o1m, o1, "O1", "tab:blue"), (ax3, o3m, o3, "O3", "tab:green")):
         if show_sets and every is not None and every.ndim == 2 and every.shape[1] > 1:
@@ -117,7 +125,7 @@ def plot_spread(spread, *, title=None):
         correlation coefficient.
     """
     sizes = sorted(spread)
-    fig = Figure(figsize=(4.2 * len(sizes), 6.5), layout="constrained")
+    fig = OptcalFigure(figsize=(4.2 * len(sizes), 6.5), layout="constrained")
     axes = fig.subplots(2, len(sizes), squeeze=False)
     for k, h in enumerate(sizes):
         s = spread[h]
@@ -175,7 +183,7 @@ def plot_design_indices(designs, *, reference=None, indices=("O1", "O3"), title=
     """
     names = list(designs)
     vals = {name: _index_dict(designs[name]) for name in names}
-    fig = Figure(figsize=(3.2 * len(indices) + 1.5, 4.2), layout="constrained")
+    fig = OptcalFigure(figsize=(3.2 * len(indices) + 1.5, 4.2), layout="constrained")
     axes = fig.subplots(1, len(indices), squeeze=False)[0]
     colours = [f"C{k}" for k in range(len(names))]
     x = np.arange(len(names))
@@ -225,7 +233,7 @@ def plot_pareto(front, *, designs=None, o1_min=None, title=None):
         One axes; the front is the line ``"Pareto front"`` (O1 on x, O3 on y, sorted by O1).
     """
     pts = sorted(((float(p["O1"]), float(p["O3"])) for p in front))
-    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+    fig = OptcalFigure(figsize=(6.5, 4.5), layout="constrained")
     ax = fig.subplots()
     if pts:
         P = np.array(pts)
@@ -271,7 +279,7 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
     n = len(q)
     cols = min(columns, n)
     rows = -(-n // cols)
-    fig = Figure(figsize=(2.6 * cols, 2.6 * rows + 0.4), layout="constrained")
+    fig = OptcalFigure(figsize=(2.6 * cols, 2.6 * rows + 0.4), layout="constrained")
     for k, (qi, P) in enumerate(zip(q, origins)):
         ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
         ax.plot(P[0], P[1], P[2], "-o", color="tab:blue", lw=2, ms=3)
@@ -317,7 +325,7 @@ def plot_sweep(result, *, title=None):
     Figure
         Two axes (δ_D, P_Ω), each with lines ``"median"``, ``"mean"`` over the runs and a 5–95 % band.
     """
-    fig = Figure(figsize=(12, 4.5), layout="constrained")
+    fig = OptcalFigure(figsize=(12, 4.5), layout="constrained")
     axes = fig.subplots(1, 2)
     n = np.array([s.n for s in result.studies])
     for ax, key in zip(axes, ["delta_mean", "p_mean"]):
@@ -371,7 +379,7 @@ def plot_study_typical(result, *, title=None):
         Axes 0: one line per design (label = name) through δ_D [mm] of the validation configurations;
         axes 1: grouped bars of P_Ω [%] per declared parameter.
     """
-    fig = Figure(figsize=(12, 4.5), layout="constrained")
+    fig = OptcalFigure(figsize=(12, 4.5), layout="constrained")
     a, b = fig.subplots(1, 2)
     _draw_typical_delta(a, result)
     _draw_typical_p(b, result)
@@ -388,7 +396,7 @@ def plot_study_distributions(result, *, title=None):
         2×2 box plots (whiskers 5–95 %): mean δ_D, var δ_D (top), mean P_Ω, var P_Ω (bottom); one box per
         design.
     """
-    fig = Figure(figsize=(11, 8), layout="constrained")
+    fig = OptcalFigure(figsize=(11, 8), layout="constrained")
     axes = fig.subplots(2, 2)
     for ax, key in zip(axes.ravel(), ["delta_mean", "delta_var", "p_mean", "p_var"]):
         _draw_distribution(ax, result, key)
@@ -405,7 +413,7 @@ def plot_study(result, *, title=None):
         2×3 axes: [0,0] δ_D of run 1, [1,0] P_Ω of run 1, then box plots of mean δ_D, var δ_D (top) and
         mean P_Ω, var P_Ω (bottom).
     """
-    fig = Figure(figsize=(15, 8.5), layout="constrained")
+    fig = OptcalFigure(figsize=(15, 8.5), layout="constrained")
     axes = fig.subplots(2, 3)
     _draw_typical_delta(axes[0, 0], result)
     _draw_typical_p(axes[1, 0], result)

@@ -172,3 +172,12 @@ def test_sweep_figure_shows_the_summaries(p3):
                                [s.summary()["delta_mean"]["median"] for s in sweep.studies])
     np.testing.assert_allclose(_line(ax_p, "mean").get_ydata(), [s.summary()["p_mean"]["mean"] for s in sweep.studies])
     assert ax_d.get_yscale() == "log"
+
+
+def test_figures_show_themselves_in_jupyter():
+    """IPython displays an object with _repr_png_; no pyplot backend is needed."""
+    from optcal.plots import OptcalFigure
+
+    fig = plot_pareto([{"O1": 0.9, "O3": 1.0}, {"O1": 0.95, "O3": 0.8}])
+    assert isinstance(fig, OptcalFigure) and isinstance(fig, Figure)
+    assert fig._repr_png_()[:8] == b"\x89PNG\r\n\x1a\n"
