@@ -5,7 +5,8 @@
 Cells run in one namespace with the notebook's folder as working directory, as in Jupyter. A cell
 whose last expression is a matplotlib Figure is "displayed" by saving it as PNG into FIGURE_DIR
 (``<notebook>-cell<k>.png``), as are figures left open on pyplot. Any exception fails the run with
-the cell number. Notebooks read ``OPTCAL_NOTEBOOK_QUICK=1`` to use small settings.
+the cell number. Lines starting with ``%`` or ``!`` (IPython magics) are skipped. Notebooks read
+``OPTCAL_NOTEBOOK_QUICK=1`` to use small settings.
 """
 
 import ast
@@ -36,7 +37,8 @@ def run(notebook, out_dir=None):
     namespace = {"__name__": "__main__"}
     code_cells = [c for c in cells if c["cell_type"] == "code"]
     for k, cell in enumerate(code_cells, 1):
-        source = "".join(cell["source"])
+        # IPython magics and shell escapes (``%matplotlib inline``, ``!ls``) have no meaning outside IPython
+        source = "".join(ln for ln in cell["source"] if not ln.lstrip().startswith(("%", "!")))
         if not source.strip():
             continue
         try:

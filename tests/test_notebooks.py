@@ -64,3 +64,23 @@ def test_notebook_runs_and_draws(nb, tmp_path):
     assert {f"{nb.stem}-cell{k}.png" for k in expected} <= {p.name for p in produced}
     for p in produced:
         assert p.read_bytes()[:8] == PNG and p.stat().st_size > 5000, p.name
+
+
+def _tiny_notebook(path, sources):
+    cells = [{"cell_type": "code", "execution_count": None, "metadata": {}, "outputs": [],
+              "source": src.splitlines(keepends=True)} for src in sources]
+    path.write_text(json.dumps({"cells": cells, "metadata": {}, "nbformat": 4, "nbformat_minor": 5}))
+
+
+def test_runner_saves_displayed_figures_skips_magics_and_fails_on_errors(tmp_path):
+    good = tmp_path / "good.ipynb"
+    _tiny_notebook(good, ["%matplotlib inline\nfrom optcal.plots import plot_pareto\nx = 1",
+                          "plot_pareto([{'O1': 0.9, 'O3': 1.0}])", "y = x + 1"])
+    r = subprocess.run([sys.executable, str(RUNNER), str(good), str(tmp_path / "fig")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert [p.name for p in (tmp_path / "fig").iterdir()] == ["good-cell2.png"]
+    bad = tmp_path / "bad.ipynb"
+    _tiny_notebook(bad, ["x = 1", "raise ValueError('boom')", "open('never', 'w')"])
+    r = subprocess.run([sys.executable, str(RUNNER), str(bad)], capture_output=True, text=True)
+    assert r.returncode == 1 and "cell 2 failed" in r.stderr and "boom" in r.stderr
+    assert not (tmp_path / "never").exists()
