@@ -200,7 +200,10 @@ print(designs["proposed"].certificate["note"])'''),
 ### The O1–O3 trade-off (beyond the paper)
 Raising O1ˢ forces the exchange towards D-optimal sets and lowers the best O3 reachable. `pareto_front`
 sweeps O1ˢ between the best-O3 design and the D-optimal design and keeps the non-dominated (O1, O3)
-points; the designs above are marked on it. The red dotted line is the paper's O1ˢ = 0.934."""),
+points; the designs above are marked on it. The red dotted line is the paper's O1ˢ = 0.934. The front
+is made of grid designs; designs that leave the 30° grid (our proposed one after set shrinking and the
+IPOPT polish, the paper's Table 5 with angles such as 143.4° and 169.5°) can lie above it. Table 5 sits
+near the front's left end, at O1 ≈ 0.91: it buys its O3 with an O1 below the paper's limit."""),
     ("code", '''\
 front = oc.pareto_front(pool.J, 10, n_points=PARETO_POINTS, n_tries=1 if QUICK else 4, rng=0)
 for p in front:
