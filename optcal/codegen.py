@@ -34,7 +34,6 @@ code. The package holds, for a prefix ``P``:
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
@@ -48,7 +47,7 @@ import numpy as np
 
 from ._compile import c_compiler, compile_source
 from .errors import OptcalError
-from .io import to_json
+from .io import read_parameter_file, to_json
 from .problem import Problem
 
 __all__ = ["generate_c", "compile_codegen", "read_parameters_json", "check_prefix", "GeneratedLibrary",
@@ -84,40 +83,8 @@ def check_prefix(prefix):
 
 
 def read_parameters_json(path, problem: Problem):
-    """The full parameter vector (shape (n_all,), SI) from an identification result JSON.
-
-    The file holds ``{"parameters": {name: value, ...}}`` (values SI, as ``optcal identify`` writes);
-    it may give all parameters or only some: the others keep their nominal values. Unknown names,
-    non-finite values, ``"success": false`` and a ``"problem"`` other than ``problem.name`` are errors.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"parameter file not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OptcalError(f"{path}: cannot read ({exc})") from None
-    values = data.get("parameters") if isinstance(data, dict) else None
-    if isinstance(data, dict) and data.get("success") is False:
-        raise OptcalError(f"{path}: the identification did not succeed ({data.get('message', 'success is false')}); "
-                          "refusing to use its parameters")
-    if isinstance(data, dict) and isinstance(data.get("problem"), str) and data["problem"] != problem.name:
-        raise OptcalError(f"{path}: parameters identified for problem {data['problem']!r}, not {problem.name!r}")
-    if not isinstance(values, dict):
-        raise OptcalError(f"{path}: needs a 'parameters' object mapping parameter names to values (SI)")
-    names = problem.robot.parameter_names
-    unknown = [k for k in values if k not in names]
-    if unknown:
-        raise OptcalError(f"{path}: unknown parameter(s) {', '.join(map(repr, unknown))} "
-                          f"(robot {problem.robot.name!r} has {', '.join(names)})")
-    p = problem.robot.nominal.copy()
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise OptcalError(f"{path}: parameter {name!r} must be a finite number, got {value!r}")
-        p[names.index(name)] = float(value)
-    return p
+    """The full parameter vector from a params.json: :func:`optcal.io.read_parameter_file`."""
+    return read_parameter_file(path, problem, what="parameter")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -157,7 +124,7 @@ def _cholesky_solve_sx(A, b):
 def _functions(problem: Problem, prefix: str):
     """The named CasADi Functions of the package, keyed by short name."""
     model = problem.model
-    d, n_all, m, n_rows = model.n_joints, model.n_all, model.n_params, model.n_rows
+    d, n_all, m = model.n_joints, model.n_all, model.n_params
     n_y = model.predict.size1_out(0)
     q = ca.SX.sym("q", d)
     p = ca.SX.sym("p", n_all)

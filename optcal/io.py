@@ -21,7 +21,7 @@ from .errors import OptcalError
 from .problem import Problem
 
 __all__ = ["load_problem", "problem_dirs", "list_problems", "read_configurations", "write_configurations_csv",
-           "atomic_write", "atomic_write_bytes", "write_json", "to_json"]
+           "read_parameter_file", "atomic_write", "atomic_write_bytes", "write_json", "to_json"]
 
 _REPO_PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
@@ -138,6 +138,43 @@ def read_configurations(path, problem: Problem):
     if q_deg.shape[0] == 0:
         raise OptcalError(f"{path}: no configurations")
     return problem.check_configurations(np.radians(q_deg), what=f"{path}: configuration")
+
+
+def read_parameter_file(path, problem: Problem, *, what="parameter"):
+    """The full parameter vector (shape (n_all,), SI) from a JSON file with ``parameters`` {name: value}.
+
+    Written by ``optcal identify --out`` (params.json) and ``optcal measure --truth-out`` (truth.json).
+    All parameters or only some may be given: the others keep their nominal values. Unknown names,
+    non-finite values, ``"success": false`` and a ``"problem"`` other than ``problem.name`` are errors.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise OptcalError(f"{what} file not found: {path}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise OptcalError(f"{path}: cannot read ({exc})") from None
+    values = data.get("parameters") if isinstance(data, dict) else None
+    if isinstance(data, dict) and data.get("success") is False:
+        raise OptcalError(f"{path}: the identification did not succeed ({data.get('message', 'success is false')}); "
+                          "refusing to use its parameters")
+    if isinstance(data, dict) and isinstance(data.get("problem"), str) and data["problem"] != problem.name:
+        raise OptcalError(f"{path}: parameters identified for problem {data['problem']!r}, not {problem.name!r}")
+    if not isinstance(values, dict):
+        raise OptcalError(f"{path}: a {what} file needs a 'parameters' object mapping parameter names to values (SI)")
+    names = problem.robot.parameter_names
+    unknown = [k for k in values if k not in names]
+    if unknown:
+        raise OptcalError(f"{path}: unknown parameter(s) {', '.join(map(repr, unknown))}: they do not exist in robot "
+                          f"{problem.robot.name!r}, which has {', '.join(names)}")
+    p = problem.robot.nominal.copy()
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise OptcalError(f"{path}: parameter {name!r} must be a finite number, got {value!r}")
+        p[names.index(name)] = float(value)
+    return p
 
 
 def _is_number(cell):

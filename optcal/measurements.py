@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import math
 import warnings
 from pathlib import Path
@@ -60,7 +59,7 @@ import numpy as np
 
 from .errors import OptcalError
 from .identification import matrix_to_quaternion, quaternion_to_matrix
-from .io import atomic_write, write_json
+from .io import _is_number, atomic_write, read_parameter_file, write_json
 from .problem import Problem, deg
 
 __all__ = ["Measurements", "NOISE_PRESETS", "noise_levels", "parameter_errors", "true_parameters",
@@ -163,26 +162,8 @@ def true_parameters(problem: Problem, **kwargs):
 
 
 def read_truth(path, problem: Problem):
-    """The full parameter vector (n_all,) from a JSON file with ``parameters`` {name: value SI}."""
-    path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"truth file not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    params = data.get("parameters") if isinstance(data, dict) else None
-    if not isinstance(params, dict):
-        raise OptcalError(f"{path}: a truth file needs a 'parameters' object {{name: value}}")
-    names = problem.robot.parameter_names
-    p = problem.model.nominal.copy()
-    for name, value in params.items():
-        if name not in names:
-            raise OptcalError(f"{path}: parameter {name!r} does not exist in robot {problem.robot.name!r}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise OptcalError(f"{path}: parameter {name!r} must be a finite number, got {value!r}")
-        p[names.index(name)] = float(value)
-    return p
+    """The full parameter vector (n_all,) from a truth JSON: :func:`optcal.io.read_parameter_file`."""
+    return read_parameter_file(path, problem, what="truth")
 
 
 def write_truth(path, problem: Problem, p_true, **extra):
@@ -247,14 +228,6 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
     if problem.measurement == "pose":
         rot = expmap(sigma_rot * e_rot) @ T[:, :3, :3]
     return Measurements(q=q, position=pos, rotation=rot)
-
-
-def _is_number(cell):
-    try:
-        float(cell)
-        return True
-    except ValueError:
-        return False
 
 
 def _fmt(v):

@@ -12,3 +12,8 @@ PAPER = ("paper_3dof", "paper_4dof", "paper_5dof")
 @pytest.fixture(scope="session", params=PAPER)
 def paper_problem(request):
     return oc.load_problem(request.param)
+
+
+@pytest.fixture(scope="module")
+def p4():
+    return oc.load_problem("paper_4dof")

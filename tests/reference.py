@@ -73,3 +73,9 @@ def jacobian_fd(robot, q, p, index, measurement="pose", h=1e-6):
             col = np.concatenate([col, _log_small(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * h)])
         cols.append(col)
     return np.array(cols).T
+
+
+# The paper's Table 5 (its proposed 4-DOF design), joint angles in degrees.
+TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
+              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
+              [-90, 180, 180, 180], [148.5, 0, -158, 30]]

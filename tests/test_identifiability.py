@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-import pytest
 
 import optcal as oc
 from optcal.kinematics import KinematicModel

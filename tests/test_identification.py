@@ -9,14 +9,7 @@ from optcal.identification import identify, matrix_to_quaternion, min_measuremen
 from optcal.measurements import Measurements, parameter_errors, simulate_measurements
 from optcal.simulation import random_design
 
-TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
-              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
-              [-90, 180, 180, 180], [148.5, 0, -158, 30]]
-
-
-@pytest.fixture(scope="module")
-def p4():
-    return oc.load_problem("paper_4dof")
+from reference import TABLE5_DEG
 
 
 @pytest.fixture(scope="module")

@@ -8,19 +8,12 @@ from scipy.spatial.transform import Rotation
 
 import optcal as oc
 from optcal.cli import main
-from optcal.measurements import (NOISE_PRESETS, Measurements, expmap, noise_levels, parameter_errors,
+from optcal.measurements import (NOISE_PRESETS, expmap, noise_levels, parameter_errors,
                                  read_measurements, read_truth, simulate_measurements, write_measurements,
                                  write_truth)
 from optcal.simulation import random_design
 
-TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
-              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
-              [-90, 180, 180, 180], [148.5, 0, -158, 30]]
-
-
-@pytest.fixture(scope="module")
-def p4():
-    return oc.load_problem("paper_4dof")
+from reference import TABLE5_DEG
 
 
 @pytest.fixture()
@@ -111,7 +104,7 @@ def test_truth_files(p4, tmp_path):
     p = read_truth(path, p4)
     assert p[p4.robot.parameter_names.index("a3")] == 0.51
     assert np.count_nonzero(p != p4.model.nominal) == 1
-    for bad, msg in [({"parameters": {"zz": 1}}, "does not exist"), ({"parameters": {"a3": "x"}}, "finite number"),
+    for bad, msg in [({"parameters": {"zz": 1}}, "unknown parameter\\(s\\) 'zz': they do not exist"), ({"parameters": {"a3": "x"}}, "finite number"),
                      ({"params": {}}, "needs a 'parameters'")]:
         path.write_text(json.dumps(bad))
         with pytest.raises(oc.OptcalError, match=msg):
@@ -262,7 +255,7 @@ def test_measure_bad_input(design, tmp_path, capsys):
     truth = tmp_path / "truth.json"
     truth.write_text(json.dumps({"parameters": {"nope": 1.0}}))
     cases = [
-        (["--truth", str(truth)], "parameter 'nope' does not exist"),
+        (["--truth", str(truth)], "unknown parameter(s) 'nope': they do not exist"),
         (["--truth", str(tmp_path / "missing.json")], "truth file not found"),
         (["--truth-errors", "paper", "--sigma-pos", "-1"], "sigma_pos must be finite and non-negative"),
         (["--truth-errors", "paper", "--truth-out", str(out)], "name the same file"),

@@ -10,14 +10,7 @@ import optcal as oc
 from optcal.cli import main
 from optcal.simulation import plot_study, plot_sweep, random_design, simulate_study, size_sweep
 
-TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
-              [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
-              [-90, 180, 180, 180], [148.5, 0, -158, 30]]
-
-
-@pytest.fixture(scope="module")
-def p4():
-    return oc.load_problem("paper_4dof")
+from reference import TABLE5_DEG
 
 
 @pytest.fixture(scope="module")
