@@ -2,11 +2,6 @@
 
 from __future__ import annotations
 
-import io as _io
-import os
-import tempfile
-from pathlib import Path
-
 from ..design import select_size, size_spread
 from ..errors import OptcalError
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
@@ -28,34 +23,10 @@ def register(sub):
 
 
 def plot(result, path, title=""):
-    import matplotlib
+    """The O1/O3 size curves (:func:`optcal.plots.plot_size_curves`) written atomically as PNG."""
+    from ..plots import plot_size_curves, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax1 = plt.subplots(figsize=(7, 4))
-    ax1.plot(result.sizes, result.o1_mean, "b.-", label="O1 (mean)")
-    ax1.axvline(result.n, color="r", ls=":")
-    ax1.axhline(result.o1_min, color="r", ls=":")
-    ax1.set_xlabel("size of the configuration set h")
-    ax1.set_ylabel("O1", color="b")
-    ax2 = ax1.twinx()
-    ax2.plot(result.sizes, result.o3_mean, "g.-", label="O3 (mean)")
-    ax2.set_ylabel("O3", color="g")
-    ax1.set_title(f"{title}: n = {result.n}, O1s = {result.o1_min:.4f}")
-    fig.tight_layout()
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        plt.close(fig)
-        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(buf.getvalue())
-    os.replace(tmp, path)
+    save_figure(plot_size_curves(result, title=title or None), path, dpi=100)
 
 
 def run(args):
