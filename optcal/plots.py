@@ -443,7 +443,8 @@ def save_figure(fig, path, dpi=120):
 
     from .io import atomic_write_bytes
 
+    from pathlib import Path
+
     buf = _io.BytesIO()
-    suffix = str(path).rsplit(".", 1)[-1].lower() if "." in str(path) else "png"
-    fig.savefig(buf, format=suffix, dpi=dpi)
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".").lower() or "png", dpi=dpi)
     atomic_write_bytes(path, buf.getvalue())

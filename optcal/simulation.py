@@ -510,38 +510,15 @@ def plot_study(result: StudyResult, path):
     distributions over runs of the per-run means and variances. Written atomically as PNG.
 
     The figure itself is :func:`optcal.plots.plot_study` (returns a Figure)."""
-    from .plots import plot_study as _figure
+    from .plots import plot_study as _figure, save_figure
 
-    _save(_figure(result), path)
+    save_figure(_figure(result), path, dpi=110)
 
 
 def plot_sweep(result: SweepResult, path):
     """Figures 11–12 style: δ_D and P_Ω against the size of random designs (median and 5–95 % band).
 
     The figure itself is :func:`optcal.plots.plot_sweep` (returns a Figure)."""
-    from .plots import plot_sweep as _figure
+    from .plots import plot_sweep as _figure, save_figure
 
-    _save(_figure(result), path)
-
-
-def _save(fig, path):
-    """Save a figure through a temporary file and a rename (never a half-written image)."""
-    import io as _io
-    import tempfile
-    from pathlib import Path
-
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
-    buf = _io.BytesIO()
-    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png", dpi=110)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.getvalue())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    save_figure(_figure(result), path, dpi=110)
