@@ -47,7 +47,7 @@ import numpy as np
 
 from ._compile import c_compiler, compile_source
 from .errors import OptcalError
-from .io import read_parameter_file, to_json
+from .io import _umask, read_parameter_file, to_json
 from .problem import Problem
 
 __all__ = ["generate_c", "compile_codegen", "read_parameters_json", "check_prefix", "GeneratedLibrary",
@@ -681,6 +681,7 @@ def generate_c(problem: Problem, out, prefix: str = "optcal", params=None, force
 def _move_into_place(tmp, out, names):
     for stray in set(p.name for p in tmp.iterdir()) - set(names):  # CasADi's own outputs we rewrote
         (tmp / stray).unlink()
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the package the usual permissions
     if not out.exists():
         os.rename(tmp, out)
         return

@@ -446,3 +446,16 @@ int main(void) {{
     assert 1 <= iterations <= 10
     np.testing.assert_allclose(p, p_true, rtol=0, atol=1e-11)
     np.testing.assert_allclose(T.reshape(4, 4).T, problem.model.fk_batch(Q[:1], p_true)[0], rtol=0, atol=1e-12)
+
+
+def test_package_directory_follows_the_umask(tmp_path):
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        oc.generate_c(oc.load_problem("paper_3dof"), tmp_path / "pkg", prefix="arm")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "pkg").stat().st_mode) == 0o755
+    assert stat.S_IMODE((tmp_path / "pkg" / "arm.c").stat().st_mode) == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == ["pkg"]
