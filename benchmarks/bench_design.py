@@ -19,7 +19,7 @@ import resource
 import time
 
 import optcal as oc
-from optcal.design import Pool, design, exchange_design
+from optcal.doe import Pool, design, exchange_design
 
 
 def _rss_mb():

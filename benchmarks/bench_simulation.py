@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 import optcal as oc
-from optcal.simulation import random_design, simulate_study
+from optcal.simulation import random_configurations, simulate_study
 
 TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
               [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
@@ -28,8 +28,8 @@ def main():
     ap.add_argument("--method", default="lls", choices=("lls", "ipopt"))
     args = ap.parse_args()
     problem = oc.load_problem("paper_4dof")
-    designs = {"table5": np.radians(TABLE5_DEG), "random-a": random_design(problem, 10, rng=1),
-               "random-b": random_design(problem, 10, rng=2)}
+    designs = {"table5": np.radians(TABLE5_DEG), "random-a": random_configurations(problem, 10, rng=1),
+               "random-b": random_configurations(problem, 10, rng=2)}
     # warm-up: compiled kernels are built/cached before any timing
     simulate_study(problem, designs, runs=2, rng=0, method=args.method)
 

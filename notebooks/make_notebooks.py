@@ -137,7 +137,7 @@ The paper's comparison (Section 5.4): n = 10 configurations for the 4-DOF robot,
 
 We also evaluate the paper's own Table 5 configurations with our model."""),
     ("code", SETUP + '''
-from optcal.design import Pool
+from optcal.doe import Pool
 from optcal.plots import plot_design_indices, plot_design_robot, plot_pareto
 
 N_TRIES = 2 if QUICK else 6        # initial-set tries of the exchange
@@ -186,7 +186,7 @@ The ordering the paper reports holds: in O3, proposed > DETMAX-O1 > random."""),
     ("md", """\
 ### Certificate: how far from the best possible?
 For designs made of n grid configurations, `optcal` computes upper bounds on O3 and O1 that **no** design
-from the pool can exceed (E- and D-certificates, see `optcal.design.certificate`). The gap between a
+from the pool can exceed (E- and D-certificates, see `optcal.doe.certificate`). The gap between a
 design and the bound says how much could still be gained. The proposed design is off the grid (set
 shrinking / IPOPT polish), which the bound does not strictly cover; it is still the right yardstick."""),
     ("code", '''\
@@ -253,7 +253,7 @@ is fewer runs so the notebook finishes quickly.
 Noise: the paper's "N(0, 10⁻³), mm and rad" is read as standard deviations (`noise="paper"`:
 σ_pos = 10⁻⁶ m, σ_rot = 10⁻³ rad, σ_enc = 10⁻⁸ rad)."""),
     ("code", SETUP + '''
-from optcal.design import Pool
+from optcal.doe import Pool
 from optcal.plots import plot_study_distributions, plot_study_typical, plot_sweep
 
 RUNS = 500 if not QUICK else 20          # runs per design (the paper: 500)

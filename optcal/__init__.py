@@ -17,7 +17,7 @@ from .codegen import compile_codegen, generate_c
 from .identification import IdentificationResult, identify
 from .measurements import Measurements, read_measurements, simulate_measurements, write_measurements
 from .simulation import simulate_study, size_sweep
-from .design import DesignResult, SizeResult, design, pareto_front, select_size, size_spread
+from .doe import DesignResult, SizeResult, design, pareto_front, select_size, size_spread
 
 __version__ = "0.1.0"
 

@@ -65,7 +65,7 @@ def plot_size_curves(size, *, title=None, show_sets=True, o1_min=None, n=None):
     Parameters
     ----------
     size : SizeResult or dict
-        :func:`optcal.design.select_size` result, or its ``to_dict()`` (``sizes``, ``O1_mean``,
+        :func:`optcal.doe.select_size` result, or its ``to_dict()`` (``sizes``, ``O1_mean``,
         ``O3_mean``, ``n``, ``O1_min``).
     title : str, optional
     show_sets : bool
@@ -115,7 +115,7 @@ def plot_spread(spread, *, title=None):
     ----------
     spread : dict
         ``{h: {"O1": [...], "O3": [...], "V_P_O1": %, "V_P_O3": %}}`` as returned by
-        :func:`optcal.design.size_spread` (samples sorted by O1).
+        :func:`optcal.doe.size_spread` (samples sorted by O1).
 
     Returns
     -------
@@ -216,7 +216,7 @@ def plot_design_indices(designs, *, reference=None, indices=("O1", "O3"), title=
 
 
 def plot_pareto(front, *, designs=None, o1_min=None, title=None):
-    """The O1–O3 trade-off of n-point designs (:func:`optcal.design.pareto_front`), designs marked.
+    """The O1–O3 trade-off of n-point designs (:func:`optcal.doe.pareto_front`), designs marked.
 
     Parameters
     ----------

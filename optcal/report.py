@@ -86,7 +86,7 @@ def load_design(problem, design):
     problem : Problem
     design : path-like, dict or DesignResult
         A design JSON file (``optcal design --out``), a CSV of configurations in degrees, the JSON's
-        dict, or a :class:`optcal.design.DesignResult`.
+        dict, or a :class:`optcal.doe.DesignResult`.
 
     Returns
     -------

@@ -45,8 +45,7 @@ from .indices import observability_indices
 from .measurements import PAPER_ERRORS, noise_levels, parameter_errors, simulate_measurements
 from .problem import Problem
 
-__all__ = ["DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult", "plot_study",
-           "plot_sweep", "random_design"]
+__all__ = ["DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult", "random_configurations"]
 
 _METRICS = ("delta_mean", "delta_var", "p_mean", "p_var")
 _LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
@@ -107,7 +106,7 @@ def _seed_sequence(rng):
     raise OptcalError(f"seed must be a non-negative integer, a Generator or None, got {rng!r}")
 
 
-def random_design(problem: Problem, n, rng=None):
+def random_configurations(problem: Problem, n, rng=None):
     """``n`` distinct configurations drawn uniformly from the candidate pool, shape (n, d) [rad]."""
     pool = problem.candidates()
     if not (isinstance(n, (int, np.integer)) and 1 <= n <= len(pool)):
@@ -392,7 +391,7 @@ def _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma
     pool = problem.candidates()
     if not (isinstance(n_validation, (int, np.integer)) and 1 <= n_validation <= len(pool)):
         raise OptcalError(f"n_validation must be between 1 and {len(pool)}, got {n_validation!r}")
-    q_valid = random_design(problem, int(n_validation), np.random.default_rng(valid_ss))
+    q_valid = random_configurations(problem, int(n_validation), np.random.default_rng(valid_ss))
     seeds = runs_ss.spawn(int(runs))
     return settings, q_valid, seeds
 
@@ -499,26 +498,3 @@ def _settings_json(settings, noise, weighting):
     d = settings.as_dict()
     d.update(noise=noise, weighting=weighting)
     return d
-
-
-# ----------------------------------------------------------------------------------------------
-# figures
-
-
-def plot_study(result: StudyResult, path):
-    """Figures 13–16 style: run 0's δ_D per validation configuration and P_Ω per parameter, and the
-    distributions over runs of the per-run means and variances. Written atomically as PNG.
-
-    The figure itself is :func:`optcal.plots.plot_study` (returns a Figure)."""
-    from .plots import plot_study as _figure, save_figure
-
-    save_figure(_figure(result), path, dpi=110)
-
-
-def plot_sweep(result: SweepResult, path):
-    """Figures 11–12 style: δ_D and P_Ω against the size of random designs (median and 5–95 % band).
-
-    The figure itself is :func:`optcal.plots.plot_sweep` (returns a Figure)."""
-    from .plots import plot_sweep as _figure, save_figure
-
-    save_figure(_figure(result), path, dpi=110)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import optcal as oc
-from optcal.design._pool import (Pool, add_lmin_exact, add_logdet_exact, add_logdet_lemma, information,
+from optcal.doe._pool import (Pool, add_lmin_exact, add_logdet_exact, add_logdet_lemma, information,
                                  logdet_threshold, o1_from_logdet, rayleigh_ritz_upper, slogdet_pd)
-from optcal.design.certificate import o1_upper_bound, o3_upper_bound
-from optcal.design.exchange import best_addition, best_removal, detmax, exchange_design
+from optcal.doe.certificate import o1_upper_bound, o3_upper_bound
+from optcal.doe.exchange import best_addition, best_removal, detmax, exchange_design
 
 
 @pytest.fixture(scope="module")

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import optcal as oc
-from optcal.design import (Pool, design, max_o1_at_best_o3, pareto_front, polish, random_design, select_size,
-                           shrink, size_spread)
-from optcal.design._pool import information
-from optcal.design.pareto import non_dominated
+from optcal.doe import (Pool, design, max_o1_at_best_o3, pareto_front, polish_design, random_subset, select_size,
+                        shrink_design, size_spread)
+from optcal.doe._pool import information
+from optcal.doe.pareto import non_dominated
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def _check_certificate(result, pool):
     assert c["O3_upper"] >= ex["O3"] - 1e-12
     assert c["O1_upper"] >= ex["O1"] - 1e-12
     for seed in range(20):
-        r = random_design(pool.J, result.n, rng=seed)
+        r = random_subset(pool.J, result.n, rng=seed)
         assert c["O3_upper"] >= r.o3 and c["O1_upper"] >= r.o1
     gap = 100 * (c["O3_upper"] - result.indices["O3"]) / c["O3_upper"]
     assert c["O3_gap_percent"] == pytest.approx(gap)
@@ -62,18 +62,18 @@ def test_shrink_respects_joint_limits_and_never_loses():
     r = design(problem, 5, None, "detmax-o1", rng=0, pool=pool, certify=False)
     Q0 = r.Q
     lm0 = np.linalg.eigvalsh(information(problem.model.jacobian_batch(Q0)))[0]
-    sh = shrink(problem, Q0, None, K=3)
+    sh = shrink_design(problem, Q0, None, K=3)
     lims = problem.robot.limits
     assert np.all(sh.Q >= lims[:, 0] - 1e-12) and np.all(sh.Q <= lims[:, 1] + 1e-12)
     assert sh.lmin >= lm0 - 1e-12
-    po = polish(problem, sh.Q, None)
+    po = polish_design(problem, sh.Q, None)
     assert np.all(po.Q >= lims[:, 0] - 1e-12) and np.all(po.Q <= lims[:, 1] + 1e-12)
     assert po.lmin >= sh.lmin - 1e-12
 
 
 def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
     r = design(problem3, 5, 0.9, rng=0, pool=pool3, certify=False)  # already polished
-    again = polish(problem3, r.Q, 0.9)
+    again = polish_design(problem3, r.Q, 0.9)
     assert again.o3 >= r.indices["O3"] - 1e-12 and again.o1 >= 0.9
 
 
@@ -82,7 +82,7 @@ def test_polish_repairs_an_infeasible_start():
     pool = Pool(problem)
     r = design(problem, 10, 0.0, rng=0, pool=pool, shrink=False, polish=False, certify=False, n_tries=2)
     assert r.indices["O1"] < 0.934  # the max-O3 grid design (O1 ≈ 0.91) misses the paper's O1s
-    po = polish(problem, r.Q, 0.934)
+    po = polish_design(problem, r.Q, 0.934)
     assert po.improved and po.o1 >= 0.934 and po.status  # IPOPT may stop at max_iter; reported, not hidden
 
 
@@ -116,7 +116,7 @@ def test_paper_4dof_ordering_proposed_detmax_o1_random():
     pool = Pool(problem)
     prop = design(problem, 10, 0.934, rng=0, pool=pool, shrink=False, polish=False, certify=False)
     o1 = [design(problem, 10, method="detmax-o1", rng=s, pool=pool, certify=False).indices["O3"] for s in range(3)]
-    rnd = [random_design(pool.J, 10, rng=s).o3 for s in range(200)]
+    rnd = [random_subset(pool.J, 10, rng=s).o3 for s in range(200)]
     assert prop.indices["O1"] >= 0.934
     assert prop.indices["O3"] > max(o1)
     assert np.mean(o1) > np.mean(rnd)
@@ -166,6 +166,6 @@ def test_pareto_front_and_max_o1_at_best_o3(pool3):
 
 
 def select_start(J, n):
-    from optcal.design import exchange_design
+    from optcal.doe import exchange_design
 
     return exchange_design(J, n, None, "O3", n_tries=2, rng=0).indices

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 import optcal as oc
 from optcal.identification import identify, matrix_to_quaternion, min_measurements, quaternion_to_matrix
 from optcal.measurements import Measurements, parameter_errors, simulate_measurements
-from optcal.simulation import random_design
+from optcal.simulation import random_configurations
 
 from reference import TABLE5_DEG
 
@@ -42,7 +42,7 @@ def test_noise_free_position_only(method):
     base = oc.load_problem("paper_4dof")
     params = [p for p in base.parameters if p not in ("alpha4", "theta4", "beta4")]
     problem = oc.load_problem("paper_4dof", measurement="position", parameters=params, n_min=5)
-    q = random_design(problem, 12, rng=3)
+    q = random_configurations(problem, 12, rng=3)
     p_true = problem.model.nominal + parameter_errors(problem, rng=4)
     meas = simulate_measurements(problem, q, p_true)
     res = identify(problem, q, meas, method=method)
@@ -53,7 +53,7 @@ def test_noise_free_position_only(method):
 def test_position_problem_with_unidentifiable_parameters_is_refused(p4):
     problem = oc.load_problem("paper_4dof", measurement="position", parameters=p4.parameters, n_min=6)
     assert problem.n_params == 16
-    q = random_design(problem, 20, rng=0)
+    q = random_configurations(problem, 20, rng=0)
     with pytest.raises(oc.OptcalError, match="rank 13"):
         identify(problem, q, problem.model.fk_batch(q)[:, :3, 3])
 
@@ -157,7 +157,7 @@ def test_orientations_near_180_degrees_yaw(p4, method):
 
 
 def test_robust_loss_resists_an_outlier(p4, table5):
-    q = np.vstack([table5, random_design(p4, 10, rng=41)])
+    q = np.vstack([table5, random_configurations(p4, 10, rng=41)])
     p_true = _truth(p4, 1, seed=42)
     meas = simulate_measurements(p4, q, p_true, sigma_pos=1e-5, sigma_rot=1e-4, rng=43)
     pos = meas.position.copy()
@@ -215,7 +215,7 @@ def test_bad_input(p4, table5):
 @pytest.mark.parametrize("method", ["lls", "ipopt"])
 def test_covariance_thorough(p4, method):
     """2000 runs on a random 12-configuration design: spread vs reported std within 6 % (both solvers)."""
-    q = random_design(p4, 12, rng=61)
+    q = random_configurations(p4, 12, rng=61)
     sigma_pos, sigma_rot = 1e-5, 2e-3
     p_true = _truth(p4, 1, seed=62)
     rng = np.random.default_rng(63)

@@ -11,7 +11,7 @@ from optcal.cli import main
 from optcal.measurements import (NOISE_PRESETS, expmap, noise_levels, parameter_errors,
                                  read_measurements, read_truth, simulate_measurements, write_measurements,
                                  write_truth)
-from optcal.simulation import random_design
+from optcal.simulation import random_configurations
 
 from reference import TABLE5_DEG
 
@@ -45,7 +45,7 @@ def test_parameter_errors(p4):
 
 
 def test_simulated_noise_has_the_stated_sigma(p4):
-    q = random_design(p4, 3000, rng=0)
+    q = random_configurations(p4, 3000, rng=0)
     sigma_pos, sigma_rot = 2e-5, 3e-3
     meas = simulate_measurements(p4, q, sigma_pos=sigma_pos, sigma_rot=sigma_rot, rng=1)
     T = p4.model.fk_batch(q)
@@ -71,7 +71,7 @@ def test_noise_presets():
 
 
 def test_csv_round_trip_is_exact(p4, tmp_path):
-    q = random_design(p4, 7, rng=3)
+    q = random_configurations(p4, 7, rng=3)
     meas = simulate_measurements(p4, q, sigma_pos=1e-5, sigma_rot=1e-3, rng=4)
     path = tmp_path / "m.csv"
     write_measurements(path, p4, meas)

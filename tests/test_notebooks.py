@@ -49,7 +49,7 @@ def test_notebooks_match_their_generator():
 def test_notebooks_use_the_public_api_only():
     for nb in NOTEBOOKS:
         source = "".join("".join(c["source"]) for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code")
-        assert "optcal._" not in source and "from optcal.design." not in source, nb.name
+        assert "optcal._" not in source and "from optcal.doe." not in source, nb.name
 
 
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=lambda p: p.stem)

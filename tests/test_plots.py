@@ -29,7 +29,7 @@ def test_design_stick_figure(tmp_path):
 import pytest
 from matplotlib.figure import Figure
 
-from optcal.design import select_size, size_spread
+from optcal.doe import select_size, size_spread
 from optcal.plots import (figure_png, plot_design_indices, plot_pareto, plot_size_curves, plot_spread,
                           plot_study, plot_study_distributions, plot_study_typical, plot_sweep)
 

@@ -12,7 +12,7 @@ import pytest
 
 import optcal as oc
 from optcal.cli import main
-from optcal.design import design, select_size
+from optcal.doe import design, select_size
 from optcal.report import design_report, load_design
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -8,14 +8,15 @@ import pytest
 
 import optcal as oc
 from optcal.cli import main
-from optcal.simulation import plot_study, plot_sweep, random_design, simulate_study, size_sweep
+from optcal.plots import plot_study, plot_sweep, save_figure
+from optcal.simulation import random_configurations, simulate_study, size_sweep
 
 from reference import TABLE5_DEG
 
 
 @pytest.fixture(scope="module")
 def designs(p4):
-    return {"table5": np.radians(TABLE5_DEG), "random": random_design(p4, 10, rng=1)}
+    return {"table5": np.radians(TABLE5_DEG), "random": random_configurations(p4, 10, rng=1)}
 
 
 def _arrays(result):
@@ -83,9 +84,9 @@ def test_size_sweep_and_plots(p4, tmp_path):
     assert sum(s.success.size for s in sweep.studies) == 75
     data = sweep.to_json()
     assert data["sizes"] == [3, 6, 20] and len(data["results"]) == 3
-    plot_sweep(sweep, tmp_path / "sweep.png")
-    study = simulate_study(p4, {"a": random_design(p4, 10, rng=0)}, runs=5, rng=0)
-    plot_study(study, tmp_path / "study.png")
+    save_figure(plot_sweep(sweep), tmp_path / "sweep.png")
+    study = simulate_study(p4, {"a": random_configurations(p4, 10, rng=0)}, runs=5, rng=0)
+    save_figure(plot_study(study), tmp_path / "study.png")
     for name in ("sweep.png", "study.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

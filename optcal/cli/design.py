@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from ..design import METHODS, Pool, check_size, design, max_o1_at_best_o3, pareto_front, select_size
+from ..doe import METHODS, Pool, check_size, design, max_o1_at_best_o3, pareto_front, select_size
 from ..errors import OptcalError
 from ..io import to_json, write_configurations_csv, write_json
 from ._common import add_json_argument, add_problem_argument, problem_from_args, table

@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json
 from ..problem import deg
-from ..simulation import plot_study, plot_sweep, random_design, simulate_study, size_sweep
+from ..simulation import random_configurations, simulate_study, size_sweep
 from ._common import add_json_argument, add_problem_argument, problem_from_args
 from .measure import add_error_arguments, add_noise_arguments
 
@@ -73,7 +73,7 @@ def run(args):
         rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(1000 + k,)))
         name = f"random-{n}" + ("'" * sum(1 for x in seen if x.startswith(f"random-{n}")))
         seen.add(name)
-        designs.append((name, random_design(problem, n, rng)))
+        designs.append((name, random_configurations(problem, n, rng)))
     sizes = _sizes(args.sizes, problem) if args.sweep else None
     if args.plot:
         plot_dir = Path(args.plot).parent if str(Path(args.plot).parent) else Path(".")
@@ -87,11 +87,14 @@ def run(args):
     study = simulate_study(problem, designs, **common) if designs else None
     sweep = size_sweep(problem, sizes, **common) if args.sweep else None
     if args.plot:
+        from ..plots import plot_study, plot_sweep, save_figure
+
         if study is not None:
-            plot_study(study, args.plot)
+            save_figure(plot_study(study), args.plot, dpi=110)
         if sweep is not None:
             p = Path(args.plot)
-            plot_sweep(sweep, p if study is None else p.with_name(f"{p.stem}_sweep{p.suffix or '.png'}"))
+            save_figure(plot_sweep(sweep), p if study is None else p.with_name(f"{p.stem}_sweep{p.suffix or '.png'}"),
+                        dpi=110)
     if args.json:
         data = {}
         if study is not None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..design import select_size, size_spread
+from ..doe import select_size, size_spread
 from ..errors import OptcalError
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
 
-__all__ = ["ShrinkResult", "shrink"]
+__all__ = ["ShrinkResult", "shrink_design"]
 
 
 @dataclass
@@ -36,7 +36,7 @@ class ShrinkResult:
     replacements: int
 
 
-def shrink(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
+def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
     """Refine the configurations ``Q0`` (n, d) [rad] by set shrinking; never returns a worse design.
 
     Parameters

@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import OptcalError
 from ..indices import indices_from_singular_values
 
-__all__ = ["SizeResult", "select_size", "random_set_indices", "spread", "o1_min_for"]
+__all__ = ["SizeResult", "select_size", "random_set_indices", "size_spread", "o1_min_for"]
 
 DEFAULT_THRESHOLD = 0.05
 DEFAULT_SETS = 30
@@ -69,17 +69,42 @@ def _indices_of(J, S):
     return idx["O1"], idx["O3"]
 
 
-def select_size(J, n_min, n_max, *, n_sets=DEFAULT_SETS, threshold=DEFAULT_THRESHOLD, rng=None):
+def _source(source, n_min=None, n_max=None):
+    """Jacobian blocks and size range of a Problem, a Pool or an array of blocks (N, q, m)."""
+    from ._pool import Pool
+    from ..problem import Problem
+
+    if isinstance(source, Problem):
+        source = Pool(source)
+    if isinstance(source, Pool):
+        problem = source.problem
+        J = source.J
+        n_min = problem.n_min if n_min is None else n_min
+        n_max = problem.n_max if n_max is None else n_max
+    else:
+        J = np.asarray(source, dtype=float)
+        if J.ndim != 3:
+            raise OptcalError(f"expected a Problem, a Pool or Jacobian blocks (N, q, m), got shape {J.shape}")
+    return J, n_min, n_max
+
+
+def select_size(source, *, n_min=None, n_max=None, n_sets=DEFAULT_SETS, threshold=DEFAULT_THRESHOLD, rng=0):
     """Random-set O1/O3 curves over h = n_min … n_max and the selected n and O1ˢ.
 
     Parameters
     ----------
-    J : ndarray, shape (N, q, m)      pool Jacobian blocks
-    n_min, n_max : int                the paper's n_L and n_M
+    source : Problem, Pool or ndarray (N, q, m)
+        The candidate pool: a problem (its grid pool), a :class:`~optcal.doe.Pool`, or Jacobian blocks.
+    n_min, n_max : int, optional      the paper's n_L and n_M (default: the problem's; required for arrays)
     n_sets : int                      random sets per size (1 = the paper's single draw)
     threshold : float                 relative tolerance of the convergence rule (0 < threshold < 1)
     rng : int, Generator or None
     """
+    J, n_min, n_max = _source(source, n_min, n_max)
+    if n_min is None or n_max is None:
+        raise OptcalError("select_size on Jacobian blocks needs n_min and n_max")
+    n_sets = DEFAULT_SETS if n_sets is None else n_sets
+    threshold = DEFAULT_THRESHOLD if threshold is None else threshold
     N = J.shape[0]
     if isinstance(n_sets, bool) or not isinstance(n_sets, (int, np.integer)) or n_sets < 1:
         raise OptcalError(f"n_sets must be a positive integer, got {n_sets!r}")
@@ -119,12 +144,15 @@ def o1_min_for(size_result, n):
     return float(size_result.o1_mean[sel].mean())
 
 
-def spread(J, sizes=(5, 10, 20), *, n_sets=50, rng=None):
+def size_spread(source, sizes=(5, 10, 20), *, n_sets=50, rng=0):
     """The paper's V_P (eq. 33) of O1 and O3 over ``n_sets`` random sets of each size.
+
+    ``source`` is a Problem, a :class:`~optcal.doe.Pool` or Jacobian blocks (N, q, m).
 
     V_P = (max − min) / min · 100 %. Returns ``{h: {"V_P_O1": ..., "V_P_O3": ..., "O1": [...],
     "O3": [...]}}`` with the samples sorted by O1 (as in Figures 7–9).
     """
+    J, _, _ = _source(source)
     rng = np.random.default_rng(rng)
     out = {}
     for h in sizes:

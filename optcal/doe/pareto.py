@@ -15,7 +15,7 @@ import numpy as np
 
 from ._pool import information, o1_from_logdet, remove_scores, slogdet_pd
 from .exchange import ExchangeResult, _pool_logdets, exchange_design
-from .shrink import shrink as _shrink
+from .shrink import shrink_design
 
 __all__ = ["pareto_front", "max_o1_at_best_o3", "non_dominated"]
 
@@ -99,7 +99,7 @@ def pareto_front(J, n, *, n_points=8, rng=0, n_tries=4, problem=None, shrink=Fal
     if shrink and problem is not None:
         Qp = problem.candidates()
         for pt in points:
-            sh = _shrink(problem, Qp[pt["indices"]], pt["O1_min"], K=K)
+            sh = shrink_design(problem, Qp[pt["indices"]], pt["O1_min"], K=K)
             if sh.lmin >= pt["O3"] ** 2:
                 pt.update(O1=sh.o1, O3=sh.o3, Q=sh.Q.tolist())
     keep = non_dominated([(p["O1"], p["O3"]) for p in points])

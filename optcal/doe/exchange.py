@@ -18,7 +18,7 @@ Scoring is fast and exact:
   candidates that reach the exact evaluation);
 - O3 of additions: the Rayleigh–Ritz bound λmin(M + B_c) ≤ λmin(V_pᵀ(M + B_c)V_p) on the p lowest
   eigenvectors of M sorts the candidates; an exact inertia test with q×q matrices
-  (:func:`optcal.design._pool.beats`) removes those that cannot reach the best value found so far;
+  (:func:`optcal.doe._pool.beats`) removes those that cannot reach the best value found so far;
   exact batched ``eigvalsh`` is evaluated in bound order only until the bound drops below the best
   exact value. Ties are broken by the smallest pool index, so the choice is exactly the brute-force
   choice (``prune=False`` gives brute force).
@@ -36,7 +36,7 @@ from ._pool import (add_lmin_exact, beats, add_logdet_lemma, information, logdet
                     o1_from_logdet, rayleigh_ritz_upper, remove_scores, slogdet_pd)
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
-           "detmax", "exchange_design", "random_design"]
+           "detmax", "exchange_design", "random_subset"]
 
 _BIG = 1 << 15  # candidates per chunk for the q×q scoring over the whole pool
 
@@ -326,7 +326,7 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, n_tries=6, init=("incr
     return best
 
 
-def random_design(J, n, o1_min=None, rng=None):
+def random_subset(J, n, o1_min=None, rng=None):
     """A random n-point design from the pool (the paper's random control group)."""
     N, _, m = J.shape
     rng = np.random.default_rng(rng)

@@ -17,10 +17,10 @@ import numpy as np
 from ..errors import OptcalError
 from ..indices import observability_indices
 from ._pool import Pool, information
-from .certificate import certificate as _certificate, o1_upper_bound
-from .exchange import exchange_design, random_design
-from .polish import polish as _polish
-from .shrink import shrink as _shrink
+from .certificate import certify as _certify, o1_upper_bound
+from .exchange import exchange_design, random_subset
+from .polish import polish_design
+from .shrink import shrink_design
 from .size import DEFAULT_SETS, DEFAULT_THRESHOLD, o1_min_for, select_size
 
 __all__ = ["METHODS", "DesignResult", "design", "check_size", "make_pool"]
@@ -42,7 +42,7 @@ class DesignResult:
     Q : ndarray, shape (n, d)      configurations [rad]
     indices : dict                 O1 … O5 of the design
     o1_min : float or None         O1ˢ used
-    certificate : dict or None     bounds over the grid pool (see :mod:`optcal.design.certificate`)
+    certificate : dict or None     bounds over the grid pool (see :mod:`optcal.doe.certificate`)
     success : bool
     status : str
     message : str
@@ -157,7 +157,7 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
     shrink, polish : bool            the set-shrinking and IPOPT stages ("proposed" only)
     K : int                          window halvings per angle in set shrinking
     n_tries : int                    initial-set tries (alternating incremental / decreasing)
-    n_sets, threshold                size-selection settings (:func:`optcal.design.select_size`)
+    n_sets, threshold                size-selection settings (:func:`optcal.doe.select_size`)
     rng : int, Generator or None     seed of every random choice
     pool : Pool, optional            a precomputed pool (default: the problem's grid)
     certify : bool                   compute the certificate
@@ -210,7 +210,8 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
             bar.stage("size selection")
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
             size_rng = seed if seed is not None else np.random.default_rng(gen.integers(2 ** 63))
-            size = select_size(J, problem.n_min, problem.n_max, n_sets=n_sets, threshold=threshold, rng=size_rng)
+            size = select_size(J, n_min=problem.n_min, n_max=problem.n_max, n_sets=n_sets, threshold=threshold,
+                               rng=size_rng)
             timings["size"] = time.perf_counter() - t
             bar.step()
             if n_poses is None:
@@ -228,7 +229,7 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
         bar.stage("exchange")
         ex_rng = np.random.default_rng(gen.integers(2 ** 63))
         if method == "random":
-            ex = random_design(J, n, rng=ex_rng)
+            ex = random_subset(J, n, rng=ex_rng)
         else:
             crit = "O3" if method == "proposed" else "O1"
             ex = exchange_design(J, n, o1_min_used, crit, n_tries=n_tries, n_start=problem.n_min, rng=ex_rng)
@@ -251,7 +252,7 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
         if method == "proposed" and shrink:
             t = time.perf_counter()
             bar.stage("set shrinking")
-            sh = _shrink(problem, Q, o1_min_used, K=K)
+            sh = shrink_design(problem, Q, o1_min_used, K=K)
             timings["shrink"] = time.perf_counter() - t
             bar.step()
             stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.rounds, "replacements": sh.replacements}
@@ -260,7 +261,7 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
         if method == "proposed" and polish:
             t = time.perf_counter()
             bar.stage("IPOPT polish")
-            po = _polish(problem, Q, o1_min_used)
+            po = polish_design(problem, Q, o1_min_used)
             timings["polish"] = time.perf_counter() - t
             bar.step()
             stages["polish"] = {"O1": po.o1, "O3": po.o3, "improved": po.improved, "ipopt_status": po.status,
@@ -284,8 +285,8 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
                 quick = exchange_design(J, n, None, "O3", n_tries=1 if pool.size > 50000 else 2,
                                         n_start=problem.n_min, rng=np.random.default_rng(12345))
                 e_refs.append(pool.M(quick.indices))
-            cert = _certificate(J, n, information(J_design), idx["O3"], idx["O1"], M_refs=refs, E_refs=e_refs,
-                                pool_label=pool.describe(), off_grid=off_grid)
+            cert = _certify(J, n, information(J_design), idx["O3"], idx["O1"], M_refs=refs, E_refs=e_refs,
+                            pool_label=pool.describe(), off_grid=off_grid)
             timings["certificate"] = time.perf_counter() - t
             bar.step()
     finally:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
 
-__all__ = ["PolishResult", "polish"]
+__all__ = ["PolishResult", "polish_design"]
 
 
 @dataclass
@@ -80,7 +80,7 @@ def _indices(Q, jac, thr):
     return lm, ld, ld >= thr
 
 
-def polish(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6):
+def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ

@@ -25,7 +25,7 @@ import numpy as np
 
 from ._pool import _CHUNK, o1_from_logdet, slogdet_pd
 
-__all__ = ["o3_upper_bound", "o1_upper_bound", "certificate"]
+__all__ = ["o3_upper_bound", "o1_upper_bound", "certify"]
 
 
 def _top_sum(s, n):
@@ -181,7 +181,7 @@ def o1_upper_bound(J, n, M_refs):
     return o1_from_logdet(best, n, m) if np.isfinite(best) else math.inf
 
 
-def certificate(J, n, M_design, o3, o1=None, *, M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False,
+def certify(J, n, M_design, o3, o1=None, *, M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False,
                 p=4):
     """O3 and O1 upper bounds with the design's gaps (percent of the bound).
 

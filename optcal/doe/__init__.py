@@ -1,0 +1,28 @@
+"""Measurement-configuration design (paper Sections 3–4, and beyond).
+
+    import optcal as oc
+    problem = oc.load_problem("paper_4dof")
+    size = oc.select_size(problem)                  # n and O1ˢ from random-set O1 curves
+    result = oc.design(problem, n_poses=10, o1_min=0.934, rng=0)
+    result.Q, result.indices["O3"], result.certificate["O3_gap_percent"]
+
+Stages, one module each: :mod:`.size` (size selection, V_P), :mod:`.exchange` (initial sets, modified
+DETMAX with fast scoring), :mod:`.shrink` (set shrinking, eq. 30), :mod:`.polish` (IPOPT),
+:mod:`.certificate` (upper bounds), :mod:`.pareto` (O1–O3 trade-off), :mod:`.pipeline` (all of it).
+"""
+
+from __future__ import annotations
+
+from ._pool import Pool
+from .certificate import certify, o1_upper_bound, o3_upper_bound
+from .exchange import ExchangeResult, detmax, exchange_design, random_subset
+from .pareto import max_o1_at_best_o3, pareto_front
+from .pipeline import METHODS, DesignResult, check_size, design
+from .polish import PolishResult, polish_design
+from .shrink import ShrinkResult, shrink_design
+from .size import SizeResult, select_size, size_spread
+
+__all__ = ["Pool", "certify", "o1_upper_bound", "o3_upper_bound", "ExchangeResult", "detmax", "exchange_design",
+           "random_subset", "max_o1_at_best_o3", "pareto_front", "METHODS", "DesignResult", "check_size", "design",
+           "PolishResult", "polish_design", "ShrinkResult", "shrink_design", "SizeResult", "select_size",
+           "size_spread"]
