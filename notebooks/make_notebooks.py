@@ -275,9 +275,9 @@ The designs of notebook 3 (same seeds), without the certificates."""),
 pool = Pool(problem)
 N_TRIES = 2 if QUICK else 6
 designs = {
-    "proposed": oc.design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
-    "DETMAX-O1": oc.design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool, certify=False).Q,
-    "random": oc.design(problem, 10, method="random", rng=0, pool=pool, certify=False).Q,
+    "proposed": oc.design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool, certificate="none").Q,
+    "DETMAX-O1": oc.design(problem, 10, method="detmax-o1", n_tries=N_TRIES, rng=0, pool=pool, certificate="none").Q,
+    "random": oc.design(problem, 10, method="random", rng=0, pool=pool, certificate="none").Q,
     "paper Table 5": np.radians(TABLE5_DEG),
 }
 study = oc.simulate_study(problem, designs, runs=RUNS, rng=0)

@@ -16,8 +16,9 @@ from .io import list_problems, load_problem, read_configurations
 from .codegen import compile_codegen, generate_c
 from .identification import IdentificationResult, identify
 from .measurements import Measurements, read_measurements, simulate_measurements, write_measurements
-from .simulation import simulate_study, size_sweep
-from .doe import DesignResult, SizeResult, design, pareto_front, select_size, size_spread
+from .simulation import StudySettings, simulate_study, size_sweep
+from .doe import DesignResult, DesignSettings, SizeResult, design, pareto_front, read_design, select_size, size_spread
+from .results import STATUS, Result
 
 __version__ = "0.1.0"
 
@@ -30,4 +31,5 @@ __all__ = [
 ]
 __all__ += ["IdentificationResult", "identify", "Measurements", "read_measurements", "simulate_measurements",
             "write_measurements", "simulate_study", "size_sweep"]
-__all__ += ["DesignResult", "SizeResult", "design", "pareto_front", "select_size", "size_spread"]
+__all__ += ["DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
+            "size_spread", "StudySettings", "Result", "STATUS"]

@@ -103,19 +103,9 @@ def read_configurations(path, problem: Problem):
         raise OptcalError(f"configuration file not found: {path}")
     d = problem.n_joints
     if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(path.read_text())
-            rows = data["configurations_deg"]
-        except json.JSONDecodeError as exc:
-            raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-        except (KeyError, TypeError):
-            raise OptcalError(f"{path}: a design JSON needs a 'configurations_deg' list") from None
-        try:
-            q_deg = np.array(rows, dtype=float)
-        except (TypeError, ValueError):
-            raise OptcalError(f"{path}: 'configurations_deg' must be a list of numeric rows") from None
-        if q_deg.ndim != 2 or q_deg.shape[1] != d:
-            raise OptcalError(f"{path}: 'configurations_deg' must hold {d} angles per configuration, got shape {q_deg.shape}")
+        from .doe.pipeline import read_design
+
+        return read_design(path, problem).Q
     else:
         with path.open(newline="") as fh:
             rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]

@@ -70,14 +70,6 @@ def _png_tag(fig, alt, dpi=100):
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
 
 
-def _number_dict(value, what):
-    if value is None:
-        return None
-    if not isinstance(value, dict):
-        raise OptcalError(f"design file: {what!r} must be an object, got {type(value).__name__}")
-    return value
-
-
 def load_design(problem, design):
     """The configurations and metadata of a design.
 
@@ -99,43 +91,18 @@ def load_design(problem, design):
         Missing or malformed file, configurations that do not fit the problem, a design made for another
         problem, malformed ``indices`` / ``certificate`` / ``stages`` / ``size_selection`` fields.
     """
-    if hasattr(design, "to_dict") and hasattr(design, "Q"):
-        meta = design.to_dict()
-        Q = problem.check_configurations(np.asarray(design.Q, dtype=float), what="design configuration")
-    elif isinstance(design, dict):
-        meta = design
-        try:
-            q_deg = np.array(meta["configurations_deg"], dtype=float)
-        except KeyError:
-            raise OptcalError("design: a 'configurations_deg' list is needed") from None
-        except (TypeError, ValueError):
-            raise OptcalError("design: 'configurations_deg' must be a list of numeric rows") from None
-        if q_deg.ndim != 2 or q_deg.shape[1] != problem.n_joints:
-            raise OptcalError(f"design: 'configurations_deg' must hold {problem.n_joints} angles per configuration, "
-                              f"got shape {q_deg.shape}")
-        Q = problem.check_configurations(np.radians(q_deg), what="design configuration")
-    else:
-        path = Path(design)
-        meta = {}
-        if path.suffix.lower() == ".json" and path.is_file():
-            try:
-                meta = json.loads(path.read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                meta = {}  # read_configurations names the problem
-            if isinstance(meta, dict) and meta.get("problem") not in (None, problem.name):
-                raise OptcalError(f"{path}: the design was made for problem {meta['problem']!r}, not {problem.name!r}")
-        Q = read_configurations(path, problem)  # validates existence, format, shape, limits
-        if path.suffix.lower() == ".json" and not isinstance(meta, dict):
-            raise OptcalError(f"{path}: a design JSON must be an object")
-    name = meta.get("problem")
-    if name is not None and name != problem.name:
-        raise OptcalError(f"the design was made for problem {name!r}, not {problem.name!r}")
-    for key in ("indices", "certificate", "stages", "size_selection"):
-        _number_dict(meta.get(key), key)
-    for k, v in (meta.get("indices") or {}).items():
-        if k in _INDEX_NAMES and (isinstance(v, bool) or not isinstance(v, (int, float))):
-            raise OptcalError(f"design file: indices.{k} must be a number, got {v!r}")
-    return Q, meta
+    from .doe.pipeline import DesignResult, design_for, read_design
+
+    if isinstance(design, DesignResult):
+        return design_for(problem, design).Q, design.to_dict()
+    if isinstance(design, dict):
+        result = design_for(problem, design)  # validated; the page shows the keys the dict has
+        return result.Q, design
+    path = Path(design)
+    if path.suffix.lower() == ".json":
+        result = read_design(path, problem)
+        return result.Q, json.loads(path.read_text(encoding="utf-8"))
+    return read_configurations(path, problem), {}
 
 
 def _table(header, rows, left=()):

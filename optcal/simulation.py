@@ -39,13 +39,16 @@ import os
 
 import numpy as np
 
+from . import _checks
 from .errors import OptcalError, SolverError
 from .identification import identify
 from .indices import observability_indices
 from .measurements import PAPER_ERRORS, noise_levels, parameter_errors, simulate_measurements
 from .problem import Problem
+from .results import Result
 
-__all__ = ["DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult", "random_configurations"]
+__all__ = ["StudySettings", "DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult",
+           "random_configurations"]
 
 _METRICS = ("delta_mean", "delta_var", "p_mean", "p_var")
 _LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
@@ -248,9 +251,19 @@ def _summary(values):
             "median": float(p[2]), "p75": float(p[3]), "p95": float(p[4])}
 
 
-@dataclasses.dataclass
-class DesignStudy:
-    """Per-run results for one design.
+def _run_status(run_success):
+    """Common result fields of a set of runs: status 0 all succeeded, 1 some failed, -2 all failed."""
+    runs, ok = int(run_success.size), int(np.sum(run_success))
+    status = 0 if ok == runs else (1 if ok else -2)
+    return {"success": ok > 0, "status": status, "nit": runs,
+            "message": f"{ok} of {runs} runs identified the parameters" + ("" if ok == runs else
+                                                                           f" ({runs - ok} failed, left out)")}
+
+
+@dataclasses.dataclass(kw_only=True)
+class DesignStudy(Result):
+    """Per-run results for one design (a :class:`~optcal.results.Result`: ``nit`` = runs, status 1 when some
+    runs failed, -2 when all did).
 
     Attributes
     ----------
@@ -262,8 +275,8 @@ class DesignStudy:
         Mean [mm] and variance [mm²] of δ_D over the validation configurations, per run (NaN: failed).
     p_mean, p_var : ndarray, shape (R,)
         Mean [%] and variance [%²] of P_Ω over the parameters, per run.
-    success : ndarray of bool, shape (R,)
-    nit : ndarray of int, shape (R,)
+    run_success : ndarray of bool, shape (R,)
+    run_nit : ndarray of int, shape (R,)       identification iterations per run
     typical_delta : ndarray, shape (n_validation,)
         δ_D per validation configuration in run 0 (Figure 13 style).
     typical_p : ndarray, shape (m,)
@@ -279,23 +292,24 @@ class DesignStudy:
     delta_var: np.ndarray
     p_mean: np.ndarray
     p_var: np.ndarray
-    success: np.ndarray
-    nit: np.ndarray
+    run_success: np.ndarray
+    run_nit: np.ndarray
     typical_delta: np.ndarray | None = None
     typical_p: np.ndarray | None = None
     indices: dict | None = None
 
     @property
     def failures(self):
-        return int((~self.success).sum())
+        return int((~self.run_success).sum())
 
     def summary(self):
         """``{metric: {mean, var, p5, p25, median, p75, p95}}`` over the successful runs."""
         return {k: _summary(getattr(self, k)) for k in _METRICS}
 
-    def to_json(self, per_run=False):
-        data = {"name": self.name, "n": self.n, "runs": int(self.success.size), "failures": self.failures,
-                "summary": self.summary()}
+    def to_dict(self, per_run=False):
+        data = {"name": self.name, "n": self.n, "runs": int(self.run_success.size), "failures": self.failures,
+                "summary": self.summary(), "success": self.success, "status": self.status, "message": self.message,
+                "nit": self.nit}
         if self.indices is not None:
             data["indices"] = {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5")}
         if self.q is not None:
@@ -312,14 +326,16 @@ def _collect(name, q, n, rows, indices):
     rows = list(rows)
     arr = {k: np.array([r[k] for r in rows], dtype=float) for k in _METRICS}
     first = rows[0] if rows else {}
-    return DesignStudy(name=name, q=q, n=n, success=np.array([r["success"] for r in rows], dtype=bool),
-                       nit=np.array([r["nit"] for r in rows], dtype=int), typical_delta=first.get("typical_delta"),
-                       typical_p=first.get("typical_p"), indices=indices, **arr)
+    ok = np.array([r["success"] for r in rows], dtype=bool)
+    return DesignStudy(name=name, q=q, n=n, run_success=ok, run_nit=np.array([r["nit"] for r in rows], dtype=int),
+                       typical_delta=first.get("typical_delta"), typical_p=first.get("typical_p"), indices=indices,
+                       **_run_status(ok), **arr)
 
 
-@dataclasses.dataclass
-class StudyResult:
-    """Result of :func:`simulate_study`: one :class:`DesignStudy` per design, plus the settings."""
+@dataclasses.dataclass(kw_only=True)
+class StudyResult(Result):
+    """Result of :func:`simulate_study`: one :class:`DesignStudy` per design, plus the settings (a
+    :class:`~optcal.results.Result` over all runs of all designs)."""
 
     problem: str
     designs: list
@@ -328,16 +344,17 @@ class StudyResult:
     q_validation: np.ndarray
     parameters: tuple
 
-    def to_json(self, per_run=False):
+    def to_dict(self, per_run=False):
         return {"problem": self.problem, "runs": self.runs, "n_validation": int(self.q_validation.shape[0]),
                 "settings": self.settings, "parameters": list(self.parameters),
-                "designs": [d.to_json(per_run) for d in self.designs]}
+                "designs": [d.to_dict(per_run) for d in self.designs], "success": self.success,
+                "status": self.status, "message": self.message, "nit": self.nit}
 
     def table(self):
         """Text tables: one block per design, metrics × (mean, var, percentiles) over the runs."""
         blocks = []
         for d in self.designs:
-            head = f"{d.name}: n = {d.n}, runs = {d.success.size}, failed = {d.failures}"
+            head = f"{d.name}: n = {d.n}, runs = {d.run_success.size}, failed = {d.failures}"
             if d.indices is not None:
                 head += f", O1 = {d.indices['O1']:.4f}, O3 = {d.indices['O3']:.4f}"
             lines = [head, f"  {'metric':<16}{'mean':>11}{'var':>11}{'p5':>11}{'median':>11}{'p95':>11}"]
@@ -347,9 +364,10 @@ class StudyResult:
         return "\n\n".join(blocks)
 
 
-@dataclasses.dataclass
-class SweepResult:
-    """Result of :func:`size_sweep`: random designs of each size (Figures 11–12)."""
+@dataclasses.dataclass(kw_only=True)
+class SweepResult(Result):
+    """Result of :func:`size_sweep`: random designs of each size (Figures 11–12; a
+    :class:`~optcal.results.Result` over all runs)."""
 
     problem: str
     sizes: np.ndarray
@@ -357,10 +375,11 @@ class SweepResult:
     settings: dict
     runs: int
 
-    def to_json(self):
+    def to_dict(self):
         return {"problem": self.problem, "runs": self.runs, "settings": self.settings,
                 "sizes": [int(s) for s in self.sizes],
-                "results": [{"n": int(s.n), "failures": s.failures, "summary": s.summary()} for s in self.studies]}
+                "results": [{"n": int(s.n), "failures": s.failures, "summary": s.summary()} for s in self.studies],
+                "success": self.success, "status": self.status, "message": self.message, "nit": self.nit}
 
     def table(self):
         lines = [f"random designs, {self.runs} runs per size (mean over runs; failed runs excluded)",
@@ -376,56 +395,92 @@ class SweepResult:
 # public entry points
 
 
-def _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error,
-            error_distribution, method, weighting, workers):
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StudySettings:
+    """What a Monte-Carlo study simulates (validated on construction; ``replace`` makes variants).
+
+    Attributes
+    ----------
+    runs : int                          runs per design (or per size)
+    n_validation : int                  validation configurations drawn from the candidate pool
+    noise : {"paper", "paper-variance", "none"}, sigma_pos, sigma_rot, sigma_enc
+        Noise preset and overrides [m], [rad], [rad] (:func:`optcal.measurements.noise_levels`).
+    angle_error, length_error : float   parameter error sizes [rad], [m] (default 0.1°, 0.01 m)
+    error_distribution : {"sign", "normal"}
+    method : {"lls", "ipopt"}           identification method in each run
+    weighting : {"sigma", "unweighted"} identification weights: the noise σ, or 1 m / 1 rad
+    """
+
+    runs: int = 500
+    n_validation: int = 100
+    noise: str = "paper"
+    sigma_pos: float | None = None
+    sigma_rot: float | None = None
+    sigma_enc: float | None = None
+    angle_error: float = PAPER_ERRORS["angle"]
+    length_error: float = PAPER_ERRORS["length"]
+    error_distribution: str = "sign"
+    method: str = "lls"
+    weighting: str = "sigma"
+
+    def __post_init__(self):
+        object.__setattr__(self, "runs", _checks.whole(self.runs, "runs", minimum=1))
+        object.__setattr__(self, "n_validation", _checks.whole(self.n_validation, "n_validation", minimum=1))
+        self.resolved()  # validates noise, errors, method and weighting
+
+    def resolved(self):
+        """The noise levels and identification weights the runs use (an internal, picklable record)."""
+        return _settings(self.noise, self.sigma_pos, self.sigma_rot, self.sigma_enc, self.angle_error,
+                         self.length_error, self.error_distribution, self.method, self.weighting)
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+
+def _study_settings(settings, overrides):
+    base = StudySettings() if settings is None else settings
+    if not isinstance(base, StudySettings):
+        raise OptcalError(f"settings must be an optcal.StudySettings, got {type(base).__name__}")
+    known = {f.name for f in dataclasses.fields(StudySettings)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise OptcalError(f"unknown study setting(s) {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+    return base.replace(**overrides) if overrides else base
+
+
+def _common(problem, s, rng, workers):
     if not isinstance(problem, Problem):
         raise OptcalError(f"expected an optcal.Problem, got {type(problem).__name__}")
-    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
-        raise OptcalError(f"runs must be a positive integer, got {runs!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
-        raise OptcalError(f"workers must be a positive integer, got {workers!r}")
-    settings = _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error, error_distribution,
-                         method, weighting)
+    if workers is not None:
+        _checks.whole(workers, "workers", minimum=1)
     root = _seed_sequence(rng)
     valid_ss, runs_ss = root.spawn(2)
-    pool = problem.candidates()
-    if not (isinstance(n_validation, (int, np.integer)) and 1 <= n_validation <= len(pool)):
-        raise OptcalError(f"n_validation must be between 1 and {len(pool)}, got {n_validation!r}")
-    q_valid = random_configurations(problem, int(n_validation), np.random.default_rng(valid_ss))
-    seeds = runs_ss.spawn(int(runs))
-    return settings, q_valid, seeds
+    pool_size = problem.pool_size
+    if s.n_validation > pool_size:
+        raise OptcalError(f"n_validation must be between 1 and {pool_size}, got {s.n_validation}")
+    q_valid = random_configurations(problem, s.n_validation, np.random.default_rng(valid_ss))
+    seeds = runs_ss.spawn(s.runs)
+    return s.resolved(), q_valid, seeds
 
 
-def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng=None, executor=None, workers=None,
-                   noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None,
-                   angle_error=PAPER_ERRORS["angle"], length_error=PAPER_ERRORS["length"],
-                   error_distribution="sign", method="lls", weighting="sigma", chunk=50, progress=False):
+def simulate_study(problem: Problem, designs, settings=None, *, rng=None, executor=None, workers=None, chunk=50,
+                   progress=False, **overrides):
     """Monte-Carlo calibration study of fixed designs side by side (paper Section 5.3, Figures 13–16).
 
     Parameters
     ----------
     problem : Problem
     designs : dict {name: array (n, d) [rad]} or sequence of (name, array)
-    runs : int
-        Runs per design (the paper: 500).
-    n_validation : int
-        Validation configurations drawn from the candidate pool (the paper: 100).
+    settings : StudySettings, optional
+        What is simulated (default ``StudySettings()``: the paper's 500 runs, 100 validation
+        configurations, paper noise and errors, LLS weighted by σ); ``overrides`` (any StudySettings
+        field, e.g. ``runs=50``) change single settings.
     rng : int, SeedSequence, Generator or None
     executor : concurrent.futures.Executor, optional
         Where runs execute (any Executor: thread or process pool, a Dask client's executor). The
         problem and settings are pickled to it.
     workers : int, optional
         Without ``executor``: number of spawned worker processes (1 or None: in this process).
-    noise : {"paper", "paper-variance", "none"}
-        Noise preset (:data:`optcal.measurements.NOISE_PRESETS`); ``sigma_pos`` [m], ``sigma_rot``
-        [rad], ``sigma_enc`` [rad] override single values.
-    angle_error, length_error : float
-        Parameter error sizes [rad], [m] (default 0.1°, 0.01 m).
-    error_distribution : {"sign", "normal"}
-        ± size with random sign, or N(0, size²).
-    method : {"lls", "ipopt"}
-    weighting : {"sigma", "unweighted"}
-        Identification weights: the noise σ (default) or 1 m / 1 rad (the plain SI pseudo-inverse).
     chunk : int
         Runs per task sent to the executor (does not change results).
     progress : bool
@@ -435,8 +490,8 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
     -------
     StudyResult
     """
-    settings, q_valid, seeds = _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma_enc,
-                                       angle_error, length_error, error_distribution, method, weighting, workers)
+    study = _study_settings(settings, overrides)
+    settings, q_valid, seeds = _common(problem, study, rng, workers)
     items = list(designs.items()) if isinstance(designs, dict) else list(designs)
     if not items:
         raise OptcalError("no designs to study")
@@ -457,25 +512,25 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
         rows = [r for i in span for r in results[i]]
         idx = observability_indices(problem.model.jacobian_batch(q))
         studies.append(_collect(name, q, q.shape[0], rows, idx))
-    return StudyResult(problem=problem.name, designs=studies, settings=_settings_json(settings, noise, weighting),
-                       runs=int(runs), q_validation=q_valid, parameters=tuple(problem.parameters))
+    return StudyResult(problem=problem.name, designs=studies, settings=_settings_json(settings, study),
+                       runs=study.runs, q_validation=q_valid, parameters=tuple(problem.parameters),
+                       **_run_status(np.concatenate([d.run_success for d in studies])))
 
 
-def size_sweep(problem: Problem, sizes=None, *, runs=100, n_validation=100, rng=None, executor=None, workers=None,
-               noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None,
-               angle_error=PAPER_ERRORS["angle"], length_error=PAPER_ERRORS["length"],
-               error_distribution="sign", method="lls", weighting="sigma", chunk=50, progress=False):
+def size_sweep(problem: Problem, sizes=None, settings=None, *, rng=None, executor=None, workers=None, chunk=50,
+               progress=False, **overrides):
     """Random designs of each size (Figures 11–12): a fresh random design from the pool in every run.
 
-    ``sizes`` defaults to ``problem.n_min … problem.n_max``; other parameters as :func:`simulate_study`.
+    ``sizes`` defaults to ``problem.n_min … problem.n_max``; other parameters as :func:`simulate_study`
+    (``settings`` default ``StudySettings(runs=100)``).
     Run ``r`` draws the same actual parameters at every size.
 
     Returns
     -------
     SweepResult
     """
-    settings, q_valid, seeds = _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma_enc,
-                                       angle_error, length_error, error_distribution, method, weighting, workers)
+    study = _study_settings(StudySettings(runs=100) if settings is None else settings, overrides)
+    settings, q_valid, seeds = _common(problem, study, rng, workers)
     pool_size = problem.pool_size
     sizes = np.arange(problem.n_min, problem.n_max + 1) if sizes is None else np.asarray(sizes, dtype=int).ravel()
     if sizes.size == 0 or sizes.min() < 1 or sizes.max() > pool_size:
@@ -490,11 +545,11 @@ def size_sweep(problem: Problem, sizes=None, *, runs=100, n_validation=100, rng=
     results = _execute(tasks, executor, workers, progress)
     studies = [_collect(f"random n={n}", None, int(n), [r for i in span for r in results[i]], None)
                for n, span in zip(sizes, spans)]
-    return SweepResult(problem=problem.name, sizes=sizes, studies=studies,
-                       settings=_settings_json(settings, noise, weighting), runs=int(runs))
+    return SweepResult(problem=problem.name, sizes=sizes, studies=studies, settings=_settings_json(settings, study),
+                       runs=study.runs, **_run_status(np.concatenate([s.run_success for s in studies])))
 
 
-def _settings_json(settings, noise, weighting):
+def _settings_json(settings, study):
     d = settings.as_dict()
-    d.update(noise=noise, weighting=weighting)
+    d.update(noise=study.noise, weighting=study.weighting)
     return d

@@ -42,7 +42,8 @@ def test_proposed_design_meets_o1_and_stages_never_lose(problem3, pool3):
     s = r.stages
     assert s["shrink"]["O3"] >= s["exchange"]["O3"] - 1e-12
     assert s["polish"]["O3"] >= s["shrink"]["O3"] - 1e-12
-    assert s["polish"]["ipopt_status"]
+    assert s["polish"]["ipopt_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
+    assert r.status == (0 if s["polish"]["ipopt_success"] else 1)
     assert r.indices["O3"] == pytest.approx(s["polish"]["O3"])
     problem3.check_configurations(r.Q)
     _check_certificate(r, pool3)
@@ -59,7 +60,7 @@ def test_shrink_respects_joint_limits_and_never_loses():
     lim = [(-60 * oc.deg, 90 * oc.deg), (-120 * oc.deg, 30 * oc.deg), (-90 * oc.deg, 90 * oc.deg)]
     problem = oc.load_problem("paper_3dof", limits=lim)
     pool = Pool(problem)
-    r = design(problem, 5, None, "detmax-o1", rng=0, pool=pool, certify=False)
+    r = design(problem, 5, None, "detmax-o1", rng=0, pool=pool, certificate="none")
     Q0 = r.Q
     lm0 = np.linalg.eigvalsh(information(problem.model.jacobian_batch(Q0)))[0]
     sh = shrink_design(problem, Q0, None, K=3)
@@ -72,7 +73,7 @@ def test_shrink_respects_joint_limits_and_never_loses():
 
 
 def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
-    r = design(problem3, 5, 0.9, rng=0, pool=pool3, certify=False)  # already polished
+    r = design(problem3, 5, 0.9, rng=0, pool=pool3, certificate="none")  # already polished
     again = polish_design(problem3, r.Q, 0.9)
     assert again.o3 >= r.indices["O3"] - 1e-12 and again.o1 >= 0.9
 
@@ -80,10 +81,13 @@ def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
 def test_polish_repairs_an_infeasible_start():
     problem = oc.load_problem("paper_4dof")
     pool = Pool(problem)
-    r = design(problem, 10, 0.0, rng=0, pool=pool, shrink=False, polish=False, certify=False, n_tries=2)
+    r = design(problem, 10, 0.0, rng=0, pool=pool, shrink=False, polish=False, certificate="none", n_tries=2)
     assert r.indices["O1"] < 0.934  # the max-O3 grid design (O1 ≈ 0.91) misses the paper's O1s
     po = polish_design(problem, r.Q, 0.934)
-    assert po.improved and po.o1 >= 0.934 and po.status  # IPOPT may stop at max_iter; reported, not hidden
+    assert po.improved and po.o1 >= 0.934
+    # IPOPT may stop at max_iter: that is reported, not hidden
+    assert po.ipopt_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
+    assert po.success == (po.status in (0, 1))
 
 
 @pytest.mark.slow
@@ -114,8 +118,8 @@ def test_unknown_method(problem3):
 def test_paper_4dof_ordering_proposed_detmax_o1_random():
     problem = oc.load_problem("paper_4dof")
     pool = Pool(problem)
-    prop = design(problem, 10, 0.934, rng=0, pool=pool, shrink=False, polish=False, certify=False)
-    o1 = [design(problem, 10, method="detmax-o1", rng=s, pool=pool, certify=False).indices["O3"] for s in range(3)]
+    prop = design(problem, 10, 0.934, rng=0, pool=pool, shrink=False, polish=False, certificate="none")
+    o1 = [design(problem, 10, method="detmax-o1", rng=s, pool=pool, certificate="none").indices["O3"] for s in range(3)]
     rnd = [random_subset(pool.J, 10, rng=s).o3 for s in range(200)]
     assert prop.indices["O1"] >= 0.934
     assert prop.indices["O3"] > max(o1)

@@ -182,7 +182,7 @@ def test_missing_design_or_output_directory(design3, tmp_path, capsys):
 
 
 def test_load_design_from_a_result_object(p3):
-    r = design(p3, 5, method="random", rng=0, certify=False)
+    r = design(p3, 5, method="random", rng=0, certificate="none")
     Q, meta = load_design(p3, r)
     np.testing.assert_array_equal(Q, r.Q)
     assert meta["method"] == "random"

@@ -81,8 +81,8 @@ def test_size_sweep_and_plots(p4, tmp_path):
     sweep = size_sweep(p4, [3, 6, 20], runs=25, rng=2)
     med = [s.summary()["delta_mean"]["median"] for s in sweep.studies]
     assert med[0] > med[1] > med[2]
-    assert sum(s.success.size for s in sweep.studies) == 75
-    data = sweep.to_json()
+    assert sum(s.run_success.size for s in sweep.studies) == 75
+    data = sweep.to_dict()
     assert data["sizes"] == [3, 6, 20] and len(data["results"]) == 3
     save_figure(plot_sweep(sweep), tmp_path / "sweep.png")
     study = simulate_study(p4, {"a": random_configurations(p4, 10, rng=0)}, runs=5, rng=0)
@@ -100,7 +100,7 @@ def test_rank_deficient_runs_are_counted_as_failures(p4):
 
 
 def test_bad_arguments(p4, designs):
-    with pytest.raises(oc.OptcalError, match="runs must be a positive integer"):
+    with pytest.raises(oc.OptcalError, match="runs must be at least 1, got 0"):
         simulate_study(p4, designs, runs=0)
     with pytest.raises(oc.OptcalError, match="unknown noise preset"):
         simulate_study(p4, designs, runs=1, noise="loud")

@@ -98,9 +98,9 @@ def run(args):
     if args.json:
         data = {}
         if study is not None:
-            data["study"] = study.to_json()
+            data["study"] = study.to_dict()
         if sweep is not None:
-            data["sweep"] = sweep.to_json()
+            data["sweep"] = sweep.to_dict()
         sys.stdout.write(to_json(data))
         return 0
     out = []

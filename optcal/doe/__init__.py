@@ -17,12 +17,13 @@ from ._pool import Pool
 from .certificate import certify, o1_upper_bound, o3_upper_bound
 from .exchange import ExchangeResult, detmax, exchange_design, random_subset
 from .pareto import max_o1_at_best_o3, pareto_front
-from .pipeline import METHODS, DesignResult, check_size, design
+from .pipeline import CERTIFICATE_MODES, METHODS, DesignResult, DesignSettings, check_size, design, read_design
 from .polish import PolishResult, polish_design
 from .shrink import ShrinkResult, shrink_design
 from .size import SizeResult, select_size, size_spread
 
 __all__ = ["Pool", "certify", "o1_upper_bound", "o3_upper_bound", "ExchangeResult", "detmax", "exchange_design",
-           "random_subset", "max_o1_at_best_o3", "pareto_front", "METHODS", "DesignResult", "check_size", "design",
+           "random_subset", "max_o1_at_best_o3", "pareto_front", "METHODS", "CERTIFICATE_MODES", "DesignResult",
+           "DesignSettings", "check_size", "design", "read_design",
            "PolishResult", "polish_design", "ShrinkResult", "shrink_design", "SizeResult", "select_size",
            "size_spread"]

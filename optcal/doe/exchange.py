@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import OptcalError
+from ..results import Result
 from ._pool import (add_lmin_exact, beats, add_logdet_lemma, information, logdet_threshold,
                     o1_from_logdet, rayleigh_ritz_upper, remove_scores, slogdet_pd)
 
@@ -41,9 +42,10 @@ __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_increment
 _BIG = 1 << 15  # candidates per chunk for the q×q scoring over the whole pool
 
 
-@dataclass
-class ExchangeResult:
-    """An n-point design from the pool.
+@dataclass(kw_only=True)
+class ExchangeResult(Result):
+    """An n-point design from the pool (a :class:`~optcal.results.Result`; ``nit`` counts completed exchanges,
+    over all tries for :func:`exchange_design`; ``success`` is False when O1 ≥ O1ˢ is not met, status -3).
 
     Attributes
     ----------
@@ -52,7 +54,6 @@ class ExchangeResult:
     logdet : float                         log det M
     o1, o3 : float
     feasible : bool                        O1 ≥ O1ˢ
-    iterations : int                       completed exchanges (all tries for :func:`exchange_design`)
     evaluated : int                        exact eigenvalue evaluations of additions
     scored : int                           candidates scored by bounds / the determinant lemma
     init : str                             initial-set method of the kept try
@@ -65,7 +66,6 @@ class ExchangeResult:
     o1: float
     o3: float
     feasible: bool
-    iterations: int = 0
     evaluated: int = 0
     scored: int = 0
     init: str = ""
@@ -262,7 +262,14 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, prune=True, p=1, max_iter=1000
         M = information(J[S])
         iterations += 1
     _, lm, ld, o1, o3, ok = _summary(J, S, thr_n)
-    return ExchangeResult(S, lm, ld, o1, o3, bool(ok), iterations, stats["evaluated"], stats["scored"])
+    return _result(S, lm, ld, o1, o3, ok, nit=iterations, evaluated=stats["evaluated"], scored=stats["scored"])
+
+
+def _result(S, lm, ld, o1, o3, feasible, **extra):
+    feasible = bool(feasible)
+    message = "O1 >= O1_min met" if feasible else "O1_min not met"
+    return ExchangeResult(indices=S, lmin=lm, logdet=ld, o1=o1, o3=o3, feasible=feasible, success=feasible,
+                          status=0 if feasible else -3, message=message, **extra)
 
 
 def _better(a, b, criterion):
@@ -300,7 +307,7 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, n_tries=6, init=("incr
     rng = np.random.default_rng(rng)
     n_start = n_start or max(1, math.ceil(m / q))
     n_start_decreasing = n_start_decreasing or max(3 * n, 50)
-    best, tries, total = None, [], {"iterations": 0, "evaluated": 0, "scored": 0}
+    best, tries, total = None, [], {"nit": 0, "evaluated": 0, "scored": 0}
     for t in range(n_tries):
         method = init[t % len(init)]
         if method == "incremental":
@@ -316,13 +323,13 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, n_tries=6, init=("incr
         for k in total:
             total[k] += getattr(res, k)
         tries.append({"init": method, "O1": res.o1, "O3": res.o3, "feasible": res.feasible,
-                      "iterations": res.iterations})
+                      "iterations": res.nit})
         if _better(res, best, criterion):
             best = res
         if progress is not None:
             progress()
     best.tries = tries
-    best.iterations, best.evaluated, best.scored = total["iterations"], total["evaluated"], total["scored"]
+    best.nit, best.evaluated, best.scored = total["nit"], total["evaluated"], total["scored"]
     return best
 
 
@@ -332,4 +339,4 @@ def random_subset(J, n, o1_min=None, rng=None):
     rng = np.random.default_rng(rng)
     S = np.sort(rng.choice(N, size=n, replace=False))
     _, lm, ld, o1, o3, ok = _summary(J, S, logdet_threshold(o1_min, n, m))
-    return ExchangeResult(S, lm, ld, o1, o3, bool(ok), init="random")
+    return _result(S, lm, ld, o1, o3, ok, init="random")

@@ -64,8 +64,9 @@ def max_o1_at_best_o3(J, n, *, rtol=1e-9, rng=0, n_tries=6, start=None, max_iter
         iterations += 1
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
-    res = ExchangeResult(S, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), True, iterations,
-                         init="best-O3")
+    res = ExchangeResult(indices=S, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=math.sqrt(max(lm, 0.0)),
+                         feasible=True, nit=iterations, init="best-O3",
+                         message=f"largest O1 with lambda_min >= {floor:.6g} after {iterations} exchanges")
     return res, lmin_star
 
 

@@ -3,19 +3,28 @@
 ``method="proposed"`` is the paper's modified DETMAX for problem (28) (maximise O3 s.t. O1 ≥ O1ˢ)
 followed by set shrinking and the IPOPT polish; ``"detmax-o1"`` is DETMAX maximising O1 only and
 ``"random"`` a random n-point set (the paper's two control groups).
+
+:func:`design` is a short sequence of stage calls (``_stage_*`` below), configured by one
+:class:`DesignSettings`; each stage's summary goes into ``DesignResult.stages`` and its time into
+``DesignResult.timings``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from .. import _checks
 from ..errors import OptcalError
 from ..indices import observability_indices
+from ..results import Result
 from ._pool import Pool, information
 from .certificate import certify as _certify, o1_upper_bound
 from .exchange import exchange_design, random_subset
@@ -23,18 +32,102 @@ from .polish import polish_design
 from .shrink import shrink_design
 from .size import DEFAULT_SETS, DEFAULT_THRESHOLD, o1_min_for, select_size
 
-__all__ = ["METHODS", "DesignResult", "design", "check_size", "make_pool"]
+__all__ = ["METHODS", "CERTIFICATE_MODES", "DesignSettings", "DesignResult", "design", "check_size", "read_design",
+           "design_for",
+           "distinct_count", "DISTINCT_TOL"]
 
 METHODS = ("proposed", "detmax-o1", "random")
+CERTIFICATE_MODES = ("full", "none")
+
+DISTINCT_TOL = 1e-6
+"""Two configurations closer than this in every joint [rad or m] count as one (see :func:`distinct_count`)."""
 
 
-@dataclass
-class DesignResult:
-    """A measurement-configuration design.
+def distinct_count(Q, tol=DISTINCT_TOL):
+    """Number of distinct configurations among the rows of ``Q`` (n, d): rows within ``tol`` in every joint
+    of an earlier row are repeats."""
+    Q = np.asarray(Q, dtype=float)
+    kept = []
+    for row in Q:
+        if not any(np.all(np.abs(row - k) <= tol) for k in kept):
+            kept.append(row)
+    return len(kept)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DesignSettings:
+    """Everything :func:`design` can be told, validated on construction (``replace`` makes variants).
 
     Attributes
     ----------
-    problem : str                  problem name
+    n_poses : int or None         design size n (None: size selection)
+    o1_min : float or None        O1ˢ (None: size selection; "proposed" only; 0 = no O1 constraint)
+    method : {"proposed", "detmax-o1", "random"}
+    shrink, polish : bool         the set-shrinking and IPOPT stages ("proposed" only)
+    K : int                       window halvings per joint angle in set shrinking (≥ 1)
+    n_tries : int                 initial-set tries, alternating incremental / decreasing (≥ 1)
+    n_sets : int                  random sets per size in size selection (≥ 1)
+    threshold : float             size-selection convergence tolerance (0 < threshold < 1)
+    certificate : {"full", "none"}  compute the optimality certificate, or not
+    ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; the
+                                  ``ipopt.`` prefix is added)
+    progress : bool               progress bars on stderr (the CLI sets it on a terminal only)
+    """
+
+    n_poses: int | None = None
+    o1_min: float | None = None
+    method: str = "proposed"
+    shrink: bool = True
+    polish: bool = True
+    K: int = 4
+    n_tries: int = 6
+    n_sets: int = DEFAULT_SETS
+    threshold: float = DEFAULT_THRESHOLD
+    certificate: str = "full"
+    ipopt_options: dict = field(default_factory=dict)
+    progress: bool = False
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        set_("method", _checks.choice(self.method, METHODS, "method"))
+        if self.n_poses is not None:
+            set_("n_poses", _checks.whole(self.n_poses, "n_poses (the number of configurations)", minimum=1))
+        if self.o1_min is not None:
+            set_("o1_min", _checks.non_negative(self.o1_min, "O1_min"))
+        set_("K", _checks.whole(self.K, "K (window halvings in set shrinking)", minimum=1))
+        set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1))
+        set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1))
+        threshold = _checks.finite(self.threshold, "threshold")
+        if not 0 < threshold < 1:
+            raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
+        set_("threshold", threshold)
+        set_("certificate", _checks.choice(self.certificate, CERTIFICATE_MODES, "certificate mode"))
+        for flag in ("shrink", "polish", "progress"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise OptcalError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
+        if not isinstance(self.ipopt_options, dict) or not all(isinstance(k, str) for k in self.ipopt_options):
+            raise OptcalError(f"ipopt_options must be a dict of IPOPT option names to values, got {self.ipopt_options!r}")
+        set_("ipopt_options", dict(self.ipopt_options))
+
+    def replace(self, **changes):
+        """A validated copy with some settings changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+
+@dataclass(kw_only=True)
+class DesignResult(Result):
+    """A measurement-configuration design (a :class:`~optcal.results.Result`).
+
+    ``success`` is False only when the design misses O1ˢ (status -3). Status 1 means a stage stopped
+    short of full convergence (e.g. IPOPT at its iteration limit) while the design is still valid: the
+    message says which. ``nit`` counts the exchanges.
+
+    Attributes
+    ----------
+    problem : str or None          problem name
     method : str                   "proposed" | "detmax-o1" | "random"
     seed : int or None
     n : int
@@ -42,30 +135,35 @@ class DesignResult:
     Q : ndarray, shape (n, d)      configurations [rad]
     indices : dict                 O1 … O5 of the design
     o1_min : float or None         O1ˢ used
-    certificate : dict or None     bounds over the grid pool (see :mod:`optcal.doe.certificate`)
-    success : bool
-    status : str
-    message : str
+    n_distinct : int               distinct configurations (repeats within :data:`DISTINCT_TOL` count once)
+    certificate : dict or None     bounds over the pool (see :mod:`optcal.doe.certificate`)
     stages : dict                  per-stage indices and solver statuses
     timings : dict                 seconds per stage
     size_selection : dict or None  n / O1ˢ selection summary when it ran
+    settings : dict                the :class:`DesignSettings` used
     """
 
-    problem: str
+    problem: str | None
     method: str
     seed: int | None
     n: int
     joint_names: tuple
     Q: np.ndarray
     indices: dict
-    o1_min: float | None
-    certificate: dict | None
-    success: bool
-    status: str
-    message: str
+    o1_min: float | None = None
+    n_distinct: int | None = None
+    certificate: dict | None = None
     stages: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     size_selection: dict | None = None
+    settings: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.Q = np.asarray(self.Q, dtype=float)
+        self.joint_names = tuple(self.joint_names)
+        if self.n_distinct is None:
+            self.n_distinct = distinct_count(self.Q)
 
     @property
     def q_deg(self):
@@ -80,32 +178,99 @@ class DesignResult:
             "method": self.method,
             "seed": self.seed,
             "n": self.n,
+            "n_distinct": int(self.n_distinct),
             "joint_names": list(self.joint_names),
             "configurations_deg": [[float(v) for v in row] for row in self.q_deg],
-            "indices": {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5")},
+            "indices": {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5") if k in self.indices},
             "O1_min": self.o1_min,
             "certificate": self.certificate,
             "success": self.success,
             "status": self.status,
             "message": self.message,
+            "nit": self.nit,
             "stages": self.stages,
             "size_selection": self.size_selection,
             "timings": self.timings,
+            "settings": self.settings,
             "optcal_version": __version__,
         }
 
+    @classmethod
+    def from_dict(cls, data):
+        """A design back from its JSON dict (:meth:`to_dict`); malformed fields are an OptcalError."""
+        if not isinstance(data, dict):
+            raise OptcalError(f"a design JSON must be an object, got {type(data).__name__}")
+        if "configurations_deg" not in data:
+            raise OptcalError("design JSON: a 'configurations_deg' list is needed")
+        try:
+            q_deg = np.array(data["configurations_deg"], dtype=float)
+        except (TypeError, ValueError):
+            raise OptcalError("design JSON: 'configurations_deg' must be a list of numeric rows") from None
+        if q_deg.ndim != 2 or q_deg.shape[0] == 0 or not np.all(np.isfinite(q_deg)):
+            raise OptcalError(f"design JSON: 'configurations_deg' must be a non-empty table of finite numbers, "
+                              f"got shape {q_deg.shape}")
+        for key in ("indices", "certificate", "stages", "size_selection", "timings", "settings"):
+            if data.get(key) is not None and not isinstance(data[key], dict):
+                raise OptcalError(f"design JSON: {key!r} must be an object, got {type(data[key]).__name__}")
+        indices = dict(data.get("indices") or {})
+        for k in ("O1", "O2", "O3", "O4", "O5"):
+            v = indices.get(k, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise OptcalError(f"design JSON: indices.{k} must be a number, got {v!r}")
+        status = data.get("status", 0)
+        if isinstance(status, bool) or not isinstance(status, int):
+            raise OptcalError(f"design JSON: 'status' must be an integer, got {status!r}")
+        problem = data.get("problem")
+        if problem is not None and not isinstance(problem, str):
+            raise OptcalError(f"design JSON: 'problem' must be a name, got {problem!r}")
+        return cls(problem=problem, method=str(data.get("method", "")), seed=data.get("seed"),
+                   n=int(q_deg.shape[0]), joint_names=tuple(data.get("joint_names") or
+                                                         (f"q{i}" for i in range(1, q_deg.shape[1] + 1))),
+                   Q=np.radians(q_deg), indices=indices, o1_min=data.get("O1_min"),
+                   certificate=data.get("certificate"), success=bool(data.get("success", True)), status=status,
+                   message=str(data.get("message", "")), nit=int(data.get("nit", 0)), stages=data.get("stages") or {},
+                   timings=data.get("timings") or {}, size_selection=data.get("size_selection"),
+                   settings=data.get("settings") or {})
 
-def _int_arg(value, what):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise OptcalError(f"{what} must be a whole number, got {value!r}")
-    return int(value)
+
+def read_design(path, problem=None):
+    """A :class:`DesignResult` from a design JSON file (``optcal design --out``).
+
+    With ``problem``, the design must have been made for it (same name) and its configurations must fit
+    it (number of joints, joint limits).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise OptcalError(f"design file not found: {path}")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise OptcalError(f"{path}: cannot read ({exc})") from None
+    try:
+        return design_for(problem, data)
+    except OptcalError as exc:
+        raise OptcalError(f"{path}: {exc}") from None
+
+
+def design_for(problem, data):
+    """A :class:`DesignResult` from a design dict (or a DesignResult) checked against ``problem`` (or None):
+    the same problem name, ``d`` angles per configuration, inside the joint limits."""
+    result = data if isinstance(data, DesignResult) else DesignResult.from_dict(data)
+    if problem is not None:
+        if result.problem is not None and result.problem != problem.name:
+            raise OptcalError(f"the design was made for problem {result.problem!r}, not {problem.name!r}")
+        if result.Q.shape[1] != problem.n_joints:
+            raise OptcalError(f"'configurations_deg' must hold {problem.n_joints} angles per configuration, "
+                              f"got shape {result.Q.shape}")
+        problem.check_configurations(result.Q, what="design configuration")
+    return result
 
 
 def check_size(problem, n, pool_size=None):
     """Validate a design size: a whole number with n ≥ n_L (enough rows for m parameters) and n ≤ pool."""
-    n = _int_arg(n, "n (the number of configurations)")
+    n = _checks.whole(n, "n (the number of configurations)")
     if n < 1:
         raise OptcalError(f"n must be a positive number of configurations, got {n}")
     if n < problem.n_min:
@@ -117,51 +282,56 @@ def check_size(problem, n, pool_size=None):
     return n
 
 
-def make_pool(problem):
-    """The problem's grid pool with its Jacobian blocks."""
-    return Pool(problem)
+class _Stages:
+    """Runs the stages in order: times each, shows a stage bar on stderr when asked."""
 
-
-class _Progress:
-    def __init__(self, enabled, total):
+    def __init__(self, names, progress):
+        self.timings = {}
         self.bar = None
-        if enabled:
+        self.progress = progress
+        if progress:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, file=sys.stderr, leave=False, unit="stage")
+            self.bar = tqdm(total=len(names), file=sys.stderr, leave=False, unit="stage", position=0)
 
-    def stage(self, name):
+    def run(self, name, fn, *args, **kwargs):
         if self.bar is not None:
             self.bar.set_description(name)
-
-    def step(self):
+        t = time.perf_counter()
+        out = fn(*args, **kwargs)
+        self.timings[name] = time.perf_counter() - t
         if self.bar is not None:
             self.bar.update(1)
+        return out
+
+    def inner(self, total, desc):
+        """A second-line bar for the iterations within a stage (None without progress)."""
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=total, file=sys.stderr, leave=False, desc=desc, position=1)
 
     def close(self):
         if self.bar is not None:
             self.bar.close()
 
 
-def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True, polish=True, K=4,
-           n_tries=6, n_sets=DEFAULT_SETS, threshold=DEFAULT_THRESHOLD, rng=0, pool=None, certify=True,
-           progress=False):
+def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, **options):
     """Design n measurement configurations for ``problem``.
 
     Parameters
     ----------
     problem : optcal.Problem
-    n_poses : int, optional          design size n (default: size selection)
-    o1_min : float, optional         O1ˢ (default: size selection; "proposed" only; 0 = no O1 constraint)
-    method : {"proposed", "detmax-o1", "random"}
-    shrink, polish : bool            the set-shrinking and IPOPT stages ("proposed" only)
-    K : int                          window halvings per angle in set shrinking
-    n_tries : int                    initial-set tries (alternating incremental / decreasing)
-    n_sets, threshold                size-selection settings (:func:`optcal.doe.select_size`)
-    rng : int, Generator or None     seed of every random choice
-    pool : Pool, optional            a precomputed pool (default: the problem's grid)
-    certify : bool                   compute the certificate
-    progress : bool                  a tqdm bar on stderr
+    n_poses, o1_min, method
+        Shortcuts for the :class:`DesignSettings` fields of the same names.
+    settings : DesignSettings, optional
+        All settings (default ``DesignSettings()``); ``n_poses``, ``o1_min``, ``method`` and ``options``
+        (any other :class:`DesignSettings` field, e.g. ``shrink=False``, ``n_tries=2``) override it.
+    rng : int, Generator or None
+        Seed of every random choice.
+    pool : Pool, optional
+        A precomputed candidate pool (default: the problem's grid).
 
     Returns
     -------
@@ -170,129 +340,143 @@ def design(problem, n_poses=None, o1_min=None, method="proposed", *, shrink=True
     Raises
     ------
     OptcalError
-        Unknown method, bad n, an O1ˢ that no design found meets (the message gives the best O1 reached
-        and a certified upper bound on O1 for the pool).
+        Bad settings or n; a declared parameter set that the pool cannot identify (the message names the
+        redundant parameters); an O1ˢ that no design found meets (the message gives the best O1 reached and
+        a certified upper bound on O1 for the pool).
     """
-    if method not in METHODS:
-        raise OptcalError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
-    if n_poses is not None:
-        n_poses = check_size(problem, n_poses)
-    if o1_min is not None:
-        try:
-            o1_min = float(o1_min)
-        except (TypeError, ValueError):
-            raise OptcalError(f"O1_min must be a number, got {o1_min!r}") from None
-        if not math.isfinite(o1_min) or o1_min < 0:
-            raise OptcalError(f"O1_min must be a finite number >= 0, got {o1_min}")
-    seed = int(rng) if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) else None
+    s = _settings(settings, n_poses=n_poses, o1_min=o1_min, method=method, **options)
+    _checks.seed(rng)
+    seed = int(rng) if isinstance(rng, (int, np.integer)) else None
     gen = np.random.default_rng(rng)
-    timings, stages = {}, {}
-    stage_names = ["pool"]
-    need_size = n_poses is None or (method == "proposed" and o1_min is None)
-    if need_size:
-        stage_names.append("size")
-    stage_names.append("exchange")
-    if method == "proposed":
-        stage_names += (["shrink"] if shrink else []) + (["polish"] if polish else [])
-    if certify:
-        stage_names.append("certificate")
-    bar = _Progress(progress, len(stage_names))
+    proposed = s.method == "proposed"
+    need_size = s.n_poses is None or (proposed and s.o1_min is None)
+    names = (["pool"] + (["size"] if need_size else []) + ["exchange"]
+             + (["shrink"] if proposed and s.shrink else []) + (["polish"] if proposed and s.polish else [])
+             + (["certificate"] if s.certificate != "none" else []))
+    st = _Stages(names, s.progress)
+    stages = {}
     try:
-        t = time.perf_counter()
-        bar.stage("pool")
-        pool = make_pool(problem) if pool is None else pool
-        timings["pool"] = time.perf_counter() - t
-        bar.step()
-        J = pool.J
-        size_info = None
+        pool = st.run("pool", _stage_pool, problem, pool)
+        n, o1_min, size_info = s.n_poses, s.o1_min, None
         if need_size:
-            t = time.perf_counter()
-            bar.stage("size selection")
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
             size_rng = seed if seed is not None else np.random.default_rng(gen.integers(2 ** 63))
-            size = select_size(J, n_min=problem.n_min, n_max=problem.n_max, n_sets=n_sets, threshold=threshold,
-                               rng=size_rng)
-            timings["size"] = time.perf_counter() - t
-            bar.step()
-            if n_poses is None:
-                n_poses = check_size(problem, size.n, pool.size)
-            if o1_min is None and method == "proposed":
-                o1_min = o1_min_for(size, n_poses)
-            size_info = {"n": size.n, "O1_min": o1_min_for(size, n_poses), "rule": size.rule,
-                         "plateau": size.plateau}
-        n = check_size(problem, n_poses, pool.size)
-        if method != "proposed":
-            o1_min_used = None
-        else:
-            o1_min_used = o1_min
-        t = time.perf_counter()
-        bar.stage("exchange")
-        ex_rng = np.random.default_rng(gen.integers(2 ** 63))
-        if method == "random":
-            ex = random_subset(J, n, rng=ex_rng)
-        else:
-            crit = "O3" if method == "proposed" else "O1"
-            ex = exchange_design(J, n, o1_min_used, crit, n_tries=n_tries, n_start=problem.n_min, rng=ex_rng)
-        timings["exchange"] = time.perf_counter() - t
-        bar.step()
-        stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.iterations,
-                              "exact_evaluations": ex.evaluated, "tries": ex.tries,
-                              "pool_indices": ex.indices.tolist()}
-        if method == "proposed" and not ex.feasible:
-            ref = exchange_design(J, n, None, "O1", n_tries=n_tries, n_start=problem.n_min,
-                                  rng=np.random.default_rng(0))
-            bound = o1_upper_bound(J, n, [pool.M(ref.indices), pool.M(ex.indices)])
-            certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
-            raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
-                              f"O1 = {ref.o1:.4f}; no design from the pool exceeds O1 = {bound:.4f}{certain}")
-        Q = pool.Q[ex.indices]
-        lm = ex.lmin
-        off_grid = False
-        status, success, message = "converged", True, f"exchange converged after {ex.iterations} exchanges"
-        if method == "proposed" and shrink:
-            t = time.perf_counter()
-            bar.stage("set shrinking")
-            sh = shrink_design(problem, Q, o1_min_used, K=K)
-            timings["shrink"] = time.perf_counter() - t
-            bar.step()
-            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.rounds, "replacements": sh.replacements}
+            n, o1_min, size_info = st.run("size", _stage_size, problem, pool, s, size_rng)
+        n = check_size(problem, n, pool.size)
+        o1_min = o1_min if proposed else None
+        ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
+                    st)
+        stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.nit, "exact_evaluations": ex.evaluated,
+                              "tries": ex.tries, "pool_indices": ex.indices.tolist()}
+        Q, lm, off_grid = pool.Q[ex.indices], ex.lmin, False
+        status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
+        if "shrink" in names:
+            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K)
+            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.nit, "replacements": sh.replacements}
             if sh.lmin > lm:
                 Q, lm, off_grid = sh.Q, sh.lmin, True
-        if method == "proposed" and polish:
-            t = time.perf_counter()
-            bar.stage("IPOPT polish")
-            po = polish_design(problem, Q, o1_min_used)
-            timings["polish"] = time.perf_counter() - t
-            bar.step()
-            stages["polish"] = {"O1": po.o1, "O3": po.o3, "improved": po.improved, "ipopt_status": po.status,
-                                "ipopt_success": po.success, "iterations": po.iterations, "message": po.message}
+        if "polish" in names:
+            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options)
+            stages["polish"] = {"O1": po.o1, "O3": po.o3, "improved": po.improved, "ipopt_status": po.ipopt_status,
+                                "ipopt_success": po.success, "iterations": po.nit, "message": po.message}
             if po.improved:
                 Q, lm, off_grid = po.Q, po.lmin, True
-            message += "; " + po.message
+            messages.append(po.message)
             if not po.success:
-                status = f"polish: IPOPT {po.status} (start kept)" if not po.improved else f"polish: IPOPT {po.status}"
-        J_design = problem.model.jacobian_batch(Q)
-        idx = observability_indices(J_design)
+                status = 1
+                messages.append("the polish stopped short of convergence" +
+                                ("; the start was kept" if not po.improved else "; its best point was kept"))
+        idx = observability_indices(problem.model.jacobian_batch(Q))
         cert = None
-        if certify:
-            t = time.perf_counter()
-            bar.stage("certificate")
-            # E from the design itself and from a quick unconstrained-O3 grid design (every
-            # choice gives a valid bound; the smallest is kept); D from the design and its grid exchange result.
-            refs = [pool.M(ex.indices)]
-            e_refs = []
-            if method != "proposed" or (o1_min_used or 0) > 0:
-                quick = exchange_design(J, n, None, "O3", n_tries=1 if pool.size > 50000 else 2,
-                                        n_start=problem.n_min, rng=np.random.default_rng(12345))
-                e_refs.append(pool.M(quick.indices))
-            cert = _certify(J, n, information(J_design), idx["O3"], idx["O1"], M_refs=refs, E_refs=e_refs,
-                            pool_label=pool.describe(), off_grid=off_grid)
-            timings["certificate"] = time.perf_counter() - t
-            bar.step()
+        if "certificate" in names:
+            cert = st.run("certificate", _stage_certificate, problem, pool, s, n, o1_min, ex, Q, idx, off_grid)
     finally:
-        bar.close()
-    if method == "proposed" and o1_min_used is not None and idx["O1"] < o1_min_used * (1 - 1e-9):
-        success, status = False, "O1 constraint violated"
-    return DesignResult(problem=problem.name, method=method, seed=seed, n=n, joint_names=problem.joint_names,
-                        Q=Q, indices=idx, o1_min=o1_min_used, certificate=cert, success=success, status=status,
-                        message=message, stages=stages, timings=timings, size_selection=size_info)
+        st.close()
+    success = True
+    if o1_min is not None and idx["O1"] < o1_min * (1 - 1e-9):
+        success, status = False, -3
+        messages.append(f"O1 = {idx['O1']:.6g} is below O1_min = {o1_min:.6g}")
+    return DesignResult(problem=problem.name, method=s.method, seed=seed, n=n, joint_names=problem.joint_names,
+                        Q=Q, indices=idx, o1_min=o1_min, certificate=cert, success=success, status=status,
+                        message="; ".join(messages), nit=ex.nit, stages=stages, timings=st.timings,
+                        size_selection=size_info, settings=s.to_dict())
+
+
+def _settings(settings, **overrides):
+    base = DesignSettings() if settings is None else settings
+    if not isinstance(base, DesignSettings):
+        raise OptcalError(f"settings must be an optcal.DesignSettings, got {type(base).__name__}")
+    changes = {k: v for k, v in overrides.items() if v is not None or k not in ("n_poses", "o1_min", "method")}
+    known = {f.name for f in dataclasses.fields(DesignSettings)}
+    unknown = sorted(set(changes) - known)
+    if unknown:
+        raise OptcalError(f"unknown design setting(s) {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+    return base.replace(**changes) if changes else base
+
+
+def _stage_pool(problem, pool):
+    pool = Pool(problem) if pool is None else pool
+    _check_identifiable(problem, pool)
+    return pool
+
+
+def _check_identifiable(problem, pool, sample=400):
+    """Refuse a declared parameter set that the pool cannot identify, naming the redundant parameters.
+
+    The column-scaled information matrix of a seeded sample of the pool is tested first (cheap); only when it
+    is rank deficient does the identifiability analysis run to name the parameters.
+    """
+    N = pool.size
+    idx = np.random.default_rng(0).choice(N, size=min(sample, N), replace=False)
+    X = pool.J[np.sort(idx)].reshape(-1, pool.m)
+    norms = np.linalg.norm(X, axis=0)
+    if np.all(norms > 0):
+        s = np.linalg.svd(X / norms, compute_uv=False)
+        if s[-1] > 1e-8 * s[0]:
+            return
+    from ..identifiability import analyse_identifiability
+
+    res = analyse_identifiability(problem.robot, problem.parameters, problem.measurement)
+    redundant = ", ".join(res.redundant) if res.redundant else "none found by the analysis (check the pool)"
+    raise OptcalError(f"the declared parameters of {problem.name!r} are not identifiable from this pool: rank "
+                      f"{res.rank} of {res.count}; redundant: {redundant} (optcal identifiability {problem.name})")
+
+
+def _stage_size(problem, pool, s, rng):
+    size = select_size(pool.J, n_min=problem.n_min, n_max=problem.n_max, n_sets=s.n_sets, threshold=s.threshold,
+                       rng=rng)
+    n = check_size(problem, size.n, pool.size) if s.n_poses is None else s.n_poses
+    o1_min = o1_min_for(size, n) if s.o1_min is None else s.o1_min
+    return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
+
+
+def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
+    if s.method == "random":
+        return random_subset(pool.J, n, rng=rng)
+    bar = st.inner(s.n_tries, "exchange tries")
+    try:
+        ex = exchange_design(pool.J, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
+                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1))
+    finally:
+        if bar is not None:
+            bar.close()
+    if s.method == "proposed" and not ex.feasible:
+        ref = exchange_design(pool.J, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
+                              rng=np.random.default_rng(0))
+        bound = o1_upper_bound(pool.J, n, [pool.M(ref.indices), pool.M(ex.indices)])
+        certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
+        raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
+                          f"O1 = {ref.o1:.4f}; no design from the pool exceeds O1 = {bound:.4f}{certain}")
+    return ex
+
+
+def _stage_certificate(problem, pool, s, n, o1_min, ex, Q, idx, off_grid):
+    # E from the design itself and from a quick unconstrained-O3 grid design (every choice gives a valid
+    # bound; the smallest is kept); D from the design and its grid exchange result.
+    e_refs = []
+    if s.method != "proposed" or (o1_min or 0) > 0:
+        quick = exchange_design(pool.J, n, None, "O3", n_tries=1 if pool.size > 50000 else 2, n_start=problem.n_min,
+                                rng=np.random.default_rng(12345))
+        e_refs.append(pool.M(quick.indices))
+    return _certify(pool.J, n, information(problem.model.jacobian_batch(Q)), idx["O3"], idx["O1"],
+                    M_refs=[pool.M(ex.indices)], E_refs=e_refs, pool_label=pool.describe(), off_grid=off_grid)

@@ -23,24 +23,25 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..errors import OptcalError
+from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
 
 __all__ = ["PolishResult", "polish_design"]
 
 
-@dataclass
-class PolishResult:
-    """Outcome of :func:`polish`.
+@dataclass(kw_only=True)
+class PolishResult(Result):
+    """Outcome of :func:`polish_design` (a :class:`~optcal.results.Result`: ``success``/``status`` say how
+    IPOPT ended, 0 solved, 1 solved to an acceptable level, -1 iteration limit, -2 other failure;
+    ``nit`` = IPOPT iterations).
 
     Attributes
     ----------
     Q : ndarray (n, d)      the kept configurations [rad]
     lmin, logdet, o1, o3 : float
     improved : bool         the IPOPT result was kept (better than the start)
-    success : bool          IPOPT reported success (or an acceptable level)
-    status : str            IPOPT's return status
-    message : str
-    iterations : int
+    ipopt_status : str      IPOPT's return status
     """
 
     Q: np.ndarray
@@ -49,10 +50,7 @@ class PolishResult:
     o1: float
     o3: float
     improved: bool
-    success: bool
-    status: str
-    message: str
-    iterations: int
+    ipopt_status: str
 
 
 def _lower(name, m):
@@ -72,6 +70,16 @@ def _lower_values(L):
     return np.concatenate([L[j:, j] for j in range(m)])
 
 
+def _cholesky(A):
+    """Cholesky factor of A, or of A plus a small ridge when A is singular (an infeasible IPOPT start)."""
+    try:
+        return np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        ridge = 1e-8 * max(float(np.trace(A)) / A.shape[0], 1e-12)
+        w, V = np.linalg.eigh(0.5 * (A + A.T))
+        return np.linalg.cholesky((V * np.maximum(w, 0.0)) @ V.T + ridge * np.eye(A.shape[0]))
+
+
 def _indices(Q, jac, thr):
     J = jac(Q)
     M = information(J)
@@ -80,11 +88,12 @@ def _indices(Q, jac, thr):
     return lm, ld, ld >= thr
 
 
-def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6):
+def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
-    when evaluated afresh.
+    when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names
+    without the ``ipopt.`` prefix). A rank-deficient start is allowed: IPOPT starts from an infeasible point.
     """
     model = problem.model
     Q0 = np.array(Q0, dtype=float)
@@ -114,13 +123,14 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     nlp = {"x": x, "f": -t, "g": g}
     opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
+    opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
     solver = ca.nlpsol("optcal_polish", "ipopt", nlp, opts)
 
     # Start: t0 a little below λmin, Cholesky factors of M0 − t0 I and M0.
     M0 = information(model.jacobian_batch(Q0))
     t0 = lm0 * (1 - 1e-3) if lm0 > 0 else lm0 - 1e-6
-    L0 = np.linalg.cholesky(M0 - t0 * np.eye(m))
-    L20 = np.linalg.cholesky(M0)
+    L0 = _cholesky(M0 - t0 * np.eye(m))
+    L20 = _cholesky(M0)
     x0 = np.concatenate([Q0.ravel(), [t0], _lower_values(L0), _lower_values(L20)])
     lims = problem.robot.limits
     nL = m * (m + 1) // 2
@@ -139,6 +149,8 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     stats = solver.stats()
     status = str(stats.get("return_status", "unknown"))
+    if status == "Invalid_Option":
+        raise OptcalError(f"IPOPT refused an option among {sorted(ipopt_options or {})} (Invalid_Option)")
     success = bool(stats.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
     iterations = int(stats.get("iter_count", 0))
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
@@ -162,5 +174,7 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
         Q, lm, ld = Q0, lm0, ld0
         why = "O1 constraint violated" if not ok1 else "no O3 gain"
         message = f"IPOPT {status} after {iterations} iterations; start kept ({why})"
-    return PolishResult(Q, lm, ld, o1_from_logdet(ld, n, m), float(math.sqrt(max(lm, 0.0))), improved,
-                        success, status, message, iterations)
+    code = 0 if status == "Solve_Succeeded" else 1 if success else -1 if status == "Maximum_Iterations_Exceeded" else -2
+    return PolishResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(math.sqrt(max(lm, 0.0))),
+                        improved=improved, success=success, status=code, ipopt_status=status, message=message,
+                        nit=iterations)

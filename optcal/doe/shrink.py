@@ -18,21 +18,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
 
 __all__ = ["ShrinkResult", "shrink_design"]
 
 
-@dataclass
-class ShrinkResult:
-    """Outcome of :func:`shrink`: configurations Q (n, d) [rad], their λmin, log det, O1, O3."""
+@dataclass(kw_only=True)
+class ShrinkResult(Result):
+    """Outcome of :func:`shrink_design` (a :class:`~optcal.results.Result`; ``nit`` = rounds):
+    configurations Q (n, d) [rad], their λmin, log det, O1, O3, and the number of replacements made."""
 
     Q: np.ndarray
     lmin: float
     logdet: float
     o1: float
     o3: float
-    rounds: int
     replacements: int
 
 
@@ -93,4 +94,6 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
         else:
             k[ii, jj] += 1
     ld = float(slogdet_pd(M))
-    return ShrinkResult(Q, lm, ld, o1_from_logdet(ld, n, m), float(np.sqrt(max(lm, 0.0))), rounds, replacements)
+    return ShrinkResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(np.sqrt(max(lm, 0.0))),
+                        nit=rounds, replacements=replacements,
+                        message=f"{replacements} replacements in {rounds} rounds (K = {K})")

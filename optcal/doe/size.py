@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import OptcalError
 from ..indices import indices_from_singular_values
+from ..results import Result
 
 __all__ = ["SizeResult", "select_size", "random_set_indices", "size_spread", "o1_min_for"]
 
@@ -25,9 +26,9 @@ DEFAULT_THRESHOLD = 0.05
 DEFAULT_SETS = 30
 
 
-@dataclass
-class SizeResult:
-    """Outcome of :func:`select_size`.
+@dataclass(kw_only=True)
+class SizeResult(Result):
+    """Outcome of :func:`select_size` (a :class:`~optcal.results.Result`; ``nit`` = random sets evaluated).
 
     Attributes
     ----------
@@ -52,10 +53,33 @@ class SizeResult:
     o1_min: float
     rule: str
 
+    _KEYS = {"sizes": "sizes", "o1": "O1", "o3": "O3", "o1_mean": "O1_mean", "o3_mean": "O3_mean",
+             "plateau": "plateau", "threshold": "threshold", "n": "n", "o1_min": "O1_min", "rule": "rule"}
+
     def to_dict(self):
-        return {"n": self.n, "O1_min": self.o1_min, "plateau": self.plateau, "threshold": self.threshold,
-                "rule": self.rule, "n_sets": int(self.o1.shape[1]), "sizes": self.sizes.tolist(),
-                "O1_mean": self.o1_mean.tolist(), "O3_mean": self.o3_mean.tolist()}
+        """The size file (``optcal size --json``, read by ``optcal report --size``): O1_mean, O3_mean, n,
+        O1_min, ..., the per-set values O1 and O3 (sizes × sets), and the common result fields."""
+        common = {k: getattr(self, k) for k in ("success", "status", "message", "nit")}
+        out = {key: getattr(self, attr) for attr, key in self._KEYS.items()}
+        out["n_sets"] = int(self.o1.shape[1])
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in {**out, **common}.items()}
+
+    @classmethod
+    def from_dict(cls, data):
+        if not isinstance(data, dict):
+            raise OptcalError(f"a size file must be a JSON object, got {type(data).__name__}")
+        missing = [key for key in cls._KEYS.values() if key not in data]
+        if missing:
+            raise OptcalError(f"size file: missing field(s) {', '.join(missing)}")
+        kwargs = {attr: data[key] for attr, key in cls._KEYS.items()}
+        try:
+            for attr in ("sizes", "o1", "o3", "o1_mean", "o3_mean"):
+                kwargs[attr] = np.asarray(kwargs[attr], dtype=float)
+        except (TypeError, ValueError):
+            raise OptcalError("size file: sizes, O1, O3, O1_mean and O3_mean must be numeric lists") from None
+        kwargs["sizes"] = kwargs["sizes"].astype(int)
+        common = {k: data[k] for k in ("success", "status", "message", "nit") if k in data}
+        return cls(**kwargs, **common)
 
 
 def random_set_indices(N, h, rng):
@@ -133,7 +157,9 @@ def select_size(source, *, n_min=None, n_max=None, n_sets=DEFAULT_SETS, threshol
     rule = (f"n = smallest size from which the mean O1 of {n_sets} random sets stays within "
             f"{100 * threshold:g} % of the plateau (mean O1 over h >= {(sizes[0] + sizes[-1]) / 2:g}); "
             f"O1_min = mean O1 over n <= h <= {int(sizes[-1])}")
-    return SizeResult(sizes, o1, o3, o1_mean, o3_mean, plateau, float(threshold), n, o1_min, rule)
+    return SizeResult(sizes=sizes, o1=o1, o3=o3, o1_mean=o1_mean, o3_mean=o3_mean, plateau=plateau,
+                      threshold=float(threshold), n=n, o1_min=o1_min, rule=rule, nit=int(o1.size),
+                      message=f"n = {n}, O1_min = {o1_min:.6g} from {o1.size} random sets")
 
 
 def o1_min_for(size_result, n):
