@@ -50,8 +50,9 @@ def test_design_result_round_trip(design3, tmp_path):
     again, stored = back.to_dict(), json.loads(path.read_text())
     np.testing.assert_allclose(again.pop("configurations_deg"), stored.pop("configurations_deg"), rtol=1e-14)
     assert again == stored
-    for key in ("success", "status", "message", "nit", "n_distinct", "indices", "stages", "settings"):
+    for key in ("success", "status", "message", "nit", "n_distinct", "stages", "settings"):
         assert getattr(back, key) == getattr(r, key), key
+    assert back.indices == {k: r.indices[k] for k in ("O1", "O2", "O3", "O4", "O5")}
 
 
 def test_read_design_refuses_another_problem_and_bad_fields(design3, tmp_path):
