@@ -4,32 +4,45 @@
     problem = oc.load_problem("paper_4dof")
     J = problem.model.jacobian_batch(problem.candidates())   # (N, 6, 16), exact
     oc.observability_indices(J[:10])                         # O1 ... O5
+
+The public names below are imported on first use (PEP 562), so ``import optcal`` and the command line
+start without loading CasADi, SciPy or matplotlib until a command needs them.
 """
 
-from .errors import OptcalError, SolverError
-from .problem import CONVENTIONS, MEASUREMENTS, Frame, Joint, Problem, Robot, deg, robot_from_table
-from .kinematics import KinematicModel, pose_error, rotation_vector
-from .indices import (indices_from_singular_values, information_matrix, lambda_min, log_det,
-                      observability_indices, singular_values)
-from .identifiability import IdentifiabilityResult, analyse_identifiability, identifiability_report
-from .io import list_problems, load_problem, read_configurations
-from .codegen import compile_codegen, generate_c
-from .identification import IdentificationResult, identify
-from .measurements import Measurements, read_measurements, simulate_measurements, write_measurements
-from .simulation import StudySettings, simulate_study, size_sweep
-from .doe import DesignResult, DesignSettings, SizeResult, design, pareto_front, read_design, select_size, size_spread
-from .results import STATUS, Result
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "OptcalError", "SolverError", "CONVENTIONS", "MEASUREMENTS", "Frame", "Joint", "Problem", "Robot", "deg",
-    "robot_from_table", "KinematicModel", "pose_error", "rotation_vector", "indices_from_singular_values",
-    "information_matrix", "lambda_min", "log_det", "observability_indices", "singular_values",
-    "IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "list_problems",
-    "load_problem", "read_configurations", "compile_codegen", "generate_c", "__version__",
-]
-__all__ += ["IdentificationResult", "identify", "Measurements", "read_measurements", "simulate_measurements",
-            "write_measurements", "simulate_study", "size_sweep"]
-__all__ += ["DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
-            "size_spread", "StudySettings", "Result", "STATUS"]
+# public name -> the module that defines it
+_EXPORTS = {
+    "errors": ("OptcalError", "SolverError"),
+    "results": ("Result", "STATUS"),
+    "problem": ("CONVENTIONS", "MEASUREMENTS", "Frame", "Joint", "Problem", "Robot", "deg", "robot_from_table"),
+    "kinematics": ("KinematicModel", "pose_error", "rotation_vector"),
+    "indices": ("indices_from_singular_values", "information_matrix", "lambda_min", "log_det",
+                "observability_indices", "singular_values"),
+    "identifiability": ("IdentifiabilityResult", "analyse_identifiability", "identifiability_report"),
+    "io": ("list_problems", "load_problem", "read_configurations"),
+    "codegen": ("compile_codegen", "generate_c"),
+    "identification": ("IdentificationResult", "identify"),
+    "measurements": ("Measurements", "read_measurements", "simulate_measurements", "write_measurements"),
+    "simulation": ("StudySettings", "simulate_study", "size_sweep"),
+    "doe": ("DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
+            "size_spread"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_WHERE) + ["__version__"]
+
+
+def __getattr__(name):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'optcal' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later look-ups skip __getattr__
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from ..codegen import generate_c
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args
 
 
@@ -25,6 +24,8 @@ def register(sub):
 
 
 def run(args):
+    from ..codegen import generate_c
+
     overrides = {"measurement": args.measurement} if args.measurement else {}
     problem = problem_from_args(args, **overrides)
     r = generate_c(problem, args.out, prefix=args.prefix, params=args.params, force=args.force)

@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 
-from ..doe import METHODS, Pool, check_size, design, max_o1_at_best_o3, pareto_front, select_size
 from ..errors import OptcalError
 from ..io import to_json, write_configurations_csv, write_json
 from ._common import add_json_argument, add_problem_argument, problem_from_args, table
@@ -68,6 +67,8 @@ def summary(result):
 
 
 def run(args):
+    from ..doe import METHODS, Pool, check_size, design, max_o1_at_best_o3, pareto_front, select_size
+
     method = args.method
     if method not in METHODS:
         raise OptcalError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
@@ -90,6 +91,8 @@ def run(args):
 
 
 def run_pareto(args, problem, n):
+    from ..doe import METHODS, Pool, check_size, design, max_o1_at_best_o3, pareto_front, select_size
+
     if args.pareto < 1:
         raise OptcalError(f"--pareto needs a positive number of O1s values, got {args.pareto}")
     pool = Pool(problem)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from ..identifiability import identifiability_report
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args
 
 
@@ -17,6 +16,8 @@ def register(sub):
 
 
 def run(args):
+    from ..identifiability import identifiability_report
+
     problem = problem_from_args(args)
     r = identifiability_report(problem, args.measurement, rng=args.seed)
     d, f = r["declared"], r["full"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from ..indices import observability_indices
 from ..io import read_configurations
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args
 
@@ -17,6 +16,8 @@ def register(sub):
 
 
 def run(args):
+    from ..indices import observability_indices
+
     problem = problem_from_args(args)
     q = read_configurations(args.configs, problem)
     idx = observability_indices(problem.model.jacobian_batch(q))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from ..report import write_report
 from ._common import add_problem_argument, problem_from_args
 
 
@@ -18,6 +17,8 @@ def register(sub):
 
 
 def run(args):
+    from ..report import write_report
+
     problem = problem_from_args(args)
     text = write_report(args.out, problem, args.design, title=args.title, size=args.size)
     print(f"wrote {args.out} ({len(text.encode()) // 1024} KB)")

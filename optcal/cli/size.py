@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from ..doe import select_size, size_spread
 from ..errors import OptcalError
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
 
@@ -30,6 +29,8 @@ def plot(result, path, title=""):
 
 
 def run(args):
+    from ..doe import select_size, size_spread
+
     if args.sets is not None and args.sets < 1:
         raise OptcalError(f"--sets must be a positive integer, got {args.sets}")
     if args.threshold is not None and not 0 < args.threshold < 1:
