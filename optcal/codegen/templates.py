@@ -1,167 +1,13 @@
-"""C code generation for embedded evaluation of a problem's kinematic model.
-
-:func:`generate_c` writes a self-contained C99 package built with CasADi's code generator from the
-problem's :class:`~optcal.kinematics.KinematicModel`. Every function takes the *full* kinematic
-parameter vector ``p`` as an input, so a calibrated vector is loaded at run time without regenerating
-code. The package holds, for a prefix ``P``:
-
-``P.c``, ``P.h``
-    The generated functions, each ``int F(const casadi_real** arg, casadi_real** res, casadi_int* iw,
-    casadi_real* w, int mem)`` (CasADi's calling convention, documented in ``P.h``):
-
-    - ``P_fk(q, p) -> T`` (4×4 pose),
-    - ``P_predict(q, p) -> y`` (predicted measurement: position, and for pose the rotation matrix),
-    - ``P_jacobian(q, p) -> J`` (identification Jacobian, n_rows × m),
-    - ``P_residual(q, y, p) -> e`` (measured minus predicted, in the Jacobian's rows),
-    - ``P_gn_terms(q, y, p) -> (JtJ, Jte, e)`` (one configuration's contribution to the normal
-      equations), and ``P_gn_solve(JtJ, Jte, p, lambda) -> (p_next, dx, info)`` (one damped
-      Gauss–Newton step by a Cholesky factorisation).
-
-    The Gauss–Newton pair is chosen over a stacked Jacobian for a fixed number k of configurations:
-    the normal equations are a sum over configurations, so a controller accumulates any number of
-    measurements (known only at run time) in O(m²) memory, and the solve needs no linear-algebra
-    library on the board.
-``parameters.h``
-    Dimensions, parameter names and units, the nominal full parameter vector, the identified
-    parameters' indices and, from ``--params``, the identified full vector.
-``demo.c``, ``Makefile``, ``README.md``
-    ``make -C DIR`` builds ``DIR/demo`` (``demo --jacobian q1_deg … qd_deg``, ``demo --fk …``).
-``optcal_codegen.json``
-    A manifest read by :func:`compile_codegen`, which compiles the package into a shared library
-    (cached like :mod:`optcal._compile`) and loads its functions with ``ca.external``.
-"""
+"""The text of a generated C package: header documentation, parameters.h, demo.c, Makefile, README."""
 
 from __future__ import annotations
 
-import json
-import os
 import re
-import shutil
-import subprocess
-import tempfile
-from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from ._compile import c_compiler, compile_source
-from .errors import OptcalError
-from .io import _umask, read_parameter_file, to_json
-from .problem import Problem
-
-__all__ = ["generate_c", "compile_codegen", "read_parameters_json", "check_prefix", "GeneratedLibrary",
-           "FUNCTIONS"]
-
-FUNCTIONS = ("fk", "predict", "jacobian", "residual", "gn_terms", "gn_solve")
-"""Short names of the generated functions (the C names are ``<prefix>_<name>``)."""
-
-MANIFEST = "optcal_codegen.json"
-
-_C_KEYWORDS = frozenset("""
-auto break case char const continue default do double else enum extern float for goto if inline int
-long register restrict return short signed sizeof static struct switch typedef union unsigned void
-volatile while _Bool _Complex _Imaginary _Alignas _Alignof _Atomic _Generic _Noreturn _Static_assert
-_Thread_local alignas alignof bool false nullptr static_assert thread_local true typeof typeof_unqual
-constexpr
-""".split())
-
-_PIVOT_TOL = 1e-12  # relative Cholesky pivot below which gn_solve reports failure
-
-
-def check_prefix(prefix):
-    """Validate a C symbol prefix; return it or raise :class:`OptcalError` naming the problem."""
-    if not isinstance(prefix, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", prefix):
-        raise OptcalError(f"prefix {prefix!r} is not a C identifier (letters, digits and _, not starting with a digit)")
-    if prefix in _C_KEYWORDS:
-        raise OptcalError(f"prefix {prefix!r} is a C keyword")
-    if prefix.startswith("_"):
-        raise OptcalError(f"prefix {prefix!r} starts with '_' (reserved for the C implementation)")
-    if prefix.lower().startswith("casadi"):
-        raise OptcalError(f"prefix {prefix!r} starts with 'casadi' (reserved for CasADi's runtime symbols)")
-    return prefix
-
-
-def read_parameters_json(path, problem: Problem):
-    """The full parameter vector from a params.json: :func:`optcal.io.read_parameter_file`."""
-    return read_parameter_file(path, problem, what="parameter")
-
-
-# --------------------------------------------------------------------------------------------------
-# Symbolic functions
-
-
-def _rotation_vector_sx(A):
-    """Rotation vector of a 3×3 SX rotation matrix (valid for angles below ≈ 170°)."""
-    w = 0.5 * ca.vertcat(A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1])
-    s = ca.norm_2(w)
-    c = 0.5 * (A[0, 0] + A[1, 1] + A[2, 2] - 1.0)
-    angle = ca.atan2(s, c)
-    scale = ca.if_else(s > 1e-12, angle / ca.fmax(s, 1e-12), 1.0 + s**2 / 6.0)
-    return w * scale
-
-
-def _cholesky_solve_sx(A, b):
-    """Solve ``A x = b`` for symmetric positive definite SX ``A`` (lower triangle read); also count bad pivots."""
-    m = A.size1()
-    L = [[None] * m for _ in range(m)]
-    bad = 0
-    for j in range(m):
-        s = A[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0))
-        bad = bad + ca.if_else(s > _PIVOT_TOL * ca.fabs(A[j, j]), 0, 1)
-        L[j][j] = ca.sqrt(ca.fmax(s, 0))
-        for i in range(j + 1, m):
-            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
-    z = [None] * m
-    for i in range(m):
-        z[i] = (b[i] - sum((L[i][k] * z[k] for k in range(i)), ca.SX(0))) / L[i][i]
-    x = [None] * m
-    for i in reversed(range(m)):
-        x[i] = (z[i] - sum((L[k][i] * x[k] for k in range(i + 1, m)), ca.SX(0))) / L[i][i]
-    return ca.vertcat(*x), bad
-
-
-def _functions(problem: Problem, prefix: str):
-    """The named CasADi Functions of the package, keyed by short name."""
-    model = problem.model
-    d, n_all, m = model.n_joints, model.n_all, model.n_params
-    n_y = model.predict.size1_out(0)
-    q = ca.SX.sym("q", d)
-    p = ca.SX.sym("p", n_all)
-    y = ca.SX.sym("y", n_y)
-    T = model.fk(q, p)
-    y_pred = model.predict(q, p)
-    J = model.jacobian(q, p)
-    e = y[:3] - y_pred[:3]
-    if model.measurement == "pose":
-        R_meas = ca.reshape(y[3:12], 3, 3)
-        R_pred = ca.reshape(y_pred[3:12], 3, 3)
-        e = ca.vertcat(e, _rotation_vector_sx(R_meas @ R_pred.T))
-    JtJ = ca.SX.sym("JtJ", m, m)
-    Jte = ca.SX.sym("Jte", m)
-    lam = ca.SX.sym("lambda")
-    dx, bad = _cholesky_solve_sx(JtJ + lam * ca.SX.eye(m), Jte)
-    ok = bad == 0
-    dx = ca.if_else(ok, dx, ca.DM.nan(m, 1))
-    p_next = ca.SX(p)
-    for k, i in enumerate(model.param_index):
-        p_next[int(i)] = ca.if_else(ok, p[int(i)] + dx[k], p[int(i)])
-    name = lambda short: f"{prefix}_{short}"  # noqa: E731
-    return {
-        "fk": ca.Function(name("fk"), [q, p], [T], ["q", "p"], ["T"]),
-        "predict": ca.Function(name("predict"), [q, p], [y_pred], ["q", "p"], ["y"]),
-        "jacobian": ca.Function(name("jacobian"), [q, p], [J], ["q", "p"], ["J"]),
-        "residual": ca.Function(name("residual"), [q, y, p], [e], ["q", "y", "p"], ["e"]),
-        "gn_terms": ca.Function(name("gn_terms"), [q, y, p], [ca.densify(J.T @ J), ca.densify(J.T @ e), e],
-                                ["q", "y", "p"], ["JtJ", "Jte", "e"]),
-        "gn_solve": ca.Function(name("gn_solve"), [JtJ, Jte, p, lam], [p_next, dx, bad],
-                                ["JtJ", "Jte", "p", "lambda"], ["p_next", "dx", "info"]),
-    }
-
-
-# --------------------------------------------------------------------------------------------------
-# Text of the package
-
+from .symbolic import PIVOT_TOL
 
 def _c_number(x):
     x = float(x)
@@ -175,7 +21,7 @@ def _c_array(values, per_line=4, indent="  "):
     return ",\n".join(lines)
 
 
-def _dims(problem):
+def dimensions(problem):
     model = problem.model
     return dict(d=model.n_joints, n_all=model.n_all, m=model.n_params, n_rows=model.n_rows,
                 n_y=int(model.predict.size1_out(0)))
@@ -190,7 +36,7 @@ def _safe(text):
     return re.sub(r"[^\x20-\x7e]", "?", str(text)).replace("*/", "* /").replace("/*", "/ *")
 
 
-def _header_doc(problem, prefix, dims, p_is_identified):
+def header_doc(problem, prefix, dims, p_is_identified):
     P, U = prefix, prefix.upper()
     d, n_all, m, n_rows, n_y = (dims[k] for k in ("d", "n_all", "m", "n_rows", "n_y"))
     q_units = _joint_units(problem)
@@ -254,7 +100,7 @@ def _header_doc(problem, prefix, dims, p_is_identified):
  *   {P}_gn_solve(JtJ[{m}x{m}], Jte[{m}], p[{n_all}], lambda[1]) -> p_next[{n_all}], dx[{m}], info[1]
  *       One damped Gauss-Newton (Levenberg) step: solves (JtJ + lambda*I) dx = Jte by Cholesky (the
  *       lower triangle of JtJ is read) and returns p_next = p with the identified entries increased by
- *       dx. info = number of Cholesky pivots not above {_PIVOT_TOL:g} times their diagonal entry;
+ *       dx. info = number of Cholesky pivots not above {PIVOT_TOL:g} times their diagonal entry;
  *       info > 0 means the measurements do not determine the parameters
  *       (too few or badly chosen configurations, or lambda too small): then dx is NaN and p_next = p.
  *       lambda = 0 is the plain Gauss-Newton step. Iterate gn_terms/gn_solve until |dx| is small.
@@ -266,7 +112,7 @@ def _header_doc(problem, prefix, dims, p_is_identified):
 """
 
 
-def _add_void_casts(source):
+def add_void_casts(source):
     """Silence ``-Wunused-parameter`` in CasADi's generated bodies by casting unused arguments to void."""
     def repl(match):
         head, params = match.group(0), match.group("params")
@@ -286,9 +132,9 @@ def _add_void_casts(source):
     return pattern.sub(repl, source)
 
 
-def _parameters_h(problem, prefix, p_identified):
+def parameters_h(problem, prefix, p_identified):
     P, U = prefix, prefix.upper()
-    dims = _dims(problem)
+    dims = dimensions(problem)
     robot = problem.robot
     names = robot.parameter_names
     units = [u for _, _, u in robot.parameters]
@@ -352,7 +198,7 @@ static const double {P}_identified[{U}_N_ALL] = {{
     return "".join(out)
 
 
-def _demo_c(problem, prefix):
+def demo_c(problem, prefix):
     P, U = prefix, prefix.upper()
     return f"""/*
  * demo.c: evaluate the generated model at one configuration given in degrees.
@@ -443,7 +289,7 @@ int main(int argc, char** argv) {{
 """
 
 
-def _makefile(prefix):
+def makefile(prefix):
     return f"""# Builds the demo and a shared library from the generated model (make, make lib, make clean).
 CC ?= cc
 CFLAGS = -std=c99 -O2 -Wall
@@ -466,7 +312,7 @@ clean:
 """
 
 
-def _readme(problem, prefix, dims, p_identified):
+def readme(problem, prefix, dims, p_identified):
     P, U = prefix, prefix.upper()
     src = "the identified vector from --params" if p_identified is not None else "the nominal vector"
     q_example = " ".join(str(10 * (i + 1)) for i in range(dims["d"]))
@@ -573,195 +419,3 @@ identified parameters.
 """
 
 
-# --------------------------------------------------------------------------------------------------
-# Writing
-
-
-def _prepare_output(out, force):
-    """Validate the output directory before anything is written; return (out, parent)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OptcalError(f"output path {out} exists and is not a directory")
-    if out.is_dir():
-        try:
-            entries = list(out.iterdir())
-        except OSError as exc:
-            raise OptcalError(f"cannot read output directory {out}: {exc.strerror}") from None
-        if entries and not force:
-            raise OptcalError(f"output directory {out} exists and is not empty (use --force to overwrite)")
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise OptcalError(f"output directory {out} is not writable")
-    parent = out.absolute().parent
-    if not parent.is_dir():
-        what = "is not a directory" if parent.exists() else "does not exist"
-        raise OptcalError(f"cannot create {out}: parent directory {parent} {what}")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OptcalError(f"cannot create {out}: parent directory {parent} is not writable")
-    return out, parent
-
-
-def generate_c(problem: Problem, out, prefix: str = "optcal", params=None, force: bool = False):
-    """Write the C package for ``problem`` into directory ``out``.
-
-    Parameters
-    ----------
-    problem : Problem
-    out : path-like
-        Output directory. It must not exist, or be empty; with ``force`` an existing directory's
-        files of the same names are replaced (other files are left alone). Its parent must exist.
-    prefix : str
-        C symbol prefix (a C identifier, not a keyword): functions are ``<prefix>_fk`` etc.
-    params : array-like, shape (n_all,), or path-like, optional
-        The identified full parameter vector (SI), or a JSON file ``{"parameters": {name: value}}``
-        (see :func:`read_parameters_json`).
-    force : bool
-
-    Returns
-    -------
-    dict
-        ``directory``, ``prefix``, ``files`` (names written), ``functions`` (C names) and the
-        dimensions ``d``, ``n_all``, ``m``, ``n_rows``, ``n_y``.
-    """
-    check_prefix(prefix)
-    if params is not None and not isinstance(params, (np.ndarray, list, tuple)):
-        p_identified = read_parameters_json(params, problem)
-    elif params is not None:
-        p_identified = np.asarray(params, dtype=float)
-        if p_identified.shape != (problem.model.n_all,) or not np.all(np.isfinite(p_identified)):
-            raise OptcalError(f"identified parameters must be {problem.model.n_all} finite values, "
-                              f"got shape {p_identified.shape}")
-    else:
-        p_identified = None
-    out, parent = _prepare_output(out, force)
-
-    dims = _dims(problem)
-    functions = _functions(problem, prefix)
-    files = {}
-    tmp = None
-    try:
-        tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{out.name}.", suffix=".tmp"))
-    except OSError as exc:
-        raise OptcalError(f"cannot create {out}: cannot write in {parent} ({exc.strerror})") from None
-    try:
-        cg = ca.CodeGenerator(f"{prefix}.c", {"with_header": True})
-        for short in FUNCTIONS:
-            cg.add(functions[short])
-        cg.generate(str(tmp) + os.sep)
-        source = (tmp / f"{prefix}.c").read_text()
-        header = (tmp / f"{prefix}.h").read_text()
-        files[f"{prefix}.c"] = _add_void_casts(source)
-        guard = f"{prefix.upper()}_H"
-        files[f"{prefix}.h"] = (_header_doc(problem, prefix, dims, p_identified is not None)
-                                + f"#ifndef {guard}\n#define {guard}\n\n" + header + f"\n#endif /* {guard} */\n")
-        files["parameters.h"] = _parameters_h(problem, prefix, p_identified)
-        files["demo.c"] = _demo_c(problem, prefix)
-        files["Makefile"] = _makefile(prefix)
-        files["README.md"] = _readme(problem, prefix, dims, p_identified)
-        manifest = dict(format="optcal-codegen-1", prefix=prefix, problem=problem.name, robot=problem.robot.name,
-                        measurement=problem.measurement, **dims,
-                        parameter_names=list(problem.robot.parameter_names),
-                        parameters=list(problem.parameters), param_index=[int(i) for i in problem.param_index],
-                        nominal=problem.robot.nominal, identified=p_identified,
-                        functions={s: f"{prefix}_{s}" for s in FUNCTIONS}, source=f"{prefix}.c",
-                        casadi_version=ca.__version__)
-        files[MANIFEST] = to_json(manifest)
-        for name, text in files.items():
-            (tmp / name).write_text(text)
-        _move_into_place(tmp, out, list(files))
-        tmp = None
-    except OSError as exc:
-        raise OptcalError(f"cannot write {out}: {exc.strerror or exc}") from None
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-    return dict(directory=str(out), prefix=prefix, files=sorted(files),
-                functions=[f"{prefix}_{s}" for s in FUNCTIONS], **dims)
-
-
-def _move_into_place(tmp, out, names):
-    for stray in set(p.name for p in tmp.iterdir()) - set(names):  # CasADi's own outputs we rewrote
-        (tmp / stray).unlink()
-    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the package the usual permissions
-    if not out.exists():
-        os.rename(tmp, out)
-        return
-    if not any(out.iterdir()):
-        out.rmdir()
-        os.rename(tmp, out)
-        return
-    for name in names:  # --force into a non-empty directory: replace our files, one atomic rename each
-        os.replace(tmp / name, out / name)
-    tmp.rmdir()
-
-
-# --------------------------------------------------------------------------------------------------
-# Loading
-
-
-@dataclass
-class GeneratedLibrary:
-    """A compiled generated package: its functions as ``ca.Function`` (``ca.external``) and metadata.
-
-    Attributes
-    ----------
-    fk, predict, jacobian, residual, gn_terms, gn_solve : casadi.Function
-        The generated functions (called with numpy arrays, return ``casadi.DM``); see :mod:`optcal.codegen`.
-    manifest : dict
-        The package's ``optcal_codegen.json``.
-    library : pathlib.Path
-        The shared library (in the compile cache).
-    nominal, p_default : numpy.ndarray, shape (n_all,)
-        The nominal vector, and the identified one if the package has it (else nominal).
-    """
-
-    functions: dict
-    manifest: dict
-    library: Path
-
-    def __getattr__(self, name):
-        functions = self.__dict__.get("functions", {})
-        if name in functions:
-            return functions[name]
-        raise AttributeError(name)
-
-    @property
-    def nominal(self):
-        return np.array(self.manifest["nominal"], dtype=float)
-
-    @property
-    def p_default(self):
-        ident = self.manifest.get("identified")
-        return self.nominal if ident is None else np.array(ident, dtype=float)
-
-
-def compile_codegen(directory) -> GeneratedLibrary:
-    """Compile a package written by :func:`generate_c` into a shared library and load its functions.
-
-    The library is built with the system C compiler (as in :mod:`optcal._compile`, same flags) into
-    the compile cache, keyed by the source's content, so the package directory itself is not
-    modified. Raises :class:`OptcalError` when the directory is not a package, no compiler is found or
-    compilation fails.
-    """
-    directory = Path(directory)
-    manifest_path = directory / MANIFEST
-    if not manifest_path.is_file():
-        raise OptcalError(f"{directory} is not an optcal codegen package (no {MANIFEST})")
-    try:
-        manifest = json.loads(manifest_path.read_text())
-        prefix, functions, source = manifest["prefix"], manifest["functions"], manifest["source"]
-    except (json.JSONDecodeError, KeyError, TypeError):
-        raise OptcalError(f"{manifest_path}: malformed manifest") from None
-    source_path = directory / source
-    if not source_path.is_file():
-        raise OptcalError(f"{directory}: generated source {source} is missing")
-    if c_compiler() is None:
-        raise OptcalError("no C compiler found ($CC, cc, gcc, clang): cannot compile the generated code")
-    try:
-        library = compile_source(source_path, f"codegen_{prefix}")
-    except subprocess.CalledProcessError as exc:
-        first = (exc.stderr or b"").decode(errors="replace").strip().splitlines()[:1]
-        raise OptcalError(f"compiling {source_path} failed: {first[0] if first else exc}") from None
-    except (OSError, subprocess.SubprocessError) as exc:
-        raise OptcalError(f"compiling {source_path} failed: {exc}") from None
-    loaded = {short: ca.external(name, str(library)) for short, name in functions.items()}
-    return GeneratedLibrary(functions=loaded, manifest=manifest, library=library)
