@@ -137,14 +137,13 @@ The paper's comparison (Section 5.4): n = 10 configurations for the 4-DOF robot,
 
 We also evaluate the paper's own Table 5 configurations with our model."""),
     ("code", SETUP + '''
-from optcal.doe import Pool
 from optcal.plots import plot_design_indices, plot_design_robot, plot_pareto
 
 N_TRIES = 2 if QUICK else 6        # initial-set tries of the exchange
 PARETO_POINTS = 2 if QUICK else 6  # O1s values swept for the Pareto front
 
 problem = oc.load_problem("paper_4dof")
-pool = Pool(problem)               # the 20 736 grid configurations and their Jacobian blocks, once
+pool = oc.Pool(problem)               # the 20 736 grid configurations and their Jacobian blocks, once
 print(problem.name, problem.n_params, "parameters,", problem.pool_size, "candidates")'''),
     ("code", '''\
 designs = {
@@ -218,15 +217,13 @@ short red/green/blue lines: its frame). Well-spread, dissimilar poses are what m
     ("code", '''\
 import tempfile
 from pathlib import Path
-from optcal.io import write_json, write_configurations_csv
 
 out = Path(tempfile.mkdtemp(prefix="optcal_nb3_"))
-write_json(out / "proposed.json", designs["proposed"].to_dict())        # the file `optcal design --out` writes
-write_configurations_csv(out / "proposed.csv", problem, designs["proposed"].Q)
+oc.write_json(out / "proposed.json", designs["proposed"].to_dict())        # the file `optcal design --out` writes
+oc.write_configurations_csv(out / "proposed.csv", problem, designs["proposed"].Q)
 print((out / "proposed.csv").read_text())
 
-from optcal.report import write_report
-write_report(out / "report.html", problem, out / "proposed.json")   # what `optcal report` writes
+oc.write_report(out / "report.html", problem, out / "proposed.json")   # what `optcal report` writes
 print("report:", out / "report.html")'''),
     ("md", """\
 The same designs come from the command line, e.g.
@@ -253,7 +250,6 @@ is fewer runs so the notebook finishes quickly.
 Noise: the paper's "N(0, 10⁻³), mm and rad" is read as standard deviations (`noise="paper"`:
 σ_pos = 10⁻⁶ m, σ_rot = 10⁻³ rad, σ_enc = 10⁻⁸ rad)."""),
     ("code", SETUP + '''
-from optcal.doe import Pool
 from optcal.plots import plot_study_distributions, plot_study_typical, plot_sweep
 
 RUNS = 500 if not QUICK else 20          # runs per design (the paper: 500)
@@ -272,7 +268,7 @@ print(sweep.table())'''),
 ### Figures 13–16: the three designs, plus the paper's Table 5
 The designs of notebook 3 (same seeds), without the certificates."""),
     ("code", TABLE5 + '''
-pool = Pool(problem)
+pool = oc.Pool(problem)
 N_TRIES = 2 if QUICK else 6
 designs = {
     "proposed": oc.design(problem, 10, 0.934, "proposed", n_tries=N_TRIES, rng=0, pool=pool, certificate="none").Q,
@@ -387,9 +383,8 @@ First one calibration by hand: the "true" robot differs from the nominal one by 
 tracker with σ = 20 µm measures the designed configurations, and `oc.identify` recovers the parameters.
 Then the Monte-Carlo study compares the proposed design with a random one."""),
     ("code", '''\
-from optcal.measurements import parameter_errors
 
-p_true = problem.model.nominal + parameter_errors(problem, angle=0.1 * deg, length=1e-3, rng=1)
+p_true = problem.model.nominal + oc.parameter_errors(problem, angle=0.1 * deg, length=1e-3, rng=1)
 meas = oc.simulate_measurements(problem, proposed.Q, p_true, sigma_pos=20e-6, rng=2)
 oc.write_measurements(OUT / "measurements.csv", problem, meas)        # what the tracker software would export
 fit = oc.identify(problem, oc.read_measurements(OUT / "measurements.csv", problem), sigma_pos=20e-6)
@@ -409,10 +404,9 @@ The configurations in degrees for the robot program, the design JSON (input of `
 `optcal measure`, `optcal simulate --designs`), and a C99 package of the model (forward kinematics,
 prediction, identification Jacobian, Gauss–Newton step) for the controller."""),
     ("code", '''\
-from optcal.io import write_configurations_csv, write_json
 
-write_configurations_csv(OUT / "my_arm_design.csv", problem, proposed.Q)
-write_json(OUT / "my_arm_design.json", proposed.to_dict())
+oc.write_configurations_csv(OUT / "my_arm_design.csv", problem, proposed.Q)
+oc.write_json(OUT / "my_arm_design.json", proposed.to_dict())
 c_dir = OUT / "my_arm_c"
 oc.generate_c(problem, c_dir, prefix="my_arm", params=fit.p)   # the identified vector
 print(sorted(p.name for p in OUT.iterdir()))

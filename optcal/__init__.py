@@ -22,12 +22,14 @@ _EXPORTS = {
     "indices": ("indices_from_singular_values", "information_matrix", "lambda_min", "log_det",
                 "observability_indices", "singular_values"),
     "identifiability": ("IdentifiabilityResult", "analyse_identifiability", "identifiability_report"),
-    "io": ("list_problems", "load_problem", "read_configurations"),
+    "io": ("list_problems", "load_problem", "read_configurations", "write_configurations_csv", "write_json"),
+    "report": ("design_report", "write_report"),
     "codegen": ("compile_codegen", "generate_c"),
     "identification": ("IdentificationResult", "identify"),
-    "measurements": ("Measurements", "read_measurements", "simulate_measurements", "write_measurements"),
+    "measurements": ("Measurements", "parameter_errors", "read_measurements", "simulate_measurements",
+                     "write_measurements"),
     "simulation": ("StudySettings", "simulate_study", "size_sweep"),
-    "doe": ("DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
+    "doe": ("Pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
             "size_spread"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}

@@ -3,6 +3,12 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# Property tests draw the same examples on every run (same seed, same result), without deadlines
+# (a first call may compile a model).
+settings.register_profile("optcal", derandomize=True, deadline=None)
+settings.load_profile("optcal")
 
 import optcal as oc  # noqa: E402
 

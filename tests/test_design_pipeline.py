@@ -104,9 +104,13 @@ def test_infeasible_o1_min_names_the_best_reachable(problem3, pool3):
         design(problem3, 5, 3.0, rng=0, pool=pool3)
 
 
-@pytest.mark.parametrize("n", [1, 0, -3, 2.5, "4"])
-def test_bad_sizes_are_rejected(problem3, pool3, n):
-    with pytest.raises(oc.OptcalError, match="n"):
+@pytest.mark.parametrize("n, message", [(1, r"n = 1 is below n_L = 2"), (0, r"n_poses .* must be at least 1, got 0"),
+                                        (-3, r"n_poses .* must be at least 1, got -3"),
+                                        (2.5, r"n_poses .* must be a whole number, got 2.5"),
+                                        ("4", r"n_poses .* must be a whole number, got '4'"),
+                                        (10 ** 6, r"n = 1000000 exceeds the candidate pool \(1728")])
+def test_bad_sizes_are_rejected(problem3, pool3, n, message):
+    with pytest.raises(oc.OptcalError, match=message):
         design(problem3, n, 0.9, pool=pool3)
 
 

@@ -4,6 +4,8 @@ Each notebook runs in its own process through ``tests/run_notebook.py`` with
 ``OPTCAL_NOTEBOOK_QUICK=1``; figures the notebook displays are saved as PNG into a temporary folder.
 """
 
+import ast
+import importlib
 import json
 import os
 import subprocess
@@ -11,6 +13,10 @@ import sys
 from pathlib import Path
 
 import pytest
+
+import optcal
+
+pytestmark = pytest.mark.notebooks  # `-m "not notebooks"` skips them in a quick development loop; CI runs them
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
@@ -46,10 +52,43 @@ def test_notebooks_match_their_generator():
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+PUBLIC_MODULES = ("optcal", "optcal.plots")  # what a notebook may import from
+
+
+def _optcal_names(source):
+    """(module, name) pairs a code source takes from optcal: imports, and attributes of the ``oc`` alias."""
+    tree = ast.parse(source)
+    aliases, used = set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] == "optcal":
+                    used.append((a.name, None))
+                    aliases.add(a.asname or a.name)
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "optcal":
+            used += [(node.module, a.name) for a in node.names]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+            used.append(("optcal", node.attr))
+    return used
+
+
 def test_notebooks_use_the_public_api_only():
     for nb in NOTEBOOKS:
-        source = "".join("".join(c["source"]) for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code")
-        assert "optcal._" not in source and "from optcal.doe." not in source, nb.name
+        cells = [c for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code"]
+        source = "\n".join(ln for c in cells for ln in "".join(c["source"]).splitlines() if not ln.lstrip().startswith("%"))
+        used = _optcal_names(source)
+        assert used, nb.name
+        for module, name in used:
+            assert module in PUBLIC_MODULES, f"{nb.name} imports from {module}"
+            if name is not None:
+                assert name in importlib.import_module(module).__all__, f"{nb.name}: {module}.{name} is not public"
+
+
+def test_public_api_check_can_fail():
+    used = _optcal_names("import optcal as oc\nfrom optcal.doe._pool import beats\noc._compile\noc.design(p)")
+    assert ("optcal.doe._pool", "beats") in used and ("optcal", "_compile") in used and ("optcal", "design") in used
+    assert "_compile" not in optcal.__all__ and "design" in optcal.__all__
 
 
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=lambda p: p.stem)
