@@ -52,6 +52,8 @@ def _problem_path(spec):
     if path.suffix == ".py" or os.sep in spec or "/" in spec:
         if not path.is_file():
             raise OptcalError(f"problem file not found: {spec}")
+        if path.suffix != ".py":
+            raise OptcalError(f"{spec} is not a problem file (a Python file defining make_problem(**overrides))")
         return path
     for d in problem_dirs():
         candidate = d / f"{spec}.py"
@@ -61,23 +63,44 @@ def _problem_path(spec):
     raise OptcalError(f"unknown problem {spec!r} (known: {known}; or give a path to a problem file)")
 
 
+_MODULES = {}  # resolved path -> (mtime_ns, size, module): a file edited since is executed again
+
+
+def _problem_module(path):
+    key = str(path.resolve())
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise OptcalError(f"cannot read problem file {path}: {exc.strerror}") from None
+    cached = _MODULES.get(key)
+    if cached is not None and cached[:2] == (st.st_mtime_ns, st.st_size):
+        return cached[2]
+    module_name = f"optcal_problem_{path.stem}_{abs(hash(key))}"
+    spec_ = importlib.util.spec_from_file_location(module_name, path)
+    if spec_ is None or spec_.loader is None:
+        raise OptcalError(f"{path} is not a problem file (a Python file defining make_problem(**overrides))")
+    module = importlib.util.module_from_spec(spec_)
+    sys.modules[module_name] = module  # classes defined in the file stay importable (pickling)
+    try:
+        spec_.loader.exec_module(module)
+    except OptcalError as exc:
+        del sys.modules[module_name]
+        raise OptcalError(f"problem {path.name}: {exc}") from None
+    except (Exception, SystemExit) as exc:  # a broken user file: name it, whatever it raised
+        del sys.modules[module_name]
+        raise OptcalError(f"problem {path.name} failed to load: {type(exc).__name__}: {exc}") from None
+    if len(_MODULES) >= 64:
+        _MODULES.clear()
+    _MODULES[key] = (st.st_mtime_ns, st.st_size, module)
+    return module
+
+
 def load_problem(spec, **overrides) -> Problem:
     """Load a problem by name (a file in ``problems/``) or by path, calling its ``make_problem(**overrides)``."""
     if isinstance(spec, Problem):
         return spec.replace(**overrides) if overrides else spec
     path = _problem_path(str(spec))
-    module_name = f"optcal_problem_{path.stem}_{abs(hash(str(path.resolve())))}"
-    module = sys.modules.get(module_name)
-    if module is None:
-        spec_ = importlib.util.spec_from_file_location(module_name, path)
-        module = importlib.util.module_from_spec(spec_)
-        try:
-            spec_.loader.exec_module(module)
-        except OptcalError as exc:
-            raise OptcalError(f"problem {path.name}: {exc}") from None
-        except Exception as exc:  # a broken user file: name it, whatever it raised
-            raise OptcalError(f"problem {path.name} failed to load: {type(exc).__name__}: {exc}") from None
-        sys.modules[module_name] = module
+    module = _problem_module(path)
     make = getattr(module, "make_problem", None)
     if not callable(make):
         raise OptcalError(f"problem {path.name} defines no make_problem(**overrides)")
@@ -85,8 +108,8 @@ def load_problem(spec, **overrides) -> Problem:
         problem = make(**overrides)
     except OptcalError as exc:
         raise OptcalError(f"problem {path.name}: {exc}") from None
-    except TypeError as exc:
-        raise OptcalError(f"problem {path.name}: {exc}") from None
+    except (Exception, SystemExit) as exc:  # a broken user file: name it, whatever it raised
+        raise OptcalError(f"problem {path.name}: make_problem failed: {type(exc).__name__}: {exc}") from None
     if not isinstance(problem, Problem):
         raise OptcalError(f"problem {path.name}: make_problem returned {type(problem).__name__}, not an optcal.Problem")
     return problem

@@ -173,6 +173,17 @@ def test_pareto_front_and_max_o1_at_best_o3(pool3):
     assert best.o1 >= start["O1"] - 1e-12
 
 
+def test_pareto_front_with_shrinking_needs_the_problem(pool3):
+    with pytest.raises(oc.OptcalError, match=r"shrink=True\) needs the problem"):
+        pareto_front(pool3.J, 6, n_points=1, shrink=True)
+    front = pareto_front(pool3, 6, n_points=1, rng=0, n_tries=1, shrink=True, K=1)
+    for p in front:  # shrinking never loses O3, and each point's (O1, O3) are those of its configurations
+        if "Q" in p:
+            idx = oc.observability_indices(pool3.problem.model.jacobian_batch(np.asarray(p["Q"])))
+            assert idx["O3"] == pytest.approx(p["O3"]) and idx["O1"] == pytest.approx(p["O1"])
+    assert any("Q" in p for p in front)
+
+
 def select_start(J, n):
     from optcal.doe import exchange_design
 

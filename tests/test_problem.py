@@ -1,6 +1,7 @@
 """Problem declaration: validation, grids, candidate pools, loading."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,3 +75,43 @@ def test_problem_file_by_path(tmp_path):
         "    return oc.Problem('two_link', robot, ('a1', 'a2', 'theta2'), measurement=measurement)\n")
     p = oc.load_problem(str(path))
     assert p.name == "two_link" and p.n_params == 3 and p.n_min == 1
+
+
+def test_load_problem_reads_an_edited_file_again(tmp_path):
+    source = (Path(__file__).resolve().parents[1] / "problems" / "paper_3dof.py").read_text()
+    path = tmp_path / "arm.py"
+    path.write_text(source)
+    before = oc.load_problem(str(path))
+    path.write_text(source.replace("0.5, 0 * deg", "0.7, 0 * deg"))
+    after = oc.load_problem(str(path))
+    assert before.robot.joints[2].a == 0.5 and after.robot.joints[2].a == 0.7
+
+
+@pytest.mark.parametrize("text, message", [
+    ("import sys\nsys.exit(0)\n", "failed to load: SystemExit: 0"),
+    ("def make_problem(**kw):\n    return 1 / 0\n", "make_problem failed: ZeroDivisionError"),
+    ("def make_problem(**kw):\n    raise ValueError('bad link')\n", "make_problem failed: ValueError: bad link"),
+    ("x = (\n", "failed to load: SyntaxError"),
+    ("MAKE = 1\n", "defines no make_problem"),
+])
+def test_broken_problem_files_give_one_clear_error(tmp_path, text, message):
+    path = tmp_path / "broken.py"
+    path.write_text(text)
+    with pytest.raises(oc.OptcalError, match=message):
+        oc.load_problem(str(path))
+
+
+def test_a_path_that_is_not_a_python_file_is_refused(tmp_path):
+    path = tmp_path / "passwd"
+    path.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    with pytest.raises(oc.OptcalError, match="is not a problem file"):
+        oc.load_problem(str(path))
+
+
+def test_grid_description_gives_prismatic_steps_in_mm():
+    robot = oc.robot_from_table("rp", [(0, 0, 0, 0.1, 0), (0, 0.3, 0, 0.0, 0)], kinds=("revolute", "prismatic"),
+                                limits=[(-math.pi, math.pi), (0.0, 0.2)])
+    problem = oc.Problem(name="rp", robot=robot, parameters=("a2", "theta1"), measurement="position",
+                         grid_step=(30 * deg, 0.05))
+    text = oc.Pool(problem).describe()
+    assert "30°" in text and "50 mm" in text and "2.86" not in text  # 0.05 rad would print as 2.86°

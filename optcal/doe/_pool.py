@@ -180,5 +180,6 @@ class Pool:
 
     def describe(self):
         p = self.problem
-        steps = ", ".join(f"{math.degrees(s):g}°" for s in np.unique(p.steps))
-        return f"grid pool of {self.size} candidate configurations (grid step {steps})"
+        steps = [f"{s * 1000:g} mm" if j.kind == "prismatic" else f"{math.degrees(s):g}°"
+                 for j, s in zip(p.robot.joints, p.steps)]
+        return f"grid pool of {self.size} candidate configurations (grid step {', '.join(dict.fromkeys(steps))})"

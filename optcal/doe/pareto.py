@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from ..errors import OptcalError
 from ._pool import information, o1_from_logdet, remove_scores, slogdet_pd
 from .exchange import ExchangeResult, _pool_logdets, exchange_design
 from .shrink import shrink_design
@@ -70,22 +71,34 @@ def max_o1_at_best_o3(J, n, *, rtol=1e-9, rng=0, n_tries=6, start=None, max_iter
     return res, lmin_star
 
 
-def pareto_front(J, n, *, n_points=8, rng=0, n_tries=4, problem=None, shrink=False, K=3):
+def pareto_front(source, n, *, n_points=8, rng=0, n_tries=4, shrink=False, K=3):
     """The (O1, O3) trade-off for n-point designs: a sweep of O1ˢ, non-dominated points kept.
 
     Parameters
     ----------
-    J : ndarray (N, q, m)      pool Jacobian blocks
+    source : Problem, Pool or ndarray (N, q, m)
+        The candidate pool: a problem (its grid pool), a :class:`~optcal.doe.Pool`, or Jacobian blocks.
     n : int
     n_points : int             O1ˢ values swept (evenly between the two extremes)
-    shrink : bool              refine each point by set shrinking (needs ``problem``; pool indices then
-                               refer to the exchange result before shrinking)
+    shrink : bool              refine each point by set shrinking (needs a Problem or a Pool, not bare
+                               blocks; pool indices then refer to the exchange result before shrinking)
 
     Returns
     -------
     list of dict ``{"O1_min", "O1", "O3", "indices"}`` (plus ``"Q"`` [rad] with shrinking), sorted by O1,
     non-dominated only.
     """
+    from ..problem import Problem
+    from ._pool import Pool
+
+    pool = Pool(source) if isinstance(source, Problem) else source
+    if isinstance(pool, Pool):
+        J = pool.J
+    else:
+        J = np.asarray(source, dtype=float)
+        if shrink:
+            raise OptcalError("pareto_front(shrink=True) needs the problem: pass a Problem or a Pool, "
+                              "not bare Jacobian blocks")
     lo = exchange_design(J, n, None, "O3", n_tries=n_tries, rng=rng)
     best_lo, _ = max_o1_at_best_o3(J, n, start=lo.indices)
     hi = exchange_design(J, n, None, "O1", n_tries=n_tries, rng=rng)
@@ -97,10 +110,9 @@ def pareto_front(J, n, *, n_points=8, rng=0, n_tries=4, problem=None, shrink=Fal
             continue
         pt = {"O1_min": float(o1s), "O1": r.o1, "O3": r.o3, "indices": r.indices.tolist()}
         points.append(pt)
-    if shrink and problem is not None:
-        Qp = problem.candidates()
+    if shrink:
         for pt in points:
-            sh = shrink_design(problem, Qp[pt["indices"]], pt["O1_min"], K=K)
+            sh = shrink_design(pool.problem, pool.Q[pt["indices"]], pt["O1_min"], K=K)
             if sh.lmin >= pt["O3"] ** 2:
                 pt.update(O1=sh.o1, O3=sh.o3, Q=sh.Q.tolist())
     keep = non_dominated([(p["O1"], p["O3"]) for p in points])
