@@ -40,9 +40,13 @@ from __future__ import annotations
 import collections
 import math
 import threading
+import weakref
 
 import casadi as ca
 import numpy as np
+from scipy.stats import chi2
+
+from ._compile import compile_function
 from .errors import OptcalError, SolverError
 from .kinematics import rotation_vector
 from .problem import Problem
@@ -53,10 +57,6 @@ __all__ = ["identify", "IdentificationResult", "LOSSES", "min_measurements", "qu
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lls", "ipopt")
 
-DEFAULT_SIGMA_POS = 1e-4
-"""Default standard deviation of measured positions [m] (0.1 mm)."""
-DEFAULT_SIGMA_ROT = 1e-3
-"""Default standard deviation of measured orientations [rad] (about 0.057°)."""
 
 
 class IdentificationResult(dict):
@@ -102,6 +102,22 @@ class IdentificationResult(dict):
         Final weighted identification matrix X_w.
     rank : int
         Numerical rank of X_w at the solution.
+    warnings : list of str
+        Diagnostics worth reading even when ``success`` is True: assumed σ that the residuals
+        contradict (by more than ``chi2_factor``), outliers (see :func:`_diagnostics`).
+    sigma_factor : dict
+        ``{"position": f, "rotation": f}``: √(reduced χ²) of each block of rows, the factor by which
+        the residuals exceed the assumed σ (1 when the σ are right).
+    outliers : list of dict
+        ``{"measurement": k (1-based), "position": z, "rotation": z or None}``: measurements whose
+        standardised residual exceeds ``outlier_threshold``.
+    correlation : ndarray, shape (m, m)
+        Correlation matrix of the estimates (from ``cov``).
+    correlated_pairs : list of dict
+        ``{"parameters": [a, b], "rho": ρ}`` with ``|ρ| > rho_threshold``, largest first.
+    weak_estimates : list of dict
+        ``{"parameter": name, "error": identified − nominal, "std": σ}`` where ``std > |error|``: the
+        data cannot tell the parameter's error from zero.
     """
 
     def __getattr__(self, name):
@@ -146,7 +162,22 @@ class IdentificationResult(dict):
             "residual_position_mm": self.residual_position_mm.tolist(),
             "residual_rotation_deg": (None if self.residual_rotation_deg is None
                                       else self.residual_rotation_deg.tolist()),
+            "warnings": list(self.get("warnings", [])),
+            "sigma_factor": {k: float(v) for k, v in self.get("sigma_factor", {}).items()},
+            "outliers": [dict(o) for o in self.get("outliers", [])],
+            "outlier_threshold": self.get("outlier_threshold"),
+            "correlation": {"names": names, "matrix": _json_matrix(self.get("correlation"))},
+            "correlated_pairs": [dict(c) for c in self.get("correlated_pairs", [])],
+            "rho_threshold": self.get("rho_threshold"),
+            "weak_estimates": [dict(e) for e in self.get("weak_estimates", [])],
         }
+
+
+def _json_matrix(a):
+    """A matrix as nested lists with NaN as None (JSON has no NaN)."""
+    if a is None:
+        return None
+    return [[None if not math.isfinite(v) else float(v) for v in row] for row in np.asarray(a, dtype=float)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -351,63 +382,167 @@ def _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, xtol):
 
 _local = threading.local()
 _CACHE_SIZE = 8
+HESSIANS = ("gauss-newton", "exact")
+_TERMS = weakref.WeakKeyDictionary()   # model -> {(loss, hessian): (cost, cost_grad, hess) Functions}
+_TERMS_LOCK = threading.Lock()
+_CONVENTION = {}
 
 
-def _ipopt_solver(model, n, loss, f_scale, max_iter):
-    """An IPOPT solver for ``n`` configurations, cached per thread (nlpsol objects are not thread-safe)."""
+def _nlpsol_convention():
+    """How this CasADi wants custom ``grad_f`` / ``hess_lag`` Functions: (grad_f has f as output, triu)."""
+    if not _CONVENTION:
+        x = ca.MX.sym("x", 2)
+        probe = ca.nlpsol("optcal_probe", "ipopt", {"x": x, "f": x[0] * x[1] + x[0] ** 2},
+                          {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False})
+        _CONVENTION["grad_f_with_f"] = probe.get_function("nlp_grad_f").n_out() == 2
+        _CONVENTION["triu"] = probe.get_function("nlp_hess_l").sparsity_out(0).is_triu()
+    return _CONVENTION["grad_f_with_f"], _CONVENTION["triu"]
+
+
+def _measurement_terms(model, loss, hessian):
+    """One measurement's share of the IPOPT objective, its gradient and its Hessian block.
+
+    Three SX Functions of ``(q[d], y[12 or 3], a, x[m], base[n_all], w[rows], f_scale)``: ``cost``
+    (``a · ½ f² Σ ρ(z)``, ``z = (r·w/f)²``, ``r`` the smooth residual of the module docstring),
+    ``cost_grad`` (cost and its gradient in ``x``) and ``hess`` (the upper or lower triangle, as this
+    CasADi wants it, of the exact Hessian or of the Gauss–Newton matrix
+    ``a · Σ ρ'(z) (∂(r·w)/∂x)ᵀ (∂(r·w)/∂x)``). ``y`` is the measured position followed, for pose
+    problems, by the measured rotation column-major; ``a`` is 1 for a measurement and 0 for padding.
+    Compiled through :func:`optcal._compile.compile_function` (cached on disk) when a C compiler is
+    present; cached per model, loss and Hessian kind.
+    """
+    key = (loss, hessian)
+    with _TERMS_LOCK:
+        per_model = _TERMS.setdefault(model, {})
+        if key in per_model:
+            return per_model[key]
+        _, triu = _nlpsol_convention()
+        d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
+        q = ca.SX.sym("q", d)
+        y = ca.SX.sym("y", 12 if rows == 6 else 3)
+        a = ca.SX.sym("a")
+        x = ca.SX.sym("x", m)
+        base = ca.SX.sym("base", n_all)
+        w = ca.SX.sym("w", rows)
+        fs = ca.SX.sym("f_scale")
+        entries = [base[i] for i in range(n_all)]
+        for k, i in enumerate(model.param_index):
+            entries[int(i)] = x[k]
+        T = model.fk(q, ca.vertcat(*entries))
+        r = y[:3] - T[:3, 3]
+        if rows == 6:
+            A = ca.reshape(y[3:], 3, 3) @ T[:3, :3].T
+            r = ca.vertcat(r, 0.5 * ca.vertcat(A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]))
+        rw = r * w
+        z = (rw / fs) ** 2
+        if loss == "linear":
+            rho, drho = z, ca.SX.ones(rows)
+        elif loss == "huber":
+            rho = ca.if_else(z <= 1, z, 2 * ca.sqrt(z) - 1)
+            drho = ca.if_else(z <= 1, 1, 1 / ca.sqrt(z))
+        elif loss == "soft_l1":
+            rho, drho = 2 * (ca.sqrt(1 + z) - 1), 1 / ca.sqrt(1 + z)
+        else:
+            rho, drho = ca.log1p(z), 1 / (1 + z)
+        cost = 0.5 * fs**2 * ca.sum1(rho)
+        if hessian == "exact":
+            H = ca.hessian(cost, x)[0]
+        else:
+            Jr = ca.jacobian(rw, x)
+            H = Jr.T @ (Jr * ca.repmat(drho, 1, m))
+        H = ca.densify(a * H)
+        H = ca.triu(H) if triu else ca.tril(H)
+        ins, names = [q, y, a, x, base, w, fs], ["q", "y", "a", "x", "base", "w", "f_scale"]
+        tag = f"{loss}_{'gn' if hessian == 'gauss-newton' else 'exact'}"
+        funcs = (ca.Function(f"optcal_ident_cost_{loss}", ins, [a * cost], names, ["cost"]),
+                 ca.Function(f"optcal_ident_grad_{loss}", ins, [a * cost, a * ca.gradient(cost, x)], names,
+                             ["cost", "grad"]),
+                 ca.Function(f"optcal_ident_hess_{tag}", ins, [H], names, ["hess"]))
+        funcs = tuple(compile_function(f) for f in funcs)
+        per_model[key] = funcs
+        return funcs
+
+
+_BLOCK = 64
+
+
+def _padded_size(n):
+    """Measurements are mapped in blocks of ``_BLOCK``; sizes within one block share a solver."""
+    return n if n <= _BLOCK else -(-n // _BLOCK) * _BLOCK
+
+
+def _mapped_sum(f, n):
+    """``f`` evaluated for n measurements (inputs q, y, a mapped; the rest shared), outputs summed.
+
+    Two levels (blocks of ``_BLOCK`` measurements, then the blocks), because a one-level map's
+    construction time and sparsity patterns grow faster than n.
+    """
+    shared, outs = [3, 4, 5, 6], list(range(f.n_out()))
+    if n <= _BLOCK:
+        return f.map(f"{f.name()}_map{n}", "serial", n, shared, outs)
+    inner = f.map(f"{f.name()}_map{_BLOCK}", "serial", _BLOCK, shared, outs)
+    return inner.map(f"{f.name()}_map{n}", "serial", n // _BLOCK, shared, outs)
+
+
+def _ipopt_solver(model, n_pad, loss, max_iter, hessian):
+    """An IPOPT solver for ``n_pad`` (padded) measurements, cached per thread (nlpsol objects are not
+    thread-safe).
+
+    The objective is one measurement's cost mapped over the measurements (``Function.map`` with the
+    sums taken inside the map), so the expression graph has a fixed small size whatever their number
+    is; the gradient and the Hessian of the Lagrangian (exact, or Gauss–Newton) are given to IPOPT as
+    mapped Functions too. Parameter vector: ``vec(Q), vec(Y), a, w, base, f_scale, 1/n``.
+    """
     cache = getattr(_local, "solvers", None)
     if cache is None:
         cache = _local.solvers = collections.OrderedDict()
-    key = (id(model), n, loss, float(f_scale), int(max_iter))
+    key = (id(model), n_pad, loss, int(max_iter), hessian)
     entry = cache.get(key)
     if entry is not None and entry[0] is model:
         cache.move_to_end(key)
         return entry[1]
+    grad_with_f, _ = _nlpsol_convention()
+    cost, cost_grad, hess = _measurement_terms(model, loss, hessian)
     d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
-    idx = [int(i) for i in model.param_index]
-    x = ca.SX.sym("x", m)
-    Q = ca.SX.sym("Q", d, n)
-    Y = ca.SX.sym("Y", 12 if rows == 6 else 3, n)   # measured position and R column-major
-    W = ca.SX.sym("W", rows)
-    base = ca.SX.sym("base", n_all)
-    entries = [base[i] for i in range(n_all)]
-    for k, i in enumerate(idx):
-        entries[i] = x[k]
-    p = ca.vertcat(*entries)
-    terms = []
-    for i in range(n):
-        T = model.fk(Q[:, i], p)
-        r = Y[:3, i] - T[:3, 3]
-        if rows == 6:
-            A = ca.reshape(Y[3:, i], 3, 3) @ T[:3, :3].T
-            r = ca.vertcat(r, 0.5 * ca.vertcat(A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]))
-        rw = r * W / f_scale
-        z = rw * rw
-        if loss == "linear":
-            rho = z
-        elif loss == "huber":
-            rho = ca.if_else(z <= 1, z, 2 * ca.sqrt(z) - 1)
-        elif loss == "soft_l1":
-            rho = 2 * (ca.sqrt(1 + z) - 1)
-        else:
-            rho = ca.log1p(z)
-        terms.append(ca.sum1(rho))
-    f = 0.5 * f_scale**2 * ca.sum1(ca.vertcat(*terms)) / n
-    nlp = {"x": x, "p": ca.vertcat(ca.vec(Q), ca.vec(Y), W, base), "f": f}
+    ny = 12 if rows == 6 else 3
+    n = n_pad
+    x = ca.MX.sym("x", m)
+    par = ca.MX.sym("p", (d + ny + 1) * n + rows + n_all + 2)
+    Q = ca.reshape(par[:d * n], d, n)
+    Y = ca.reshape(par[d * n:(d + ny) * n], ny, n)
+    A = ca.reshape(par[(d + ny) * n:(d + ny + 1) * n], 1, n)
+    o = (d + ny + 1) * n
+    W, base, fs, inv_n = par[o:o + rows], par[o + rows:o + rows + n_all], par[o + rows + n_all], par[-1]
+    args = [Q, Y, A, x, base, W, fs]
+    f = _mapped_sum(cost, n)(*args) * inv_n
+    c, g = _mapped_sum(cost_grad, n)(*args)
+    grad_f = ca.Function("nlp_grad_f", [x, par], [c * inv_n, g * inv_n] if grad_with_f else [g * inv_n],
+                         ["x", "p"], ["f", "grad_f_x"] if grad_with_f else ["grad_f_x"])
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+    hess_lag = ca.Function("nlp_hess_l", [x, par, lam_f, lam_g], [(lam_f * inv_n) * _mapped_sum(hess, n)(*args)],
+                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    # The derivatives come from the Functions above; CasADi must not differentiate the (compiled) cost.
     opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
-            "ipopt.tol": 1e-11, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 5}
-    solver = ca.nlpsol("optcal_identify", "ipopt", nlp, opts)
+            "ipopt.tol": 1e-11, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 5,
+            "grad_f": grad_f, "hess_lag": hess_lag, "no_nlp_grad": True, "calc_lam_p": False,
+            "calc_lam_x": False, "calc_f": False, "calc_g": False}
+    solver = ca.nlpsol("optcal_identify", "ipopt", {"x": x, "p": par, "f": f}, opts)
     cache[key] = (model, solver)
     while len(cache) > _CACHE_SIZE:
         cache.popitem(last=False)
     return solver
 
 
-def _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale, max_iter):
+def _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, hessian):
     n = q.shape[0]
-    solver = _ipopt_solver(model, n, loss, f_scale, max_iter)
+    n_pad = _padded_size(n)
+    solver = _ipopt_solver(model, n_pad, loss, max_iter, hessian)
     Y = pos.T if rot is None else np.vstack([pos.T, rot.transpose(0, 2, 1).reshape(n, 9).T])
-    par = np.concatenate([q.T.ravel(order="F"), Y.ravel(order="F"), w, p_start])
+    pad = n_pad - n   # padding repeats the first measurement with a = 0
+    Qp = np.hstack([q.T, np.repeat(q[:1].T, pad, axis=1)])
+    Yp = np.hstack([Y, np.repeat(Y[:, :1], pad, axis=1)])
+    active = np.r_[np.ones(n), np.zeros(pad)]
+    par = np.concatenate([Qp.ravel(order="F"), Yp.ravel(order="F"), active, w, p_start, [f_scale, 1.0 / n]])
     sol = solver(x0=p_start[model.param_index], p=par)
     stats = solver.stats()
     p = p_start.copy()
@@ -429,9 +564,22 @@ def _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale, max_iter):
 # public entry point
 
 
-def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=DEFAULT_SIGMA_POS,
-             sigma_rot=DEFAULT_SIGMA_ROT, loss="linear", f_scale=3.0, p0=None, max_iter=None, xtol=1e-10,
-             check_limits=True, raise_on_failure=False):
+def _noise_sigmas(noise, sigma_pos, sigma_rot):
+    """The weighting σ [m], [rad]: the preset's values unless overridden (must be positive)."""
+    from .measurements import NOISE_PRESETS, noise_levels   # measurements imports this module
+
+    s_pos, s_rot, _ = noise_levels(noise, sigma_pos, sigma_rot)
+    for what, value, given in (("sigma_pos", s_pos, sigma_pos), ("sigma_rot", s_rot, sigma_rot)):
+        if given is None and not value > 0:
+            raise OptcalError(f"noise preset {noise!r} has {what} = {value:g}: identification weights the "
+                              f"residuals by 1/sigma, give {what} (one of {tuple(NOISE_PRESETS)} or a value)")
+    return _positive(s_pos, "sigma_pos"), _positive(s_rot, "sigma_rot")
+
+
+def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=None, sigma_rot=None, noise="paper",
+             loss="linear", f_scale=3.0, p0=None, max_iter=None, xtol=1e-10, check_limits=True,
+             raise_on_failure=False, hessian="gauss-newton", chi2_factor=3.0, outlier_threshold=5.0,
+             rho_threshold=0.95):
     """Identify the problem's declared kinematic parameters from measurements.
 
     Parameters
@@ -445,10 +593,13 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=DE
         quaternion], shape (n, 7). ``position`` problems: positions [m], shape (n, 3) (or transforms).
         A :class:`~optcal.measurements.Measurements` object is accepted too.
     method : {"ipopt", "lls"}
-    sigma_pos : float
-        Standard deviation of a measured position coordinate [m].
-    sigma_rot : float
-        Standard deviation of a measured rotation component [rad].
+    sigma_pos : float, optional
+        Standard deviation of a measured position coordinate [m] (default: the ``noise`` preset's).
+    sigma_rot : float, optional
+        Standard deviation of a measured rotation component [rad] (default: the ``noise`` preset's).
+    noise : str
+        A preset of :data:`optcal.measurements.NOISE_PRESETS` giving the default σ (``"paper"``:
+        1e-6 m, 1e-3 rad, the same default as ``optcal measure`` and ``optcal simulate``).
     loss : {"linear", "huber", "soft_l1", "cauchy"}
     f_scale : float
         Robust-loss threshold, in units of σ (ignored for ``linear``).
@@ -462,6 +613,17 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=DE
         Refuse configurations outside the joint limits (OptcalError); False skips that check.
     raise_on_failure : bool
         Raise :class:`optcal.SolverError` instead of returning a result with ``success=False``.
+    hessian : {"gauss-newton", "exact"}
+        IPOPT only: the Hessian given to IPOPT, ``Σ ρ' JᵀJ`` (default; cheaper per iteration and as
+        accurate: the cost and its gradient are exact either way) or the exact second derivatives.
+    chi2_factor : float
+        ``k`` (> 1) of the σ check: a warning when the residuals say the assumed σ are off by more than
+        a factor k (see :func:`_diagnostics`).
+    outlier_threshold : float
+        A measurement whose standardised position or rotation residual exceeds this is reported as an
+        outlier (default 5: for a correct σ a 3-dof χ exceeds 5 with probability 1.4e-5).
+    rho_threshold : float
+        Parameter pairs whose correlation exceeds this in magnitude are reported (default 0.95).
 
     Returns
     -------
@@ -478,9 +640,17 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=DE
         raise OptcalError(f"unknown identification method {method!r}; expected one of {METHODS}")
     if loss not in LOSSES:
         raise OptcalError(f"unknown loss {loss!r}; expected one of {LOSSES}")
-    sigma_pos = _positive(sigma_pos, "sigma_pos")
-    sigma_rot = _positive(sigma_rot, "sigma_rot")
+    if hessian not in HESSIANS:
+        raise OptcalError(f"unknown hessian {hessian!r}; expected one of {HESSIANS}")
+    sigma_pos, sigma_rot = _noise_sigmas(noise, sigma_pos, sigma_rot)
     f_scale = _positive(f_scale, "f_scale")
+    chi2_factor = _positive(chi2_factor, "chi2_factor")
+    if chi2_factor <= 1:
+        raise OptcalError(f"chi2_factor must be greater than 1, got {chi2_factor:g}")
+    outlier_threshold = _positive(outlier_threshold, "outlier_threshold")
+    rho_threshold = _positive(rho_threshold, "rho_threshold")
+    if rho_threshold >= 1:
+        raise OptcalError(f"rho_threshold must lie in (0, 1), got {rho_threshold:g}")
     if measured is None and hasattr(q, "q"):
         q, measured = q.q, q
     q = np.asarray(q, dtype=float)
@@ -521,12 +691,117 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=DE
                                              50 if max_iter is None else int(max_iter), xtol)
     else:
         p, nit, status, message = _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale,
-                                               200 if max_iter is None else int(max_iter))
+                                               200 if max_iter is None else int(max_iter), hessian)
 
     result = _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot)
+    result.update(_diagnostics(result, chi2_factor, outlier_threshold, rho_threshold))
     if raise_on_failure and not result.success:
         raise SolverError(f"identification ({method}) did not converge: {result.message}")
     return result
+
+
+_MEDIAN_CHI3 = math.sqrt(chi2.ppf(0.5, 3))   # median of a 3-dof χ (≈ 1.538)
+_CHI2_ALPHA = 1e-3
+
+
+def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
+    """σ check, outliers, correlations and weak estimates of a finished identification.
+
+    - **σ check.** With correct σ the reduced χ² ``s²`` (weighted RSS / dof) is about 1. It is taken
+      per block of rows (position rows, rotation rows): ``s²_block`` = the block's weighted RSS / its
+      share of the dof, ``Σ (1 − h_ii)`` over its rows with ``h_ii`` the leverages of the weighted fit
+      (the shares add up to ``N·rows − m``), and ``sigma_factor[block] = √s²_block`` says by what factor
+      the residuals exceed the assumed σ. A warning is given when a factor lies outside ``[1/k, k]`` (``k = chi2_factor``)
+      *and* the χ² test rejects the assumed σ at the 0.1 % level (with few degrees of freedom s²
+      scatters widely), naming the factor and the σ the residuals suggest (``σ · factor``). Flagged
+      outliers are left out of this check. When one block's σ is far off, the relative weighting of
+      the blocks is off too and the other block's residuals include misfit: the suggested σ are a
+      first estimate, to be checked by a second run.
+    - **Outliers.** Per measurement, the norm of its position residual / σ_pos and of its rotation
+      residual / σ_rot; for a correct σ each is a 3-dof χ (slightly less: the fit absorbs part of the
+      noise). The σ are first scaled up by the block's robust spread (median of those norms / the
+      median of a 3-dof χ) when that exceeds 1, so that a σ which is simply too small is reported once
+      by the σ check, not as n outliers. Measurements whose standardised position or rotation size
+      exceeds ``outlier_threshold`` are listed (1-based numbers), with a warning suggesting a robust loss.
+    - **Correlations** from ``cov``: ``correlation`` (m×m), pairs with ``|ρ| > rho_threshold``.
+    - **Weak estimates**: parameters whose standard error exceeds the identified error
+      ``|identified − nominal|`` (the estimate's magnitude as an error parameter: the data do not tell
+      it from zero).
+    """
+    names, m = list(res.names), len(res.names)
+    out = {"warnings": [], "outliers": [], "sigma_factor": {}, "correlation": np.full((m, m), np.nan),
+           "correlated_pairs": [], "weak_estimates": [], "rho_threshold": float(rho_threshold),
+           "outlier_threshold": float(outlier_threshold), "chi2_factor": float(chi2_factor)}
+    r = res.residuals
+    if not np.all(np.isfinite(r)) or not np.all(np.isfinite(res.cov)):
+        return out
+    n, rows = r.shape
+    sigmas = {"position": (res.sigma_pos, "m", "sigma_pos"), "rotation": (res.sigma_rot, "rad", "sigma_rot")}
+    blocks = {"position": slice(0, 3)} if rows == 3 else {"position": slice(0, 3), "rotation": slice(3, 6)}
+    # outliers
+    z = {}
+    for block, sl in blocks.items():
+        raw = np.linalg.norm(r[:, sl], axis=1) / sigmas[block][0]
+        z[block] = raw / max(1.0, float(np.median(raw)) / _MEDIAN_CHI3)
+    flagged = np.flatnonzero(np.any([zb > outlier_threshold for zb in z.values()], axis=0))
+    for i in flagged:
+        out["outliers"].append({"measurement": int(i) + 1, "position": float(z["position"][i]),
+                                "rotation": float(z["rotation"][i]) if "rotation" in z else None})
+    if flagged.size:
+        worst = sorted(out["outliers"], key=lambda o: -max(o["position"], o["rotation"] or 0.0))
+        listed = ", ".join(f"{o['measurement']} (" + ", ".join(f"{b} {o[b]:.3g}" for b in blocks) + ")"
+                           for o in worst[:10])
+        more = f" and {len(worst) - 10} more" if len(worst) > 10 else ""
+        head = (f"{flagged.size} of {n} measurements look like outliers (standardised residual above "
+                f"{outlier_threshold:g}): measurement {listed}{more}")
+        if res.loss == "linear":
+            out["warnings"].append(head + "; with the linear loss they pull the whole fit: check them, or use a "
+                                          "robust loss (loss 'huber' or 'soft_l1', CLI --loss huber)")
+        else:
+            out["warnings"].append(head + f"; the {res.loss} loss down-weights them: check them")
+    # σ check, per block, on the measurements not flagged (robust losses: the IRLS-weighted RSS, as in s²)
+    rw = (r / np.array([res.sigma_pos] * 3 + [res.sigma_rot] * (rows - 3))).ravel()
+    _, drho = _cost(rw, res.loss, res.f_scale)
+    wrss = (drho * rw**2).reshape(n, rows)
+    # each block's share of the dof: Σ (1 − h_ii) over its rows, h the leverages of the weighted fit
+    Q, _ = np.linalg.qr(res.jac * np.sqrt(drho)[:, None])
+    share = (1.0 - np.sum(Q**2, axis=1)).reshape(n, rows)
+    inlier = np.ones(n, dtype=bool)
+    if 0 < flagged.size < n:
+        inlier[flagged] = False
+    off = []
+    for block, sl in blocks.items():
+        df = max(float(share[inlier, sl].sum()), 1e-3)
+        stat = float(wrss[inlier, sl].sum())
+        factor = math.sqrt(stat / df)
+        out["sigma_factor"][block] = factor
+        sigma, unit, key = sigmas[block]
+        if factor > chi2_factor and chi2.sf(stat, df) < _CHI2_ALPHA:
+            off.append(f"{block} residuals are {factor:.3g}x the assumed {key} = {sigma:.3g} {unit} "
+                       f"(they suggest {key} ~ {sigma * factor:.2g} {unit}, a first estimate: re-run with it)")
+        elif factor < 1 / chi2_factor and chi2.cdf(stat, df) < _CHI2_ALPHA:
+            off.append(f"{block} residuals are {factor:.3g}x the assumed {key} = {sigma:.3g} {unit}, "
+                       f"{1 / factor:.3g}x smaller (they suggest {key} ~ {sigma * factor:.2g} {unit}, a first estimate: re-run with it)")
+    if off:
+        out["warnings"].append(f"the assumed noise levels look off by more than a factor {chi2_factor:g} "
+                               f"(reduced chi^2 s^2 = {res.s2:.3g}, dof {res.dof}"
+                               + ("; outliers left out of this check" if not inlier.all() else "") + "): "
+                               + "; ".join(off)
+                               + "; give the instrument's noise levels (sigma_pos / sigma_rot, CLI --sigma-pos / "
+                               "--sigma-rot)")
+    # correlations and weak estimates
+    std = res.x_std
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = res.cov / np.outer(std, std)
+    corr = np.clip(corr, -1.0, 1.0)
+    np.fill_diagonal(corr, 1.0)
+    out["correlation"] = corr
+    pairs = [(abs(corr[i, j]), i, j) for i in range(m) for j in range(i + 1, m) if abs(corr[i, j]) > rho_threshold]
+    out["correlated_pairs"] = [{"parameters": [names[i], names[j]], "rho": float(corr[i, j])}
+                               for _, i, j in sorted(pairs, key=lambda t: (-t[0], t[1], t[2]))]
+    out["weak_estimates"] = [{"parameter": names[k], "error": float(res.x_error[k]), "std": float(std[k])}
+                             for k in range(m) if std[k] > abs(res.x_error[k])]
+    return out
 
 
 def _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot):
@@ -579,4 +854,4 @@ def _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, mess
         cov_sigma=cov_sigma, s2=s2, dof=int(dof), cost=cost, residuals=r, residual_position_mm=res_pos_mm,
         residual_rotation_deg=res_rot_deg, rms_position_mm=float(np.sqrt(np.mean(res_pos_mm**2))),
         rms_rotation_deg=float(np.sqrt(np.mean(res_rot_deg**2))) if res_rot_deg is not None else math.nan,
-        jac=Jw, rank=int(rank), sigma_pos=sigma_pos, sigma_rot=sigma_rot)
+        jac=Jw, rank=int(rank), sigma_pos=sigma_pos, sigma_rot=sigma_rot, f_scale=float(f_scale))

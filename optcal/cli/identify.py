@@ -6,9 +6,9 @@ import sys
 import warnings
 
 from ..errors import SolverError
-from ..identification import DEFAULT_SIGMA_POS, DEFAULT_SIGMA_ROT, LOSSES, identify, min_measurements
+from ..identification import HESSIANS, LOSSES, identify, min_measurements
 from ..io import write_json
-from ..measurements import read_measurements
+from ..measurements import NOISE_PRESETS, read_measurements
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
 
 
@@ -19,18 +19,49 @@ def register(sub):
                    help="header q1_deg..qd_deg,x,y,z[,qw,qx,qy,qz] (degrees, metres, unit quaternion)")
     p.add_argument("--method", choices=("ipopt", "lls"), default="ipopt",
                    help="IPOPT nonlinear least squares (default) or the paper's iterated linearised LS")
-    p.add_argument("--sigma-pos", type=float, default=DEFAULT_SIGMA_POS, metavar="M",
-                   help=f"standard deviation of measured positions [m] (default {DEFAULT_SIGMA_POS:g})")
-    p.add_argument("--sigma-rot", type=float, default=DEFAULT_SIGMA_ROT, metavar="RAD",
-                   help=f"standard deviation of measured orientations [rad] (default {DEFAULT_SIGMA_ROT:g})")
+    paper = NOISE_PRESETS["paper"]
+    p.add_argument("--noise", choices=tuple(k for k, v in NOISE_PRESETS.items() if v["sigma_pos"] > 0),
+                   default="paper",
+                   help=f"noise preset giving the default sigmas, as in 'optcal measure' (default paper: "
+                        f"{paper['sigma_pos']:g} m, {paper['sigma_rot']:g} rad)")
+    p.add_argument("--sigma-pos", type=float, metavar="M",
+                   help="standard deviation of measured positions [m] (default: the --noise preset's)")
+    p.add_argument("--sigma-rot", type=float, metavar="RAD",
+                   help="standard deviation of measured orientations [rad] (default: the --noise preset's)")
     p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss (default linear)")
     p.add_argument("--f-scale", type=float, default=3.0, metavar="K",
                    help="robust-loss threshold in units of sigma (default 3)")
+    p.add_argument("--hessian", choices=HESSIANS, default="gauss-newton",
+                   help="IPOPT: Gauss-Newton (default) or exact Hessian")
+    p.add_argument("--sigma-factor", type=float, default=3.0, metavar="K",
+                   help="warn when the residuals say the sigmas are off by more than this factor (default 3)")
+    p.add_argument("--outlier-threshold", type=float, default=5.0, metavar="Z",
+                   help="report measurements whose standardised residual exceeds Z (default 5)")
+    p.add_argument("--rho-threshold", type=float, default=0.95, metavar="R",
+                   help="report parameter pairs whose correlation exceeds R in magnitude (default 0.95)")
     p.add_argument("--allow-outside-limits", action="store_true",
                    help="warn about joint angles outside the limits instead of refusing them")
     p.add_argument("--out", metavar="params.json", help="write the identified parameters here")
     add_json_argument(p)
     p.set_defaults(func=run)
+
+
+def _diagnostics_text(res):
+    """The short block about correlated pairs and weak estimates."""
+    lines = []
+    pairs = res.correlated_pairs
+    if pairs:
+        lines.append(f"correlated pairs (|rho| > {res.rho_threshold:g}): "
+                     + ", ".join(f"{a}/{b} {c['rho']:+.4f}" for c in pairs for a, b in [c["parameters"]]))
+    else:
+        lines.append(f"no parameter pair correlated beyond |rho| {res.rho_threshold:g}")
+    weak = res.weak_estimates
+    if weak:
+        lines.append("weak estimates (std > |identified - nominal|): "
+                     + ", ".join(f"{e['parameter']} (error {e['error']:+.3g}, std {e['std']:.3g})" for e in weak))
+    else:
+        lines.append("every identified error exceeds its std")
+    return lines
 
 
 def run(args):
@@ -40,23 +71,30 @@ def run(args):
         meas = read_measurements(args.measurements, problem, allow_outside_limits=args.allow_outside_limits)
     for w in caught:
         print(f"optcal identify: warning: {w.message}", file=sys.stderr)
-    res = identify(problem, meas.q, meas, method=args.method, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot,
-                   loss=args.loss, f_scale=args.f_scale, check_limits=not args.allow_outside_limits)
+    res = identify(problem, meas.q, meas, method=args.method, noise=args.noise, sigma_pos=args.sigma_pos,
+                   sigma_rot=args.sigma_rot, loss=args.loss, f_scale=args.f_scale, hessian=args.hessian,
+                   chi2_factor=args.sigma_factor, outlier_threshold=args.outlier_threshold,
+                   rho_threshold=args.rho_threshold, check_limits=not args.allow_outside_limits)
     if not res.success:
         raise SolverError(f"identification ({args.method}) did not converge: {res.message}; nothing written")
     data = res.to_json()
     if args.out:
         write_json(args.out, data)
+    for message in res.warnings:
+        print(f"optcal identify: warning: {message}", file=sys.stderr)
     rows = [[n, f"{res.x_nominal[i]:.9g}", f"{res.x[i]:.9g}", f"{res.x_error[i]:+.4g}", f"{res.x_std[i]:.3g}"]
             for i, n in enumerate(res.names)]
     lines = [f"{problem.name}: {len(meas)} measurements ({min_measurements(problem)} needed), {len(res.names)} "
              f"parameters, method {res.method}, loss {res.loss}",
-             f"status {res.status}: {res.message} ({res.nit} iterations)",
+             f"assumed noise: sigma_pos {res.sigma_pos:g} m"
+             + (f", sigma_rot {res.sigma_rot:g} rad" if res.residual_rotation_deg is not None else ""),
+             f"status {res.status}: {res.message} ({res.nit} iterations)"
+             + (f"; {len(res.warnings)} warning(s) on stderr" if res.warnings else ""),
              f"rms residual: position {res.rms_position_mm:.4g} mm"
              + (f", rotation {res.rms_rotation_deg:.4g} deg" if res.residual_rotation_deg is not None else "")
              + f"; s^2 = {res.s2:.4g} (dof {res.dof})",
              "", table(rows, ["parameter", "nominal", "identified", "error", "std"]),
-             "(SI units: m, rad)"]
+             "(SI units: m, rad)", "", *_diagnostics_text(res)]
     if args.out:
         lines.append(f"wrote {args.out}")
     emit(args, data, "\n".join(lines))
