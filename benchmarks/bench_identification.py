@@ -10,7 +10,12 @@ subprocess (Python start-up, imports, data simulation, both calls), as ``optcal 
 Memory: the peak resident set of the child after setup (problem, data, compiled kernels loaded) and
 after the two calls. Compiled kernels (disk cache) are built once before timing.
 
-Run by hand: ``python benchmarks/bench_identification.py [--sizes 10,100,1000] [--big] [--hessian exact]``.
+``--polish`` times the design polish instead (``optcal.doe.polish_design`` from a random start, seed
+0, O1 ≥ 0.98·O1(start): ``paper_4dof`` n = 10, ``paper_5dof`` n = 11): CPU of building the
+expressions and the IPOPT solver, and of the solve.
+
+Run by hand: ``python benchmarks/bench_identification.py [--sizes 10,100,1000] [--big] [--hessian exact]``
+or ``python benchmarks/bench_identification.py --polish``.
 """
 
 import argparse
@@ -74,6 +79,79 @@ def child(case, method, n, hessian):
     print(json.dumps(out))
 
 
+def polish_child(name, n):
+    """Time the IPOPT polish (expression and solver build, then the solve) in this process; print JSON."""
+    import casadi as ca
+    import numpy as np
+
+    import optcal as oc
+    from optcal.doe import polish_design
+    from optcal.indices import observability_indices
+    from optcal.simulation import random_configurations
+
+    problem = oc.load_problem(name)
+    Q0 = random_configurations(problem, n, rng=0)
+    o1_start = observability_indices(problem.model.jacobian_batch(Q0))["O1"]
+    o1_min = 0.98 * o1_start
+    marks = {}
+    original = ca.nlpsol
+
+    class Timed:
+        def __init__(self, solver):
+            self._solver = solver
+
+        def __call__(self, **kw):
+            marks["solve0"] = time.process_time()
+            out = self._solver(**kw)
+            marks["solve1"] = time.process_time()
+            return out
+
+        def __getattr__(self, name):
+            return getattr(self._solver, name)
+
+    def timed_nlpsol(name, *args, **kw):
+        solver = original(name, *args, **kw)
+        if name != "optcal_polish":
+            return solver
+        marks["built"] = time.process_time()
+        return Timed(solver)
+
+    ca.nlpsol = timed_nlpsol
+    t0 = time.process_time()
+    res = polish_design(problem, Q0, o1_min)
+    t1 = time.process_time()
+    print(json.dumps({"problem": name, "n": n, "build_cpu": marks["built"] - t0,
+                      "solve_cpu": marks["solve1"] - marks["solve0"], "total_cpu": t1 - t0,
+                      "mem_peak_mb": _vmhwm_mb(), "o3": res.o3, "o1": res.o1, "o1_min": o1_min,
+                      "iterations": int(getattr(res, "nit", getattr(res, "iterations", -1))),
+                      "status": str(getattr(res, "ipopt_status", res.status)), "improved": bool(res.improved),
+                      "Q": np.asarray(res.Q).tolist()}))
+
+
+def run_polish(name, n):
+    proc = subprocess.run([sys.executable, __file__, "--polish-child", name, str(n)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"problem": name, "n": n, "error": proc.stderr.strip().splitlines()[-1:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def polish_main(out_json=None):
+    print("IPOPT polish (random start, seed 0, O1 >= 0.98 O1(start)); CPU seconds, fresh process each")
+    rows = []
+    for name, n in (("paper_4dof", 10), ("paper_5dof", 11)):
+        r = run_polish(name, n)
+        rows.append(r)
+        if "error" in r:
+            print(f"{name} n={n}: failed {r['error']}")
+            continue
+        print(f"{name:11} n={n:3d}  build {r['build_cpu']:7.2f}  solve {r['solve_cpu']:7.2f}  total "
+              f"{r['total_cpu']:7.2f}  peak {r['mem_peak_mb']:6.0f} MB  O3 {r['o3']:.10f}  O1 {r['o1']:.6f}  "
+              f"it {r['iterations']}  {r['status']}")
+    if out_json:
+        with open(out_json, "w") as fh:
+            json.dump(rows, fh)
+
+
 def run_case(case, method, n, hessian):
     cmd = [sys.executable, __file__, "--child", case, method, str(n)]
     if hessian:
@@ -99,10 +177,19 @@ def main():
     ap.add_argument("--big", action="store_true", help="also N = 10000")
     ap.add_argument("--cases", default="pose,position")
     ap.add_argument("--hessian", default=None, help="IPOPT Hessian option (default: the library's default)")
+    ap.add_argument("--polish", action="store_true", help="time the design polish instead (4-DOF n=10, 5-DOF n=11)")
+    ap.add_argument("--polish-json", metavar="FILE", help="with --polish: save the results (to compare designs)")
     ap.add_argument("--child", nargs=3, metavar=("CASE", "METHOD", "N"), help=argparse.SUPPRESS)
+    ap.add_argument("--polish-child", nargs=2, metavar=("PROBLEM", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         child(args.child[0], args.child[1], int(args.child[2]), args.hessian)
+        return
+    if args.polish_child:
+        polish_child(args.polish_child[0], int(args.polish_child[1]))
+        return
+    if args.polish:
+        polish_main(args.polish_json)
         return
     sizes = [int(s) for s in args.sizes.split(",")] + ([10000] if args.big else [])
     # build and cache the compiled kernels once, outside the timed children

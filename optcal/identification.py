@@ -44,7 +44,6 @@ import weakref
 
 import casadi as ca
 import numpy as np
-from scipy.stats import chi2
 
 from ._compile import compile_function
 from .errors import OptcalError, SolverError
@@ -389,14 +388,20 @@ _CONVENTION = {}
 
 
 def _nlpsol_convention():
-    """How this CasADi wants custom ``grad_f`` / ``hess_lag`` Functions: (grad_f has f as output, triu)."""
+    """How this CasADi wants custom derivative Functions for nlpsol (found once from a tiny probe solver).
+
+    Returns a dict: ``grad_f_with_f`` (``grad_f`` returns ``(f, grad)``, else only the gradient),
+    ``jac_g_with_g`` (likewise for ``jac_g``), ``triu`` (``hess_lag`` returns the upper triangle, else
+    the lower one).
+    """
     if not _CONVENTION:
         x = ca.MX.sym("x", 2)
-        probe = ca.nlpsol("optcal_probe", "ipopt", {"x": x, "f": x[0] * x[1] + x[0] ** 2},
+        probe = ca.nlpsol("optcal_probe", "ipopt", {"x": x, "f": x[0] * x[1] + x[0] ** 2, "g": x[0] + x[1] ** 2},
                           {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False})
-        _CONVENTION["grad_f_with_f"] = probe.get_function("nlp_grad_f").n_out() == 2
-        _CONVENTION["triu"] = probe.get_function("nlp_hess_l").sparsity_out(0).is_triu()
-    return _CONVENTION["grad_f_with_f"], _CONVENTION["triu"]
+        _CONVENTION.update(grad_f_with_f=probe.get_function("nlp_grad_f").n_out() == 2,
+                           jac_g_with_g=probe.get_function("nlp_jac_g").n_out() == 2,
+                           triu=probe.get_function("nlp_hess_l").sparsity_out(0).is_triu())
+    return dict(_CONVENTION)
 
 
 def _measurement_terms(model, loss, hessian):
@@ -416,7 +421,7 @@ def _measurement_terms(model, loss, hessian):
         per_model = _TERMS.setdefault(model, {})
         if key in per_model:
             return per_model[key]
-        _, triu = _nlpsol_convention()
+        triu = _nlpsol_convention()["triu"]
         d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
         q = ca.SX.sym("q", d)
         y = ca.SX.sym("y", 12 if rows == 6 else 3)
@@ -501,7 +506,7 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian):
     if entry is not None and entry[0] is model:
         cache.move_to_end(key)
         return entry[1]
-    grad_with_f, _ = _nlpsol_convention()
+    grad_with_f = _nlpsol_convention()["grad_f_with_f"]
     cost, cost_grad, hess = _measurement_terms(model, loss, hessian)
     d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
     ny = 12 if rows == 6 else 3
@@ -700,7 +705,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
     return result
 
 
-_MEDIAN_CHI3 = math.sqrt(chi2.ppf(0.5, 3))   # median of a 3-dof χ (≈ 1.538)
+_MEDIAN_CHI3 = 1.5381722544550522   # median of a 3-dof χ, √(chi2.ppf(0.5, 3)) (tested)
 _CHI2_ALPHA = 1e-3
 
 
@@ -728,6 +733,8 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
       ``|identified − nominal|`` (the estimate's magnitude as an error parameter: the data do not tell
       it from zero).
     """
+    from scipy.stats import chi2   # scipy.stats is slow to import: only when needed
+
     names, m = list(res.names), len(res.names)
     out = {"warnings": [], "outliers": [], "sigma_factor": {}, "correlation": np.full((m, m), np.nan),
            "correlated_pairs": [], "weak_estimates": [], "rho_threshold": float(rho_threshold),

@@ -9,8 +9,11 @@ The max-min-eigenvalue problem is written in the smooth epigraph form (DOMAIN.md
               2·Σ log diag L2 ≥ 2m·log(O1ˢ·√n)             (log det M(q): O1 ≥ O1ˢ)
               q_min ≤ q ≤ q_max
 
-with M(q) = Σ_i J(q_i)ᵀJ(q_i) built symbolically from the model's exact identification Jacobian at
-the nominal parameters, so IPOPT gets exact first and second derivatives. L and L2 start from
+with M(q) = Σ_i J(q_i)ᵀJ(q_i) built from the model's exact identification Jacobian at the nominal
+parameters: one configuration's JᵀJ as an SX Function, mapped over the n configurations
+(``Function.map`` summing inside the map), and IPOPT gets the exact Jacobian of the constraints and
+Hessian of the Lagrangian from mapped per-configuration Functions too (:func:`_polish_nlp`), so no
+expression is repeated n times. L and L2 start from
 Cholesky factors of M(q0) − t0·I and M(q0). The result is evaluated afresh; the polish keeps the
 better of start and result (O3 higher and O1 ≥ O1ˢ), so it never returns a worse design.
 """
@@ -80,6 +83,75 @@ def _cholesky(A):
         return np.linalg.cholesky((V * np.maximum(w, 0.0)) @ V.T + ridge * np.eye(A.shape[0]))
 
 
+def _polish_nlp(model, n, tril, diag_idx, use_o1):
+    """The polish NLP for n configurations and its derivative Functions (nlpsol options).
+
+    Variables ``x = (q_1 … q_n, t, L, L2)``; constraints ``g = (tril(M − tI − LLᵀ), tril(M − L2L2ᵀ)
+    [, log det])`` with ``M = Σ_i J(q_i)ᵀJ(q_i)``. Per configuration, SX Functions give the lower
+    triangle of JᵀJ, its Jacobian in q_i, and the Hessian in q_i of ``μᵀ tril(JᵀJ)``; mapped over the n
+    configurations they give M, ∂M/∂q (blocks side by side) and the q-block of the Hessian of the
+    Lagrangian, which is block diagonal (M enters g linearly, with multiplier ``μ = λ_R1 + λ_R2``;
+    t, L, L2 do not mix with q). So no expression is repeated n times and no derivative is taken
+    through the map.
+    """
+    from ..identification import _nlpsol_convention
+
+    conv = _nlpsol_convention()
+    d, m, nL = model.n_joints, model.n_params, len(tril)
+    p_nom = model.nominal
+    # one configuration
+    qi = ca.SX.sym("q", d)
+    mu = ca.SX.sym("mu", nL)
+    Ji = model.jacobian(qi, p_nom)
+    JtJ = Ji.T @ Ji
+    jtj_expr = ca.vertcat(*[JtJ[i, j] for i, j in tril])
+    jtj = ca.Function("optcal_polish_jtj", [qi], [jtj_expr], ["q"], ["jtj"])
+    djtj = ca.Function("optcal_polish_djtj", [qi], [ca.jacobian(jtj_expr, qi)], ["q"], ["djtj"])
+    Hi = ca.hessian(ca.dot(mu, jtj_expr), qi)[0]
+    hq = ca.Function("optcal_polish_hq", [qi, mu], [ca.triu(Hi) if conv["triu"] else ca.tril(Hi)], ["q", "mu"], ["h"])
+    # g from the lower triangle of M and z = (t, L, L2), with its z-derivatives (M enters linearly)
+    Mv = ca.SX.sym("M", nL)
+    M_s = ca.SX.zeros(m, m)
+    for k, (i, j) in enumerate(tril):
+        M_s[i, j] = Mv[k]
+        if i != j:
+            M_s[j, i] = Mv[k]
+    t_s = ca.SX.sym("t")
+    L, xL = _lower("L", m)
+    L2, xL2 = _lower("L2", m)
+    R1 = M_s - t_s * ca.SX.eye(m) - L @ L.T
+    R2 = M_s - L2 @ L2.T
+    g_s = ca.vertcat(*[R1[i, j] for i, j in tril], *[R2[i, j] for i, j in tril])
+    if use_o1:
+        g_s = ca.vertcat(g_s, 2 * ca.sum1(ca.vertcat(*[ca.log(xL2[k]) for k in diag_idx])))
+    z = ca.vertcat(t_s, xL, xL2)
+    n_g = g_s.numel()
+    lam = ca.SX.sym("lam", n_g)
+    Hz = ca.hessian(ca.dot(lam, g_s), z)[0]
+    cons = ca.Function("optcal_polish_constraints", [Mv, z, lam],
+                       [g_s, ca.jacobian(g_s, z), ca.triu(Hz) if conv["triu"] else ca.tril(Hz)],
+                       ["M", "z", "lam"], ["g", "jac_z", "hess_z"])
+    # all n configurations, through maps
+    x = ca.MX.sym("x", n * d + 1 + 2 * nL)
+    p = ca.MX.sym("p", 0)
+    Q = ca.reshape(x[:n * d], d, n)
+    zx = x[n * d:]
+    Msum = jtj.map("optcal_polish_jtj_sum", "serial", n, [], [0])(Q)
+    g, g_z, _ = cons(Msum, zx, ca.MX(n_g, 1))
+    extra = n_g - 2 * nL   # the log det row does not contain M
+    dM = djtj.map("optcal_polish_djtj_map", "serial", n, [], [])(Q)          # nL × (n·d)
+    jac = ca.horzcat(ca.vertcat(dM, dM, ca.MX(extra, n * d)), g_z)
+    jac_g = ca.Function("nlp_jac_g", [x, p], [g, jac] if conv["jac_g_with_g"] else [jac], ["x", "p"],
+                        ["g", "jac_g_x"] if conv["jac_g_with_g"] else ["jac_g_x"])
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
+    Hq = hq.map("optcal_polish_hq_map", "serial", n, [1], [])(Q, lam_g[:nL] + lam_g[nL:2 * nL])   # d × (n·d)
+    _, _, H_rest = cons(Msum, zx, lam_g)
+    H = ca.diagcat(*ca.horzsplit(Hq, d), H_rest)
+    hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"],
+                           ["hess_gamma_x_x"])
+    return {"x": x, "p": p, "f": -x[n * d], "g": g}, {"jac_g": jac_g, "hess_lag": hess_lag}
+
+
 def _indices(Q, jac, thr):
     J = jac(Q)
     M = information(J)
@@ -101,29 +173,17 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     m = model.n_params
     thr = logdet_threshold(o1_min, n, m)
     lm0, ld0, ok0 = _indices(Q0, model.jacobian_batch, thr)
-    p_nom = model.nominal
 
-    q = ca.SX.sym("q", n * d)
-    t = ca.SX.sym("t")
-    M = ca.SX.zeros(m, m)
-    for i in range(n):
-        Ji = model.jacobian(q[i * d:(i + 1) * d], p_nom)
-        M = M + Ji.T @ Ji
-    L, xL = _lower("L", m)
-    L2, xL2 = _lower("L2", m)
+    nL = m * (m + 1) // 2
     tril = [(i, j) for j in range(m) for i in range(j, m)]
-    R1 = M - t * ca.SX.eye(m) - L @ L.T
-    R2 = M - L2 @ L2.T
-    g_eq = ca.vertcat(*[R1[i, j] for i, j in tril], *[R2[i, j] for i, j in tril])
     diag_idx = [k for k, (i, j) in enumerate(tril) if i == j]
-    logdet = 2 * ca.sum1(ca.vertcat(*[ca.log(xL2[k]) for k in diag_idx]))
     use_o1 = np.isfinite(thr)
-    g = ca.vertcat(g_eq, logdet) if use_o1 else g_eq
-    x = ca.vertcat(q, t, xL, xL2)
-    nlp = {"x": x, "f": -t, "g": g}
+    nlp, derivatives = _polish_nlp(model, n, tril, diag_idx, use_o1)
+    x = nlp["x"]
     opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
     opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+    opts.update(derivatives)
     solver = ca.nlpsol("optcal_polish", "ipopt", nlp, opts)
 
     # Start: t0 a little below λmin, Cholesky factors of M0 − t0 I and M0.
@@ -133,7 +193,6 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     L20 = _cholesky(M0)
     x0 = np.concatenate([Q0.ravel(), [t0], _lower_values(L0), _lower_values(L20)])
     lims = problem.robot.limits
-    nL = m * (m + 1) // 2
     lbx = np.full(x.numel(), -np.inf)
     ubx = np.full(x.numel(), np.inf)
     lbx[:n * d] = np.tile(lims[:, 0], n)
@@ -141,8 +200,9 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     off = n * d + 1
     lbx[[off + k for k in diag_idx]] = 0.0
     lbx[[off + nL + k for k in diag_idx]] = 1e-8
-    lbg = np.zeros(g.numel())
-    ubg = np.zeros(g.numel())
+    n_g = nlp["g"].numel()
+    lbg = np.zeros(n_g)
+    ubg = np.zeros(n_g)
     if use_o1:
         lbg[-1], ubg[-1] = thr + margin, np.inf
     x0 = np.clip(x0, lbx, ubx)
