@@ -7,9 +7,15 @@ Two solvers share one residual, one weighting and one covariance computation:
   inverse of the weighted matrix, via an SVD), iterated until the step is negligible (a Gauss–Newton
   method). A step that would raise the cost is halved (at most 30 times), which the paper's plain
   iteration does not do; near the solution every step is a full step.
-- ``method="ipopt"``: nonlinear least squares on the CasADi model with exact first and second
-  derivatives (``ca.nlpsol(..., "ipopt")``). One solver object per thread and problem size (never
-  shared between threads), cached.
+- ``method="ipopt"``: nonlinear least squares on the CasADi model (``ca.nlpsol(..., "ipopt")``). One
+  measurement's cost, its gradient and its Hessian block are SX Functions (compiled to C when a
+  compiler is present, cached on disk), mapped over the measurements in blocks of 64 with the sums
+  taken inside the map: the expression graph has the same small size for 10 or 100 000 measurements
+  and memory grows only with the data. IPOPT gets the exact gradient and, by default, the
+  Gauss–Newton Hessian ``Σ ρ'(z) JᵀJ`` (``hessian="gauss-newton"``; ``"exact"`` gives the exact
+  second derivatives; both reach the same optimum, Gauss–Newton is cheaper per iteration). One solver
+  object per thread, problem and padded size (sizes within one block of 64 share a solver; padding
+  slots carry zero weight), cached and reused.
 
 Residuals per configuration (``pose``: 6 rows, ``position``: 3 rows):
 
@@ -21,10 +27,12 @@ Residuals per configuration (``pose``: 6 rows, ``position``: 3 rows):
   first order, and the reported residuals and covariance always use the rotation vector.
 
 Weighting: each row is divided by its standard deviation, ``sigma_pos`` [m] for position rows and
-``sigma_rot`` [rad] for rotation rows. Robust losses act on each weighted scalar residual ``z = (r/σ/f)²``
-as in :func:`scipy.optimize.least_squares`: ``cost = ½ f² Σ ρ(z)`` with ``f = f_scale`` (in units of σ)
-and ``ρ`` one of ``linear``, ``huber``, ``soft_l1``, ``cauchy``. The LLS solver handles robust losses
-by iteratively reweighted least squares.
+``sigma_rot`` [rad] for rotation rows. Their defaults come from the noise preset ``noise="paper"``
+(:data:`optcal.measurements.NOISE_PRESETS`: 1e-6 m, 1e-3 rad), the same default as ``optcal measure``
+and ``optcal simulate``. Robust losses act on each weighted scalar residual ``z = (r/σ/f)²`` as in
+:func:`scipy.optimize.least_squares`: ``cost = ½ f² Σ ρ(z)`` with ``f = f_scale`` (in units of σ) and
+``ρ`` one of ``linear``, ``huber``, ``soft_l1``, ``cauchy``. The LLS solver handles robust losses by
+iteratively reweighted least squares.
 
 Only the problem's declared parameters (``problem.param_index``) are estimated; every other entry of the
 full parameter vector stays at its value in ``p0`` (default: nominal).
@@ -32,7 +40,13 @@ full parameter vector stays at its value in ``p0`` (default: nominal).
 Standard errors come from the final weighted Jacobian ``X_w``: ``cov = s² (X_wᵀ X_w)⁻¹`` with
 ``s² = (weighted RSS) / (N·rows − m)``. When the σ are the true noise levels, ``s² ≈ 1``;
 ``cov_sigma = (X_wᵀ X_w)⁻¹`` is the covariance assuming the σ are exact. For robust losses the
-covariance uses the final IRLS weights and is approximate.
+covariance uses the final IRLS weights and is approximate (an outlier still inflates s²).
+
+Diagnostics (:func:`_diagnostics`; ``result.warnings``, printed by ``optcal identify`` on stderr; a
+converged fit stays ``success=True``): assumed σ that the residuals contradict by more than
+``chi2_factor``, outlying measurements (standardised residual above ``outlier_threshold``), the
+correlation matrix with the pairs above ``rho_threshold``, and the estimates whose standard error
+exceeds the identified error.
 """
 
 from __future__ import annotations
@@ -709,6 +723,48 @@ _MEDIAN_CHI3 = 1.5381722544550522   # median of a 3-dof χ, √(chi2.ppf(0.5, 3)
 _CHI2_ALPHA = 1e-3
 
 
+def _chi2_cdf_sf(x, k):
+    """``(P(X ≤ x), P(X > x))`` for X ~ χ²_k (k > 0 real), via the regularised incomplete gamma function.
+
+    Series for ``x/2 < k/2 + 1``, Lentz's continued fraction otherwise (Numerical Recipes §6.2); both
+    tails are computed directly, so small tail probabilities keep their relative accuracy. (Written out
+    here so that identification does not import scipy.stats, which costs about half a second.)
+    """
+    a, y = 0.5 * k, 0.5 * x
+    if y <= 0:
+        return 0.0, 1.0
+    log_front = a * math.log(y) - y - math.lgamma(a)
+    if y < a + 1:
+        term = total = 1.0 / a
+        ap = a
+        for _ in range(10000):
+            ap += 1
+            term *= y / ap
+            total += term
+            if abs(term) < abs(total) * 1e-16:
+                break
+        p = total * math.exp(log_front)
+        return p, 1.0 - p
+    tiny = 1e-300
+    b = y + 1 - a
+    c, d = 1 / tiny, 1 / b
+    h = d
+    for i in range(1, 10000):
+        an = -i * (i - a)
+        b += 2
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1) < 1e-16:
+            break
+    q = math.exp(log_front) * h
+    return 1.0 - q, q
+
+
 def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
     """σ check, outliers, correlations and weak estimates of a finished identification.
 
@@ -733,8 +789,6 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
       ``|identified − nominal|`` (the estimate's magnitude as an error parameter: the data do not tell
       it from zero).
     """
-    from scipy.stats import chi2   # scipy.stats is slow to import: only when needed
-
     names, m = list(res.names), len(res.names)
     out = {"warnings": [], "outliers": [], "sigma_factor": {}, "correlation": np.full((m, m), np.nan),
            "correlated_pairs": [], "weak_estimates": [], "rho_threshold": float(rho_threshold),
@@ -783,10 +837,11 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
         factor = math.sqrt(stat / df)
         out["sigma_factor"][block] = factor
         sigma, unit, key = sigmas[block]
-        if factor > chi2_factor and chi2.sf(stat, df) < _CHI2_ALPHA:
+        below, above = _chi2_cdf_sf(stat, df)
+        if factor > chi2_factor and above < _CHI2_ALPHA:
             off.append(f"{block} residuals are {factor:.3g}x the assumed {key} = {sigma:.3g} {unit} "
                        f"(they suggest {key} ~ {sigma * factor:.2g} {unit}, a first estimate: re-run with it)")
-        elif factor < 1 / chi2_factor and chi2.cdf(stat, df) < _CHI2_ALPHA:
+        elif factor < 1 / chi2_factor and below < _CHI2_ALPHA:
             off.append(f"{block} residuals are {factor:.3g}x the assumed {key} = {sigma:.3g} {unit}, "
                        f"{1 / factor:.3g}x smaller (they suggest {key} ~ {sigma * factor:.2g} {unit}, a first estimate: re-run with it)")
     if off:

@@ -306,3 +306,19 @@ def test_bad_diagnostic_options(p4):
                     ({"hessian": "bfgs"}, "unknown hessian")]:
         with pytest.raises(oc.OptcalError, match=msg):
             oc.identify(p4, q, T, **kw)
+
+
+def test_median_of_chi3_constant():
+    from scipy.stats import chi
+
+    assert ident._MEDIAN_CHI3 == pytest.approx(chi.median(3), rel=1e-14)
+
+
+@pytest.mark.parametrize("k", [0.7, 1, 2, 3.5, 10, 44, 300])
+def test_chi2_tails_against_scipy(k):
+    from scipy.stats import chi2
+
+    for x in chi2.ppf([1e-9, 1e-4, 1e-3, 0.1, 0.5, 0.9], k).tolist() + chi2.isf([1e-3, 1e-4, 1e-9], k).tolist():
+        lo, hi = ident._chi2_cdf_sf(x, k)
+        assert lo == pytest.approx(chi2.cdf(x, k), rel=1e-9)
+        assert hi == pytest.approx(chi2.sf(x, k), rel=1e-9)
