@@ -803,7 +803,9 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
     z = {}
     for block, sl in blocks.items():
         raw = np.linalg.norm(r[:, sl], axis=1) / sigmas[block][0]
-        z[block] = raw / max(1.0, float(np.median(raw)) / _MEDIAN_CHI3)
+        srt = np.sort(raw)   # the median (np.median imports numpy.ma on first use: 40 ms)
+        median = 0.5 * float(srt[(n - 1) // 2] + srt[n // 2])
+        z[block] = raw / max(1.0, median / _MEDIAN_CHI3)
     flagged = np.flatnonzero(np.any([zb > outlier_threshold for zb in z.values()], axis=0))
     for i in flagged:
         out["outliers"].append({"measurement": int(i) + 1, "position": float(z["position"][i]),
