@@ -52,6 +52,7 @@ exceeds the identified error.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import threading
 import weakref
@@ -63,6 +64,7 @@ from ._compile import compile_function
 from .errors import OptcalError, SolverError
 from .kinematics import rotation_vector
 from .problem import Problem
+from .results import Result
 
 __all__ = ["identify", "IdentificationResult", "LOSSES", "min_measurements", "quaternion_to_matrix",
            "matrix_to_quaternion"]
@@ -72,8 +74,9 @@ METHODS = ("lls", "ipopt")
 
 
 
-class IdentificationResult(dict):
-    """Result of :func:`identify` (a dict with attribute access, like scipy's ``OptimizeResult``).
+@dataclasses.dataclass(kw_only=True, repr=False)
+class IdentificationResult(Result):
+    """Result of :func:`identify` (a :class:`~optcal.results.Result`, like scipy's ``OptimizeResult``).
 
     Attributes
     ----------
@@ -133,21 +136,48 @@ class IdentificationResult(dict):
         data cannot tell the parameter's error from zero.
     """
 
-    def __getattr__(self, name):
-        try:
-            return self[name]
-        except KeyError:
-            raise AttributeError(name) from None
-
-    def __dir__(self):
-        return list(self.keys())
+    method: str
+    loss: str
+    problem: str
+    names: tuple
+    all_names: tuple
+    x: np.ndarray
+    p: np.ndarray
+    parameters: dict
+    errors: dict
+    std: dict
+    x_nominal: np.ndarray
+    x_error: np.ndarray
+    x_std: np.ndarray
+    cov: np.ndarray
+    cov_sigma: np.ndarray
+    s2: float
+    dof: int
+    cost: float
+    residuals: np.ndarray | None
+    residual_position_mm: np.ndarray
+    residual_rotation_deg: np.ndarray | None
+    rms_position_mm: float
+    rms_rotation_deg: float
+    jac: np.ndarray | None
+    rank: int
+    sigma_pos: float
+    sigma_rot: float
+    f_scale: float
+    warnings: list = dataclasses.field(default_factory=list)
+    sigma_factor: dict = dataclasses.field(default_factory=dict)
+    outliers: list = dataclasses.field(default_factory=list)
+    outlier_threshold: float | None = None
+    correlation: np.ndarray | None = None
+    correlated_pairs: list = dataclasses.field(default_factory=list)
+    rho_threshold: float | None = None
+    weak_estimates: list = dataclasses.field(default_factory=list)
 
     def __repr__(self):
-        return (f"IdentificationResult(success={self.get('success')}, status={self.get('status')}, "
-                f"message={self.get('message')!r}, nit={self.get('nit')}, "
-                f"rms_position_mm={self.get('rms_position_mm', float('nan')):.4g})")
+        return (f"IdentificationResult(success={self.success}, status={self.status}, message={self.message!r}, "
+                f"nit={self.nit}, rms_position_mm={self.rms_position_mm:.4g})")
 
-    def to_json(self):
+    def to_dict(self):
         """A JSON-ready dict: the params.json layout written by ``optcal identify --out``."""
         names = list(self.names)
         return {
@@ -158,9 +188,10 @@ class IdentificationResult(dict):
             "status": int(self.status),
             "message": self.message,
             "nit": int(self.nit),
-            "n_measurements": int(self.residuals.shape[0]),
+            "n_measurements": int(self.residual_position_mm.shape[0]),
             "sigma_pos": float(self.sigma_pos),
             "sigma_rot": float(self.sigma_rot),
+            "f_scale": float(self.f_scale),
             "parameters": {k: float(v) for k, v in self.parameters.items()},
             "nominal": {k: float(v) for k, v in zip(names, self.x_nominal)},
             "errors": {k: float(v) for k, v in self.errors.items()},
@@ -175,15 +206,52 @@ class IdentificationResult(dict):
             "residual_position_mm": self.residual_position_mm.tolist(),
             "residual_rotation_deg": (None if self.residual_rotation_deg is None
                                       else self.residual_rotation_deg.tolist()),
-            "warnings": list(self.get("warnings", [])),
-            "sigma_factor": {k: float(v) for k, v in self.get("sigma_factor", {}).items()},
-            "outliers": [dict(o) for o in self.get("outliers", [])],
-            "outlier_threshold": self.get("outlier_threshold"),
-            "correlation": {"names": names, "matrix": _json_matrix(self.get("correlation"))},
-            "correlated_pairs": [dict(c) for c in self.get("correlated_pairs", [])],
-            "rho_threshold": self.get("rho_threshold"),
-            "weak_estimates": [dict(e) for e in self.get("weak_estimates", [])],
+            "warnings": list(self.warnings),
+            "sigma_factor": {k: float(v) for k, v in self.sigma_factor.items()},
+            "outliers": [dict(o) for o in self.outliers],
+            "outlier_threshold": self.outlier_threshold,
+            "correlation": {"names": names, "matrix": _json_matrix(self.correlation)},
+            "correlated_pairs": [dict(c) for c in self.correlated_pairs],
+            "rho_threshold": self.rho_threshold,
+            "weak_estimates": [dict(e) for e in self.weak_estimates],
         }
+
+    @classmethod
+    def from_dict(cls, data):
+        """A result back from its params.json dict (:meth:`to_dict`). Residual vectors and the Jacobian are not
+        stored there: ``residuals`` and ``jac`` come back as None."""
+        if not isinstance(data, dict):
+            raise OptcalError(f"a params.json must be a JSON object, got {type(data).__name__}")
+        try:
+            names = tuple(data["covariance"]["names"])
+            x = np.array([data["parameters"][k] for k in names], dtype=float)
+            x_nom = np.array([data["nominal"][k] for k in names], dtype=float)
+            full = data["full_parameters"]
+            std = np.array([data["std"][k] for k in names], dtype=float)
+            cov = np.array(data["covariance"]["matrix"], dtype=float)
+            rot = data.get("residual_rotation_deg")
+            corr = (data.get("correlation") or {}).get("matrix")
+            return cls(success=data["success"], status=data["status"], message=data["message"], nit=data["nit"],
+                       method=data["method"], loss=data["loss"], problem=data["problem"], names=names,
+                       all_names=tuple(full), x=x, p=np.array(list(full.values()), dtype=float),
+                       parameters=dict(zip(names, x.tolist())), errors=dict(zip(names, (x - x_nom).tolist())),
+                       std=dict(zip(names, std.tolist())), x_nominal=x_nom, x_error=x - x_nom, x_std=std, cov=cov,
+                       cov_sigma=cov / data["s2"] if data["s2"] else np.full_like(cov, np.nan), s2=data["s2"],
+                       dof=data["dof"], cost=data["cost"], residuals=None,
+                       residual_position_mm=np.array(data["residual_position_mm"], dtype=float),
+                       residual_rotation_deg=None if rot is None else np.array(rot, dtype=float),
+                       rms_position_mm=data["rms_position_mm"],
+                       rms_rotation_deg=math.nan if data["rms_rotation_deg"] is None else data["rms_rotation_deg"],
+                       jac=None, rank=len(names), sigma_pos=data["sigma_pos"], sigma_rot=data["sigma_rot"],
+                       f_scale=data.get("f_scale", 3.0), warnings=list(data.get("warnings", [])),
+                       sigma_factor=dict(data.get("sigma_factor", {})), outliers=list(data.get("outliers", [])),
+                       outlier_threshold=data.get("outlier_threshold"),
+                       correlation=None if corr is None else np.array(corr, dtype=float),
+                       correlated_pairs=list(data.get("correlated_pairs", [])),
+                       rho_threshold=data.get("rho_threshold"),
+                       weak_estimates=list(data.get("weak_estimates", [])))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OptcalError(f"params.json: missing or malformed field ({exc})") from None
 
 
 def _json_matrix(a):
@@ -713,7 +781,8 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
                                                200 if max_iter is None else int(max_iter), hessian)
 
     result = _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot)
-    result.update(_diagnostics(result, chi2_factor, outlier_threshold, rho_threshold))
+    for key, value in _diagnostics(result, chi2_factor, outlier_threshold, rho_threshold).items():
+        setattr(result, key, value)
     if raise_on_failure and not result.success:
         raise SolverError(f"identification ({method}) did not converge: {result.message}")
     return result

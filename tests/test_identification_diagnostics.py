@@ -223,7 +223,7 @@ def test_near_redundant_pair_is_flagged(near_redundant, tmp_path, capsys):
     pair = res.correlated_pairs[0]
     assert pair["parameters"] == ["base_rz", "theta1"] and pair["rho"] == pytest.approx(R[i, j], abs=1e-5)
     assert oc.identify(problem, q, meas, rho_threshold=0.999).correlated_pairs == []
-    data = res.to_json()
+    data = res.to_dict()
     assert data["correlated_pairs"] == res.correlated_pairs and data["rho_threshold"] == 0.95
     np.testing.assert_allclose(data["correlation"]["matrix"], res.correlation)
     # fk of the reference agrees with the model (so the reference Jacobian is the same model's)

@@ -106,3 +106,19 @@ def test_study_settings_validate():
                          ({"weighting": "x"}, "unknown weighting"), ({"n_validation": True}, "whole number")]:
         with pytest.raises(oc.OptcalError, match=message):
             oc.StudySettings(**bad)
+
+
+def test_identification_result_round_trip(p4):
+    from optcal.identification import IdentificationResult
+
+    q = p4.candidates()[::2001][:10]
+    p_true = p4.model.nominal.copy()
+    p_true[p4.param_index] += 1e-3
+    meas = oc.simulate_measurements(p4, q, p_true, sigma_pos=1e-6, sigma_rot=1e-4, rng=0)
+    res = oc.identify(p4, q, meas, method="lls", sigma_rot=1e-4)
+    assert isinstance(res, Result) and res.success and res.status == 0 and res.nit >= 1
+    data = json.loads(to_json(res.to_dict()))
+    back = IdentificationResult.from_dict(data)
+    np.testing.assert_allclose(back.x, res.x, rtol=0, atol=0)
+    np.testing.assert_allclose(back.cov, res.cov, rtol=1e-15)
+    assert back.to_dict() == data and back.residuals is None

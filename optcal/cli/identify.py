@@ -77,7 +77,7 @@ def run(args):
                    rho_threshold=args.rho_threshold, check_limits=not args.allow_outside_limits)
     if not res.success:
         raise SolverError(f"identification ({args.method}) did not converge: {res.message}; nothing written")
-    data = res.to_json()
+    data = res.to_dict()
     if args.out:
         write_json(args.out, data)
     for message in res.warnings:
