@@ -8,13 +8,14 @@ import pytest
 
 import optcal as oc
 from optcal.doe import ExchangeResult, PolishResult, ShrinkResult, SizeResult
+from optcal.identification import IdentificationResult
 from optcal.io import to_json
 from optcal.results import STATUS, Result
 from optcal.simulation import DesignStudy, StudyResult, SweepResult
 
 
 @pytest.mark.parametrize("cls", [oc.DesignResult, SizeResult, ExchangeResult, ShrinkResult, PolishResult,
-                                 DesignStudy, StudyResult, SweepResult])
+                                 DesignStudy, StudyResult, SweepResult, IdentificationResult])
 def test_every_result_has_the_common_fields(cls):
     assert issubclass(cls, Result)
     names = {f.name for f in dataclasses.fields(cls)}
