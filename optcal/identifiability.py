@@ -7,6 +7,16 @@ entries of R above ``rtol · |R₁₁|``. A maximal identifiable subset is then 
 preference order (the problem's declared parameters first, then the model order): a parameter is
 kept when it raises the rank of the kept columns. That order is the deterministic tie-break: between
 parameters that are redundant with each other, the earlier one stays.
+
+Complete models. Every joint convention carries a complete error set (``mdh`` and ``dh`` five
+parameters with Hayati's β, ``urdf`` six), so with a base and a tool frame the full model of any serial
+arm reaches the rank of a complete, minimal model: 4R + 2P + 6 with pose measurement and 4R + 2P + 3
+with position-only measurement of a point off the last joint's axis (R revolute, P prismatic joints;
+the tool frame's three rotations are invisible to a position measurement). The position number was
+checked numerically here on random robots of 1-4 revolute and prismatic joints and on the UR, PUMA and
+Panda arms. Standard DH without β cannot represent a misalignment between parallel consecutive axes
+(a UR arm's 24 DH + 12 frame parameters reach rank 28 of 30); :func:`identifiability_report` names such
+axes and the β that restore the rank.
 """
 
 from __future__ import annotations
@@ -14,13 +24,15 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 import scipy.linalg
 
 from .errors import OptcalError
 from .kinematics import KinematicModel
 
-__all__ = ["IdentifiabilityResult", "analyse_identifiability", "identifiability_report"]
+__all__ = ["IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "identifiable_parameters",
+           "preference_order"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +73,17 @@ def _random_configurations(robot, n, rng):
     return rng.uniform(lims[:, 0], lims[:, 1], size=(n, robot.n_joints))
 
 
+def _stacked_jacobian(model, q):
+    """The stacked Jacobian at the nominal parameters, evaluated by interpreted CasADi.
+
+    A few hundred configurations take well under a second this way, while compiling a 6-7 axis
+    robot's complete model takes seconds; the design code, which evaluates whole pools, compiles.
+    """
+    f = model.jacobian.map(len(q))
+    J = np.array(f(q.T, model.nominal))  # (rows, N * m): the blocks side by side
+    return J.reshape(model.n_rows, len(q), model.n_params).transpose(1, 0, 2).reshape(-1, model.n_params)
+
+
 def _rank(A, rtol):
     if A.shape[1] == 0:
         return 0
@@ -91,7 +114,7 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     rng = np.random.default_rng(rng)
     model = _model(robot, names, measurement)
     q = _random_configurations(robot, n_configurations, rng)
-    X = model.stacked_jacobian(q)
+    X = _stacked_jacobian(model, q)
     norms = np.linalg.norm(X, axis=0)
     zero = norms <= 1e-12 * max(norms.max(), 1.0)
     Xs = X / np.where(zero, 1.0, norms)
@@ -120,11 +143,170 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     return IdentifiabilityResult(names, rank, identifiable, redundant, sigma)
 
 
-def identifiability_report(problem, measurement=None, *, rng=0):
-    """The analysis of a problem: its declared set, and the full model starting from every parameter.
+def preference_order(robot):
+    """The order in which :func:`identifiable_parameters` keeps parameters (earlier wins a tie).
 
-    Returns a JSON-ready dict with ``declared`` {count, rank, full_rank, redundant} and ``full``
-    {count, rank, identifiable, redundant}.
+    Frame parameters first (base ``x, y, z, rx, ry, rz``, then tool), then the ``mdh``/``dh`` table
+    parameters in joint order (each joint in its convention's order, Hayati's β left out), then the β
+    in joint order, then the ``urdf`` origin perturbations in joint order (``x, y, z, rx, ry, rz``).
+    So measured set-up quantities (tracker frame, reflector) and table entries are preferred, and a
+    perturbation is kept only where it adds something.
+    """
+    frames, table, betas, perturbations = [], [], [], []
+    for name in robot.parameter_names:
+        if name.startswith(("base_", "tool_")):
+            frames.append(name)
+    for i, joint in enumerate(robot.joints, 1):
+        for kind in joint.parameter_kinds:
+            name = f"{kind}{i}"
+            if joint.convention == "urdf":
+                perturbations.append(name)
+            elif kind == "beta":
+                betas.append(name)
+            else:
+                table.append(name)
+    return tuple(frames + table + betas + perturbations)
+
+
+def identifiable_parameters(robot, measurement="pose", *, rng=0):
+    """A maximal identifiable subset of all of the robot's parameters, in model order.
+
+    The full model's stacked Jacobian (seeded random configurations, see
+    :func:`analyse_identifiability`) is reduced greedily in :func:`preference_order`: the same robot,
+    measurement and seed give the same subset, and in practice every seed does.
+    """
+    result = analyse_identifiability(robot, None, measurement, prefer=preference_order(robot), rng=rng)
+    return result.identifiable
+
+
+_COMPLETE = {"pose": 6, "position": 3}
+_PARALLEL_TOL = 1e-6  # rad: consecutive axes closer than this count as parallel
+_CONVENTION_NAMES = {"dh": "standard DH", "mdh": "modified DH"}
+
+
+def _joint_axes(robot):
+    """Joint axes and tip-point velocities at q = 0, nominal parameters, in the base frame.
+
+    Read off the model itself, so it holds for every convention: a revolute joint's axis is its angular
+    velocity ``vee(dR/dq_i·Rᵀ)``, a prismatic joint's the derivative of the tip position.
+
+    Returns
+    -------
+    axes : ndarray, shape (d, 3)
+        Unit axis directions.
+    velocity : ndarray, shape (d, 3)
+        Derivative of the tip position with respect to each joint variable [m/rad or m/m].
+    """
+    model = _model(robot, robot.parameter_names[:1], "pose")
+    q, p = model._sym_q, model._sym_p
+    T = model.fk(q, p)
+    R, pos = T[:3, :3], T[:3, 3]
+    dR = ca.jacobian(ca.vec(R), q)
+    dpos = ca.jacobian(pos, q)
+    cols = []
+    for i, joint in enumerate(robot.joints):
+        if joint.kind == "revolute":
+            S = ca.reshape(dR[:, i], 3, 3) @ R.T
+            cols.append(0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]))
+        else:
+            cols.append(dpos[:, i])
+    f = ca.Function("axes", [q, p], [ca.horzcat(*cols), dpos], ["q", "p"], ["A", "V"])
+    A, V = (np.array(v) for v in f(np.zeros(robot.n_joints), robot.nominal))
+    return A.T / np.linalg.norm(A.T, axis=1, keepdims=True), V.T
+
+
+def _groups(pairs):
+    """Consecutive parallel pairs [(2, 3), (3, 4)] -> runs [[2, 3, 4]]."""
+    runs = []
+    for i, j in pairs:
+        if runs and runs[-1][-1] == i:
+            runs[-1].append(j)
+        else:
+            runs.append([i, j])
+    return runs
+
+
+def _complete_rank(robot, measurement, full_rank):
+    n_r, n_p = robot.n_revolute, robot.n_prismatic
+    extra = _COMPLETE[measurement]
+    value = 4 * n_r + 2 * n_p + extra
+    frames = robot.base is not None and robot.tool is not None
+    out = {"formula": f"4R + 2P + {extra}", "revolute": n_r, "prismatic": n_p, "rank": value,
+           "applies": frames, "reached": full_rank == value}
+    if not frames:
+        missing = " and no ".join(f"{w} frame" for w in ("base", "tool") if getattr(robot, w) is None)
+        out["note"] = (f"the complete rank 4R + 2P + {extra} assumes a base and a tool frame; this robot has "
+                       f"no {missing}, so its full model need not reach {value}")
+    elif full_rank < value:
+        out["note"] = f"the full model reaches rank {full_rank}, below the complete rank {value}"
+        if measurement == "position" and robot.joints[-1].kind == "revolute":
+            if np.linalg.norm(_joint_axes(robot)[1][-1]) < 1e-9:
+                out["note"] += ("; the measured point lies on the last joint's axis, so that joint moves nothing a "
+                                "position measurement sees: put the reflector off the axis")
+    elif full_rank > value:  # cannot happen for a correct model: say so rather than hide it
+        out["note"] = f"the full model's rank {full_rank} exceeds the complete rank {value}: check the tolerance"
+    return out
+
+
+def _parallel_axes(problem, measurement, declared, full, rng):
+    """Consecutive parallel axes of dh/mdh joints, and the Hayati β they need."""
+    robot = problem.robot
+    axes = _joint_axes(robot)[0]
+    pairs = []
+    for i in range(robot.n_joints - 1):
+        if robot.joints[i].convention in ("dh", "mdh"):
+            if np.linalg.norm(np.cross(axes[i], axes[i + 1])) < _PARALLEL_TOL:
+                pairs.append((i + 1, i + 2))
+    out = {"pairs": [list(p) for p in pairs], "groups": _groups(pairs), "beta": [f"beta{i}" for i, _ in pairs]}
+    if not pairs:
+        out["message"] = "no consecutive parallel axes in the dh/mdh joints"
+        return out
+    without = [n for n in robot.parameter_names if n not in out["beta"]]
+    rank_without = analyse_identifiability(robot, without, measurement, rng=rng).rank
+    out["rank_without_beta"] = rank_without
+    out["rank_with_beta"] = full.rank
+    out["lost_without_beta"] = full.rank - rank_without
+    missing = [b for b in out["beta"] if b not in declared.parameters]
+    offer = []
+    if missing:
+        both = analyse_identifiability(robot, tuple(declared.parameters) + tuple(missing), measurement,
+                                       prefer=declared.parameters, rng=rng)
+        offer = [b for b in missing if b in both.identifiable]
+        out["declared_lost"] = both.rank - declared.rank
+    else:
+        out["declared_lost"] = 0
+    out["offer"] = offer
+    conventions = sorted({_CONVENTION_NAMES[robot.joints[i - 1].convention] for i, _ in pairs})
+    where = ", ".join("‖".join(str(j) for j in g) for g in _groups(pairs))
+    plural = "s" if len(out["groups"]) > 1 else ""
+    if offer:
+        out["message"] = (f"{' and '.join(conventions)} loses {out['declared_lost']} parameter"
+                          f"{'s' if out['declared_lost'] != 1 else ''} on the parallel axes{plural} {where}: "
+                          f"declare {', '.join(offer)} (Hayati)")
+    else:
+        out["message"] = (f"parallel axes{plural} {where}: without their Hayati β ({', '.join(out['beta'])}) the "
+                          f"{' and '.join(conventions)} model reaches rank {rank_without} of {full.rank}; "
+                          f"the declared set needs no more β")
+    return out
+
+
+def identifiability_report(problem, measurement=None, *, rng=0):
+    """The analysis of a problem: its declared set, the full model, the complete rank, parallel axes.
+
+    Returns a JSON-ready dict:
+
+    - ``declared`` {count, rank, full_rank, parameters, redundant}: the problem's declared set;
+    - ``full`` {count, rank, identifiable, redundant}: every parameter of the robot, the declared
+      ones preferred;
+    - ``complete`` {formula, revolute, prismatic, rank, applies, reached, note?}: the rank of a
+      complete, minimal model of this robot, 4R + 2P + 6 with pose and 4R + 2P + 3 with position
+      measurement (R revolute, P prismatic joints), which the full model reaches when it has a base
+      and a tool frame (``applies``); ``reached`` says whether the full model's rank equals it;
+    - ``parallel_axes`` {pairs, groups, beta, message, rank_without_beta?, rank_with_beta?,
+      lost_without_beta?, declared_lost?, offer?}: consecutive joint axes of ``dh``/``mdh`` joints that
+      are parallel at the nominal geometry (within 1e-6 rad), their Hayati β (``beta``: β_i for the
+      pair i‖i+1, in both conventions), the full model's rank without those β, and the ones missing
+      from the declared set that would raise its rank (``offer``, raising it by ``declared_lost``).
     """
     measurement = measurement or problem.measurement
     declared = analyse_identifiability(problem.robot, problem.parameters, measurement, rng=rng)
@@ -136,4 +318,6 @@ def identifiability_report(problem, measurement=None, *, rng=0):
                      "parameters": list(declared.parameters), "redundant": list(declared.redundant)},
         "full": {"count": full.count, "rank": full.rank, "identifiable": list(full.identifiable),
                  "redundant": list(full.redundant)},
+        "complete": _complete_rank(problem.robot, measurement, full.rank),
+        "parallel_axes": _parallel_axes(problem, measurement, declared, full, rng),
     }

@@ -51,20 +51,70 @@ def _trans(x, y, z):
     return ca.vertcat(ca.horzcat(1, 0, 0, x), ca.horzcat(0, 1, 0, y), ca.horzcat(0, 0, 1, z), ca.horzcat(0, 0, 0, 1))
 
 
-def _link(convention, kind, params, q):
+def _const(T):
+    """A constant numpy transform as an SX matrix (exact zeros stay structural, so products stay small)."""
+    T = np.asarray(T, dtype=float)
+    M = ca.SX(4, 4)
+    for i in range(4):
+        for j in range(4):
+            if T[i, j] != 0.0:
+                M[i, j] = T[i, j]
+    return M
+
+
+def _axis_rotation(k, q):
+    """Rotation by the angle ``q`` about the unit axis ``k`` (Rodrigues), as a 4x4 SX transform.
+
+    ``R = k·kᵀ + (I - k·kᵀ)·cos q + [k]×·sin q``, term by term, so that an axis along a coordinate
+    direction gives exactly ``rotx``/``roty``/``rotz``.
+    """
+    c, s = ca.cos(q), ca.sin(q)
+    K = ((0.0, -k[2], k[1]), (k[2], 0.0, -k[0]), (-k[1], k[0], 0.0))
+    M = ca.SX.eye(4)
+    for i in range(3):
+        for j in range(3):
+            a = k[i] * k[j]
+            b = (1.0 if i == j else 0.0) - a
+            e = K[i][j]
+            entry = ca.SX(0)
+            if a != 0.0:
+                entry = entry + a
+            if b != 0.0:
+                entry = entry + (c if b == 1.0 else b * c)
+            if e != 0.0:
+                entry = entry + (s if e == 1.0 else -s if e == -1.0 else e * s)
+            M[i, j] = entry
+    return M
+
+
+def _perturbation(p):
+    """``trans(x, y, z)·rotx(rx)·roty(ry)·rotz(rz)`` of six SX scalars."""
+    return _trans(p[0], p[1], p[2]) @ _rotx(p[3]) @ _roty(p[4]) @ _rotz(p[5])
+
+
+def _link(joint, params, q):
     """Homogeneous transform of one link; ``params`` maps parameter kind to an SX scalar."""
+    if joint.convention == "urdf":
+        T = _perturbation([params[k] for k in ("x", "y", "z", "rx", "ry", "rz")])
+        if joint.xyz != (0.0, 0.0, 0.0) or joint.rpy != (0.0, 0.0, 0.0):
+            T = _const(joint.origin) @ T
+        k = joint.axis
+        motion = _axis_rotation(k, q) if joint.kind == "revolute" else _trans(k[0] * q, k[1] * q, k[2] * q)
+        return T @ motion
     theta, d = params["theta"], params["d"]
-    if kind == "revolute":
+    if joint.kind == "revolute":
         theta = theta + q
     else:
         d = d + q
-    if convention == "mdh":
+    if joint.convention == "mdh":
         return _rotx(params["alpha"]) @ _trans(params["a"], 0, 0) @ _rotz(theta) @ _trans(0, 0, d) @ _roty(params["beta"])
-    return _rotz(theta) @ _trans(0, 0, d) @ _trans(params["a"], 0, 0) @ _rotx(params["alpha"])
+    return _rotz(theta) @ _trans(0, 0, d) @ _trans(params["a"], 0, 0) @ _rotx(params["alpha"]) @ _roty(params["beta"])
 
 
-def _frame(p):
-    return _trans(p[0], p[1], p[2]) @ _rotx(p[3]) @ _roty(p[4]) @ _rotz(p[5])
+def _frame(frame, p):
+    """A base or tool frame: its constant origin, then the perturbation of the six SX scalars ``p``."""
+    T = _perturbation(p)
+    return _const(frame.origin) @ T if frame.has_origin else T
 
 
 class _Batch:
@@ -205,17 +255,16 @@ class KinematicModel:
         names = self.all_names
         T = ca.SX.eye(4)
         if self.robot.base is not None:
-            T = _frame([p[names.index(f"base_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
+            T = _frame(self.robot.base, [p[names.index(f"base_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
         if frames is not None:
             frames.append(T)
         for i, joint in enumerate(self.robot.joints, 1):
             params = {kind: p[names.index(f"{kind}{i}")] for kind in joint.parameter_kinds}
-            params.setdefault("beta", 0)
-            T = T @ _link(joint.convention, joint.kind, params, q[i - 1])
+            T = T @ _link(joint, params, q[i - 1])
             if frames is not None:
                 frames.append(T)
         if self.robot.tool is not None:
-            T = T @ _frame([p[names.index(f"tool_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
+            T = T @ _frame(self.robot.tool, [p[names.index(f"tool_{k}")] for k in ("x", "y", "z", "rx", "ry", "rz")])
             if frames is not None:
                 frames.append(T)
         return T

@@ -20,13 +20,16 @@ __all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "MEASUREMEN
 
 deg = math.pi / 180.0
 
-CONVENTIONS = ("mdh", "dh")
-"""Per-joint conventions: ``mdh`` (modified DH / Hayati, paper eq. 31) and ``dh`` (standard DH)."""
+CONVENTIONS = ("mdh", "dh", "urdf")
+"""Per-joint conventions: ``mdh`` (modified DH / Hayati, paper eq. 31), ``dh`` (standard DH with Hayati's
+β) and ``urdf`` (a constant origin and an axis, as in a URDF file, with a six-parameter perturbation)."""
 
 MEASUREMENTS = {"pose": 6, "position": 3}
 """Measurement models and their rows per configuration."""
 
-_JOINT_PARAMS = {"mdh": ("alpha", "a", "theta", "d", "beta"), "dh": ("theta", "d", "a", "alpha")}
+_JOINT_PARAMS = {"mdh": ("alpha", "a", "theta", "d", "beta"), "dh": ("theta", "d", "a", "alpha", "beta"),
+                 "urdf": ("x", "y", "z", "rx", "ry", "rz")}
+_TABLE_PARAMS = ("alpha", "a", "theta", "d", "beta")
 _FRAME_PARAMS = ("x", "y", "z", "rx", "ry", "rz")
 _UNITS = {"alpha": "rad", "a": "m", "theta": "rad", "d": "m", "beta": "rad",
           "x": "m", "y": "m", "z": "m", "rx": "rad", "ry": "rad", "rz": "rad"}
@@ -43,6 +46,59 @@ def _finite(value, what):
     return value
 
 
+def _vector3(value, what):
+    try:
+        values = tuple(value)
+    except TypeError:
+        raise OptcalError(f"{what} must be three numbers, got {value!r}") from None
+    if len(values) != 3:
+        raise OptcalError(f"{what} must be three numbers, got {len(values)}")
+    return tuple(_finite(v, what) for v in values)
+
+
+def rpy_matrix(rpy):
+    """Rotation matrix of URDF roll-pitch-yaw angles: ``Rz(yaw)·Ry(pitch)·Rx(roll)``, shape (3, 3)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def rpy_from_matrix(R):
+    """URDF roll-pitch-yaw angles of a rotation matrix (inverse of :func:`rpy_matrix`), [rad].
+
+    The yaw is taken first, then roll and pitch from ``Rz(-yaw)·R = Ry(pitch)·Rx(roll)``, whose
+    entries are O(1) even at pitch ±90°, so that ``rpy_matrix(rpy_from_matrix(R))`` reproduces ``R``
+    to rounding error everywhere (independent ``atan2`` of the three angles loses ~1e-5 near ±90°).
+    """
+    R = np.asarray(R, dtype=float)
+    yaw = math.atan2(R[1, 0], R[0, 0]) if abs(R[1, 0]) + abs(R[0, 0]) > 0 else 0.0
+    c, s = math.cos(yaw), math.sin(yaw)
+    M = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+    pitch = math.atan2(-M[2, 0], M[0, 0])
+    roll = math.atan2(-M[1, 2], M[1, 1])
+    return (roll, pitch, yaw)
+
+
+def origin_matrix(xyz, rpy):
+    """Homogeneous transform of a URDF ``<origin xyz rpy>``: ``trans(xyz)·Rz(yaw)·Ry(pitch)·Rx(roll)``, (4, 4)."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(rpy)
+    T[:3, 3] = xyz
+    return T
+
+
+def _origin_from_matrix(T):
+    """``(xyz, rpy)`` of a homogeneous transform (rigid, shape (4, 4))."""
+    T = np.asarray(T, dtype=float)
+    return tuple(float(v) for v in T[:3, 3]), tuple(float(v) for v in rpy_from_matrix(T[:3, :3]))
+
+
+_IDENTITY3 = (0.0, 0.0, 0.0)
+_DEFAULT_AXIS = (1.0, 0.0, 0.0)  # URDF's default joint axis
+
+
 @dataclass(frozen=True)
 class Joint:
     """One joint and the link that follows it.
@@ -50,15 +106,27 @@ class Joint:
     Parameters
     ----------
     alpha, a, theta, d, beta : float
-        Link parameters [rad, m, rad, m, rad]. ``beta`` exists only for ``convention="mdh"``.
-    convention : {"mdh", "dh"}
+        Link parameters [rad, m, rad, m, rad] of the ``mdh`` and ``dh`` conventions.
+    convention : {"mdh", "dh", "urdf"}
         ``mdh``: ``rotx(alpha)·transx(a)·rotz(theta+q)·transz(d)·roty(beta)`` (paper eq. 31);
-        ``dh``: ``rotz(theta+q)·transz(d)·transx(a)·rotx(alpha)``.
+        ``dh``: ``rotz(theta+q)·transz(d)·transx(a)·rotx(alpha)·roty(beta)`` (standard DH with Hayati's
+        ``beta``, nominal 0: it is what makes parallel consecutive axes complete);
+        ``urdf``: ``T_origin·trans(x, y, z)·rotx(rx)·roty(ry)·rotz(rz)·motion(axis, q)``, where
+        ``T_origin`` is the constant ``xyz``/``rpy`` origin and ``x … rz`` (nominal 0) are the error
+        parameters, a small perturbation of the origin.
     kind : {"revolute", "prismatic"}
-        The joint variable q is added to ``theta`` (revolute, rad) or to ``d`` (prismatic, m).
+        The joint variable q is added to ``theta`` (revolute, rad) or to ``d`` (prismatic, m); for
+        ``urdf`` it is a rotation about ``axis`` (Rodrigues) or a translation along it.
     limits : (float, float)
         ``(q_min, q_max)`` [rad or m]. A revolute joint whose range spans a full turn is read as
         ``(q_min, q_max]`` so that the candidate grid does not count the same angle twice.
+    xyz : (float, float, float)
+        ``urdf`` only: origin translation [m] in the parent frame.
+    rpy : (float, float, float)
+        ``urdf`` only: origin rotation, URDF fixed-axis roll, pitch, yaw [rad]:
+        ``R = Rz(yaw)·Ry(pitch)·Rx(roll)``.
+    axis : (float, float, float)
+        ``urdf`` only: joint axis in the joint frame (normalised; URDF's default ``(1, 0, 0)``).
     """
 
     alpha: float = 0.0
@@ -69,16 +137,28 @@ class Joint:
     convention: str = "mdh"
     kind: str = "revolute"
     limits: tuple = (-math.pi, math.pi)
+    xyz: tuple = _IDENTITY3
+    rpy: tuple = _IDENTITY3
+    axis: tuple = _DEFAULT_AXIS
 
     def __post_init__(self):
         if self.convention not in CONVENTIONS:
             raise OptcalError(f"unknown joint convention {self.convention!r}; expected one of {CONVENTIONS}")
         if self.kind not in ("revolute", "prismatic"):
             raise OptcalError(f"unknown joint kind {self.kind!r}; expected 'revolute' or 'prismatic'")
-        for name in ("alpha", "a", "theta", "d", "beta"):
+        for name in _TABLE_PARAMS:
             object.__setattr__(self, name, _finite(getattr(self, name), f"joint parameter {name}"))
-        if self.convention == "dh" and self.beta != 0.0:
-            raise OptcalError("standard DH joints have no beta parameter; use convention='mdh'")
+        for name in ("xyz", "rpy", "axis"):
+            object.__setattr__(self, name, _vector3(getattr(self, name), f"joint {name}"))
+        if self.convention == "urdf":
+            if any(getattr(self, name) != 0.0 for name in _TABLE_PARAMS):
+                raise OptcalError("urdf joints have no alpha, a, theta, d, beta: give xyz, rpy and axis")
+            norm = math.sqrt(sum(v * v for v in self.axis))
+            if norm < 1e-12:
+                raise OptcalError(f"joint axis must not be zero, got {self.axis}")
+            object.__setattr__(self, "axis", tuple(v / norm for v in self.axis))
+        elif (self.xyz, self.rpy, self.axis) != (_IDENTITY3, _IDENTITY3, _DEFAULT_AXIS):
+            raise OptcalError(f"xyz, rpy and axis belong to convention='urdf' joints, not {self.convention!r}")
         try:
             lo, hi = self.limits
         except (TypeError, ValueError):
@@ -92,6 +172,18 @@ class Joint:
     def parameter_kinds(self):
         """Names of this joint's link parameters, without the joint index."""
         return _JOINT_PARAMS[self.convention]
+
+    @property
+    def nominal_values(self):
+        """Nominal values of :attr:`parameter_kinds` (the ``urdf`` perturbations are 0)."""
+        if self.convention == "urdf":
+            return (0.0,) * 6
+        return tuple(getattr(self, kind) for kind in self.parameter_kinds)
+
+    @property
+    def origin(self):
+        """``urdf`` only: the constant origin transform, shape (4, 4)."""
+        return origin_matrix(self.xyz, self.rpy)
 
     @property
     def full_turn(self):
@@ -115,7 +207,16 @@ class Joint:
 
 @dataclass(frozen=True)
 class Frame:
-    """A fixed base or tool frame: translation [m] and a rotation ``rotx(rx)·roty(ry)·rotz(rz)`` [rad]."""
+    """A base or tool frame: a constant origin and six error parameters, a small motion of it.
+
+    ``T = T_origin·trans(x, y, z)·rotx(rx)·roty(ry)·rotz(rz)`` with ``T_origin = trans(xyz)·R(rpy)``
+    (URDF roll-pitch-yaw, ``R = Rz(yaw)·Ry(pitch)·Rx(roll)``). With the default identity origin the
+    parameters ``x … rz`` [m, rad] are the frame itself.
+
+    A laser-tracker cell uses the base frame as the tracker-to-robot-base transform (origin: a rough
+    set-up measurement, parameters identified) and the tool frame's translation as the reflector
+    offset in the flange frame.
+    """
 
     x: float = 0.0
     y: float = 0.0
@@ -123,10 +224,29 @@ class Frame:
     rx: float = 0.0
     ry: float = 0.0
     rz: float = 0.0
+    xyz: tuple = _IDENTITY3
+    rpy: tuple = _IDENTITY3
 
     def __post_init__(self):
         for name in _FRAME_PARAMS:
             object.__setattr__(self, name, _finite(getattr(self, name), f"frame parameter {name}"))
+        for name in ("xyz", "rpy"):
+            object.__setattr__(self, name, _vector3(getattr(self, name), f"frame origin {name}"))
+
+    @property
+    def has_origin(self):
+        """True unless the constant origin is the identity."""
+        return (self.xyz, self.rpy) != (_IDENTITY3, _IDENTITY3)
+
+    @property
+    def origin(self):
+        """The constant origin transform, shape (4, 4)."""
+        return origin_matrix(self.xyz, self.rpy)
+
+    def after(self, T):
+        """This frame with its origin preceded by the constant transform ``T`` (4, 4): origin ``T·T_origin``."""
+        xyz, rpy = _origin_from_matrix(np.asarray(T, dtype=float) @ self.origin)
+        return dataclasses.replace(self, xyz=xyz, rpy=rpy)
 
 
 @dataclass(frozen=True)
@@ -134,14 +254,33 @@ class Robot:
     """A serial chain: joints in order from the base, with optional base and tool frames.
 
     The kinematic parameters are named ``alpha1, a1, theta1, d1, beta1, ...`` per joint (standard DH:
-    ``theta1, d1, a1, alpha1``), then ``base_x ... base_rz`` and ``tool_x ... tool_rz`` when those
-    frames are present. Frame parameters are fixed at nominal unless a problem declares them.
+    ``theta1, d1, a1, alpha1, beta1``; urdf: ``x1, y1, z1, rx1, ry1, rz1``), then ``base_x ... base_rz``
+    and ``tool_x ... tool_rz`` when those frames are present. Frame parameters are fixed at nominal
+    unless a problem declares them.
+
+    Parameters
+    ----------
+    name : str
+    joints : tuple of Joint
+    base, tool : Frame, optional
+    joint_labels : tuple of str, optional
+        Display names of the joints (a URDF's joint names); CSV columns stay ``q1 … qd``.
+    source_path : str, optional
+        The description file the robot came from (a URDF), for tools that need its geometry.
+    chain_links : tuple of str, optional
+        URDF link names along the chain, base link to tip link (fixed-joint links included).
+    collision_links : tuple of str
+        Those of ``chain_links`` that have ``<collision>`` geometry.
     """
 
     name: str
     joints: tuple
     base: Frame | None = None
     tool: Frame | None = None
+    joint_labels: tuple | None = None
+    source_path: str | None = None
+    chain_links: tuple | None = None
+    collision_links: tuple = ()
 
     def __post_init__(self):
         joints = tuple(self.joints)
@@ -155,6 +294,16 @@ class Robot:
             if frame is not None and not isinstance(frame, Frame):
                 raise OptcalError(f"{which} must be an optcal.Frame or None, got {type(frame).__name__}")
         object.__setattr__(self, "joints", joints)
+        if self.joint_labels is not None:
+            labels = tuple(str(v) for v in self.joint_labels)
+            if len(labels) != len(joints):
+                raise OptcalError(f"robot {self.name!r}: {len(labels)} joint labels for {len(joints)} joints")
+            object.__setattr__(self, "joint_labels", labels)
+        if self.chain_links is not None:
+            object.__setattr__(self, "chain_links", tuple(str(v) for v in self.chain_links))
+        object.__setattr__(self, "collision_links", tuple(str(v) for v in self.collision_links))
+        if self.source_path is not None:
+            object.__setattr__(self, "source_path", str(self.source_path))
 
     @property
     def n_joints(self):
@@ -163,6 +312,19 @@ class Robot:
     @property
     def joint_names(self):
         return tuple(f"q{i}" for i in range(1, self.n_joints + 1))
+
+    @property
+    def labels(self):
+        """Joint labels: :attr:`joint_labels` if given, else :attr:`joint_names`."""
+        return self.joint_labels if self.joint_labels is not None else self.joint_names
+
+    @property
+    def n_revolute(self):
+        return sum(j.kind == "revolute" for j in self.joints)
+
+    @property
+    def n_prismatic(self):
+        return sum(j.kind == "prismatic" for j in self.joints)
 
     @property
     def limits(self):
@@ -174,8 +336,8 @@ class Robot:
         """All kinematic parameters as ``((name, nominal, unit), ...)`` in model order."""
         out = []
         for i, joint in enumerate(self.joints, 1):
-            for kind in joint.parameter_kinds:
-                out.append((f"{kind}{i}", getattr(joint, kind), _UNITS[kind]))
+            for kind, value in zip(joint.parameter_kinds, joint.nominal_values):
+                out.append((f"{kind}{i}", value, _UNITS[kind]))
         for which in ("base", "tool"):
             frame = getattr(self, which)
             if frame is not None:
@@ -334,31 +496,41 @@ class Problem:
         return q
 
 
+_TABLE_COLUMNS = {"mdh": (("alpha", "a", "theta", "d", "beta"),),
+                  "dh": (("theta", "d", "a", "alpha"), ("theta", "d", "a", "alpha", "beta")),
+                  "urdf": (("x", "y", "z", "roll", "pitch", "yaw", "axis_x", "axis_y", "axis_z"),)}
+
+
 def robot_from_table(name, table, *, convention="mdh", limits=(-math.pi, math.pi), kinds=None,
-                     base=None, tool=None):
+                     base=None, tool=None, joint_labels=None):
     """A :class:`Robot` from a parameter table, one row per joint.
 
     Parameters
     ----------
     name : str
-    table : array-like, shape (d, 5) for ``mdh`` (alpha, a, theta, d, beta) or (d, 4) for ``dh``
-        (theta, d, a, alpha); SI units.
-    convention : {"mdh", "dh"}
+    table : array-like, shape (d, k)
+        SI units. ``mdh``: k = 5 (alpha, a, theta, d, beta); ``dh``: k = 4 (theta, d, a, alpha) or
+        5 (theta, d, a, alpha, beta), β nominal 0 when not given; ``urdf``: k = 9 (origin x, y, z,
+        roll, pitch, yaw, then the axis).
+    convention : {"mdh", "dh", "urdf"}
     limits : (q_min, q_max) for every joint, or a sequence of d such pairs.
     kinds : sequence of {"revolute", "prismatic"}, optional (default: all revolute).
     base, tool : Frame, optional
+    joint_labels : sequence of str, optional
     """
     if convention not in CONVENTIONS:
         raise OptcalError(f"unknown joint convention {convention!r}; expected one of {CONVENTIONS}")
-    width = len(_JOINT_PARAMS[convention])
+    layouts = _TABLE_COLUMNS[convention]
     try:
         rows = [tuple(float(v) for v in row) for row in table]
     except (TypeError, ValueError):
         raise OptcalError(f"robot {name!r}: the parameter table must be numeric rows") from None
-    if not rows or any(len(r) != width for r in rows):
+    widths = {len(c): c for c in layouts}
+    if not rows or len({len(r) for r in rows}) != 1 or len(rows[0]) not in widths:
         shape = np.shape(table) if rows and len({len(r) for r in rows}) == 1 else "ragged"
-        raise OptcalError(f"robot {name!r}: a {convention} table needs {width} columns "
-                          f"{_JOINT_PARAMS[convention]} per joint, got shape {shape}")
+        need = " or ".join(f"{len(c)} columns {c}" for c in layouts)
+        raise OptcalError(f"robot {name!r}: a {convention} table needs {need} per joint, got shape {shape}")
+    columns = widths[len(rows[0])]
     lim = np.asarray(limits, dtype=float)
     if lim.shape == (2,):
         lim = np.tile(lim, (len(rows), 1))
@@ -369,9 +541,12 @@ def robot_from_table(name, table, *, convention="mdh", limits=(-math.pi, math.pi
         raise OptcalError(f"robot {name!r}: {len(kinds)} joint kinds for {len(rows)} joints")
     joints = []
     for i, (row, (lo, hi), kind) in enumerate(zip(rows, lim, kinds), 1):
-        values = dict(zip(_JOINT_PARAMS[convention], row))
+        if convention == "urdf":
+            values = dict(xyz=row[:3], rpy=row[3:6], axis=row[6:9])
+        else:
+            values = dict(zip(columns, row))
         try:
             joints.append(Joint(convention=convention, kind=kind, limits=(lo, hi), **values))
         except OptcalError as exc:
             raise OptcalError(f"robot {name!r}, joint {i}: {exc}") from None
-    return Robot(name=name, joints=tuple(joints), base=base, tool=tool)
+    return Robot(name=name, joints=tuple(joints), base=base, tool=tool, joint_labels=joint_labels)

@@ -28,15 +28,40 @@ def trans(x, y, z):
     return T
 
 
+def rpy(r, p, y):
+    """URDF roll-pitch-yaw: Rz(y)·Ry(p)·Rx(r)."""
+    return rotz(y) @ roty(p) @ rotx(r)
+
+
+def axis_angle(k, q):
+    """Rotation by q about the unit axis k, from scipy-free first principles: exp of the skew matrix."""
+    k = np.asarray(k, dtype=float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + np.sin(q) * K + (1 - np.cos(q)) * K @ K
+    return T
+
+
+def _frame(frame, v):
+    T = trans(*frame.xyz) @ rpy(*frame.rpy)
+    return T @ trans(*v[:3]) @ rotx(v[3]) @ roty(v[4]) @ rotz(v[5])
+
+
 def fk(robot, q, p):
     """End-effector transform from the full parameter vector p (robot.parameter_names order)."""
     values = dict(zip(robot.parameter_names, p))
     T = np.eye(4)
     if robot.base is not None:
-        b = [values[f"base_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")]
-        T = trans(*b[:3]) @ rotx(b[3]) @ roty(b[4]) @ rotz(b[5])
+        T = _frame(robot.base, [values[f"base_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")])
     for i, joint in enumerate(robot.joints, 1):
         v = {k: values[f"{k}{i}"] for k in joint.parameter_kinds}
+        if joint.convention == "urdf":
+            k = np.asarray(joint.axis)
+            motion = axis_angle(k, q[i - 1]) if joint.kind == "revolute" else trans(*(k * q[i - 1]))
+            A = (trans(*joint.xyz) @ rpy(*joint.rpy) @ trans(v["x"], v["y"], v["z"]) @ rotx(v["rx"])
+                 @ roty(v["ry"]) @ rotz(v["rz"]) @ motion)
+            T = T @ A
+            continue
         theta, d = v["theta"], v["d"]
         if joint.kind == "revolute":
             theta += q[i - 1]
@@ -45,11 +70,10 @@ def fk(robot, q, p):
         if joint.convention == "mdh":
             A = rotx(v["alpha"]) @ trans(v["a"], 0, 0) @ rotz(theta) @ trans(0, 0, d) @ roty(v["beta"])
         else:
-            A = rotz(theta) @ trans(0, 0, d) @ trans(v["a"], 0, 0) @ rotx(v["alpha"])
+            A = rotz(theta) @ trans(0, 0, d) @ trans(v["a"], 0, 0) @ rotx(v["alpha"]) @ roty(v["beta"])
         T = T @ A
     if robot.tool is not None:
-        t = [values[f"tool_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")]
-        T = T @ trans(*t[:3]) @ rotx(t[3]) @ roty(t[4]) @ rotz(t[5])
+        T = T @ _frame(robot.tool, [values[f"tool_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")])
     return T
 
 

@@ -149,8 +149,10 @@ def test_parameter_names_are_stable():
                                      "base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz",
                                      "tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")
     dh = oc.robot_from_table("y", [(0, 0.1, 0.2, 0)], convention="dh")
-    assert dh.parameter_names == ("theta1", "d1", "a1", "alpha1")
-    assert dh.nominal.tolist() == [0, 0.1, 0.2, 0]
+    assert dh.parameter_names == ("theta1", "d1", "a1", "alpha1", "beta1")
+    assert dh.nominal.tolist() == [0, 0.1, 0.2, 0, 0]  # a 4-column DH table: Hayati's beta nominal 0
+    dh5 = oc.robot_from_table("y", [(0, 0.1, 0.2, 0, 0.01)], convention="dh")
+    assert dh5.nominal.tolist() == [0, 0.1, 0.2, 0, 0.01]
 
 
 def test_rotation_vector_matches_scipy():
