@@ -11,7 +11,10 @@ from .problem import CONVENTIONS, MEASUREMENTS, Frame, Joint, Problem, Robot, de
 from .kinematics import KinematicModel, pose_error, rotation_vector
 from .indices import (indices_from_singular_values, information_matrix, lambda_min, log_det,
                       observability_indices, singular_values)
-from .identifiability import IdentifiabilityResult, analyse_identifiability, identifiability_report
+from .identifiability import (IdentifiabilityResult, analyse_identifiability, identifiability_report,
+                              identifiable_parameters)
+from .urdf import robot_from_urdf
+from .problem_spec import ProblemSpec
 from .io import list_problems, load_problem, read_configurations
 from .codegen import compile_codegen, generate_c
 from .identification import IdentificationResult, identify
@@ -30,4 +33,5 @@ __all__ = [
 ]
 __all__ += ["IdentificationResult", "identify", "Measurements", "read_measurements", "simulate_measurements",
             "write_measurements", "simulate_study", "size_sweep"]
+__all__ += ["identifiable_parameters", "robot_from_urdf", "ProblemSpec"]
 __all__ += ["DesignResult", "SizeResult", "design", "pareto_front", "select_size", "size_spread"]

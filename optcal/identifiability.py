@@ -168,15 +168,33 @@ def preference_order(robot):
     return tuple(frames + table + betas + perturbations)
 
 
-def identifiable_parameters(robot, measurement="pose", *, rng=0):
-    """A maximal identifiable subset of all of the robot's parameters, in model order.
+def identifiable_parameters(robot, measurement="pose", *, exclude=(), rng=0):
+    """A maximal identifiable subset of the robot's parameters, in model order.
 
     The full model's stacked Jacobian (seeded random configurations, see
     :func:`analyse_identifiability`) is reduced greedily in :func:`preference_order`: the same robot,
     measurement and seed give the same subset, and in practice every seed does.
+
+    Parameters
+    ----------
+    robot : Robot
+    measurement : {"pose", "position"}
+    exclude : sequence of str
+        Parameters never to choose (kept at nominal).
+    rng : int, numpy.random.Generator or None
+        Seed of the random configurations.
+
+    Returns
+    -------
+    tuple of str
     """
-    result = analyse_identifiability(robot, None, measurement, prefer=preference_order(robot), rng=rng)
-    return result.identifiable
+    exclude = set(exclude)
+    unknown = sorted(exclude - set(robot.parameter_names))
+    if unknown:
+        raise OptcalError(f"parameter {unknown[0]!r} does not exist in robot {robot.name!r}")
+    names = tuple(n for n in robot.parameter_names if n not in exclude)
+    order = [n for n in preference_order(robot) if n not in exclude]
+    return analyse_identifiability(robot, names, measurement, prefer=order, rng=rng).identifiable
 
 
 _COMPLETE = {"pose": 6, "position": 3}
@@ -249,17 +267,21 @@ def _complete_rank(robot, measurement, full_rank):
 
 
 def _parallel_axes(problem, measurement, declared, full, rng):
-    """Consecutive parallel axes of dh/mdh joints, and the Hayati β they need."""
+    """Consecutive parallel joint axes, and the Hayati β that dh/mdh joints need there."""
     robot = problem.robot
     axes = _joint_axes(robot)[0]
-    pairs = []
-    for i in range(robot.n_joints - 1):
-        if robot.joints[i].convention in ("dh", "mdh"):
-            if np.linalg.norm(np.cross(axes[i], axes[i + 1])) < _PARALLEL_TOL:
-                pairs.append((i + 1, i + 2))
-    out = {"pairs": [list(p) for p in pairs], "groups": _groups(pairs), "beta": [f"beta{i}" for i, _ in pairs]}
+    pairs = [(i + 1, i + 2) for i in range(robot.n_joints - 1)
+             if np.linalg.norm(np.cross(axes[i], axes[i + 1])) < _PARALLEL_TOL]
+    out = {"pairs": [list(p) for p in pairs], "groups": _groups(pairs),
+           "beta": [f"beta{i}" for i, _ in pairs if robot.joints[i - 1].convention in ("dh", "mdh")]}
+    where = ", ".join("‖".join(str(j) for j in g) for g in _groups(pairs))
+    plural = "s" if len(out["groups"]) > 1 else ""
     if not pairs:
-        out["message"] = "no consecutive parallel axes in the dh/mdh joints"
+        out["message"] = "no consecutive parallel joint axes"
+        return out
+    if not out["beta"]:
+        out["message"] = (f"parallel axes{plural} {where}: urdf joints need no β there (their six-parameter "
+                          f"error set is complete)")
         return out
     without = [n for n in robot.parameter_names if n not in out["beta"]]
     rank_without = analyse_identifiability(robot, without, measurement, rng=rng).rank
@@ -276,9 +298,7 @@ def _parallel_axes(problem, measurement, declared, full, rng):
     else:
         out["declared_lost"] = 0
     out["offer"] = offer
-    conventions = sorted({_CONVENTION_NAMES[robot.joints[i - 1].convention] for i, _ in pairs})
-    where = ", ".join("‖".join(str(j) for j in g) for g in _groups(pairs))
-    plural = "s" if len(out["groups"]) > 1 else ""
+    conventions = sorted({_CONVENTION_NAMES[robot.joints[int(b[4:]) - 1].convention] for b in out["beta"]})
     if offer:
         out["message"] = (f"{' and '.join(conventions)} loses {out['declared_lost']} parameter"
                           f"{'s' if out['declared_lost'] != 1 else ''} on the parallel axes{plural} {where}: "

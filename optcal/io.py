@@ -47,8 +47,32 @@ def list_problems():
     return sorted(names)
 
 
+def _urdf_spec(spec):
+    """``(path, base_link, tip_link)`` when ``spec`` names a URDF file, else None.
+
+    ``FILE.urdf``, ``FILE.urdf:TIP`` (the chain from the root link to TIP) or ``FILE.urdf:BASE:TIP``.
+    """
+    i = spec.lower().rfind(".urdf")
+    if i < 0:
+        return None
+    path, rest = spec[:i + 5], spec[i + 5:]
+    if not rest:
+        return path, None, None
+    if not rest.startswith(":"):
+        return None
+    links = rest[1:].split(":")
+    if len(links) > 2 or not all(links):
+        raise OptcalError(f"URDF problem {spec!r}: expected FILE.urdf, FILE.urdf:TIP or FILE.urdf:BASE:TIP")
+    return (path, None, links[0]) if len(links) == 1 else (path, links[0], links[1])
+
+
 def _problem_path(spec):
     path = Path(spec)
+    if _urdf_spec(spec) is not None:
+        path = Path(_urdf_spec(spec)[0])
+        if not path.is_file():
+            raise OptcalError(f"URDF file not found: {path}")
+        return path
     if path.suffix == ".py" or os.sep in spec or "/" in spec:
         if not path.is_file():
             raise OptcalError(f"problem file not found: {spec}")
@@ -62,10 +86,27 @@ def _problem_path(spec):
 
 
 def load_problem(spec, **overrides) -> Problem:
-    """Load a problem by name (a file in ``problems/``) or by path, calling its ``make_problem(**overrides)``."""
+    """Load a problem by name (a file in ``problems/``) or by path, calling its ``make_problem(**overrides)``.
+
+    A URDF file (``arm.urdf``, ``arm.urdf:TIP`` or ``arm.urdf:BASE:TIP``, or ``base_link=`` and
+    ``tip_link=`` overrides) gives :meth:`optcal.ProblemSpec.from_urdf`'s problem: pose measurement, a base
+    frame at the identity, ``parameters="auto"`` and a candidate grid of at most 100 000 configurations;
+    overrides change any :class:`~optcal.ProblemSpec` field.
+    """
     if isinstance(spec, Problem):
         return spec.replace(**overrides) if overrides else spec
     path = _problem_path(str(spec))
+    urdf = _urdf_spec(str(spec))
+    if urdf is not None:
+        from .problem_spec import ProblemSpec
+
+        _, base_link, tip_link = urdf
+        fields = {"base_link": base_link, "tip_link": tip_link}
+        fields.update(overrides)
+        try:
+            return ProblemSpec.from_urdf(path, **fields).make_problem()
+        except TypeError as exc:
+            raise OptcalError(f"URDF problem {path.name}: {exc}") from None
     module_name = f"optcal_problem_{path.stem}_{abs(hash(str(path.resolve())))}"
     module = sys.modules.get(module_name)
     if module is None:

@@ -10,8 +10,6 @@ Units: lengths in metres, angles in radians (``deg`` converts).
 import optcal as oc
 from optcal import deg
 
-NAME = "paper_3dof"
-
 # joint: alpha [rad], a [m], theta [rad], d [m], beta [rad]
 TABLE = [
     (0 * deg, 0.0, 0 * deg, 0.1, 0 * deg),
@@ -24,18 +22,9 @@ REMOVED = ('beta1', 'beta2', 'd3')  # marked "-" in Table 1: not identified, fix
 # only move the orientation and become unidentifiable (`optcal identifiability paper_3dof --measurement position`).
 REMOVED_POSITION = ('alpha3', 'theta3', 'beta3')
 
+SPEC = oc.ProblemSpec("paper_3dof", TABLE, convention="mdh", limits=(-180 * deg, 180 * deg), removed=REMOVED,
+                      removed_position=REMOVED_POSITION, grid_step=30 * deg, n_max=50, source=__doc__)
 
-def make_problem(measurement="pose", grid_step=30 * deg, limits=(-180 * deg, 180 * deg),
-                 parameters=None, n_min=None, n_max=50):
-    """The problem; keyword overrides give variants.
-
-    ``measurement="position"`` (the declared set then drops REMOVED_POSITION), ``grid_step=15 * deg``,
-    ``limits=[(lo, hi), ...]`` (one pair per joint, or one pair for all), ``parameters=[...]``.
-    ``n_min=None`` gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.
-    """
-    robot = oc.robot_from_table(NAME, TABLE, limits=limits)
-    if parameters is None:
-        removed = REMOVED + (REMOVED_POSITION if measurement == "position" else ())
-        parameters = [p for p in robot.parameter_names if p not in removed]
-    return oc.Problem(name=NAME, robot=robot, parameters=tuple(parameters), measurement=measurement,
-                      grid_step=grid_step, n_min=n_min, n_max=n_max, source=__doc__.strip())
+# make_problem(measurement="position" | grid_step=15 * deg | limits=[(lo, hi), ...] | parameters=[...] | n_min=...):
+# n_min=None gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.
+make_problem = SPEC.make_problem

@@ -7,13 +7,11 @@ Source: "A Novel Optimal Design of Measurement Configurations in Robot Calibrati
 Units: lengths in metres, angles in radians (``deg`` converts).
 
 The paper's Table 4 prints m = 15, but Table 2's "-" marks leave 16 parameters, which are jointly
-identifiable for pose measurements (DOMAIN.md, erratum); we declare those 16.
+identifiable for pose measurements; we declare those 16.
 """
 
 import optcal as oc
 from optcal import deg
-
-NAME = "paper_4dof"
 
 # joint: alpha [rad], a [m], theta [rad], d [m], beta [rad]
 TABLE = [
@@ -28,18 +26,9 @@ REMOVED = ('beta1', 'd2', 'd3', 'd4')  # marked "-" in Table 2: not identified, 
 # only move the orientation and become unidentifiable (`optcal identifiability paper_4dof --measurement position`).
 REMOVED_POSITION = ('alpha4', 'theta4', 'beta4')
 
+SPEC = oc.ProblemSpec("paper_4dof", TABLE, convention="mdh", limits=(-180 * deg, 180 * deg), removed=REMOVED,
+                      removed_position=REMOVED_POSITION, grid_step=30 * deg, n_max=50, source=__doc__)
 
-def make_problem(measurement="pose", grid_step=30 * deg, limits=(-180 * deg, 180 * deg),
-                 parameters=None, n_min=None, n_max=50):
-    """The problem; keyword overrides give variants.
-
-    ``measurement="position"`` (the declared set then drops REMOVED_POSITION), ``grid_step=15 * deg``,
-    ``limits=[(lo, hi), ...]`` (one pair per joint, or one pair for all), ``parameters=[...]``.
-    ``n_min=None`` gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.
-    """
-    robot = oc.robot_from_table(NAME, TABLE, limits=limits)
-    if parameters is None:
-        removed = REMOVED + (REMOVED_POSITION if measurement == "position" else ())
-        parameters = [p for p in robot.parameter_names if p not in removed]
-    return oc.Problem(name=NAME, robot=robot, parameters=tuple(parameters), measurement=measurement,
-                      grid_step=grid_step, n_min=n_min, n_max=n_max, source=__doc__.strip())
+# make_problem(measurement="position" | grid_step=15 * deg | limits=[(lo, hi), ...] | parameters=[...] | n_min=...):
+# n_min=None gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.
+make_problem = SPEC.make_problem

@@ -10,8 +10,6 @@ Units: lengths in metres, angles in radians (``deg`` converts).
 import optcal as oc
 from optcal import deg
 
-NAME = "paper_5dof"
-
 # joint: alpha [rad], a [m], theta [rad], d [m], beta [rad]
 TABLE = [
     (0 * deg, 0.0, 0 * deg, 0.0, 0 * deg),
@@ -26,18 +24,9 @@ REMOVED = ('beta1', 'd2', 'd3', 'beta4', 'beta5')  # marked "-" in Table 3: not 
 # only move the orientation and become unidentifiable (`optcal identifiability paper_5dof --measurement position`).
 REMOVED_POSITION = ('alpha4', 'theta4', 'd4', 'alpha5', 'theta5')
 
+SPEC = oc.ProblemSpec("paper_5dof", TABLE, convention="mdh", limits=(-180 * deg, 180 * deg), removed=REMOVED,
+                      removed_position=REMOVED_POSITION, grid_step=30 * deg, n_max=50, source=__doc__)
 
-def make_problem(measurement="pose", grid_step=30 * deg, limits=(-180 * deg, 180 * deg),
-                 parameters=None, n_min=None, n_max=50):
-    """The problem; keyword overrides give variants.
-
-    ``measurement="position"`` (the declared set then drops REMOVED_POSITION), ``grid_step=15 * deg``,
-    ``limits=[(lo, hi), ...]`` (one pair per joint, or one pair for all), ``parameters=[...]``.
-    ``n_min=None`` gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.
-    """
-    robot = oc.robot_from_table(NAME, TABLE, limits=limits)
-    if parameters is None:
-        removed = REMOVED + (REMOVED_POSITION if measurement == "position" else ())
-        parameters = [p for p in robot.parameter_names if p not in removed]
-    return oc.Problem(name=NAME, robot=robot, parameters=tuple(parameters), measurement=measurement,
-                      grid_step=grid_step, n_min=n_min, n_max=n_max, source=__doc__.strip())
+# make_problem(measurement="position" | grid_step=15 * deg | limits=[(lo, hi), ...] | parameters=[...] | n_min=...):
+# n_min=None gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.
+make_problem = SPEC.make_problem

@@ -1,4 +1,4 @@
-"""``optcal identifiability PROBLEM``: rank, identifiable subset and redundant parameters."""
+"""``optcal identifiability PROBLEM``: rank, identifiable subset, complete rank and parallel axes."""
 
 from __future__ import annotations
 
@@ -10,21 +10,35 @@ def register(sub):
     p = sub.add_parser("identifiability", help="find redundant kinematic parameters")
     add_problem_argument(p)
     p.add_argument("--measurement", choices=["pose", "position"],
-                   help="measurement model (default: the problem's)")
+                   help="measurement model (default: the problem's; the declared set stays the problem's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random configurations (default 0)")
     add_json_argument(p)
     p.set_defaults(func=run)
 
 
+def report_text(r):
+    """The human-readable form of :func:`optcal.identifiability_report`'s dict."""
+    d, f, c, pa = r["declared"], r["full"], r["complete"], r["parallel_axes"]
+    if c["applies"]:
+        complete = (f"complete rank {c['formula']} = {c['rank']} (R = {c['revolute']}, P = {c['prismatic']}): "
+                    f"{'reached' if c['reached'] else 'NOT reached'}")
+    else:
+        complete = f"complete rank {c['formula']} = {c['rank']}: does not apply"
+    lines = [f"problem {r['problem']}, {r['measurement']} measurement",
+             f"declared: {d['count']} parameters, rank {d['rank']} -> "
+             f"{'full rank' if d['full_rank'] else 'RANK DEFICIENT, redundant: ' + ', '.join(d['redundant'])}",
+             f"full model: {f['count']} parameters, rank {f['rank']}",
+             f"  identifiable: {', '.join(f['identifiable'])}",
+             f"  redundant:    {', '.join(f['redundant']) or 'none'}",
+             complete]
+    if c.get("note"):
+        lines.append(f"  ({c['note']})")
+    lines.append(pa["message"])
+    return "\n".join(lines)
+
+
 def run(args):
     problem = problem_from_args(args)
     r = identifiability_report(problem, args.measurement, rng=args.seed)
-    d, f = r["declared"], r["full"]
-    text = (f"problem {r['problem']}, {r['measurement']} measurement\n"
-            f"declared: {d['count']} parameters, rank {d['rank']} -> "
-            f"{'full rank' if d['full_rank'] else 'RANK DEFICIENT, redundant: ' + ', '.join(d['redundant'])}\n"
-            f"full model: {f['count']} parameters, rank {f['rank']}\n"
-            f"  identifiable: {', '.join(f['identifiable'])}\n"
-            f"  redundant:    {', '.join(f['redundant']) or 'none'}")
-    emit(args, r, text)
+    emit(args, r, report_text(r))
     return 0

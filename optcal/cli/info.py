@@ -21,12 +21,18 @@ def problem_summary(problem):
     return {
         "problem": problem.name,
         "robot": robot.name,
-        "joints": [{"name": n, "convention": j.convention, "kind": j.kind,
+        "joints": [{"name": n, "label": label, "convention": j.convention, "kind": j.kind,
                     "limits": list(j.limits), "limits_deg": [math.degrees(v) for v in j.limits]
-                    if j.kind == "revolute" else None, "grid_size": len(g)}
-                   for n, j, g in zip(problem.joint_names, robot.joints, problem.joint_grids())],
+                    if j.kind == "revolute" else None, "full_turn": j.full_turn, "grid_size": len(g),
+                    **({"xyz": list(j.xyz), "rpy": list(j.rpy), "axis": list(j.axis)} if j.convention == "urdf" else {})}
+                   for n, label, j, g in zip(problem.joint_names, robot.labels, robot.joints, problem.joint_grids())],
         "base_frame": robot.base is not None,
         "tool_frame": robot.tool is not None,
+        "frames": {w: {"xyz": list(f.xyz), "rpy": list(f.rpy)} for w, f in (("base", robot.base), ("tool", robot.tool))
+                   if f is not None},
+        "source_path": robot.source_path,
+        "chain_links": list(robot.chain_links) if robot.chain_links is not None else None,
+        "collision_links": list(robot.collision_links),
         "measurement": problem.measurement,
         "rows_per_configuration": problem.n_rows,
         "m": problem.n_params,
@@ -40,17 +46,29 @@ def problem_summary(problem):
     }
 
 
+def _fmt(values, deg=False):
+    return "(" + ", ".join(f"{math.degrees(v) if deg else v:.6g}" for v in values) + ")"
+
+
 def run(args):
     problem = problem_from_args(args)
     s = problem_summary(problem)
-    joints = table([[j["name"], j["convention"], j["kind"],
-                     f"({j['limits_deg'][0]:g}°, {j['limits_deg'][1]:g}°]" if j["limits_deg"] else str(j["limits"]),
-                     j["grid_size"]] for j in s["joints"]], ["joint", "convention", "kind", "limits", "grid"])
+    labelled = any(j["label"] != j["name"] for j in s["joints"])
+    joints = table([[j["name"]] + ([j["label"]] if labelled else []) + [j["convention"], j["kind"],
+                     f"{'(' if j['full_turn'] else '['}{j['limits_deg'][0]:g}°, {j['limits_deg'][1]:g}°]"
+                     if j["limits_deg"] else f"[{j['limits'][0]:g} m, {j['limits'][1]:g} m]",
+                     j["grid_size"]] for j in s["joints"]],
+                   ["joint"] + (["label"] if labelled else []) + ["convention", "kind", "limits", "grid"])
+    frames = "".join(f"{w} frame   origin xyz {_fmt(f['xyz'])} m, rpy {_fmt(f['rpy'], deg=True)}°\n"
+                     for w, f in s["frames"].items())
+    urdf = (f"URDF         {s['source_path']}: links {' -> '.join(s['chain_links'])}"
+            f" ({len(s['collision_links'])} with collision geometry)\n") if s["source_path"] else ""
     params = table([[p["name"], f"{p['nominal']:.6g}" + (f"  ({math.degrees(p['nominal']):.6g}°)" if p["unit"] == "rad" else ""),
                      p["unit"]] for p in s["parameters"]], ["parameter", "nominal", "unit"])
     text = (f"problem      {s['problem']}  ({s['source']})\n"
             f"robot        {s['robot']}, {len(s['joints'])} joints"
             f"{', base frame' if s['base_frame'] else ''}{', tool frame' if s['tool_frame'] else ''}\n"
+            f"{urdf}{frames}"
             f"measurement  {s['measurement']} ({s['rows_per_configuration']} rows per configuration)\n"
             f"m            {s['m']} declared identifiable parameters\n"
             f"pool         {s['pool_size']} candidate configurations "
