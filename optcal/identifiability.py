@@ -249,9 +249,18 @@ def _complete_rank(robot, measurement, full_rank):
     extra = _COMPLETE[measurement]
     value = 4 * n_r + 2 * n_p + extra
     frames = robot.base is not None and robot.tool is not None
+    # A standard DH link starts by turning about the incoming z axis: after an mdh or urdf link that z
+    # axis is not free (only that link's beta or nothing tilts it), so the chain is not complete there.
+    stuck = [i for i in range(2, robot.n_joints + 1)
+             if robot.joints[i - 1].convention == "dh" and robot.joints[i - 2].convention != "dh"]
     out = {"formula": f"4R + 2P + {extra}", "revolute": n_r, "prismatic": n_p, "rank": value,
-           "applies": frames, "reached": full_rank == value}
-    if not frames:
+           "applies": frames and not stuck, "reached": full_rank == value}
+    if stuck:
+        out["note"] = (f"standard DH joint{'s' if len(stuck) > 1 else ''} {', '.join(map(str, stuck))} follow"
+                       f"{'' if len(stuck) > 1 else 's'} a joint of another convention, whose last z axis "
+                       f"{'they turn' if len(stuck) > 1 else 'it turns'} about: the model is not complete there, "
+                       f"so its full rank need not reach {value} (use one convention, or mdh/urdf after dh)")
+    elif not frames:
         missing = " and no ".join(f"{w} frame" for w in ("base", "tool") if getattr(robot, w) is None)
         out["note"] = (f"the complete rank 4R + 2P + {extra} assumes a base and a tool frame; this robot has "
                        f"no {missing}, so its full model need not reach {value}")
@@ -321,7 +330,8 @@ def identifiability_report(problem, measurement=None, *, rng=0):
     - ``complete`` {formula, revolute, prismatic, rank, applies, reached, note?}: the rank of a
       complete, minimal model of this robot, 4R + 2P + 6 with pose and 4R + 2P + 3 with position
       measurement (R revolute, P prismatic joints), which the full model reaches when it has a base
-      and a tool frame (``applies``); ``reached`` says whether the full model's rank equals it;
+      and a tool frame and no standard DH joint follows a joint of another convention (``applies``);
+      ``reached`` says whether the full model's rank equals it; ``note`` explains a shortfall;
     - ``parallel_axes`` {pairs, groups, beta, message, rank_without_beta?, rank_with_beta?,
       lost_without_beta?, declared_lost?, offer?}: consecutive joint axes of ``dh``/``mdh`` joints that
       are parallel at the nominal geometry (within 1e-6 rad), their Hayati β (``beta``: β_i for the

@@ -80,3 +80,74 @@ def test_position_measurement_loses_orientation_parameters(paper_problem):
     variant = oc.load_problem(paper_problem.name, measurement="position")
     assert set(variant.parameters) == set(paper_problem.parameters) - set(position["declared"]["redundant"])
     assert oc.analyse_identifiability(variant.robot, variant.parameters, "position").full_rank
+
+
+def _random_robot(rng, conventions, kinds):
+    joints = []
+    for convention, kind in zip(conventions, kinds):
+        limits = (-math.pi, math.pi) if kind == "revolute" else (-0.5, 0.5)
+        if convention == "urdf":
+            values = dict(xyz=rng.uniform(-0.5, 0.5, 3), rpy=rng.uniform(-3, 3, 3), axis=rng.normal(size=3))
+        else:
+            values = dict(zip(("alpha", "a", "theta", "d"), rng.uniform(-1, 1, 4)))
+        joints.append(oc.Joint(convention=convention, kind=kind, limits=limits, **values))
+    base = oc.Frame(xyz=rng.uniform(-1, 1, 3), rpy=rng.uniform(-3, 3, 3))
+    tool = oc.Frame(*rng.uniform(-0.2, 0.2, 3))  # a reflector off the last axis (almost surely)
+    return oc.Robot("random", tuple(joints), base=base, tool=tool)
+
+
+def test_complete_rank_of_random_robots():
+    """Whatever the conventions, a serial arm with base and tool frames reaches 4R + 2P + 6 (pose) and
+    4R + 2P + 3 (position): checked on seeded random robots, prismatic joints anywhere."""
+    rng = np.random.default_rng(2024)
+    for trial in range(12):
+        d = int(rng.integers(1, 6))
+        # mixed conventions, but standard DH only after standard DH (see the next test)
+        conventions = sorted(rng.choice(["mdh", "dh", "urdf"], d), key=lambda c: c != "dh")
+        kinds = rng.choice(["revolute", "revolute", "prismatic"], d)
+        robot = _random_robot(rng, conventions, kinds)
+        R, P = robot.n_revolute, robot.n_prismatic
+        for measurement, extra in (("pose", 6), ("position", 3)):
+            rank = oc.analyse_identifiability(robot, None, measurement).rank
+            assert rank == 4 * R + 2 * P + extra, (trial, list(conventions), list(kinds), measurement, rank)
+            problem = oc.Problem("r", robot, robot.parameter_names[:1], measurement=measurement)
+            c = oc.identifiability_report(problem)["complete"]
+            assert c["applies"] and c["reached"] and c["rank"] == rank and "note" not in c
+
+
+def test_standard_dh_after_another_convention_is_flagged():
+    """A standard DH link turns about the incoming z axis; after an mdh link that axis has only the
+    mdh beta to tilt it, so the chain is not complete: the report says so instead of promising 4R + 6."""
+    rng = np.random.default_rng(5)
+    robot = _random_robot(rng, ["mdh", "dh"], ["revolute", "revolute"])
+    rank = oc.analyse_identifiability(robot, None, "pose").rank
+    assert rank < 14
+    c = oc.identifiability_report(oc.Problem("r", robot, ("a1",)))["complete"]
+    assert not c["applies"] and not c["reached"] and "standard DH joint 2 follows a joint of another" in c["note"]
+
+
+def test_report_keeps_old_keys_and_explains_missing_frames(paper_problem):
+    r = oc.identifiability_report(paper_problem)
+    assert {"problem", "measurement", "declared", "full", "complete", "parallel_axes"} <= set(r)
+    c = r["complete"]
+    d = paper_problem.n_joints
+    assert c["formula"] == "4R + 2P + 6" and c["rank"] == 4 * d + 6 and not c["applies"]
+    assert "assumes a base and a tool frame" in c["note"]
+    pa = r["parallel_axes"]
+    assert pa["groups"] == {3: [[2, 3]], 4: [[2, 3, 4]], 5: [[2, 3]]}[d]
+    # the 3-DOF paper set leaves out beta2, which its parallel axes 2 and 3 need: the report offers it
+    assert pa["offer"] == (["beta2"] if d == 3 else [])
+
+
+def test_dh_beta_makes_a_standard_dh_table_complete():
+    """UR5 geometry in standard DH: 24 DH + 12 frame parameters reach rank 28, the Hayati β raise it to 30."""
+    table = [(0, 0.089159, 0, math.pi / 2), (0, 0, -0.425, 0), (0, 0, -0.39225, 0),
+             (0, 0.10915, 0, math.pi / 2), (0, 0.09465, 0, -math.pi / 2), (0, 0.0823, 0, 0)]
+    robot = oc.robot_from_table("ur5", table, convention="dh", base=oc.Frame(), tool=oc.Frame(x=0.05, z=0.03))
+    classic = [n for n in robot.parameter_names if not n.startswith("beta")]
+    assert len(classic) == 36
+    assert oc.analyse_identifiability(robot, classic).rank == 28
+    assert oc.analyse_identifiability(robot, classic + ["beta2", "beta3"]).rank == 30
+    assert oc.analyse_identifiability(robot, None).rank == 30
+    # the beta of non-parallel axes adds nothing
+    assert oc.analyse_identifiability(robot, classic + ["beta1", "beta4", "beta5"]).rank == 28

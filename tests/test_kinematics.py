@@ -110,19 +110,33 @@ _angle = st.floats(-math.pi, math.pi)
 _length = st.floats(-1.0, 1.0)
 
 
+_unit = st.floats(-1.0, 1.0)
+
+
+@st.composite
+def _axes(draw):
+    axis = (draw(_unit), draw(_unit), draw(_unit))
+    return axis if sum(v * v for v in axis) > 0.01 else (0.0, 0.0, 1.0)
+
+
 @st.composite
 def _robots(draw):
     n = draw(st.integers(1, 5))
     joints = []
     for _ in range(n):
-        convention = draw(st.sampled_from(["mdh", "dh"]))
+        convention = draw(st.sampled_from(["mdh", "dh", "urdf"]))
         kind = draw(st.sampled_from(["revolute", "revolute", "prismatic"]))
-        values = dict(alpha=draw(_angle), a=draw(_length), theta=draw(_angle), d=draw(_length))
-        if convention == "mdh":
-            values["beta"] = draw(_angle)
         limits = (-math.pi, math.pi) if kind == "revolute" else (-0.5, 0.5)
+        if convention == "urdf":  # random origin and axis
+            values = dict(xyz=(draw(_length), draw(_length), draw(_length)),
+                          rpy=(draw(_angle), draw(_angle), draw(_angle)), axis=draw(_axes()))
+        else:
+            values = dict(alpha=draw(_angle), a=draw(_length), theta=draw(_angle), d=draw(_length), beta=draw(_angle))
         joints.append(oc.Joint(convention=convention, kind=kind, limits=limits, **values))
-    frame = st.builds(oc.Frame, _length, _length, _length, _angle, _angle, _angle)
+    vec = st.tuples(_length, _length, _length)
+    rpy = st.tuples(_angle, _angle, _angle)
+    frame = st.builds(oc.Frame, _length, _length, _length, _angle, _angle, _angle,
+                      xyz=st.just((0.0, 0.0, 0.0)) | vec, rpy=st.just((0.0, 0.0, 0.0)) | rpy)
     base = draw(st.none() | frame)
     tool = draw(st.none() | frame)
     return oc.Robot("random", tuple(joints), base=base, tool=tool)
@@ -134,12 +148,46 @@ def test_random_robot_jacobian_matches_finite_differences(robot, seed, measureme
     rng = np.random.default_rng(seed)
     model = KinematicModel(robot, None, measurement)  # every parameter, redundant ones included
     q = _random_q(robot, 1, rng)[0]
-    p = robot.nominal
-    T = np.array(model.fk(q, p))
-    np.testing.assert_allclose(T, ref.fk(robot, q, p), atol=1e-12)
-    J = np.array(model.jacobian(q, p))
-    J_fd = ref.jacobian_fd(robot, q, p, range(len(p)), measurement)
-    np.testing.assert_allclose(J, J_fd, atol=1e-7)
+    for p in (robot.nominal, robot.nominal + rng.normal(0, 0.05, robot.nominal.size)):  # urdf errors off zero too
+        T = np.array(model.fk(q, p))
+        np.testing.assert_allclose(T, ref.fk(robot, q, p), atol=1e-12)
+        J = np.array(model.jacobian(q, p))
+        J_fd = ref.jacobian_fd(robot, q, p, range(len(p)), measurement)
+        np.testing.assert_allclose(J, J_fd, atol=1e-7)
+
+
+def test_urdf_joint_closed_forms():
+    """A urdf joint about z at the origin is rotz(q); a prismatic one moves along its unit axis; the
+    perturbation x, y, z, rx, ry, rz acts after the origin and before the motion."""
+    rev = oc.Robot("r", (oc.Joint(convention="urdf", axis=(0, 0, 2)),))
+    assert rev.joints[0].axis == (0.0, 0.0, 1.0) and rev.parameter_names == ("x1", "y1", "z1", "rx1", "ry1", "rz1")
+    model = KinematicModel(rev, None, "pose")
+    np.testing.assert_allclose(np.array(model.fk([0.7], rev.nominal)), ref.rotz(0.7), atol=1e-15)
+    # rz shifts the joint like an encoder offset; x translates before the rotation
+    np.testing.assert_allclose(np.array(model.fk([0.7], [0.1, 0, 0, 0, 0, 0.2])), ref.trans(0.1, 0, 0) @ ref.rotz(0.9),
+                               atol=1e-15)
+    pri = oc.Robot("p", (oc.Joint(convention="urdf", kind="prismatic", xyz=(0, 0, 0.5), rpy=(0, math.pi / 2, 0),
+                                  axis=(3, 0, 4), limits=(0, 1)),))
+    T = np.array(KinematicModel(pri, None, "pose").fk([0.25], pri.nominal))
+    np.testing.assert_allclose(T[:3, 3], [0, 0, 0.5] + ref.roty(math.pi / 2)[:3, :3] @ [0.15, 0, 0.2], atol=1e-15)
+    with pytest.raises(oc.OptcalError, match="joint axis must not be zero"):
+        oc.Joint(convention="urdf", axis=(0, 0, 0))
+    with pytest.raises(oc.OptcalError, match="xyz, rpy and axis belong to convention='urdf' joints"):
+        oc.Joint(convention="dh", xyz=(0, 0, 1))
+    with pytest.raises(oc.OptcalError, match="urdf joints have no alpha"):
+        oc.Joint(convention="urdf", a=0.3)
+
+
+def test_frame_origin_precedes_the_parameters():
+    frame = oc.Frame(x=0.1, rz=0.2, xyz=(1, 2, 3), rpy=(0.3, -0.2, 0.1))
+    robot = oc.robot_from_table("f", [(0, 0.1, 0.2, 0)], convention="dh", base=frame)
+    T = np.array(KinematicModel(robot, None, "pose").fk([0.0], robot.nominal))
+    expected = ref.trans(1, 2, 3) @ ref.rotz(0.1) @ ref.roty(-0.2) @ ref.rotx(0.3) @ ref.trans(0.1, 0, 0) @ ref.rotz(0.2)
+    np.testing.assert_allclose(T, expected @ ref.trans(0.2, 0, 0.1), atol=1e-15)
+    # after(): the constant transform goes in front of the origin, the parameters stay
+    moved = frame.after(ref.trans(0, 0, 1) @ ref.rotx(0.5))
+    assert (moved.x, moved.rz) == (0.1, 0.2)
+    np.testing.assert_allclose(moved.origin, ref.trans(0, 0, 1) @ ref.rotx(0.5) @ frame.origin, atol=1e-15)
 
 
 def test_parameter_names_are_stable():
