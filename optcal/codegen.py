@@ -738,8 +738,8 @@ def compile_codegen(directory) -> GeneratedLibrary:
     """Compile a package written by :func:`generate_c` into a shared library and load its functions.
 
     The library is built with the system C compiler (as in :mod:`optcal._compile`, same flags) into
-    the compile cache, keyed by the source's content, so the package directory itself is not
-    modified. Raises :class:`OptcalError` when the directory is not a package, no compiler is found or
+    the compile cache, keyed by the source's content and checked against its manifest (sha256 of
+    source and library) before loading, so the package directory itself is not modified. Raises :class:`OptcalError` when the directory is not a package, no compiler is found or
     compilation fails.
     """
     directory = Path(directory)
@@ -763,5 +763,8 @@ def compile_codegen(directory) -> GeneratedLibrary:
         raise OptcalError(f"compiling {source_path} failed: {first[0] if first else exc}") from None
     except (OSError, subprocess.SubprocessError) as exc:
         raise OptcalError(f"compiling {source_path} failed: {exc}") from None
-    loaded = {short: ca.external(name, str(library)) for short, name in functions.items()}
+    try:
+        loaded = {short: ca.external(name, str(library)) for short, name in functions.items()}
+    except RuntimeError:  # casadi's message is many lines; the library was verified by hash before
+        raise OptcalError(f"{library} does not provide the functions listed in {manifest_path}") from None
     return GeneratedLibrary(functions=loaded, manifest=manifest, library=library)

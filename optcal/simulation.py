@@ -22,7 +22,10 @@ Randomness: one ``np.random.SeedSequence`` per study; the validation set and eac
 spawned child, so run ``r`` draws the same actual parameters (and, for designs of equal size, the same
 noise) for every design (common random numbers), and no result depends on how runs are distributed over
 workers. Runs go through any :class:`concurrent.futures.Executor` (``executor=``; e.g. a Dask client's
-``get_executor()``) or a process pool of ``workers`` processes (spawned, with single-threaded BLAS).
+``get_executor()``) or a process pool of ``workers`` processes (spawned, with single-threaded BLAS;
+``workers="auto"`` chooses the number from the measured cost of a run, see :func:`simulate_study`).
+An error or interruption (KeyboardInterrupt, or SIGTERM under :func:`optcal.cli.main`) terminates the
+pool's workers before it propagates.
 
 A run whose identification fails (rank-deficient design, no convergence) is recorded as failed (NaN
 metrics) and counted; summaries use the successful runs.
@@ -36,6 +39,9 @@ import dataclasses
 import math
 import multiprocessing
 import os
+import signal
+import time
+import warnings
 
 import numpy as np
 
@@ -181,6 +187,8 @@ def _run_chunk(problem, settings, q_valid, design, size, seeds, first):
 def _init_worker():
     for key in _BLAS_ENV:
         os.environ[key] = "1"
+    # Ctrl-C reaches the whole process group: the parent stops the workers, they print no tracebacks
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @contextlib.contextmanager
@@ -199,27 +207,154 @@ def _single_thread_blas():
                 os.environ[k] = v
 
 
-def _execute(tasks, executor, workers, progress):
-    """Run ``tasks`` (tuples of _run_chunk arguments); results in task order."""
-    if executor is None and (workers is None or workers <= 1):
-        return [_run_chunk(*t) for t in _progress(tasks, progress)]
+# Worker choice (``workers="auto"``). Measured on the 2-core development machine: a spawned worker
+# needs 0.5-1.1 s before its first result (interpreter start, importing numpy/casadi/optcal, building
+# and loading the compiled model), while one LLS run of the paper problems costs 3-8 ms.
+_WORKER_START = 1.0       # s, start-up of one worker process
+_TASK_SECONDS = 0.2       # s, least work per task sent to a worker (amortises the pickling round trip)
+_CALIBRATION_SECONDS = 0.05  # s, timed runs in this process before choosing
+
+
+def _available_cpus():
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _choose_workers(work, start, max_workers):
+    """Workers for ``work`` seconds of serial runs when each worker costs ``start`` seconds to start.
+
+    The predicted wall time with w > 1 workers is ``start + work / w``. The fastest such w is used only
+    when it saves at least one more start-up against running everything here (``work``): the estimate
+    is rough, and a process pool also costs CPU. Otherwise 1 (in this process).
+    """
+    best = min(range(2, max_workers + 1), key=lambda w: start + work / w, default=None)
+    if best is not None and work - (start + work / best) >= start:
+        return best
+    return 1
+
+
+def _chunk_size(cost, runs, workers):
+    """Runs per task: at least ``_TASK_SECONDS`` of work, but every worker gets a task."""
+    size = math.ceil(_TASK_SECONDS / max(cost, 1e-6))
+    return max(1, min(size, math.ceil(runs / max(1, workers))))
+
+
+def _worker_count(workers):
+    """``workers`` as "auto" or an int capped to the CPUs available (warning when capped)."""
+    if workers is None:
+        return 1
+    if isinstance(workers, str):
+        return "auto"
+    cpus = _available_cpus()
+    if workers > cpus:
+        warnings.warn(f"workers={workers} capped to {cpus}, the CPUs available", RuntimeWarning, stacklevel=4)
+        return cpus
+    return int(workers)
+
+
+def _calibrate(problem, jobs, seeds, rows):
+    """Run the first runs here (they are results, not wasted), timing them; per-run cost [s].
+
+    Order: run 0 of every job, then run 1 of every job, ... so several designs/sizes are sampled.
+    The first run is not timed (it builds or loads the model in this process).
+    """
+    local, box = _local_problem(problem)
+    times = []
+    for k in range(len(seeds)):
+        for j, job in enumerate(jobs):
+            t0 = time.perf_counter()
+            rows[j][k] = _one_run(local, box, *job, seeds[k], keep=(k == 0))
+            if j or k:
+                times.append(time.perf_counter() - t0)
+            if len(times) >= 3 and sum(times) >= _CALIBRATION_SECONDS:
+                return float(np.median(times))
+    return float(np.median(times)) if times else 0.0
+
+
+def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
+    """Every run of every job; one list of result rows (in run order) per job.
+
+    ``jobs``: tuples ``(settings, q_valid, design, size)``; every job has one run per seed. Runs go to
+    ``executor``, to a pool of ``workers`` spawned processes, or (1 / None) run here. ``workers="auto"``
+    times a few runs here first and chooses with :func:`_choose_workers`; ``chunk=None`` chooses the
+    runs per task with :func:`_chunk_size`. Neither changes results: every run has its own seed.
+    """
+    n_runs = len(seeds)
+    rows = [[None] * n_runs for _ in jobs]
+    if executor is None:
+        workers = _worker_count(workers)
+        if workers == 1:
+            _run_here(problem, jobs, seeds, rows, progress)
+            return rows
+    if workers == "auto" or chunk is None:
+        cost = _calibrate(problem, jobs, seeds, rows)
+        left = sum(r is None for job_rows in rows for r in job_rows)
+        if left == 0:
+            return rows
+        if executor is None and workers == "auto":
+            workers = _choose_workers(cost * left, _WORKER_START, _available_cpus())
+            if workers == 1:
+                _run_here(problem, jobs, seeds, rows, progress)
+                return rows
+        if chunk is None:
+            width = workers if executor is None else getattr(executor, "_max_workers", None) or _available_cpus()
+            chunk = _chunk_size(cost, left, width)
+    chunk = max(1, int(chunk))
+    portable = _portable(problem)
+    tasks = []  # (job, first run, end); each job's runs not done yet are a contiguous tail
+    for j, job_rows in enumerate(rows):
+        start = next((k for k, r in enumerate(job_rows) if r is None), n_runs)
+        tasks += [(j, a, min(n_runs, a + chunk)) for a in range(start, n_runs, chunk)]
     own = executor is None
     if own:
         with _single_thread_blas():  # workers are spawned during the submits below
             executor = concurrent.futures.ProcessPoolExecutor(
                 max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
-            futures = [executor.submit(_run_chunk, *t) for t in tasks]
-    else:
-        futures = [executor.submit(_run_chunk, *t) for t in tasks]
+    finished = False
     try:
-        index = {f: i for i, f in enumerate(futures)}
-        results = [None] * len(futures)
+        futures = {executor.submit(_run_chunk, portable, *jobs[j], seeds[a:b], a == 0): (j, a, b)
+                   for j, a, b in tasks}
         for f in _progress(concurrent.futures.as_completed(futures), progress, total=len(futures)):
-            results[index[f]] = f.result()
+            j, a, b = futures[f]
+            rows[j][a:b] = f.result()
+        finished = True
     finally:
         if own:
-            executor.shutdown(cancel_futures=True)
-    return results
+            _stop_pool(executor, finished)
+    return rows
+
+
+def _run_here(problem, jobs, seeds, rows, progress):
+    local, box = _local_problem(problem)
+    for j, job in enumerate(_progress(jobs, progress)):
+        for k, seed in enumerate(seeds):
+            if rows[j][k] is None:
+                rows[j][k] = _one_run(local, box, *job, seed, keep=(k == 0))
+
+
+def _stop_pool(executor, finished):
+    """Shut a process pool down; after an error or interruption, stop its workers first.
+
+    ``shutdown(cancel_futures=True)`` does not stop a worker in the middle of a task (it would finish
+    its chunk, and an interrupted parent would leave it running), so the workers are terminated, then
+    killed if they linger.
+    """
+    if finished:
+        executor.shutdown(wait=True)
+        return
+    processes = list((getattr(executor, "_processes", None) or {}).values())
+    for p in processes:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    executor.shutdown(wait=True, cancel_futures=True)
+    for p in processes:
+        with contextlib.suppress(Exception):
+            p.join(2.0)
+            if p.is_alive():
+                p.kill()
+                p.join(2.0)
 
 
 def _progress(iterable, progress, total=None):
@@ -228,10 +363,6 @@ def _progress(iterable, progress, total=None):
     from tqdm import tqdm
 
     return tqdm(iterable, total=total, desc="runs", unit="chunk", leave=False)
-
-
-def _chunks(n, size):
-    return [(a, min(n, a + size)) for a in range(0, n, size)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -382,8 +513,9 @@ def _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma
         raise OptcalError(f"expected an optcal.Problem, got {type(problem).__name__}")
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
         raise OptcalError(f"runs must be a positive integer, got {runs!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
-        raise OptcalError(f"workers must be a positive integer, got {workers!r}")
+    if workers is not None and workers != "auto" and (
+            isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise OptcalError(f"workers must be a positive integer or 'auto', got {workers!r}")
     settings = _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error, error_distribution,
                          method, weighting)
     root = _seed_sequence(rng)
@@ -399,7 +531,7 @@ def _common(problem, runs, n_validation, rng, noise, sigma_pos, sigma_rot, sigma
 def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng=None, executor=None, workers=None,
                    noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None,
                    angle_error=PAPER_ERRORS["angle"], length_error=PAPER_ERRORS["length"],
-                   error_distribution="sign", method="lls", weighting="sigma", chunk=50, progress=False):
+                   error_distribution="sign", method="lls", weighting="sigma", chunk=None, progress=False):
     """Monte-Carlo calibration study of fixed designs side by side (paper Section 5.3, Figures 13–16).
 
     Parameters
@@ -414,8 +546,13 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
     executor : concurrent.futures.Executor, optional
         Where runs execute (any Executor: thread or process pool, a Dask client's executor). The
         problem and settings are pickled to it.
-    workers : int, optional
-        Without ``executor``: number of spawned worker processes (1 or None: in this process).
+    workers : int, "auto" or None
+        Without ``executor``: number of spawned worker processes (1 or None: in this process),
+        capped to the CPUs available (with a warning). ``"auto"`` chooses from the work size: the
+        first runs are timed here (they count as results), and a pool is started only when its
+        predicted saving, ``W - (S + W / w)`` for ``W`` seconds of remaining runs, ``w`` workers and
+        ``S`` ≈ 1 s start-up per worker, is at least another ``S``; else every run stays in this
+        process. On 2 cores with 5-8 ms per run that means one process below roughly 600 runs.
     noise : {"paper", "paper-variance", "none"}
         Noise preset (:data:`optcal.measurements.NOISE_PRESETS`); ``sigma_pos`` [m], ``sigma_rot``
         [rad], ``sigma_enc`` [rad] override single values.
@@ -426,8 +563,9 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
     method : {"lls", "ipopt"}
     weighting : {"sigma", "unweighted"}
         Identification weights: the noise σ (default) or 1 m / 1 rad (the plain SI pseudo-inverse).
-    chunk : int
-        Runs per task sent to the executor (does not change results).
+    chunk : int or None
+        Runs per task sent to the executor or pool (does not change results). None: from the timed
+        runs, at least 0.2 s of work per task, but no more than an equal share per worker.
     progress : bool
         Show a tqdm progress bar on stderr.
 
@@ -444,17 +582,10 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
     for name, q in items:
         q = problem.check_configurations(np.asarray(q, dtype=float), what=f"design {name!r}: configuration")
         prepared.append((str(name), q))
-    portable = _portable(problem) if executor is not None or (workers or 1) > 1 else problem
-    tasks, spans = [], []
-    for name, q in prepared:
-        spans.append([])
-        for a, b in _chunks(len(seeds), max(1, int(chunk))):
-            spans[-1].append(len(tasks))
-            tasks.append((portable, settings, q_valid, q, q.shape[0], seeds[a:b], a == 0))
-    results = _execute(tasks, executor, workers, progress)
+    results = _execute(problem, [(settings, q_valid, q, q.shape[0]) for _, q in prepared], seeds, executor,
+                       workers, chunk, progress)
     studies = []
-    for (name, q), span in zip(prepared, spans):
-        rows = [r for i in span for r in results[i]]
+    for (name, q), rows in zip(prepared, results):
         idx = observability_indices(problem.model.jacobian_batch(q))
         studies.append(_collect(name, q, q.shape[0], rows, idx))
     return StudyResult(problem=problem.name, designs=studies, settings=_settings_json(settings, noise, weighting),
@@ -464,7 +595,7 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
 def size_sweep(problem: Problem, sizes=None, *, runs=100, n_validation=100, rng=None, executor=None, workers=None,
                noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None,
                angle_error=PAPER_ERRORS["angle"], length_error=PAPER_ERRORS["length"],
-               error_distribution="sign", method="lls", weighting="sigma", chunk=50, progress=False):
+               error_distribution="sign", method="lls", weighting="sigma", chunk=None, progress=False):
     """Random designs of each size (Figures 11–12): a fresh random design from the pool in every run.
 
     ``sizes`` defaults to ``problem.n_min … problem.n_max``; other parameters as :func:`simulate_study`.
@@ -480,16 +611,9 @@ def size_sweep(problem: Problem, sizes=None, *, runs=100, n_validation=100, rng=
     sizes = np.arange(problem.n_min, problem.n_max + 1) if sizes is None else np.asarray(sizes, dtype=int).ravel()
     if sizes.size == 0 or sizes.min() < 1 or sizes.max() > pool_size:
         raise OptcalError(f"sizes must lie between 1 and the pool size {pool_size}")
-    portable = _portable(problem) if executor is not None or (workers or 1) > 1 else problem
-    tasks, spans = [], []
-    for n in sizes:
-        spans.append([])
-        for a, b in _chunks(len(seeds), max(1, int(chunk))):
-            spans[-1].append(len(tasks))
-            tasks.append((portable, settings, q_valid, None, int(n), seeds[a:b], a == 0))
-    results = _execute(tasks, executor, workers, progress)
-    studies = [_collect(f"random n={n}", None, int(n), [r for i in span for r in results[i]], None)
-               for n, span in zip(sizes, spans)]
+    results = _execute(problem, [(settings, q_valid, None, int(n)) for n in sizes], seeds, executor, workers,
+                       chunk, progress)
+    studies = [_collect(f"random n={n}", None, int(n), rows, None) for n, rows in zip(sizes, results)]
     return SweepResult(problem=problem.name, sizes=sizes, studies=studies,
                        settings=_settings_json(settings, noise, weighting), runs=int(runs))
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import argparse
 import sys
 from pathlib import Path
 
@@ -30,8 +30,9 @@ def register(sub):
     p.add_argument("--validation", type=int, default=100, metavar="N",
                    help="validation configurations from the pool (default 100)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="worker processes (default: the machine's cores)")
+    p.add_argument("--workers", type=_workers, default="auto", metavar="N|auto",
+                   help="worker processes, at most the CPUs available (default auto: one process unless the "
+                        "study is long enough for a pool to pay for its ~1 s start-up per worker)")
     add_noise_arguments(p)
     add_error_arguments(p)
     p.add_argument("--method", choices=("lls", "ipopt"), default="lls",
@@ -41,6 +42,15 @@ def register(sub):
     p.add_argument("--plot", metavar="FILE.png", help="write Figures 13-16 style plots (sweep: FILE_sweep.png)")
     add_json_argument(p)
     p.set_defaults(func=run)
+
+
+def _workers(text):
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', got {text!r}") from None
 
 
 def _sizes(text, problem):
@@ -59,7 +69,7 @@ def run(args):
     problem = problem_from_args(args)
     if not (args.designs or args.random or args.sweep):
         raise OptcalError("nothing to simulate: give --designs, --random N or --sweep")
-    if args.runs < 1 or args.workers < 1 or args.seed < 0:
+    if args.runs < 1 or (args.workers != "auto" and args.workers < 1) or args.seed < 0:
         raise OptcalError("--runs and --workers must be positive and --seed non-negative")
     designs, seen = [], set()
     for path in args.designs:
