@@ -1,57 +1,69 @@
-"""Benchmark: the paper's calibration study, 500 runs x 3 designs on paper_4dof, 100 validation configurations.
+"""Benchmark: worker choice for the Monte-Carlo study (paper_4dof, the paper's Table 5 design, LLS).
 
-Wall time with 1 worker (in-process) and with 2 worker processes (spawned; the time includes starting
-them), printed with the ratio. Target: under 60 s with 2 workers. Also checks that both give identical
-numbers. Run by hand: ``python benchmarks/bench_simulation.py [--runs 500] [--workers 2]``.
-
-The designs: the paper's Table 5 (its proposed design) and two random 10-configuration designs.
+For a 200-run and a 2000-run study, one process runs each with ``workers=1`` (in-process), ``workers=2``
+(spawned pool; the time includes starting it) and ``workers="auto"`` (what ``optcal simulate`` does by
+default), and prints wall and CPU seconds (this process and its reaped children, i.e. the workers)
+with the wall-time ratio against 1 worker. It also checks that all three give identical numbers and
+prints the worker count that ``auto`` chose. Run by hand:
+``python benchmarks/bench_simulation.py [--runs 200 2000] [--repeat 1]``.
+The best of ``--repeat`` runs is printed (the machine may be shared).
 """
 
 import argparse
 import os
+import resource
 import time
 
 import numpy as np
 
 import optcal as oc
-from optcal.simulation import random_configurations, simulate_study
+import optcal.simulation as sim
 
 TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
               [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
               [-90, 180, 180, 180], [148.5, 0, -158, 30]]
 
 
+def _cpu():
+    self_, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return self_.ru_utime + self_.ru_stime + children.ru_utime + children.ru_stime
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=500)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--method", default="lls", choices=("lls", "ipopt"))
+    ap.add_argument("--runs", type=int, nargs="+", default=[200, 2000])
+    ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
     problem = oc.load_problem("paper_4dof")
-    designs = {"table5": np.radians(TABLE5_DEG), "random-a": random_configurations(problem, 10, rng=1),
-               "random-b": random_configurations(problem, 10, rng=2)}
-    # warm-up: compiled kernels are built/cached before any timing
-    simulate_study(problem, designs, runs=2, rng=0, method=args.method)
+    designs = {"table5": np.radians(TABLE5_DEG)}
+    sim.simulate_study(problem, designs, runs=4, rng=0)  # warm-up: compiled kernels built / loaded
 
-    t0 = time.perf_counter()
-    serial = simulate_study(problem, designs, runs=args.runs, rng=0, workers=1, method=args.method)
-    t_serial = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    parallel = simulate_study(problem, designs, runs=args.runs, rng=0, workers=args.workers, method=args.method)
-    t_parallel = time.perf_counter() - t0
+    chosen = []
+    choose = sim._choose_workers
+    sim._choose_workers = lambda *a: chosen.append(choose(*a)) or chosen[-1]
 
-    same = all(np.array_equal(a.delta_mean, b.delta_mean, equal_nan=True) and
-               np.array_equal(a.p_mean, b.p_mean, equal_nan=True)
-               for a, b in zip(serial.designs, parallel.designs))
-    n_ident = args.runs * len(designs)
-    print(f"paper_4dof study: {args.runs} runs x {len(designs)} designs, 100 validation configurations, "
-          f"method {args.method}, {os.cpu_count()} cores")
-    print(f"1 worker : {t_serial:7.2f} s  ({1e3 * t_serial / n_ident:.2f} ms per run)")
-    print(f"{args.workers} workers: {t_parallel:7.2f} s  (incl. process start-up)")
-    print(f"speed-up  : {t_serial / t_parallel:.2f}x   target < 60 s with 2 workers: "
-          f"{'met' if t_parallel < 60 else 'NOT met'}   identical results: {same}")
-    print()
-    print(serial.table())
+    print(f"paper_4dof, Table 5 design, LLS, 100 validation configurations, {sim._available_cpus()} CPUs available, "
+          f"load average {os.getloadavg()[0]:.2f} at start")
+    print(f"{'runs':>6} {'workers':>8} {'wall [s]':>9} {'CPU [s]':>8} {'wall / 1 worker':>16}  notes")
+    for runs in args.runs:
+        results, walls = {}, {}
+        for workers in (1, 2, "auto"):
+            best = None
+            for _ in range(args.repeat):
+                chosen.clear()
+                c0, t0 = _cpu(), time.perf_counter()
+                res = sim.simulate_study(problem, designs, runs=runs, rng=0, workers=workers)
+                wall, cpu = time.perf_counter() - t0, _cpu() - c0
+                if best is None or wall < best[0]:
+                    best = (wall, cpu, list(chosen))
+            results[workers], walls[workers] = res, best[0]
+            note = f"auto chose {best[2][0]} worker(s)" if workers == "auto" and best[2] else ""
+            if workers == "auto" and not best[2]:
+                note = "auto: every run done while timing"
+            print(f"{runs:>6} {workers!s:>8} {best[0]:>9.2f} {best[1]:>8.2f} {best[0] / walls[1]:>16.2f}  {note}")
+        same = all(np.array_equal(getattr(results[1].designs[0], k), getattr(results[w].designs[0], k), equal_nan=True)
+                   for w in (2, "auto") for k in ("delta_mean", "delta_var", "p_mean", "p_var"))
+        print(f"{'':>6} identical results for 1, 2 and auto: {same}")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,9 @@ Loading a shared library runs its code, so nothing is loaded that this process c
   library file (a regular file owned by the user) must have the recorded size and sha256. A missing
   library or manifest is built; anything else (garbled manifest, truncated, random, empty or foreign
   library) is rebuilt with a warning, never loaded.
+- What is loaded is a private copy, verified again just before ``ca.external`` and unlinked right
+  after: the dynamic loader would reuse a stale mapping of a path it loaded before, and a library
+  overwritten in place while mapped would crash the process.
 - After loading, the library's signature (inputs, outputs, names, sparsity sizes) is compared with the
   original Function and both are evaluated once at a fixed pseudo-random input (relative agreement
   1e-9). On a mismatch the library is discarded and rebuilt once, then the interpreted Function is

@@ -212,7 +212,7 @@ def _single_thread_blas():
 # and loading the compiled model), while one LLS run of the paper problems costs 3-8 ms.
 _WORKER_START = 1.0       # s, start-up of one worker process
 _TASK_SECONDS = 0.2       # s, least work per task sent to a worker (amortises the pickling round trip)
-_CALIBRATION_SECONDS = 0.05  # s, timed runs in this process before choosing
+_CALIBRATION_SECONDS = 0.1   # s, timed runs in this process before choosing
 
 
 def _available_cpus():
@@ -254,14 +254,36 @@ def _worker_count(workers):
     return int(workers)
 
 
+def _cpu_times():
+    """``(idle, total)`` CPU time of the whole machine in clock ticks (Linux /proc/stat), or None."""
+    try:
+        with open("/proc/stat") as fh:
+            values = [int(v) for v in fh.readline().split()[1:9]]
+        return values[3] + values[4], sum(values)  # idle + iowait; user ... steal
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _calibrate(problem, jobs, seeds, rows):
-    """Run the first runs here (they are results, not wasted), timing them; per-run cost [s].
+    """Run the first runs here (they are results, not wasted), timing them.
 
     Order: run 0 of every job, then run 1 of every job, ... so several designs/sizes are sampled.
-    The first run is not timed (it builds or loads the model in this process).
+    The first run is not timed (it builds or loads the model in this process). Returns the median
+    cost of one run [s] and the CPUs usable by workers: this process's one plus those the machine
+    left idle meanwhile (other programs' load counts; where /proc/stat is missing, all of them).
     """
     local, box = _local_problem(problem)
     times = []
+    before = _cpu_times()
+
+    def result():
+        cpus = _available_cpus()
+        after = _cpu_times()
+        if before is not None and after is not None and after[1] > before[1]:
+            idle = (after[0] - before[0]) / (after[1] - before[1]) * (os.cpu_count() or cpus)
+            cpus = max(1, min(cpus, 1 + int(idle + 0.5)))
+        return (float(np.median(times)) if times else 0.0), cpus
+
     for k in range(len(seeds)):
         for j, job in enumerate(jobs):
             t0 = time.perf_counter()
@@ -269,8 +291,8 @@ def _calibrate(problem, jobs, seeds, rows):
             if j or k:
                 times.append(time.perf_counter() - t0)
             if len(times) >= 3 and sum(times) >= _CALIBRATION_SECONDS:
-                return float(np.median(times))
-    return float(np.median(times)) if times else 0.0
+                return result()
+    return result()
 
 
 def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
@@ -289,12 +311,12 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
             _run_here(problem, jobs, seeds, rows, progress)
             return rows
     if workers == "auto" or chunk is None:
-        cost = _calibrate(problem, jobs, seeds, rows)
+        cost, usable = _calibrate(problem, jobs, seeds, rows)
         left = sum(r is None for job_rows in rows for r in job_rows)
         if left == 0:
             return rows
         if executor is None and workers == "auto":
-            workers = _choose_workers(cost * left, _WORKER_START, _available_cpus())
+            workers = _choose_workers(cost * left, _WORKER_START, usable)
             if workers == 1:
                 _run_here(problem, jobs, seeds, rows, progress)
                 return rows
@@ -552,7 +574,9 @@ def simulate_study(problem: Problem, designs, *, runs=500, n_validation=100, rng
         first runs are timed here (they count as results), and a pool is started only when its
         predicted saving, ``W - (S + W / w)`` for ``W`` seconds of remaining runs, ``w`` workers and
         ``S`` ≈ 1 s start-up per worker, is at least another ``S``; else every run stays in this
-        process. On 2 cores with 5-8 ms per run that means one process below roughly 600 runs.
+        process. ``w`` is at most the CPUs left idle by other programs while the runs were timed
+        (plus this process's own). On 2 idle cores with 3-8 ms per run that means one process below
+        roughly 500-1300 runs (summed over designs or sizes).
     noise : {"paper", "paper-variance", "none"}
         Noise preset (:data:`optcal.measurements.NOISE_PRESETS`); ``sigma_pos`` [m], ``sigma_rot``
         [rad], ``sigma_enc`` [rad] override single values.

@@ -152,3 +152,64 @@ def test_cli_simulate_bad_input(args, expect, tmp_path, capsys):
     err = capsys.readouterr().err
     assert expect in err and err.count("\n") == 1
     assert not plot.exists()
+
+
+# ------------------------------------------------------------------------------ workers and chunks
+
+
+def test_worker_choice_rule():
+    from optcal.simulation import _choose_workers, _chunk_size
+
+    # the 200-run study: ~1.4 s of runs against ~1 s per worker start-up -> one process
+    assert _choose_workers(1.4, 1.0, 2) == 1
+    assert _choose_workers(3.5, 1.0, 2) == 1    # would save 0.75 s: less than another start-up
+    assert _choose_workers(5.0, 1.0, 2) == 2    # saves 1.5 s
+    assert _choose_workers(14.0, 1.0, 2) == 2   # 2000 runs: 1 + 7 s instead of 14 s
+    assert _choose_workers(14.0, 1.0, 1) == 1
+    assert _choose_workers(30.0, 1.0, 8) == 8
+    assert _chunk_size(0.007, 2000, 2) == 29    # >= 0.2 s of work per task
+    assert _chunk_size(0.007, 10, 2) == 5       # but every worker gets a task
+    assert _chunk_size(1.0, 100, 2) == 1
+
+
+def test_auto_workers_and_chunks_do_not_change_results(p4, designs, monkeypatch):
+    import optcal.simulation as sim
+
+    serial = simulate_study(p4, designs, runs=40, rng=7, workers=1)
+    chosen = []
+    choose = sim._choose_workers
+    monkeypatch.setattr(sim, "_WORKER_START", 0.0)  # pretend start-up is free: auto picks a pool
+    monkeypatch.setattr(sim, "_cpu_times", lambda: None)  # and the (shared) machine idle
+    monkeypatch.setattr(sim, "_choose_workers", lambda *a: chosen.append(choose(*a)) or chosen[-1])
+    auto = simulate_study(p4, designs, runs=40, rng=7, workers="auto")
+    assert chosen == [min(2, sim._available_cpus())]  # (80 runs: the timed ones leave work for the pool)
+    with concurrent.futures.ThreadPoolExecutor(2) as ex:
+        threaded = simulate_study(p4, designs, runs=40, rng=7, executor=ex)  # chunk from the timed runs
+    for a, b, c in zip(_arrays(serial), _arrays(auto), _arrays(threaded)):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+    for d_serial, d_auto in zip(serial.designs, auto.designs):
+        np.testing.assert_array_equal(d_serial.typical_delta, d_auto.typical_delta)
+        np.testing.assert_array_equal(d_serial.typical_p, d_auto.typical_p)
+    s1 = size_sweep(p4, [3, 8], runs=6, rng=4, workers=1)
+    s2 = size_sweep(p4, [3, 8], runs=6, rng=4, workers="auto", chunk=2)
+    for a, b in zip(s1.studies, s2.studies):
+        np.testing.assert_array_equal(a.delta_mean, b.delta_mean)
+
+
+def test_cli_workers_capped_and_checked(capsys):
+    args = ["simulate", "paper_4dof", "--random", "10", "--runs", "4", "--json"]
+    assert main(args + ["--workers", "1"]) == 0
+    one = capsys.readouterr()
+    assert main(args + ["--workers", "1000"]) == 0
+    capped = capsys.readouterr()
+    assert capped.out == one.out and one.err == ""
+    assert capped.err.splitlines() == [f"optcal simulate: warning: workers=1000 capped to "
+                                       f"{oc.simulation._available_cpus()}, the CPUs available"]
+    for bad in ("0", "-3"):
+        assert main(args + ["--workers", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--workers" in err
+    with pytest.raises(SystemExit) as exc:  # argparse's own error: exit 2, one line
+        main(args + ["--workers", "x"])
+    assert exc.value.code == 2 and capsys.readouterr().err.count("\n") == 1
