@@ -439,7 +439,7 @@ def compile_function(f: ca.Function) -> ca.Function:
                               RuntimeWarning, stacklevel=2)
             else:
                 return f
-    except (OSError, subprocess.SubprocessError) as exc:  # CacheError is an OSError
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:  # CacheError is an OSError; casadi raises RuntimeError
         detail = exc
         if isinstance(exc, subprocess.CalledProcessError):
             first = (exc.stderr or b"").decode(errors="replace").strip().splitlines()[:1]

@@ -40,6 +40,7 @@ import math
 import multiprocessing
 import os
 import signal
+import threading
 import time
 import warnings
 
@@ -189,6 +190,14 @@ def _init_worker():
         os.environ[key] = "1"
     # Ctrl-C reaches the whole process group: the parent stops the workers, they print no tracebacks
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True, name="optcal-orphan").start()
+
+
+def _exit_with_parent(parent, interval=0.5):
+    """In a worker: exit once the parent is gone (even SIGKILLed it cannot stop us; we would block forever)."""
+    while os.getppid() == parent:
+        time.sleep(interval)
+    os._exit(1)
 
 
 @contextlib.contextmanager

@@ -89,7 +89,8 @@ def _cleanup(proc, marker):
             os.kill(pid, signal.SIGKILL)
 
 
-@pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted"),
+                                             (signal.SIGKILL, -9, None)])
 def test_signal_to_simulate_stops_every_worker(tmp_path, sig, code, word):
     marker = str(tmp_path / "cache")
     env = dict(os.environ, OPTCAL_CACHE_DIR=marker)
@@ -112,7 +113,8 @@ def test_signal_to_simulate_stops_every_worker(tmp_path, sig, code, word):
         out, err = proc.communicate(timeout=15)  # returns only when nobody holds our pipes any more
         elapsed = time.monotonic() - t0
         assert proc.returncode == code, err
-        assert err.splitlines() == [f"optcal simulate: {word}"]
+        if word:  # (after SIGKILL only the resource tracker speaks: it reports the pool's semaphores)
+            assert err.splitlines() == [f"optcal simulate: {word}"]
         assert elapsed < 10
         assert _wait_gone(marker) == []
     finally:
