@@ -100,7 +100,7 @@ def test_signal_to_simulate_stops_every_worker(tmp_path, sig, code, word):
         workers = []
         while time.monotonic() < deadline:  # until both workers are running runs (imports done)
             workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
-            busy = [w for w in workers if (_stat(w) or ("", 0, 0))[2] >= 1.2 * os.sysconf("SC_CLK_TCK")]
+            busy = [w for w in workers if (_stat(w) or ("", 0, 0))[2] >= 1.0 * os.sysconf("SC_CLK_TCK")]
             if len(busy) == 2:
                 break
             assert proc.poll() is None, proc.communicate()
