@@ -25,6 +25,7 @@ _EXPORTS = {
                         "identifiable_parameters"),
     "urdf": ("robot_from_urdf",),
     "problem_spec": ("ProblemSpec",),
+    "cell": ("Cell",),
     "io": ("list_problems", "load_problem", "read_configurations", "write_configurations_csv", "write_json"),
     "report": ("design_report", "write_report"),
     "codegen": ("compile_codegen", "generate_c"),

@@ -374,6 +374,10 @@ class Problem:
         Smallest and largest configuration-set sizes studied (the paper's n_L and n_M).
     source : str
         Where the numbers come from.
+    cell : optcal.Cell, optional
+        The measurement cell (tracker range, floor, acceptance cone, cell joint limits, configuration
+        separation, collision geometry; see :mod:`optcal.cell`): the candidate pool and every design stage
+        respect it. None: only the joint limits.
     """
 
     name: str
@@ -384,6 +388,7 @@ class Problem:
     n_min: int | None = None
     n_max: int = 50
     source: str = ""
+    cell: object = None
 
     def __post_init__(self):
         if not isinstance(self.robot, Robot):
@@ -419,6 +424,12 @@ class Problem:
             raise OptcalError(f"n_max = {self.n_max} is below n_min = {n_min}")
         object.__setattr__(self, "n_min", int(n_min))
         object.__setattr__(self, "n_max", int(self.n_max))
+        if self.cell is not None:
+            from .cell import Cell
+
+            if not isinstance(self.cell, Cell):
+                raise OptcalError(f"problem cell must be an optcal.Cell or None, got {type(self.cell).__name__}")
+            self.cell.validate(self)
 
     def replace(self, **changes):
         """A copy with some fields changed (validated again)."""

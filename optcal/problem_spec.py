@@ -127,6 +127,9 @@ class ProblemSpec:
         See :class:`Problem`.
     source : str
         Where the numbers come from (a problem file passes its ``__doc__``).
+    cell : optcal.Cell, optional
+        The measurement cell: tracker range, floor, acceptance cone, cell joint limits, minimum
+        separation of configurations, collision URDF (see :class:`optcal.Cell`).
     """
 
     name: str
@@ -150,6 +153,7 @@ class ProblemSpec:
     n_min: int | None = None
     n_max: int = 50
     source: str = ""
+    cell: object = None
 
     def __post_init__(self):
         if (self.table is None) == (self.urdf is None):
@@ -219,4 +223,5 @@ class ProblemSpec:
         step = auto_grid_step(robot, spec.max_pool) if isinstance(spec.grid_step, str) and spec.grid_step == "auto" \
             else spec.grid_step
         return Problem(name=spec.name, robot=robot, parameters=spec.declared(robot), measurement=spec.measurement,
-                       grid_step=step, n_min=spec.n_min, n_max=spec.n_max, source=(spec.source or "").strip())
+                       grid_step=step, n_min=spec.n_min, n_max=spec.n_max, source=(spec.source or "").strip(),
+                       cell=spec.cell)

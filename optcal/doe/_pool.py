@@ -164,11 +164,22 @@ class Pool:
         Candidate configurations [rad] (default: ``problem.candidates()``).
     J : array-like, shape (N, q, m), optional
         Their Jacobian blocks (default: computed with ``problem.model.jacobian_batch``).
+    constrained : bool
+        Keep only the candidates that meet the problem's cell and are free of self-collision
+        (:func:`optcal.cell.filter_pool`; ``filtering`` records what each constraint removed). Default True.
     """
 
-    def __init__(self, problem, Q=None, J=None):
+    def __init__(self, problem, Q=None, J=None, *, constrained=True):
         self.problem = problem
         self.Q = np.ascontiguousarray(problem.candidates() if Q is None else Q, dtype=float)
+        self.filtering = None
+        if constrained:
+            from ..cell import filter_pool
+
+            keep, self.filtering = filter_pool(problem, self.Q)
+            if not keep.all():
+                self.Q = np.ascontiguousarray(self.Q[keep])
+                J = None if J is None else np.asarray(J)[keep]
         if J is None:
             J = problem.model.jacobian_batch(self.Q)
         self.J = np.ascontiguousarray(J, dtype=float)
@@ -182,4 +193,8 @@ class Pool:
         p = self.problem
         steps = [f"{s * 1000:g} mm" if j.kind == "prismatic" else f"{math.degrees(s):g}°"
                  for j, s in zip(p.robot.joints, p.steps)]
-        return f"grid pool of {self.size} candidate configurations (grid step {', '.join(dict.fromkeys(steps))})"
+        text = f"grid pool of {self.size} candidate configurations (grid step {', '.join(dict.fromkeys(steps))})"
+        f = self.filtering
+        if f is not None and f["kept"] < f["candidates"]:
+            text = text[:-1] + f"; {f['kept']} of {f['candidates']} left by the cell and self-collision)"
+        return text

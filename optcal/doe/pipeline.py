@@ -72,6 +72,10 @@ class DesignSettings:
     ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; the
                                   ``ipopt.`` prefix is added)
     progress : bool               progress bars on stderr (the CLI sets it on a terminal only)
+    min_separation : float or None  smallest Euclidean joint-space distance between two configurations
+                                  [rad, m] kept by every stage; None: the problem cell's
+                                  ``min_separation``, else :data:`optcal.cell.DEFAULT_MIN_SEPARATION` (5°)
+    replicates : bool             allow repeated configurations (min_separation 0)
     """
 
     n_poses: int | None = None
@@ -86,6 +90,8 @@ class DesignSettings:
     certificate: str = "full"
     ipopt_options: dict = field(default_factory=dict)
     progress: bool = False
+    min_separation: float | None = None
+    replicates: bool = False
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -102,7 +108,9 @@ class DesignSettings:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
         set_("threshold", threshold)
         set_("certificate", _checks.choice(self.certificate, CERTIFICATE_MODES, "certificate mode"))
-        for flag in ("shrink", "polish", "progress"):
+        if self.min_separation is not None:
+            set_("min_separation", _checks.non_negative(self.min_separation, "min_separation [rad, m]"))
+        for flag in ("shrink", "polish", "progress", "replicates"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise OptcalError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
         if not isinstance(self.ipopt_options, dict) or not all(isinstance(k, str) for k in self.ipopt_options):
@@ -115,6 +123,19 @@ class DesignSettings:
 
     def to_dict(self):
         return dataclasses.asdict(self)
+
+    def separation(self, problem):
+        """The minimum separation [rad, m] this design keeps for ``problem`` (0 with ``replicates``)."""
+        from ..cell import DEFAULT_MIN_SEPARATION
+
+        if self.replicates:
+            return 0.0
+        if self.min_separation is not None:
+            return self.min_separation
+        cell = getattr(problem, "cell", None)
+        if cell is not None and cell.min_separation is not None:
+            return cell.min_separation
+        return DEFAULT_MIN_SEPARATION
 
 
 @dataclass(kw_only=True)
@@ -141,6 +162,9 @@ class DesignResult(Result):
     timings : dict                 seconds per stage
     size_selection : dict or None  n / O1ˢ selection summary when it ran
     settings : dict                the :class:`DesignSettings` used
+    measurement : str or None      the problem's measurement model
+    min_separation : float or None the minimum joint-space separation kept [rad, m]
+    collision : dict or None       whether self-collision was checked (:func:`optcal.collision.collision_status`)
     """
 
     problem: str | None
@@ -157,6 +181,9 @@ class DesignResult(Result):
     timings: dict = field(default_factory=dict)
     size_selection: dict | None = None
     settings: dict = field(default_factory=dict)
+    measurement: str | None = None
+    min_separation: float | None = None
+    collision: dict | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -175,10 +202,13 @@ class DesignResult(Result):
 
         return {
             "problem": self.problem,
+            "measurement": self.measurement,
             "method": self.method,
             "seed": self.seed,
             "n": self.n,
             "n_distinct": int(self.n_distinct),
+            "min_separation": self.min_separation,
+            "self_collision": self.collision,
             "joint_names": list(self.joint_names),
             "configurations_deg": [[float(v) for v in row] for row in self.q_deg],
             "indices": {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5") if k in self.indices},
@@ -230,7 +260,9 @@ class DesignResult(Result):
                    certificate=data.get("certificate"), success=bool(data.get("success", True)), status=status,
                    message=str(data.get("message", "")), nit=int(data.get("nit", 0)), stages=data.get("stages") or {},
                    timings=data.get("timings") or {}, size_selection=data.get("size_selection"),
-                   settings=data.get("settings") or {})
+                   settings=data.get("settings") or {}, measurement=data.get("measurement"),
+                   min_separation=data.get("min_separation"),
+                   collision=data.get("self_collision") if isinstance(data.get("self_collision"), dict) else None)
 
 
 def read_design(path, problem=None):
@@ -355,13 +387,19 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
              + (["certificate"] if s.certificate != "none" else []))
     st = _Stages(names, s.progress)
     stages = {}
+    delta = s.separation(problem)
     try:
         pool = st.run("pool", _stage_pool, problem, pool)
+        stages["pool"] = _pool_summary(problem, pool)
         n, o1_min, size_info = s.n_poses, s.o1_min, None
         if need_size:
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
             size_rng = seed if seed is not None else np.random.default_rng(gen.integers(2 ** 63))
             n, o1_min, size_info = st.run("size", _stage_size, problem, pool, s, size_rng)
+        if pool.filtering is not None and n > pool.size:
+            from ..cell import infeasible_message
+
+            raise OptcalError(f"problem {problem.name!r}: {infeasible_message(pool.filtering, n)}")
         n = check_size(problem, n, pool.size)
         o1_min = o1_min if proposed else None
         ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
@@ -371,12 +409,15 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         Q, lm, off_grid = pool.Q[ex.indices], ex.lmin, False
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
         if "shrink" in names:
-            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K)
-            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.nit, "replacements": sh.replacements}
-            if sh.lmin > lm:
+            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K, min_separation=delta)
+            broken = _fits(problem, sh.Q, delta)
+            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.nit, "replacements": sh.replacements,
+                                **({"rejected": broken} if broken else {})}
+            if sh.lmin > lm and not broken:
                 Q, lm, off_grid = sh.Q, sh.lmin, True
         if "polish" in names:
-            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options)
+            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options,
+                        min_separation=delta)
             stages["polish"] = {"O1": po.o1, "O3": po.o3, "improved": po.improved, "ipopt_status": po.ipopt_status,
                                 "ipopt_success": po.success, "iterations": po.nit, "message": po.message}
             if po.improved:
@@ -396,10 +437,14 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     if o1_min is not None and idx["O1"] < o1_min * (1 - 1e-9):
         success, status = False, -3
         messages.append(f"O1 = {idx['O1']:.6g} is below O1_min = {o1_min:.6g}")
+    broken = _fits(problem, Q, delta)
+    if broken:  # cannot happen: every stage result is checked; never return such a design silently
+        raise OptcalError(f"internal error: the design breaks its constraints ({'; '.join(broken)})")
     return DesignResult(problem=problem.name, method=s.method, seed=seed, n=n, joint_names=problem.joint_names,
                         Q=Q, indices=idx, o1_min=o1_min, certificate=cert, success=success, status=status,
                         message="; ".join(messages), nit=ex.nit, stages=stages, timings=st.timings,
-                        size_selection=size_info, settings=s.to_dict())
+                        size_selection=size_info, settings=s.to_dict(), measurement=problem.measurement,
+                        min_separation=delta, collision=stages["pool"]["collision"])
 
 
 def _settings(settings, **overrides):
@@ -418,6 +463,30 @@ def _stage_pool(problem, pool):
     pool = Pool(problem) if pool is None else pool
     _check_identifiable(problem, pool)
     return pool
+
+
+def _pool_summary(problem, pool):
+    """``stages.pool``: the pool's size and what the cell and the self-collision check removed from it."""
+    from ..collision import collision_status
+
+    f = pool.filtering
+    out = {"size": pool.size, "description": pool.describe()}
+    if f is not None:
+        out.update(candidates=f["candidates"], removed=f["removed"], worst_violation=f["worst"],
+                   collision=f["collision"])
+    else:
+        out["collision"] = collision_status(problem)
+        out["collision"]["note"] = "the pool was given unfiltered (Pool(constrained=False))"
+    if getattr(problem, "cell", None) is not None:
+        out["cell"] = problem.cell.to_dict(problem)
+    return out
+
+
+def _fits(problem, Q, delta):
+    """The reasons why Q breaks the cell, the separation or self-collision ([] when it fits)."""
+    from ..cell import admissible
+
+    return admissible(problem, Q, delta)
 
 
 def _check_identifiable(problem, pool, sample=400):

@@ -1,4 +1,5 @@
-"""IPOPT polish of the continuous joint angles: maximise O3 subject to O1 ≥ O1ˢ and the joint limits.
+"""IPOPT polish of the continuous joint angles: maximise O3 subject to O1 ≥ O1ˢ, the joint limits, the
+problem's cell and a minimum separation of the configurations.
 
 The max-min-eigenvalue problem is written in the smooth epigraph form (DOMAIN.md)::
 
@@ -7,7 +8,9 @@ The max-min-eigenvalue problem is written in the smooth epigraph form (DOMAIN.md
     s.t.      M(q) − t·I = L·Lᵀ,        diag L ≥ 0       (so t ≤ λmin M(q))
               M(q) = L2·L2ᵀ,             diag L2 ≥ ε
               2·Σ log diag L2 ≥ 2m·log(O1ˢ·√n)             (log det M(q): O1 ≥ O1ˢ)
-              q_min ≤ q ≤ q_max
+              q_min ≤ q ≤ q_max                                     (robot and cell limits)
+              lb_c ≤ c(q_i) ≤ ub_c          for every i           (the cell: floor, range, box, cone)
+              ‖q_i − q_j‖² ≥ δ²             for every i < j       (minimum separation δ)
 
 with M(q) = Σ_i J(q_i)ᵀJ(q_i) built from the model's exact identification Jacobian at the nominal
 parameters: one configuration's JᵀJ as an SX Function, mapped over the n configurations
@@ -15,7 +18,12 @@ parameters: one configuration's JᵀJ as an SX Function, mapped over the n confi
 Hessian of the Lagrangian from mapped per-configuration Functions too (:func:`_polish_nlp`), so no
 expression is repeated n times. L and L2 start from
 Cholesky factors of M(q0) − t0·I and M(q0). The result is evaluated afresh; the polish keeps the
-better of start and result (O3 higher and O1 ≥ O1ˢ), so it never returns a worse design.
+better of start and result (O3 higher and O1 ≥ O1ˢ), so it never returns a worse design. The cell rows
+c(q_i) (:meth:`optcal.Cell.casadi_constraints`, tightened by a margin of 1e-7) are one more mapped
+per-configuration Function, with their Jacobian blocks and Hessian terms; the separation rows are
+quadratic in q. The result is checked afresh against the cell, the separation and self-collision
+(:mod:`optcal.collision`); a result that breaks any of them is walked back towards the start, or
+rejected (the start kept), so the polish never returns an infeasible design.
 """
 
 from __future__ import annotations
@@ -83,7 +91,7 @@ def _cholesky(A):
         return np.linalg.cholesky((V * np.maximum(w, 0.0)) @ V.T + ridge * np.eye(A.shape[0]))
 
 
-def _polish_nlp(model, n, tril, diag_idx, use_o1):
+def _polish_nlp(model, n, tril, diag_idx, use_o1, cell_rows=None, pairs=()):
     """The polish NLP for n configurations and its derivative Functions (nlpsol options).
 
     Variables ``x = (q_1 … q_n, t, L, L2)``; constraints ``g = (tril(M − tI − LLᵀ), tril(M − L2L2ᵀ)
@@ -93,6 +101,10 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1):
     Lagrangian, which is block diagonal (M enters g linearly, with multiplier ``μ = λ_R1 + λ_R2``;
     t, L, L2 do not mix with q). So no expression is repeated n times and no derivative is taken
     through the map.
+
+    ``cell_rows = (q, c)``: an SX column c(q) of cell constraints of one configuration, appended for every
+    configuration (rows ``c(q_1), …, c(q_n)``); ``pairs``: (i, j) index pairs whose ``‖q_i − q_j‖²`` rows
+    follow.
     """
     from ..identification import _nlpsol_convention
 
@@ -107,8 +119,17 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1):
     jtj_expr = ca.vertcat(*[JtJ[i, j] for i, j in tril])
     jtj = ca.Function("optcal_polish_jtj", [qi], [jtj_expr], ["q"], ["jtj"])
     djtj = ca.Function("optcal_polish_djtj", [qi], [ca.jacobian(jtj_expr, qi)], ["q"], ["djtj"])
-    Hi = ca.hessian(ca.dot(mu, jtj_expr), qi)[0]
-    hq = ca.Function("optcal_polish_hq", [qi, mu], [ca.triu(Hi) if conv["triu"] else ca.tril(Hi)], ["q", "mu"], ["h"])
+    kc = 0 if cell_rows is None else cell_rows[1].numel()
+    nu = ca.SX.sym("nu", kc)
+    lag_i = ca.dot(mu, jtj_expr)
+    if kc:
+        c_q = ca.substitute(cell_rows[1], cell_rows[0], qi)
+        cf = ca.Function("optcal_polish_cell", [qi], [c_q], ["q"], ["c"])
+        dcf = ca.Function("optcal_polish_dcell", [qi], [ca.jacobian(c_q, qi)], ["q"], ["dc"])
+        lag_i = lag_i + ca.dot(nu, c_q)
+    Hi = ca.hessian(lag_i, qi)[0]
+    hq = ca.Function("optcal_polish_hq", [qi, mu, nu], [ca.triu(Hi) if conv["triu"] else ca.tril(Hi)],
+                     ["q", "mu", "nu"], ["h"])
     # g from the lower triangle of M and z = (t, L, L2), with its z-derivatives (M enters linearly)
     Mv = ca.SX.sym("M", nL)
     M_s = ca.SX.zeros(m, m)
@@ -141,15 +162,39 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1):
     extra = n_g - 2 * nL   # the log det row does not contain M
     dM = djtj.map("optcal_polish_djtj_map", "serial", n, [], [])(Q)          # nL × (n·d)
     jac = ca.horzcat(ca.vertcat(dM, dM, ca.MX(extra, n * d)), g_z)
-    jac_g = ca.Function("nlp_jac_g", [x, p], [g, jac] if conv["jac_g_with_g"] else [jac], ["x", "p"],
+    n_z = zx.numel()
+    g_parts, jac_parts = [g], [jac]
+    if kc:
+        g_parts.append(ca.vec(cf.map("optcal_polish_cell_map", "serial", n, [], [])(Q)))      # kc·n
+        dC = dcf.map("optcal_polish_dcell_map", "serial", n, [], [])(Q)                        # kc × (n·d)
+        jac_parts.append(ca.horzcat(ca.diagcat(*ca.horzsplit(dC, d)), ca.MX(n * kc, n_z)))
+    if pairs:
+        D = np.zeros((n, len(pairs)))
+        for k, (i, j) in enumerate(pairs):
+            D[i, k], D[j, k] = 1.0, -1.0
+        Dm = ca.DM(ca.Sparsity.triplet(n, len(pairs), *np.nonzero(D)), D[np.nonzero(D)])
+        diff = Q @ Dm                                                                        # d × P
+        g_parts.append(ca.sum1(diff * diff).T)
+        # ∂‖q_i − q_j‖²/∂q_i = 2(q_i − q_j)ᵀ, ∂/∂q_j = −2(q_i − q_j)ᵀ: block i of the rows is diag(D[i, :])·diffᵀ
+        jac_parts.append(ca.horzcat(*[2 * ca.diag(Dm[i, :].T) @ diff.T for i in range(n)], ca.MX(len(pairs), n_z)))
+    g_all = ca.vertcat(*g_parts)
+    jac = ca.vertcat(*jac_parts)
+    n_all = g_all.numel()
+    jac_g = ca.Function("nlp_jac_g", [x, p], [g_all, jac] if conv["jac_g_with_g"] else [jac], ["x", "p"],
                         ["g", "jac_g_x"] if conv["jac_g_with_g"] else ["jac_g_x"])
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
-    Hq = hq.map("optcal_polish_hq_map", "serial", n, [1], [])(Q, lam_g[:nL] + lam_g[nL:2 * nL])   # d × (n·d)
-    _, _, H_rest = cons(Msum, zx, lam_g)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_all)
+    NU = ca.reshape(lam_g[n_g:n_g + kc * n], kc, n) if kc else ca.MX(0, n)
+    Hq = hq.map("optcal_polish_hq_map", "serial", n, [1], [])(Q, lam_g[:nL] + lam_g[nL:2 * nL], NU)  # d × (n·d)
+    _, _, H_rest = cons(Msum, zx, lam_g[:n_g])
     H = ca.diagcat(*ca.horzsplit(Hq, d), H_rest)
+    if pairs:
+        # Σ_p λ_p ‖q_i − q_j‖² has the constant Hessian 2·(D diag(λ) Dᵀ) ⊗ I_d in q
+        A = 2 * (Dm @ ca.diag(lam_g[n_g + kc * n:]) @ Dm.T)
+        Hs = ca.diagcat(ca.kron(A, ca.DM.eye(d)), ca.MX(n_z, n_z))
+        H = H + (ca.triu(Hs) if conv["triu"] else ca.tril(Hs))
     hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"],
                            ["hess_gamma_x_x"])
-    return {"x": x, "p": p, "f": -x[n * d], "g": g}, {"jac_g": jac_g, "hess_lag": hess_lag}
+    return {"x": x, "p": p, "f": -x[n * d], "g": g_all}, {"jac_g": jac_g, "hess_lag": hess_lag}
 
 
 def _indices(Q, jac, thr):
@@ -160,8 +205,22 @@ def _indices(Q, jac, thr):
     return lm, ld, ld >= thr
 
 
-def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None):
+_CELL_MARGIN = 1e-7  # [m; on the cone's cosine; on the separation's root]: the result meets the constraints afresh
+
+
+def _admissible(problem, Q, min_separation):
+    """The design Q meets the cell, the separation and is free of self-collision (where checked)."""
+    from ..cell import admissible
+
+    return not admissible(problem, Q, min_separation)
+
+
+def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None,
+                  min_separation=0.0):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
+
+    ``min_separation`` [rad, m] is the smallest joint-space distance kept between two configurations (0:
+    none); the problem's cell (``problem.cell``) adds its rows and tighter joint limits.
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
     when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names
@@ -178,7 +237,15 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     tril = [(i, j) for j in range(m) for i in range(j, m)]
     diag_idx = [k for k, (i, j) in enumerate(tril) if i == j]
     use_o1 = np.isfinite(thr)
-    nlp, derivatives = _polish_nlp(model, n, tril, diag_idx, use_o1)
+    cell = getattr(problem, "cell", None)
+    cell_rows, lbc, ubc = None, np.zeros(0), np.zeros(0)
+    if cell is not None:
+        q_sym = ca.SX.sym("q", d)
+        c_expr, lbc, ubc = cell.casadi_constraints(problem, q_sym, margin=_CELL_MARGIN)
+        cell_rows = (q_sym, c_expr) if c_expr.numel() else None
+    delta = float(min_separation)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if delta > 0 else []
+    nlp, derivatives = _polish_nlp(model, n, tril, diag_idx, use_o1, cell_rows, pairs)
     x = nlp["x"]
     opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
@@ -192,7 +259,7 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     L0 = _cholesky(M0 - t0 * np.eye(m))
     L20 = _cholesky(M0)
     x0 = np.concatenate([Q0.ravel(), [t0], _lower_values(L0), _lower_values(L20)])
-    lims = problem.robot.limits
+    lims = problem.robot.limits if cell is None else cell.joint_limits(problem)
     lbx = np.full(x.numel(), -np.inf)
     ubx = np.full(x.numel(), np.inf)
     lbx[:n * d] = np.tile(lims[:, 0], n)
@@ -200,11 +267,16 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     off = n * d + 1
     lbx[[off + k for k in diag_idx]] = 0.0
     lbx[[off + nL + k for k in diag_idx]] = 1e-8
-    n_g = nlp["g"].numel()
+    n_g = nlp["g"].numel() - (len(lbc) * n if cell_rows is not None else 0) - len(pairs)
     lbg = np.zeros(n_g)
     ubg = np.zeros(n_g)
     if use_o1:
         lbg[-1], ubg[-1] = thr + margin, np.inf
+    if cell_rows is not None:
+        lbg, ubg = np.concatenate([lbg, np.tile(lbc, n)]), np.concatenate([ubg, np.tile(ubc, n)])
+    if pairs:
+        lbg = np.concatenate([lbg, np.full(len(pairs), (delta + _CELL_MARGIN) ** 2)])
+        ubg = np.concatenate([ubg, np.full(len(pairs), np.inf)])
     x0 = np.clip(x0, lbx, ubx)
     sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     stats = solver.stats()
@@ -215,16 +287,18 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     iterations = int(stats.get("iter_count", 0))
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
     lm1, ld1, ok1 = _indices(Q1, model.jacobian_batch, thr)
-    if not ok1 and ok0:
-        # Constraint met only to IPOPT's tolerance: step back along the segment from the start.
+    fits1 = _admissible(problem, Q1, delta)
+    if not (ok1 and fits1) and ok0:
+        # A constraint met only to IPOPT's tolerance (or a collision): step back along the segment from the start.
         for alpha in (0.999, 0.99, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2):
             Qa = Q0 + alpha * (Q1 - Q0)
             lma, lda, oka = _indices(Qa, model.jacobian_batch, thr)
-            if oka and lma > lm0:
-                Q1, lm1, ld1, ok1 = Qa, lma, lda, oka
+            if oka and lma > lm0 and _admissible(problem, Qa, delta):
+                Q1, lm1, ld1, ok1, fits1 = Qa, lma, lda, oka, True
                 break
-    # Kept when it meets O1ˢ and beats the start, or when the start did not meet O1ˢ at all.
-    improved = bool(np.isfinite(lm1) and ok1 and (lm1 > lm0 or not ok0))
+    # Kept when it meets O1ˢ and beats the start, or when the start did not meet O1ˢ at all; and always
+    # only when it meets the cell, the separation and is free of self-collision.
+    improved = bool(np.isfinite(lm1) and ok1 and fits1 and (lm1 > lm0 or not ok0))
     if improved:
         Q, lm, ld = Q1, lm1, ld1
         message = f"IPOPT {status} after {iterations} iterations: O3 {math.sqrt(max(lm0, 0)):.6g} -> {math.sqrt(lm1):.6g}"
@@ -232,7 +306,8 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
             message += " (the start did not meet O1_min)"
     else:
         Q, lm, ld = Q0, lm0, ld0
-        why = "O1 constraint violated" if not ok1 else "no O3 gain"
+        why = ("O1 constraint violated" if not ok1 else
+               "cell, separation or self-collision violated" if not fits1 else "no O3 gain")
         message = f"IPOPT {status} after {iterations} iterations; start kept ({why})"
     code = 0 if status == "Solve_Succeeded" else 1 if success else -1 if status == "Maximum_Iterations_Exceeded" else -2
     return PolishResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(math.sqrt(max(lm, 0.0))),

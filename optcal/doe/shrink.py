@@ -8,8 +8,14 @@ that angle's counter k_ij goes up by one. The rounds stop when every k_ij has re
 
 One deviation from the paper, for speed, which does not change the result of any round: when no
 angle's window holds a strict improvement, the replacements the paper would make are no-ops, so all
-remaining counters are raised together instead of one per round. Joint limits are respected by the
-windows, so the result is always inside the limits.
+remaining counters are raised together instead of one per round. Joint limits (the robot's, narrowed by
+the cell's) are respected by the windows, so the result is always inside the limits.
+
+Constraints: a replacement is a candidate only when the changed configuration meets the problem's cell
+(:meth:`optcal.Cell.feasible`) and stays at least ``min_separation`` from every other configuration of the
+design; the chosen replacement is checked for self-collision (:mod:`optcal.collision`, where available)
+and skipped for the next best when it collides. The start must meet them (an exchange design from the
+filtered pool does), so the result does.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ class ShrinkResult(Result):
     replacements: int
 
 
-def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
+def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, min_separation=0.0):
     """Refine the configurations ``Q0`` (n, d) [rad] by set shrinking; never returns a worse design.
 
     Parameters
@@ -48,11 +54,17 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
     K : int                             window halvings per joint angle
     pieces : int                        each window is rasterised into this many pieces
     delta : array-like, shape (d,)      window widths Δθ [rad] (default: the grid steps)
+    min_separation : float              smallest joint-space distance between two configurations [rad, m]
     """
+    from ..cell import TOL
+    from ..collision import collision_free
+
     jac = problem.model.jacobian_batch
     Q = np.array(Q0, dtype=float)
     n, d = Q.shape
-    lims = problem.robot.limits
+    cell = getattr(problem, "cell", None)
+    lims = problem.robot.limits if cell is None else cell.joint_limits(problem)
+    sep = float(min_separation) * (1 + 1e-9)
     delta = problem.steps if delta is None else np.broadcast_to(np.asarray(delta, dtype=float), (d,))
     J = jac(Q)
     m = J.shape[2]
@@ -81,8 +93,22 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
         lm_c = np.linalg.eigvalsh(A)[:, 0]
         ld_c = slogdet_pd(A)
         score = np.where(ld_c >= thr, lm_c, -np.inf)
+        if cell is not None:
+            score[~cell.feasible(problem, Qc, tol=TOL / 10)] = -np.inf
+        if sep > 0 and n > 1:
+            owner = np.repeat(ii, P)
+            dist = np.linalg.norm(Qc[:, None, :] - Q[None, :, :], axis=2)   # (A·P, n)
+            dist[np.arange(Qc.shape[0]), owner] = np.inf
+            score[dist.min(axis=1) < sep] = -np.inf
+        gain = lm + 1e-12 * max(abs(lm), 1.0)
         best = int(np.argmax(score))
-        if score[best] > lm + 1e-12 * max(abs(lm), 1.0):
+        while score[best] > gain:  # the best replacement that is free of self-collision
+            free = collision_free(problem, Qc[best:best + 1])
+            if free is None or free[0]:
+                break
+            score[best] = -np.inf
+            best = int(np.argmax(score))
+        if score[best] > gain:
             a = best // P
             i, j = int(ii[a]), int(jj[a])
             Q[i, j] = values.ravel()[best]

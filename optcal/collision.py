@@ -1,0 +1,222 @@
+"""Self-collision checks on a URDF's collision geometry, with pinocchio and coal (optional).
+
+pinocchio (PyPI ``pin``, which brings coal) is used only when it can be imported: ``pip install
+'optcal[collision]'``. Without it, or without collision geometry, nothing is checked and
+:func:`collision_status` says why (design output: "self-collision not checked").
+
+The geometry comes from the problem's collision URDF (``Cell(collision_urdf=...)``, for a DH/MDH problem
+with a URDF twin) or the robot's own URDF (``Robot.source_path``) when it has ``<collision>`` elements.
+Meshes named ``package://PKG/...`` are looked up in the URDF's directory and its parent, the directories of
+``$ROS_PACKAGE_PATH`` (and their parents) and example-robot-data's ``share`` directory when that package is
+installed. Every pair of geometries is checked except those on the same or on adjacent links (parent and
+child joint: their meshes touch at the joint) and the pairs that an SRDF next to the URDF (same name,
+``.srdf``) disables. Our joints are matched to the URDF's by name (``Robot.joint_labels``), or else in
+order when the URDF has exactly as many one-degree-of-freedom joints; a continuous joint gets
+``(cos q, sin q)``. Joint angles are passed unchanged, so a DH twin must share the URDF's zero position.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import OptcalError
+
+__all__ = ["collision_status", "collision_free", "colliding_pairs", "NOT_CHECKED"]
+
+NOT_CHECKED = "self-collision not checked"
+
+
+def _pinocchio():
+    try:
+        import pinocchio
+    except ImportError:
+        return None
+    return pinocchio
+
+
+def _source(problem):
+    """(URDF path or None, reason when None)."""
+    cell = getattr(problem, "cell", None)
+    if cell is not None and not cell.check_collisions:
+        return None, "switched off in the cell (check_collisions=False)"
+    if cell is not None and cell.collision_urdf is not None:
+        return cell.collision_urdf, None
+    robot = problem.robot
+    if robot.source_path is not None and robot.collision_links:
+        return robot.source_path, None
+    if robot.source_path is not None:
+        return None, f"{Path(robot.source_path).name} has no collision geometry on the chain"
+    return None, "the robot has no collision geometry (a parameter table; give Cell(collision_urdf=...))"
+
+
+@functools.lru_cache(maxsize=1)
+def _erd_share():
+    """example-robot-data's ``share`` directory (holding ``example-robot-data/``), or None."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    for f in dist.files or ():
+        name = str(f).replace("\\", "/")
+        if name.endswith("share/example-robot-data/package.xml"):
+            return str(Path(dist.locate_file(f)).parents[1])
+    return None
+
+
+def _package_dirs(urdf):
+    dirs = [urdf.parent, urdf.parent.parent]
+    for entry in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep):
+        if entry:
+            dirs += [Path(entry), Path(entry).parent]
+    share = _erd_share()
+    if share is not None:
+        dirs.append(Path(share))
+    out = []
+    for d in dirs:
+        if d.is_dir() and str(d) not in out:
+            out.append(str(d))
+    return out
+
+
+class _Checker:
+    """pinocchio model, geometry model and data for one URDF, with the joint map of one robot."""
+
+    def __init__(self, pin, urdf, labels, n_joints):
+        self.pin = pin
+        urdf = Path(urdf)
+        if not urdf.is_file():
+            raise OptcalError(f"collision URDF not found: {urdf}")
+        try:
+            self.model = pin.buildModelFromUrdf(str(urdf))
+            self.geom = pin.buildGeomFromUrdf(self.model, str(urdf), pin.GeometryType.COLLISION,
+                                              package_dirs=_package_dirs(urdf))
+        except Exception as exc:  # pinocchio raises ValueError/RuntimeError for a missing mesh or bad XML
+            raise _Unavailable(f"cannot load the collision geometry of {urdf.name}: "
+                               f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        if len(self.geom.geometryObjects) < 2:
+            raise _Unavailable(f"{urdf.name} has fewer than two collision geometries")
+        self.geom.addAllCollisionPairs()
+        parents = self.model.parents
+        for cp in list(self.geom.collisionPairs):
+            a = self.geom.geometryObjects[cp.first].parentJoint
+            b = self.geom.geometryObjects[cp.second].parentJoint
+            if a == b or parents[a] == b or parents[b] == a:
+                self.geom.removeCollisionPair(pin.CollisionPair(cp.first, cp.second))
+        srdf = urdf.with_suffix(".srdf")
+        self.srdf = None
+        if srdf.is_file():
+            pin.removeCollisionPairs(self.model, self.geom, str(srdf))
+            self.srdf = str(srdf)
+        self.pairs = [(self.geom.geometryObjects[cp.first].name, self.geom.geometryObjects[cp.second].name)
+                      for cp in self.geom.collisionPairs]
+        if not self.pairs:
+            raise _Unavailable(f"{urdf.name}: no pair of non-adjacent links to check")
+        names = list(self.model.names)[1:]
+        joints = list(self.model.joints)[1:]
+        if labels is not None and all(label in names for label in labels):
+            ids = [names.index(label) + 1 for label in labels]
+        elif len(names) == n_joints and all(j.nv == 1 for j in joints):
+            ids = list(range(1, n_joints + 1))
+        else:
+            raise OptcalError(f"collision URDF {urdf.name}: cannot match the robot's {n_joints} joints to its joints "
+                              f"{', '.join(names)} (give the robot the URDF joint names as joint_labels)")
+        self.slots = []
+        for jid in ids:
+            j = self.model.joints[jid]
+            if j.nv != 1:
+                raise OptcalError(f"collision URDF {urdf.name}: joint {self.model.names[jid]} is not a one-axis joint")
+            self.slots.append((j.idx_q, j.nq))
+        self.q0 = pin.neutral(self.model)
+        self.data = self.model.createData()
+        self.gdata = pin.GeometryData(self.geom)
+        self.urdf = str(urdf)
+
+    def _q(self, q):
+        x = self.q0.copy()
+        for (i, nq), v in zip(self.slots, q):
+            if nq == 1:
+                x[i] = v
+            else:  # continuous joint: (cos q, sin q)
+                x[i], x[i + 1] = np.cos(v), np.sin(v)
+        return x
+
+    def free(self, Q):
+        pin = self.pin
+        out = np.empty(len(Q), dtype=bool)
+        for k, q in enumerate(np.asarray(Q, dtype=float)):
+            out[k] = not pin.computeCollisions(self.model, self.data, self.geom, self.gdata, self._q(q), True)
+        return out
+
+    def colliding(self, q):
+        self.pin.computeCollisions(self.model, self.data, self.geom, self.gdata, self._q(q), False)
+        return [pair for pair, r in zip(self.pairs, self.gdata.collisionResults) if r.isCollision()]
+
+
+class _Unavailable(Exception):
+    """The geometry cannot be loaded: collisions are not checked (not an input error)."""
+
+
+@functools.lru_cache(maxsize=16)
+def _checker(urdf, labels, n_joints, mtime):
+    pin = _pinocchio()
+    try:
+        return _Checker(pin, urdf, labels, n_joints), None
+    except _Unavailable as exc:
+        return None, str(exc)
+
+
+def _get(problem):
+    """(checker or None, status dict)."""
+    urdf, reason = _source(problem)
+    if urdf is None:
+        return None, {"checked": False, "reason": reason, "urdf": None, "pairs": 0}
+    if _pinocchio() is None:
+        return None, {"checked": False, "urdf": urdf, "pairs": 0,
+                      "reason": "pinocchio is not installed (pip install 'optcal[collision]')"}
+    path = Path(urdf)
+    mtime = path.stat().st_mtime if path.is_file() else None
+    checker, reason = _checker(str(path), problem.robot.joint_labels, problem.n_joints, mtime)
+    if checker is None:
+        return None, {"checked": False, "reason": reason, "urdf": urdf, "pairs": 0}
+    return checker, {"checked": True, "reason": "", "urdf": checker.urdf, "pairs": len(checker.pairs),
+                     "srdf": checker.srdf}
+
+
+def collision_status(problem):
+    """Whether self-collision is checked for ``problem``.
+
+    Returns
+    -------
+    dict
+        ``checked`` (bool), ``reason`` (why not, else ""), ``urdf`` (the geometry's file), ``pairs`` (geometry
+        pairs checked).
+    """
+    return _get(problem)[1]
+
+
+def collision_free(problem, Q):
+    """True for each configuration (N, d) [rad or m] free of self-collision; None when not checked."""
+    checker, _ = _get(problem)
+    if checker is None:
+        return None
+    return checker.free(np.asarray(Q, dtype=float).reshape(-1, problem.n_joints))
+
+
+def colliding_pairs(problem, q):
+    """The geometry pairs in collision at one configuration q (d,); None when not checked."""
+    checker, _ = _get(problem)
+    if checker is None:
+        return None
+    return checker.colliding(np.asarray(q, dtype=float).ravel())
+
+
+def status_line(status):
+    """One line for the design output."""
+    if status["checked"]:
+        return f"self-collision checked on {Path(status['urdf']).name} ({status['pairs']} geometry pairs)"
+    return f"{NOT_CHECKED} ({status['reason']})"
