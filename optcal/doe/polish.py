@@ -172,7 +172,7 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1, cell_rows=None, pairs=()):
         D = np.zeros((n, len(pairs)))
         for k, (i, j) in enumerate(pairs):
             D[i, k], D[j, k] = 1.0, -1.0
-        Dm = ca.DM(ca.Sparsity.triplet(n, len(pairs), *np.nonzero(D)), D[np.nonzero(D)])
+        Dm = ca.sparsify(ca.DM(D))
         diff = Q @ Dm                                                                        # d × P
         g_parts.append(ca.sum1(diff * diff).T)
         # ∂‖q_i − q_j‖²/∂q_i = 2(q_i − q_j)ᵀ, ∂/∂q_j = −2(q_i − q_j)ᵀ: block i of the rows is diag(D[i, :])·diffᵀ
