@@ -17,8 +17,10 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "errors": ("OptcalError", "SolverError"),
     "results": ("Result", "STATUS"),
-    "problem": ("CONVENTIONS", "MEASUREMENTS", "Frame", "Joint", "Problem", "Robot", "deg", "robot_from_table"),
-    "kinematics": ("KinematicModel", "pose_error", "rotation_vector"),
+    "conventions": ("CONVENTIONS", "MEASUREMENTS", "deg"),
+    "problem": ("Frame", "Joint", "Problem", "Robot", "robot_from_table"),
+    "kinematics": ("KinematicModel",),
+    "rotations": ("pose_error", "rotation_vector"),
     "indices": ("indices_from_singular_values", "information_matrix", "lambda_min", "log_det",
                 "observability_indices", "singular_values"),
     "identifiability": ("IdentifiabilityResult", "analyse_identifiability", "identifiability_report",

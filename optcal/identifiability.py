@@ -30,6 +30,7 @@ import scipy.linalg
 
 from .errors import OptcalError
 from .kinematics import KinematicModel
+from .rotations import angular_jacobian
 
 __all__ = ["IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "identifiable_parameters",
            "preference_order"]
@@ -219,15 +220,9 @@ def _joint_axes(robot):
     q, p = model._sym_q, model._sym_p
     T = model.fk(q, p)
     R, pos = T[:3, :3], T[:3, 3]
-    dR = ca.jacobian(ca.vec(R), q)
+    omega = angular_jacobian(R, q)
     dpos = ca.jacobian(pos, q)
-    cols = []
-    for i, joint in enumerate(robot.joints):
-        if joint.kind == "revolute":
-            S = ca.reshape(dR[:, i], 3, 3) @ R.T
-            cols.append(0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]))
-        else:
-            cols.append(dpos[:, i])
+    cols = [omega[:, i] if joint.kind == "revolute" else dpos[:, i] for i, joint in enumerate(robot.joints)]
     f = ca.Function("axes", [q, p], [ca.horzcat(*cols), dpos], ["q", "p"], ["A", "V"])
     A, V = (np.array(v) for v in f(np.zeros(robot.n_joints), robot.nominal))
     return A.T / np.linalg.norm(A.T, axis=1, keepdims=True), V.T

@@ -61,16 +61,15 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compile_function
+from .conventions import HESSIANS, IDENTIFICATION_METHODS, LOSSES
 from .errors import OptcalError, SolverError
-from .kinematics import rotation_vector
 from .problem import Problem
 from .results import Result
+from .rotations import quaternion_to_matrix, rotation_vector, vee
 
-__all__ = ["identify", "IdentificationResult", "LOSSES", "min_measurements", "quaternion_to_matrix",
-           "matrix_to_quaternion"]
+__all__ = ["identify", "IdentificationResult", "LOSSES", "min_measurements"]
 
-LOSSES = ("linear", "huber", "soft_l1", "cauchy")
-METHODS = ("lls", "ipopt")
+METHODS = IDENTIFICATION_METHODS
 
 
 
@@ -265,52 +264,6 @@ def _json_matrix(a):
 # rotations
 
 
-def quaternion_to_matrix(quat):
-    """Rotation matrices from unit quaternions ``(qw, qx, qy, qz)`` (scalar first), shape (..., 4) -> (..., 3, 3).
-
-    ``q`` and ``−q`` give the same matrix. The input is normalised; check the norm before if needed.
-    """
-    quat = np.asarray(quat, dtype=float)
-    quat = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(quat, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
-def matrix_to_quaternion(R):
-    """Unit quaternions ``(qw, qx, qy, qz)`` with ``qw ≥ 0`` from rotation matrices, shape (..., 3, 3) -> (..., 4).
-
-    Shepperd's method (numerically safe for every rotation, including 180°).
-    """
-    R = np.asarray(R, dtype=float)
-    shape = R.shape[:-2]
-    R = R.reshape(-1, 3, 3)
-    out = np.empty((R.shape[0], 4))
-    tr = np.trace(R, axis1=-2, axis2=-1)
-    diag = np.diagonal(R, axis1=-2, axis2=-1)
-    choice = np.argmax(np.concatenate([tr[:, None], diag], axis=1), axis=1)
-    for k, (Rk, c) in enumerate(zip(R, choice)):
-        if c == 0:
-            s = 2.0 * math.sqrt(max(1.0 + tr[k], 0.0))
-            q = [s / 4, (Rk[2, 1] - Rk[1, 2]) / s, (Rk[0, 2] - Rk[2, 0]) / s, (Rk[1, 0] - Rk[0, 1]) / s]
-        else:
-            i = c - 1
-            j, l = (i + 1) % 3, (i + 2) % 3
-            s = 2.0 * math.sqrt(max(1.0 + Rk[i, i] - Rk[j, j] - Rk[l, l], 0.0))
-            q = [0.0] * 4
-            q[0] = (Rk[l, j] - Rk[j, l]) / s
-            q[1 + i] = s / 4
-            q[1 + j] = (Rk[j, i] + Rk[i, j]) / s
-            q[1 + l] = (Rk[l, i] + Rk[i, l]) / s
-        q = np.array(q)
-        out[k] = q if q[0] >= 0 else -q
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    return out.reshape(shape + (4,))
-
-
 # ----------------------------------------------------------------------------------------------
 # input handling
 
@@ -463,7 +416,6 @@ def _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, xtol):
 
 _local = threading.local()
 _CACHE_SIZE = 8
-HESSIANS = ("gauss-newton", "exact")
 _TERMS = weakref.WeakKeyDictionary()   # model -> {(loss, hessian): (cost, cost_grad, hess) Functions}
 _TERMS_LOCK = threading.Lock()
 _CONVENTION = {}
@@ -519,7 +471,7 @@ def _measurement_terms(model, loss, hessian):
         r = y[:3] - T[:3, 3]
         if rows == 6:
             A = ca.reshape(y[3:], 3, 3) @ T[:3, :3].T
-            r = ca.vertcat(r, 0.5 * ca.vertcat(A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]))
+            r = ca.vertcat(r, vee(A))
         rw = r * w
         z = (rw / fs) ** 2
         if loss == "linear":

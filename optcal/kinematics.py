@@ -25,9 +25,10 @@ import numpy as np
 
 from ._compile import compile_function
 from .errors import OptcalError
-from .problem import MEASUREMENTS, Robot
+from .rotations import angular_jacobian
+from .conventions import MEASUREMENTS
 
-__all__ = ["KinematicModel", "rotation_vector", "pose_error"]
+__all__ = ["KinematicModel"]
 
 _CHUNK = 8192
 
@@ -208,7 +209,7 @@ class KinematicModel:
         ``jacobian(q, p) -> J[n_rows x n_params]``, the exact identification Jacobian.
     """
 
-    def __init__(self, robot: Robot, parameters=None, measurement: str = "pose"):
+    def __init__(self, robot, parameters=None, measurement: str = "pose"):
         if measurement not in MEASUREMENTS:
             raise OptcalError(f"unknown measurement model {measurement!r}; expected one of {tuple(MEASUREMENTS)}")
         self.robot = robot
@@ -233,12 +234,7 @@ class KinematicModel:
         p_sel = ca.vertcat(*[p[int(i)] for i in self.param_index])
         J_pos = ca.jacobian(pos, p_sel)
         if measurement == "pose":
-            dR = ca.jacobian(ca.vec(R), p_sel)
-            cols = []
-            for k in range(self.n_params):
-                S = ca.reshape(dR[:, k], 3, 3) @ R.T
-                cols.append(0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]))
-            J = ca.vertcat(J_pos, ca.horzcat(*cols))
+            J = ca.vertcat(J_pos, angular_jacobian(R, p_sel))
             y = ca.vertcat(pos, ca.vec(R))
         else:
             J = J_pos
@@ -331,37 +327,3 @@ class KinematicModel:
         return self.jacobian_batch(q, p).reshape(-1, self.n_params)
 
 
-def rotation_vector(R):
-    """Rotation vector (axis · angle, angle in [0, π]) of rotation matrices, shape (..., 3, 3) -> (..., 3)."""
-    R = np.asarray(R, dtype=float)
-    w = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    s = np.linalg.norm(w, axis=-1)
-    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arctan2(s, c)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 1.0 + s**2 / 6.0)
-    out = w * scale[..., None]
-    # Near π the skew part vanishes: take the axis from the symmetric part.
-    near_pi = (c < -0.999) & (angle > 3.0)
-    if np.any(near_pi):
-        Rp = R[near_pi]
-        B = (Rp + np.swapaxes(Rp, -1, -2)) / 2.0 - np.eye(3) * ((np.trace(Rp, axis1=-2, axis2=-1) - 1) / 2)[:, None, None]
-        for k, (Bk, wk, ak) in enumerate(zip(B, w[near_pi], angle[near_pi])):
-            col = Bk[np.argmax(np.diag(Bk))]
-            axis = col / np.linalg.norm(col)
-            if axis @ wk < 0:
-                axis = -axis
-            idx = np.flatnonzero(near_pi.ravel())[k]
-            out.reshape(-1, 3)[idx] = axis * ak
-    return out
-
-
-def pose_error(T_a, T_b):
-    """Pose error of ``T_a`` relative to ``T_b``: position difference [m] and rotation vector of ``R_a R_bᵀ``.
-
-    Shapes (..., 4, 4) -> (..., 6).
-    """
-    T_a, T_b = np.asarray(T_a, dtype=float), np.asarray(T_b, dtype=float)
-    dp = T_a[..., :3, 3] - T_b[..., :3, 3]
-    dr = rotation_vector(T_a[..., :3, :3] @ np.swapaxes(T_b[..., :3, :3], -1, -2))
-    return np.concatenate([dp, dr], axis=-1)

@@ -58,13 +58,13 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
-from .identification import matrix_to_quaternion, quaternion_to_matrix
 from .io import _is_number, atomic_write, read_parameter_file, write_json
 from .problem import Problem, deg
+from .rotations import expmap, matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = ["Measurements", "NOISE_PRESETS", "noise_levels", "parameter_errors", "true_parameters",
            "read_truth", "write_truth", "read_measurements", "write_measurements", "simulate_measurements",
-           "expmap"]
+]
 
 NOISE_PRESETS = {
     "paper": {"sigma_pos": 1e-6, "sigma_rot": 1e-3, "sigma_enc": 1e-8},
@@ -177,20 +177,6 @@ def write_truth(path, problem: Problem, p_true, **extra):
             "full_parameters": {n: float(v) for n, v in zip(names, p_true)}}
     data.update(extra)
     write_json(path, data)
-
-
-def expmap(w):
-    """Rotation matrices from rotation vectors (Rodrigues), shape (..., 3) -> (..., 3, 3)."""
-    w = np.asarray(w, dtype=float)
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        small = theta < 1e-8
-        a = np.where(small, 1.0 - theta**2 / 6, np.sin(theta) / np.where(small, 1.0, theta))
-        b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(theta)) / np.where(small, 1.0, theta) ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
 
 
 def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, sigma_rot=0.0, sigma_enc=0.0,

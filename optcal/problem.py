@@ -14,36 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _checks
+from .conventions import CONVENTIONS, FRAME_PARAMS, JOINT_PARAMS, MEASUREMENTS, TABLE_PARAMS, UNITS, deg
 from .errors import OptcalError
+from .rotations import origin_from_matrix, origin_matrix
 
 __all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "MEASUREMENTS", "CONVENTIONS", "deg"]
 
-deg = math.pi / 180.0
-
-CONVENTIONS = ("mdh", "dh", "urdf")
-"""Per-joint conventions: ``mdh`` (modified DH / Hayati, paper eq. 31), ``dh`` (standard DH with Hayati's
-β) and ``urdf`` (a constant origin and an axis, as in a URDF file, with a six-parameter perturbation)."""
-
-MEASUREMENTS = {"pose": 6, "position": 3}
-"""Measurement models and their rows per configuration."""
-
-_JOINT_PARAMS = {"mdh": ("alpha", "a", "theta", "d", "beta"), "dh": ("theta", "d", "a", "alpha", "beta"),
-                 "urdf": ("x", "y", "z", "rx", "ry", "rz")}
-_TABLE_PARAMS = ("alpha", "a", "theta", "d", "beta")
-_FRAME_PARAMS = ("x", "y", "z", "rx", "ry", "rz")
-_UNITS = {"alpha": "rad", "a": "m", "theta": "rad", "d": "m", "beta": "rad",
-          "x": "m", "y": "m", "z": "m", "rx": "rad", "ry": "rad", "rz": "rad"}
 _FULL_TURN = 2.0 * math.pi
-
-
-def _finite(value, what):
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise OptcalError(f"{what} must be a number, got {value!r}") from None
-    if not math.isfinite(value):
-        raise OptcalError(f"{what} must be finite, got {value}")
-    return value
+_JOINT_PARAMS, _TABLE_PARAMS, _FRAME_PARAMS, _UNITS = JOINT_PARAMS, TABLE_PARAMS, FRAME_PARAMS, UNITS
+_finite = _checks.finite
 
 
 def _vector3(value, what):
@@ -54,45 +34,6 @@ def _vector3(value, what):
     if len(values) != 3:
         raise OptcalError(f"{what} must be three numbers, got {len(values)}")
     return tuple(_finite(v, what) for v in values)
-
-
-def rpy_matrix(rpy):
-    """Rotation matrix of URDF roll-pitch-yaw angles: ``Rz(yaw)·Ry(pitch)·Rx(roll)``, shape (3, 3)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def rpy_from_matrix(R):
-    """URDF roll-pitch-yaw angles of a rotation matrix (inverse of :func:`rpy_matrix`), [rad].
-
-    The yaw is taken first, then roll and pitch from ``Rz(-yaw)·R = Ry(pitch)·Rx(roll)``, whose
-    entries are O(1) even at pitch ±90°, so that ``rpy_matrix(rpy_from_matrix(R))`` reproduces ``R``
-    to rounding error everywhere (independent ``atan2`` of the three angles loses ~1e-5 near ±90°).
-    """
-    R = np.asarray(R, dtype=float)
-    yaw = math.atan2(R[1, 0], R[0, 0]) if abs(R[1, 0]) + abs(R[0, 0]) > 0 else 0.0
-    c, s = math.cos(yaw), math.sin(yaw)
-    M = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
-    pitch = math.atan2(-M[2, 0], M[0, 0])
-    roll = math.atan2(-M[1, 2], M[1, 1])
-    return (roll, pitch, yaw)
-
-
-def origin_matrix(xyz, rpy):
-    """Homogeneous transform of a URDF ``<origin xyz rpy>``: ``trans(xyz)·Rz(yaw)·Ry(pitch)·Rx(roll)``, (4, 4)."""
-    T = np.eye(4)
-    T[:3, :3] = rpy_matrix(rpy)
-    T[:3, 3] = xyz
-    return T
-
-
-def _origin_from_matrix(T):
-    """``(xyz, rpy)`` of a homogeneous transform (rigid, shape (4, 4))."""
-    T = np.asarray(T, dtype=float)
-    return tuple(float(v) for v in T[:3, 3]), tuple(float(v) for v in rpy_from_matrix(T[:3, :3]))
 
 
 _IDENTITY3 = (0.0, 0.0, 0.0)
@@ -245,7 +186,7 @@ class Frame:
 
     def after(self, T):
         """This frame with its origin preceded by the constant transform ``T`` (4, 4): origin ``T·T_origin``."""
-        xyz, rpy = _origin_from_matrix(np.asarray(T, dtype=float) @ self.origin)
+        xyz, rpy = origin_from_matrix(np.asarray(T, dtype=float) @ self.origin)
         return dataclasses.replace(self, xyz=xyz, rpy=rpy)
 
 

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
-from .problem import MEASUREMENTS, Frame, Problem, Robot, robot_from_table
+from .conventions import MEASUREMENTS
+from .problem import Frame, Problem, Robot, robot_from_table
 
 __all__ = ["ProblemSpec", "auto_grid_step", "MAX_POOL"]
 

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
-from .problem import Frame, Joint, Robot, _origin_from_matrix, origin_matrix
+from .problem import Frame, Joint, Robot
+from .rotations import origin_from_matrix, origin_matrix
 
 __all__ = ["robot_from_urdf"]
 
@@ -269,7 +270,7 @@ def robot_from_urdf(path, base_link=None, tip_link=None, *, name=None, continuou
         if np.array_equal(pending, np.eye(4)):
             xyz, rpy = joint.xyz, joint.rpy
         else:
-            xyz, rpy = _origin_from_matrix(T)
+            xyz, rpy = origin_from_matrix(T)
         limits = continuous_range if joint.type == "continuous" else joint.limits
         kind = "prismatic" if joint.type == "prismatic" else "revolute"
         try:

@@ -5,7 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import optcal as oc
-from optcal.identification import identify, matrix_to_quaternion, min_measurements, quaternion_to_matrix
+from optcal.identification import identify, min_measurements
+from optcal.rotations import matrix_to_quaternion, quaternion_to_matrix
 from optcal.measurements import Measurements, parameter_errors, simulate_measurements
 from optcal.simulation import random_configurations
 

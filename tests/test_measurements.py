@@ -8,7 +8,8 @@ from scipy.spatial.transform import Rotation
 
 import optcal as oc
 from optcal.cli import main
-from optcal.measurements import (NOISE_PRESETS, expmap, noise_levels, parameter_errors,
+from optcal.rotations import expmap
+from optcal.measurements import (NOISE_PRESETS, noise_levels, parameter_errors,
                                  read_measurements, read_truth, simulate_measurements, write_measurements,
                                  write_truth)
 from optcal.simulation import random_configurations

@@ -9,7 +9,8 @@ import pytest
 
 import optcal as oc
 from optcal.cli import main
-from optcal.kinematics import KinematicModel, rotation_vector
+from optcal.kinematics import KinematicModel
+from optcal.rotations import rotation_vector
 
 import urdf_reference as uref
 from urdf_reference import needs_erd

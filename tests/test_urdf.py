@@ -9,7 +9,7 @@ import pytest
 import optcal as oc
 from optcal.cli import main
 from optcal.kinematics import KinematicModel
-from optcal.problem import rpy_from_matrix, rpy_matrix
+from optcal.rotations import rpy_from_matrix, rpy_matrix
 
 import reference as ref
 import urdf_reference as uref

@@ -6,7 +6,7 @@ import sys
 import warnings
 
 from ..errors import SolverError
-from ..identification import HESSIANS, LOSSES, identify, min_measurements
+from ..conventions import HESSIANS, LOSSES
 from ..io import write_json
 from ..measurements import NOISE_PRESETS, read_measurements
 from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
@@ -65,6 +65,8 @@ def _diagnostics_text(res):
 
 
 def run(args):
+    from ..identification import identify, min_measurements
+
     problem = problem_from_args(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

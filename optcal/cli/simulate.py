@@ -11,7 +11,6 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json
 from ..problem import deg
-from ..simulation import random_configurations, simulate_study, size_sweep
 from ._common import add_json_argument, add_problem_argument, problem_from_args
 from .measure import add_error_arguments, add_noise_arguments
 
@@ -66,6 +65,8 @@ def _sizes(text, problem):
 
 
 def run(args):
+    from ..simulation import random_configurations, simulate_study, size_sweep
+
     problem = problem_from_args(args)
     if not (args.designs or args.random or args.sweep):
         raise OptcalError("nothing to simulate: give --designs, --random N or --sweep")

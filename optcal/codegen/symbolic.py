@@ -5,18 +5,9 @@ from __future__ import annotations
 import casadi as ca
 
 from ..problem import Problem
+from ..rotations import rotation_vector_sx
 
 PIVOT_TOL = 1e-12  # relative Cholesky pivot below which gn_solve reports failure
-
-
-def _rotation_vector_sx(A):
-    """Rotation vector of a 3×3 SX rotation matrix (valid for angles below ≈ 170°)."""
-    w = 0.5 * ca.vertcat(A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1])
-    s = ca.norm_2(w)
-    c = 0.5 * (A[0, 0] + A[1, 1] + A[2, 2] - 1.0)
-    angle = ca.atan2(s, c)
-    scale = ca.if_else(s > 1e-12, angle / ca.fmax(s, 1e-12), 1.0 + s**2 / 6.0)
-    return w * scale
 
 
 def _cholesky_solve_sx(A, b):
@@ -54,7 +45,7 @@ def functions(problem: Problem, prefix: str):
     if model.measurement == "pose":
         R_meas = ca.reshape(y[3:12], 3, 3)
         R_pred = ca.reshape(y_pred[3:12], 3, 3)
-        e = ca.vertcat(e, _rotation_vector_sx(R_meas @ R_pred.T))
+        e = ca.vertcat(e, rotation_vector_sx(R_meas @ R_pred.T))
     JtJ = ca.SX.sym("JtJ", m, m)
     Jte = ca.SX.sym("Jte", m)
     lam = ca.SX.sym("lambda")
