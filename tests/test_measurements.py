@@ -239,10 +239,10 @@ def test_identify_failure_exits_1_and_writes_nothing(design, tmp_path, capsys, m
     meas = tmp_path / "m.csv"
     assert main(["measure", "paper_4dof", "--design", str(design), "--truth-errors", "paper",
                  "--length-error", "0.1", "--out", str(meas)]) == 0
-    import optcal.cli.identify as cli_identify
+    import optcal.identification as identification
 
-    original = cli_identify.identify
-    monkeypatch.setattr(cli_identify, "identify", lambda *a, **k: original(*a, **{**k, "max_iter": 1}))
+    original = identification.identify  # the command imports it when it runs
+    monkeypatch.setattr(identification, "identify", lambda *a, **k: original(*a, **{**k, "max_iter": 1}))
     out = tmp_path / "params.json"
     capsys.readouterr()
     assert main(["identify", "paper_4dof", "--measurements", str(meas), "--out", str(out)]) == 1
