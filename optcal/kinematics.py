@@ -8,7 +8,7 @@ Measurement rows per configuration:
 
 - ``pose`` (6 rows): position [m], then the small-rotation vector [rad]: for a parameter change
   ``dp`` the rotation changes as ``R(p + dp) ≈ (I + [J_rot dp]×) R(p)``, i.e. the rotation vector of
-  ``R_a R_bᵀ`` in the base frame (DOMAIN.md).
+  ``R_a R_bᵀ`` in the base frame (README, "Conventions"; :mod:`optcal.rotations`).
 - ``position`` (3 rows): position [m].
 
 Batched evaluation over many configurations goes through a compiled copy of each Function

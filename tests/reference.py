@@ -1,7 +1,7 @@
 """An independent plain-numpy implementation of the kinematics, for checking the CasADi model.
 
 Nothing here imports optcal's kinematics: transforms are written out again from the conventions in
-DOMAIN.md, and Jacobians are central finite differences.
+README.md ("Conventions"), and Jacobians are central finite differences.
 """
 
 import numpy as np

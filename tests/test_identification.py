@@ -133,8 +133,8 @@ def _yaw_deg(T):
 def test_orientations_near_180_degrees_yaw(p4, method):
     """Measured yaw on both sides of ±180°: no wrap-around trouble.
 
-    DOMAIN.md counts 913 grid configurations within 0.5° of ±180° yaw; with yaw = atan2(R10, R00) (Z-Y-X)
-    we count 1440 (a different yaw definition, probably); either way there are many.
+    With yaw = atan2(R10, R00) (Z-Y-X), 1440 of the 4-DOF grid configurations lie within 0.5° of ±180° yaw:
+    many measured orientations sit on the wrap-around.
     """
     pool = p4.candidates()
     T_nom = p4.model.fk_batch(pool)

@@ -20,7 +20,7 @@ def pool4():
 
 
 def _direct(X, n):
-    """The DOMAIN.md definitions, written out on numpy's SVD of the stacked matrix."""
+    """The definitions in README.md ("Conventions"), written out on numpy's SVD of the stacked matrix."""
     s = np.linalg.svd(X, compute_uv=False)
     m = len(s)
     return {"O1": np.prod(s) ** (1.0 / m) / math.sqrt(n), "O2": s[-1] / s[0], "O3": s[-1],

@@ -1,6 +1,7 @@
 """IPOPT polish of the continuous joint angles: maximise O3 subject to O1 ≥ O1ˢ and the joint limits.
 
-The max-min-eigenvalue problem is written in the smooth epigraph form (DOMAIN.md)::
+The max-min-eigenvalue problem is written in the smooth epigraph form (an eigenpair formulation M v = λ v
+can report success while violating the O1 constraint; the epigraph form with Cholesky factors cannot)::
 
     maximise  t
     over      q (n·d joint angles), t, L, L2 (lower triangular m×m)
