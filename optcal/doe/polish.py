@@ -1,7 +1,8 @@
 """IPOPT polish of the continuous joint angles: maximise O3 subject to O1 ≥ O1ˢ, the joint limits, the
 problem's cell and a minimum separation of the configurations.
 
-The max-min-eigenvalue problem is written in the smooth epigraph form (DOMAIN.md)::
+The max-min-eigenvalue problem is written in the smooth epigraph form (an eigenpair formulation M v = λ v
+can report success while violating the O1 constraint; the epigraph form with Cholesky factors cannot)::
 
     maximise  t
     over      q (n·d joint angles), t, L, L2 (lower triangular m×m)
