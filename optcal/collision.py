@@ -43,7 +43,7 @@ def _source(problem):
     """(URDF path or None, reason when None)."""
     cell = getattr(problem, "cell", None)
     if cell is not None and not cell.check_collisions:
-        return None, "switched off in the cell (check_collisions=False)"
+        return None, "switched off in the cell, check_collisions=False"
     if cell is not None and cell.collision_urdf is not None:
         return cell.collision_urdf, None
     robot = problem.robot
@@ -51,7 +51,7 @@ def _source(problem):
         return robot.source_path, None
     if robot.source_path is not None:
         return None, f"{Path(robot.source_path).name} has no collision geometry on the chain"
-    return None, "the robot has no collision geometry (a parameter table; give Cell(collision_urdf=...))"
+    return None, "the robot has no collision geometry; a table robot can name a URDF twin with Cell(collision_urdf=...)"
 
 
 @functools.lru_cache(maxsize=1)
@@ -177,7 +177,7 @@ def _get(problem):
         return None, {"checked": False, "reason": reason, "urdf": None, "pairs": 0}
     if _pinocchio() is None:
         return None, {"checked": False, "urdf": urdf, "pairs": 0,
-                      "reason": "pinocchio is not installed (pip install 'optcal[collision]')"}
+                      "reason": "pinocchio is not installed: pip install 'optcal[collision]'"}
     path = Path(urdf)
     mtime = path.stat().st_mtime if path.is_file() else None
     checker, reason = _checker(str(path), problem.robot.joint_labels, problem.n_joints, mtime)
@@ -219,4 +219,4 @@ def status_line(status):
     """One line for the design output."""
     if status["checked"]:
         return f"self-collision checked on {Path(status['urdf']).name} ({status['pairs']} geometry pairs)"
-    return f"{NOT_CHECKED} ({status['reason']})"
+    return f"{NOT_CHECKED}: {status['reason']}"

@@ -16,7 +16,16 @@ def add_json_argument(parser):
     parser.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout")
 
 
+def add_measurement_argument(parser):
+    """``--measurement pose|position``: load the problem's variant for that measurement model."""
+    parser.add_argument("--measurement", choices=["pose", "position"],
+                        help="measurement model: load the problem's variant for it (default: the problem's own)")
+    parser.set_defaults(load_measurement=True)
+
+
 def problem_from_args(args, **overrides):
+    if getattr(args, "load_measurement", False) and getattr(args, "measurement", None):
+        overrides.setdefault("measurement", args.measurement)
     return load_problem(args.problem, **overrides)
 
 

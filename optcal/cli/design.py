@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import OptcalError
 from ..io import to_json, write_configurations_csv, write_json
-from ._common import add_json_argument, add_problem_argument, problem_from_args, table
+from ._common import add_json_argument, add_measurement_argument, add_problem_argument, problem_from_args, table
 
 
 def _count(text):
@@ -28,9 +28,20 @@ def _number(text):
         raise OptcalError(f"--o1-min must be a number, got {text!r}") from None
 
 
+def _degrees(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise OptcalError(f"--min-separation must be a number of degrees, got {text!r}") from None
+    if not np.isfinite(value) or value < 0:
+        raise OptcalError(f"--min-separation must be a non-negative number of degrees, got {text}")
+    return value
+
+
 def register(sub):
     p = sub.add_parser("design", help="design the measurement configurations (modified DETMAX)")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--n-poses", metavar="N", help="number of configurations (default: size selection)")
     p.add_argument("--o1-min", metavar="X", help="O1 lower limit O1s (default: size selection)")
     p.add_argument("--method", default="proposed",
@@ -38,6 +49,9 @@ def register(sub):
     p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
     p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")
     p.add_argument("--tries", type=int, default=6, metavar="T", help="initial-set tries (default 6)")
+    p.add_argument("--min-separation", metavar="DEG",
+                   help="smallest joint-space distance between two configurations, degrees (default: the cell's, "
+                        "else 5; 0 allows repeated configurations)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     p.add_argument("--out", metavar="FILE.json", help="write the design JSON here")
     p.add_argument("--csv", metavar="FILE.csv", help="write the configurations (degrees, with header) here")
@@ -61,6 +75,17 @@ def summary(result):
         lines.append(f"certificate ({c['pool']}): O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %), "
                      f"O1 <= {c['O1_upper']:.6g}")
         lines.append(f"  {c['note']}")
+    pool = d["stages"].get("pool") or {}
+    if pool.get("removed"):
+        lines.append(f"pool: {pool['size']} of {pool['candidates']} candidates left; removed: "
+                     + ", ".join(f"{k} {v}" for k, v in pool["removed"].items()))
+    sep = d.get("min_separation")
+    lines.append(f"distinct configurations: {d['n_distinct']} of {d['n']}"
+                 + (f" (kept >= {np.degrees(sep):.3g}° apart)" if sep else " (replicates allowed)"))
+    if d.get("self_collision") is not None:
+        from ..collision import status_line
+
+        lines.append(status_line(d["self_collision"]))
     lines.append(f"status: {d['status']}; {d['message']}")
     lines.append("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in d["timings"].items()))
     return "\n".join(lines)
@@ -78,8 +103,9 @@ def run(args):
     if args.pareto is not None:
         return run_pareto(args, problem, n)
     progress = not args.quiet and sys.stderr.isatty()
+    sep = {} if args.min_separation is None else {"min_separation": np.radians(_degrees(args.min_separation))}
     result = design(problem, n, o1_min, method, shrink=not args.no_shrink, polish=not args.no_polish,
-                    n_tries=args.tries, rng=args.seed, progress=progress)
+                    n_tries=args.tries, rng=args.seed, progress=progress, **sep)
     data = result.to_dict()
     text = to_json(data)  # validated (serialisable) before anything is written
     if args.out:

@@ -9,12 +9,13 @@ from ..errors import SolverError
 from ..conventions import HESSIANS, LOSSES
 from ..io import write_json
 from ..measurements import NOISE_PRESETS, read_measurements
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+from ._common import add_json_argument, add_measurement_argument, add_problem_argument, emit, problem_from_args, table
 
 
 def register(sub):
     p = sub.add_parser("identify", help="identify kinematic parameters from a measurement CSV")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--measurements", required=True, metavar="FILE.csv",
                    help="header q1_deg..qd_deg,x,y,z[,qw,qx,qy,qz] (degrees, metres, unit quaternion)")
     p.add_argument("--method", choices=("ipopt", "lls"), default="ipopt",

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from ..io import read_configurations
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args
+from ._common import add_json_argument, add_measurement_argument, add_problem_argument, emit, problem_from_args
 
 
 def register(sub):
     p = sub.add_parser("indices", help="observability indices O1-O5 of a configuration set")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--configs", required=True, metavar="FILE",
                    help="CSV of joint angles in degrees (one configuration per row) or a design JSON")
     add_json_argument(p)

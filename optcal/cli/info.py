@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+from ._common import add_json_argument, add_measurement_argument, add_problem_argument, emit, problem_from_args, table
 
 
 def register(sub):
     p = sub.add_parser("info", help="describe a problem")
     add_problem_argument(p)
+    add_measurement_argument(p)
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -43,11 +44,30 @@ def problem_summary(problem):
         "n_min": problem.n_min,
         "n_max": problem.n_max,
         "source": problem.source.splitlines()[0] if problem.source else "",
+        "cell": problem.cell.to_dict(problem) if problem.cell is not None else None,
+        "self_collision": _collision(problem),
     }
+
+
+def _collision(problem):
+    from ..collision import collision_status
+
+    return collision_status(problem)
 
 
 def _fmt(values, deg=False):
     return "(" + ", ".join(f"{math.degrees(v) if deg else v:.6g}" for v in values) + ")"
+
+
+def _cell_lines(problem):
+    from ..cell import DEFAULT_MIN_SEPARATION
+    from ..collision import collision_status, status_line
+
+    cell = problem.cell
+    sep = cell.min_separation if cell is not None and cell.min_separation is not None else DEFAULT_MIN_SEPARATION
+    text = f"cell         {cell.describe(problem)}\n" if cell is not None else ""
+    return (text + f"separation   designs keep configurations >= {math.degrees(sep):g}° apart in joint space\n"
+            f"collision    {status_line(collision_status(problem))}\n")
 
 
 def run(args):
@@ -72,8 +92,10 @@ def run(args):
             f"measurement  {s['measurement']} ({s['rows_per_configuration']} rows per configuration)\n"
             f"m            {s['m']} declared identifiable parameters\n"
             f"pool         {s['pool_size']} candidate configurations "
-            f"(grid step {', '.join(f'{v:g}°' for v in s['grid_step_deg'])})\n"
-            f"sizes        n_min = {s['n_min']}, n_max = {s['n_max']}\n\n{joints}\n\n{params}\n"
+            f"(grid step {', '.join(f'{v:g}°' for v in s['grid_step_deg'])})"
+            f"{' before the cell and self-collision filter' if s['cell'] or s['self_collision']['checked'] else ''}\n"
+            f"sizes        n_min = {s['n_min']}, n_max = {s['n_max']}\n"
+            f"{_cell_lines(problem)}\n{joints}\n\n{params}\n"
             f"\nfixed at nominal: {', '.join(s['fixed_parameters']) or 'none'}")
     emit(args, s, text)
     return 0

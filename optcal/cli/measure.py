@@ -10,7 +10,7 @@ from ..measurements import (NOISE_PRESETS, PAPER_ERRORS, measurements_csv, noise
                             simulate_measurements, true_parameters, write_truth)
 from ..io import atomic_write
 from ..problem import deg
-from ._common import add_problem_argument, problem_from_args
+from ._common import add_measurement_argument, add_problem_argument, problem_from_args
 
 import numpy as np
 
@@ -36,6 +36,7 @@ def add_error_arguments(p):
 def register(sub):
     p = sub.add_parser("measure", help="simulate a measurement CSV for a design (rehearse a calibration)")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--design", required=True, metavar="FILE",
                    help="design JSON with configurations_deg, or a CSV of joint angles in degrees")
     truth = p.add_mutually_exclusive_group(required=True)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from ._common import add_problem_argument, problem_from_args
+from ._common import add_measurement_argument, add_problem_argument, problem_from_args
 
 
 def register(sub):
     p = sub.add_parser("report", help="an HTML page with a design's indices, certificate, configurations and figures")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--design", required=True, metavar="FILE",
                    help="a design JSON (optcal design --out) or a CSV of configurations in degrees")
     p.add_argument("--out", default="report.html", metavar="FILE.html", help="output page (default report.html)")

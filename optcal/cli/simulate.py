@@ -11,13 +11,14 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json
 from ..problem import deg
-from ._common import add_json_argument, add_problem_argument, problem_from_args
+from ._common import add_json_argument, add_measurement_argument, add_problem_argument, problem_from_args
 from .measure import add_error_arguments, add_noise_arguments
 
 
 def register(sub):
     p = sub.add_parser("simulate", help="Monte-Carlo calibration study of designs (paper Figures 10-16)")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--designs", nargs="+", default=[], metavar="FILE",
                    help="design JSON files (configurations_deg) or CSVs of joint angles in degrees")
     p.add_argument("--random", nargs="+", type=int, default=[], metavar="N",

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from ..errors import OptcalError
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+from ._common import add_json_argument, add_measurement_argument, add_problem_argument, emit, problem_from_args, table
 
 
 def register(sub):
     p = sub.add_parser("size", help="choose the number of configurations (O1 convergence of random sets)")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--sets", type=int, default=None, metavar="K",
                    help="random sets per size (default 30; 1 = the paper's single draw)")
     p.add_argument("--threshold", type=float, default=None, metavar="T",
@@ -47,10 +48,11 @@ def run(args):
     if args.plot:
         plot(r, args.plot, problem.name)
     vp = size_spread(problem, vp_sizes, n_sets=50, rng=args.seed) if vp_sizes else {}
-    data = {"problem": problem.name, **r.to_dict(),
+    data = {"problem": problem.name, "measurement": problem.measurement, "m": problem.n_params, **r.to_dict(),
             "V_P": {str(h): {"O1_percent": v["V_P_O1"], "O3_percent": v["V_P_O3"]} for h, v in vp.items()}}
     rows = [[int(h), f"{a:.4f}", f"{b:.4f}"] for h, a, b in zip(r.sizes, r.o1_mean, r.o3_mean)]
-    text = (f"problem {problem.name}: n = {r.n}, O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
+    text = (f"problem {problem.name} ({problem.measurement} measurement, m = {problem.n_params}): n = {r.n}, "
+            f"O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
             f"rule: {r.rule}\n\n" + table(rows, ["h", "O1 mean", "O3 mean"]))
     if vp:
         text += "\n\nV_P (eq. 33) over 50 random sets:\n" + table(

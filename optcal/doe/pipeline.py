@@ -396,7 +396,8 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
             size_rng = seed if seed is not None else np.random.default_rng(gen.integers(2 ** 63))
             n, o1_min, size_info = st.run("size", _stage_size, problem, pool, s, size_rng)
-        if pool.filtering is not None and n > pool.size:
+        f = pool.filtering
+        if f is not None and f["kept"] < f["candidates"] and n > pool.size:
             from ..cell import infeasible_message
 
             raise OptcalError(f"problem {problem.name!r}: {infeasible_message(pool.filtering, n)}")
