@@ -487,6 +487,6 @@ def infeasible_message(info, n=None):
     if worst_name is not None:
         unit = {"floor": "m", "range": "m", "box": "m", "cone": "rad", "joint limits": "rad or m"}.get(worst_name, "")
         by = f" (by up to {info['worst'][worst_name]:.3g} {unit})" if worst_name in info["worst"] else ""
-        others = ", ".join(f"{k} {v}" for k, v in removed.items() if k != worst_name)
+        others = ", ".join(f"{k} {v}" for k, v in removed.items() if k != worst_name and v)
         text += f": the {worst_name} removes the most, {removed[worst_name]}{by}" + (f"; also {others}" if others else "")
     return text

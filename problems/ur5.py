@@ -18,8 +18,13 @@ table the arm stands on; the elbow [-160, 160] deg stops short of the forearm fo
 Candidate grid: 60 deg on base and wrists (6 values each), 45 deg on the shoulder (5), 80 deg on the
 elbow (5): 6 * 5 * 5 * 6**3 = 32 400 configurations (kept under 100 000 until sampled pools exist).
 
+Self-collision: checked on the collision meshes of ``problems/urdf/ur5.urdf`` (the URDF twin, same joint
+angles), when pinocchio is installed.
+
 Units: metres and radians (``deg`` converts).
 """
+
+from pathlib import Path
 
 import optcal as oc
 from optcal import deg
@@ -41,9 +46,13 @@ TRACKER = ((1.8, 0.4, -0.6), (0.0, 0.0, 180 * deg))
 # The reflector (SMR) nest on the flange, in the flange frame (z along the last axis) [m].
 REFLECTOR = (0.05, 0.0, 0.03)
 
+# Self-collision is checked on the URDF twin's collision meshes (``ur5_urdf.py``: same joint angles and zero
+# position), where pinocchio is installed (pip install 'optcal[collision]').
+CELL = oc.Cell(collision_urdf=Path(__file__).parent / "urdf" / "ur5.urdf")
+
 SPEC = oc.ProblemSpec("ur5", TABLE, convention="dh", limits=LIMITS, tracker=TRACKER, reflector=REFLECTOR,
                       parameters="auto", grid_step=(60 * deg, 45 * deg, 80 * deg, 60 * deg, 60 * deg, 60 * deg),
-                      source=__doc__)
+                      cell=CELL, source=__doc__)
 
 # make_problem(measurement="position" | parameters=[...] | limits=[...] | grid_step=... | tracker=... | ...)
 make_problem = SPEC.make_problem

@@ -389,18 +389,14 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     stages = {}
     delta = s.separation(problem)
     try:
-        pool = st.run("pool", _stage_pool, problem, pool)
+        pool = st.run("pool", _stage_pool, problem, pool, s.n_poses)
         stages["pool"] = _pool_summary(problem, pool)
         n, o1_min, size_info = s.n_poses, s.o1_min, None
         if need_size:
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
             size_rng = seed if seed is not None else np.random.default_rng(gen.integers(2 ** 63))
             n, o1_min, size_info = st.run("size", _stage_size, problem, pool, s, size_rng)
-        f = pool.filtering
-        if f is not None and f["kept"] < f["candidates"] and n > pool.size:
-            from ..cell import infeasible_message
-
-            raise OptcalError(f"problem {problem.name!r}: {infeasible_message(pool.filtering, n)}")
+        _check_pool_size(problem, pool, n)
         n = check_size(problem, n, pool.size)
         o1_min = o1_min if proposed else None
         ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
@@ -460,10 +456,29 @@ def _settings(settings, **overrides):
     return base.replace(**changes) if changes else base
 
 
-def _stage_pool(problem, pool):
+def _stage_pool(problem, pool, n=None):
     pool = Pool(problem) if pool is None else pool
-    _check_identifiable(problem, pool)
+    if n is not None:
+        _check_pool_size(problem, pool, n)
+    try:
+        _check_identifiable(problem, pool)
+    except OptcalError as exc:
+        f = pool.filtering
+        if f is None or f["kept"] == f["candidates"]:
+            raise
+        from ..cell import infeasible_message
+
+        raise OptcalError(f"{exc}; the pool is what the cell left: {infeasible_message(f)}") from None
     return pool
+
+
+def _check_pool_size(problem, pool, n):
+    """An n larger than what the cell (and self-collision) left of the pool: say which constraint removed most."""
+    f = pool.filtering
+    if f is not None and f["kept"] < f["candidates"] and isinstance(n, (int, np.integer)) and n > pool.size:
+        from ..cell import infeasible_message
+
+        raise OptcalError(f"problem {problem.name!r}: {infeasible_message(f, n)}")
 
 
 def _pool_summary(problem, pool):
