@@ -14,6 +14,7 @@ Conventions used by every stage: for an n-configuration set with information mat
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -77,21 +78,99 @@ def add_logdet_exact(M, J_sub):
     return out
 
 
+class Factor(NamedTuple):
+    """Cholesky factorisation M (+ ridge·I) = L Lᵀ used by the rank-q kernels.
+
+    Attributes
+    ----------
+    L, Linv : ndarray, shape (m, m)   lower-triangular factor and its inverse
+    logdet : float                    log det of the factored matrix
+    ridge : float                     ε added to the diagonal (0 when M itself was positive definite)
+    """
+
+    L: np.ndarray
+    Linv: np.ndarray
+    logdet: float
+    ridge: float
+
+
+def pd_factor(M, *, ridge=True):
+    """Cholesky factor of a symmetric M, or of M + εI when M is not numerically positive definite.
+
+    Whether M is positive definite is decided by whether ``np.linalg.cholesky`` succeeds, not by the
+    sign of a determinant: a rank-deficient M often has a finite, positive log det from round-off.
+    With ``ridge`` the ridge starts at ε = 1e-9·tr(M)/m and grows by 10³ until the factorisation
+    succeeds; without it, None is returned for a matrix that is not positive definite.
+    """
+    M = np.asarray(M, dtype=float)
+    m = M.shape[0]
+    eps = 0.0
+    scale = max(float(np.trace(M)) / m, 1e-12) if np.all(np.isfinite(M)) else math.nan
+    for attempt in range(8):
+        try:
+            L = np.linalg.cholesky(M if eps == 0.0 else M + eps * np.eye(m))
+        except np.linalg.LinAlgError:
+            if not ridge or not math.isfinite(scale):
+                return None
+            eps = 1e-9 * scale if eps == 0.0 else 1e3 * eps
+            continue
+        d = np.diagonal(L)
+        if not np.all(np.isfinite(L)) or np.any(d <= 0):
+            return None
+        Linv = np.linalg.inv(L)
+        return Factor(L, Linv, float(2.0 * np.sum(np.log(d))), eps)
+    return None
+
+
+def update_terms(F, J_sub, sign=1.0, C=None):
+    """Rank-q updates of M = L Lᵀ (a :class:`Factor`) by the blocks J_c (k, q, m), with q×q matrices only.
+
+    With Y_c = J_c L⁻ᵀ and G_c = I_q + s·Y_c Y_cᵀ (s = ``sign``: +1 adds J_cᵀJ_c, −1 removes it):
+
+    - log det(M + s·J_cᵀJ_c) = log det M + log det G_c (determinant lemma);
+    - with C = L⁻¹R (m, r) for a weight W = R Rᵀ, Sherman–Morrison–Woodbury gives
+      tr(W (M + s·J_cᵀJ_c)⁻¹) = tr(W M⁻¹) − s·tr(T_cᵀ G_c⁻¹ T_c), T_c = Y_c C: one q×q solve per candidate.
+
+    Returns
+    -------
+    logdet : ndarray, shape (k,)    −inf where the updated matrix is not positive definite
+    dtrace : ndarray, shape (k,) or None
+        The change of tr(W M⁻¹) (+inf where not positive definite); None when ``C`` is None.
+    """
+    k, q, m = J_sub.shape
+    Y = (J_sub.reshape(k * q, m) @ F.Linv.T).reshape(k, q, m)
+    G = np.matmul(Y, np.swapaxes(Y, 1, 2))
+    if sign < 0:
+        G = -G
+    G += np.eye(q)[None]
+    sgn, ld = np.linalg.slogdet(G)
+    ok = sgn > 0
+    logdet = np.where(ok, F.logdet + ld, -np.inf)
+    if C is None:
+        return logdet, None
+    r = C.shape[1]
+    T = (Y.reshape(k * q, m) @ C).reshape(k, q, r)
+    if not np.all(ok):
+        G[~ok] = np.eye(q)
+    X = np.linalg.solve(G, T)
+    dtrace = -sign * np.einsum("kqr,kqr->k", T, X)
+    dtrace[~ok] = np.inf
+    return logdet, dtrace
+
+
 def whitened(M, J_sub):
     """Y_c = J_c L⁻ᵀ for M = L Lᵀ, shape (k, q, m); None when M is not positive definite."""
-    try:
-        L = np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
+    F = pd_factor(M, ridge=False)
+    if F is None:
         return None
-    Linv_T = np.linalg.inv(L).T
     k, q, m = J_sub.shape
-    return (J_sub.reshape(k * q, m) @ Linv_T).reshape(k, q, m)
+    return (J_sub.reshape(k * q, m) @ F.Linv.T).reshape(k, q, m)
 
 
 def add_logdet_lemma(M, J_sub, logdet_M=None, Y=None):
     """log det(M + J_cᵀJ_c) = log det M + log det(I_q + J_c M⁻¹ J_cᵀ): q×q determinants, shape (k,).
 
-    Falls back to :func:`add_logdet_exact` when M is singular.
+    Falls back to :func:`add_logdet_exact` when M is not positive definite (Cholesky fails).
     """
     if Y is None:
         Y = whitened(M, J_sub)

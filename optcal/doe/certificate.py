@@ -1,37 +1,144 @@
-"""Optimality certificates: upper bounds on O3 and O1 over every n-point design from a candidate pool.
+"""Optimality certificates: bounds on every n-point design of distinct configurations from a candidate pool.
 
-E bound (O3). For any symmetric E ⪰ 0 with tr E = 1 and any design S of n distinct candidates,
-λmin(M_S) ≤ tr(E M_S) = Σ_{c∈S} tr(E B_c) ≤ (sum of the n largest scores s_c = tr(E B_c) over the
-pool) ≤ n · max_c s_c. So O3 ≤ √(top-n-sum of s(E)) for every such E. E is restricted to the span of
-the p lowest eigenvectors V_p of a reference design's M, E = V_p W V_pᵀ with W ⪰ 0, tr W = 1, and the
-(convex) top-n-sum is minimised over W by projected subgradient descent; whatever W the search ends
-with, the bound is valid, because it is evaluated exactly for that W. A rank-one E = v vᵀ with v anywhere
-in R^m is also searched (subgradient steps on the unit sphere from the lowest eigenvector); on
-paper_4dof this is the one that certifies O3 = 1.08267 for n = 10 as optimal.
+Notation: pool blocks J_c (q×m), B_c = J_cᵀJ_c, a design S of n distinct candidates, M_S = Σ_{c∈S} B_c,
+"top-n-sum" of per-candidate scores = the sum of the n largest. Every bound is evaluated exactly over the
+whole pool at whatever point an iterative search has reached, so it is valid however far the search got.
 
-D bound (O1). log det is concave, so for the best design M* and any M ≻ 0 and c > 0,
-log det M* ≤ log det(cM) + tr((cM)⁻¹M*) − m. With U = top-n-sum of tr(M⁻¹B_c) ≥ tr(M⁻¹M*) and the
-best c = U/m: log det M* ≤ log det M + m·log(U/m). O1 ≤ exp(that / 2m) / √n.
+Relaxed designs. Weights 0 ≤ w_c ≤ 1 with Σ w_c = n contain every n-point design (the vertices of this
+capped simplex); M(w) = Σ w_c B_c. :func:`relaxed_design` maximises a concave criterion of M(w) by
+Frank–Wolfe with away steps (the linear oracle puts weight 1 on the n candidates with the largest
+gradient) and turns each iterate into a certified bound; the gap between the relaxed value reached and
+the bound brackets the relaxed optimum.
 
-Both bounds refer to designs made of n distinct configurations *of the pool*; an off-grid (shrunk or
-polished) design is not covered and may exceed them.
+E bound (O3, no constraint). For any symmetric E ⪰ 0 with tr E = 1, λmin(M_S) ≤ tr(E M_S) =
+Σ_{c∈S} tr(E B_c) ≤ top-n-sum of s_c = tr(E B_c) (≤ n·max_c s_c). The relaxed design maximises a
+smoothed λmin, softmin_β(λ) = −(1/β)·log Σ exp(−β λ_i), whose gradient is tr(E_β B_c) with
+E_β = Σ π_i u_i u_iᵀ, π = softmax(−βλ(M(w))): every iterate gives a valid E; at the relaxed optimum the
+bound meets the relaxed value (min over E and max over w are equal: a bilinear saddle point).
+
+O3 under O1 ≥ O1ˢ (Lagrangian dual). A feasible S has log det M_S ≥ c := 2m·log(O1ˢ√n). For any M0 ≻ 0,
+AM–GM on the eigenvalues of M0⁻¹M_S gives tr(M0⁻¹M_S) ≥ m·det(M0⁻¹M_S)^(1/m) ≥ κ :=
+m·exp((c − log det M0)/m), i.e. Σ_{c∈S} d_c ≥ κ with d_c = tr(M0⁻¹B_c). Hence for every ρ ≥ 0
+
+    λmin(M_S) ≤ Σ_{c∈S} [s_c(E) + ρ d_c] − ρκ ≤ top-n-sum(s(E) + ρ d) − ρκ,
+
+the Lagrangian bound λmin ≤ tr(E M_S) + μ(log det tM0 + tr((tM0)⁻¹M_S) − m − c) with the scale t of M0
+minimised in closed form. ρ is minimised exactly (the bound is convex piecewise linear in ρ); E and M0
+come from a relaxed design maximising softmin_β + μ·log det (μ by dual ascent on the constraint). ρ = 0
+is the unconstrained bound, and the certificate keeps the smaller of the two. When κ exceeds the
+top-n-sum of d, no n-point design of the pool meets O1ˢ.
+
+D bound (O1). log det is concave: for every M ≻ 0 and every design S, log det M_S ≤ log det M +
+m·log(U/m), U = top-n-sum of d_c = tr(M⁻¹B_c) (the tangent at the best scale of M). M is the relaxed
+D-optimal design, where U = m (so the gap m·log(U/m) also measures how far the relaxed design is from the
+relaxed optimum).
+
+A and V bounds. tr(W X⁻¹) is convex in X ≻ 0; its tangent inequality at the best scale of M0 gives, for
+every design, tr(W M_S⁻¹) ≥ 2·tr(W M0⁻¹)/t − Σ_{c∈S} a_c/t² ≥ tr(W M0⁻¹)²/U with a_c = tr(M0⁻¹WM0⁻¹B_c)
+and U = top-n-sum of a_c (W = I for A). M0 is the relaxed A-/V-optimal design (U = tr(W M0⁻¹) there).
+
+All bounds refer to designs made of n distinct configurations *of the pool*; an off-grid (shrunk or
+polished) design is not covered and may exceed them. The certificate says which problem each bound covers
+(``covers``). :func:`o3_upper_bound` is the earlier E search (subgradient steps on E in a low-eigenvector
+subspace and on rank-one E = v vᵀ), kept as a second, independent implementation.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from ._pool import _CHUNK, o1_from_logdet, slogdet_pd
+from ..errors import OptcalError
+from ._pool import _CHUNK, logdet_threshold, o1_from_logdet, pd_factor, slogdet_pd
+from .criteria import criterion_name, make_criterion
 
-__all__ = ["o3_upper_bound", "o1_upper_bound", "certify"]
+__all__ = ["o3_upper_bound", "o1_upper_bound", "relaxed_design", "RelaxedDesign", "trace_lower_bound", "certify",
+           "CERTIFICATE_MODES"]
+
+CERTIFICATE_MODES = ("full", "quick", "none")
+
+_PACKED_MAX = 8_000_000  # entries of the packed B_c kept in memory (the 4-DOF pool: 20 736 × 136)
 
 
 def _top_sum(s, n):
     n = min(n, s.size)
     return float(np.partition(s, s.size - n)[s.size - n:].sum())
 
+
+def _top(s, n):
+    n = min(n, s.size)
+    return np.argpartition(s, s.size - n)[s.size - n:]
+
+
+class _Scores:
+    """tr(E B_c) for every pool candidate and symmetric E, through the packed upper triangles of B_c.
+
+    When the packed matrix would be too large it is formed in chunks on the fly instead.
+    """
+
+    def __init__(self, J):
+        self.J = J
+        self.N, self.q, self.m = J.shape
+        self.iu = np.triu_indices(self.m)
+        self.scale = np.where(self.iu[0] == self.iu[1], 1.0, 2.0)
+        self.T = self.iu[0].size
+        self.Bp = self._pack(slice(None)) if self.N * self.T <= _PACKED_MAX else None
+
+    def _pack(self, idx):
+        J = self.J[idx]
+        return np.concatenate([np.einsum("kr,krj->kj", J[:, :, i], J[:, :, i:]) for i in range(self.m)], axis=1)
+
+    def packed_rows(self, idx):
+        """Packed B_c of the candidates ``idx``, shape (k, T)."""
+        return self.Bp[idx] if self.Bp is not None else self._pack(idx)
+
+    def vec(self, E):
+        return E[self.iu] * self.scale
+
+    def unvec(self, v):
+        E = np.zeros((self.m, self.m))
+        E[self.iu] = v
+        return E + np.triu(E, 1).T
+
+    def sym(self, E):
+        """tr(E B_c) for every candidate, shape (N,)."""
+        e = self.vec(E)
+        if self.Bp is not None:
+            return self.Bp @ e
+        out = np.empty(self.N)
+        step = 4 * _CHUNK
+        for s in range(0, self.N, step):
+            out[s:s + step] = self._pack(slice(s, s + step)) @ e
+        return out
+
+    def rank_one(self, v):
+        """‖J_c v‖² for every candidate, shape (N,)."""
+        out = np.empty(self.N)
+        step = 4 * _CHUNK
+        for s in range(0, self.N, step):
+            y = (self.J[s:s + step].reshape(-1, self.m) @ v).reshape(-1, self.q)
+            out[s:s + step] = np.einsum("kr,kr->k", y, y)
+        return out
+
+    def info(self, idx, w):
+        """Σ w_c B_c over the candidates ``idx``, shape (m, m)."""
+        return self.unvec(self.packed_rows(idx).T @ w)
+
+
+def _scores_for(J, scores):
+    if scores is not None:
+        return scores
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 3:
+        raise OptcalError(f"pool Jacobian blocks must have shape (N, q, m), got {J.shape}")
+    return _Scores(J)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# E bounds (O3), optionally with the O1 constraint through (d, κ)
 
 def _projected(J, V):
     """P_c = (J_c V)ᵀ(J_c V) flattened, shape (N, p²)."""
@@ -52,6 +159,59 @@ def _project_spectrahedron(W):
     r = np.nonzero(u - css / np.arange(1, u.size + 1) > 0)[0][-1]
     w = np.maximum(w - css[r] / (r + 1.0), 0.0)
     return (U * w) @ U.T
+
+
+class _Constraint:
+    """The O1 constraint as Σ_{c∈S} d_c ≥ κ, d_c = tr(M0⁻¹B_c), κ = m·exp((c − log det M0)/m)."""
+
+    def __init__(self, scores, M0, logdet_min):
+        F = pd_factor(M0, ridge=False)
+        if F is None:
+            raise OptcalError("the reference matrix of the O1 constraint is not positive definite")
+        Minv = F.Linv.T @ F.Linv
+        m = M0.shape[0]
+        self.d = scores.sym(Minv)
+        self.kappa = m * math.exp((logdet_min - F.logdet) / m)
+
+    def rho_min(self, s, n):
+        """min over ρ ≥ 0 of h(ρ) = top-n-sum(s + ρd) − ρκ: (value, ρ); (−inf, inf) when no n candidates reach κ.
+
+        h is convex and piecewise linear; its slope at ρ is Σ_{top-n(ρ)} d − κ. After a bracket [0, b]
+        is found on the whole pool, the bisection runs on the candidates that can be among the top n
+        somewhere in the bracket: s_c + ρd_c ≥ min(ℓ_c(0), ℓ_c(b)) on [0, b], so the n-th largest value
+        is at least the n-th largest of these minima, and a candidate with max(ℓ_c(0), ℓ_c(b)) below it
+        is never in the top n.
+        """
+        d, kappa = self.d, self.kappa
+
+        def slope(r, s_, d_):
+            t = _top(s_ + r * d_, n)
+            return float(d_[t].sum()) - kappa
+
+        def h(r):
+            return _top_sum(s + r * d, n) - r * kappa
+
+        if slope(0.0, s, d) >= 0:
+            return h(0.0), 0.0
+        if _top_sum(d, n) < kappa:
+            return -math.inf, math.inf
+        hi = max(float(np.max(s)), 1e-300) / max(float(np.max(d)), 1e-300)
+        while slope(hi, s, d) < 0:
+            hi *= 2.0
+        lo_v, hi_v = s, s + hi * d
+        low = np.minimum(lo_v, hi_v)
+        tau = np.partition(low, low.size - n)[low.size - n]
+        keep = np.maximum(lo_v, hi_v) >= tau
+        s_k, d_k = s[keep], d[keep]
+        lo = 0.0
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            if slope(mid, s_k, d_k) < 0:
+                lo = mid
+            else:
+                hi = mid
+        v_lo, v_hi = h(lo), h(hi)
+        return (v_lo, lo) if v_lo <= v_hi else (v_hi, hi)
 
 
 def _subgradient(P, n, W, p, iters=150, step=0.2, inner=10):
@@ -163,54 +323,538 @@ def o3_upper_bound(J, n, M_ref, *, p=4, subgradient_iters=200):
             "lambda_upper": out["top"], "p": p}
 
 
-def o1_upper_bound(J, n, M_refs):
-    """Upper bound on O1 of any n-point design from the pool (D bound), minimised over ``M_refs``."""
-    N, q, m = J.shape
-    best = math.inf
-    for M in M_refs:
-        ld = float(slogdet_pd(M))
-        if not np.isfinite(ld):
-            continue
-        Linv_T = np.linalg.inv(np.linalg.cholesky(M)).T
-        scores = np.empty(N)
-        for s in range(0, N, 4 * _CHUNK):
-            Y = J[s:s + 4 * _CHUNK].reshape(-1, m) @ Linv_T
-            scores[s:s + 4 * _CHUNK] = np.einsum("ij,ij->i", Y, Y).reshape(-1, q).sum(axis=1)
-        U = _top_sum(scores, n)
-        best = min(best, ld + m * math.log(U / m))
-    return o1_from_logdet(best, n, m) if np.isfinite(best) else math.inf
+# ----------------------------------------------------------------------------------------------------------
+# Relaxed designs on the capped simplex {0 ≤ w ≤ 1, Σ w = n}: one Frank–Wolfe engine, four objectives
+
+@dataclass
+class RelaxedDesign:
+    """A relaxed (weighted) design over the pool and the certified bound it gives.
+
+    Attributes
+    ----------
+    criterion : str            "D", "A", "V", "O3" (or "O3 | O1 >= x" with the O1 constraint)
+    indices : ndarray of int   support of the last iterate (pool indices)
+    weights : ndarray          their weights, 0 < w ≤ 1, summing to n
+    M : ndarray (m, m)         M(w) = Σ w_c B_c of the last iterate
+    value : float              the best relaxed value reached (a lower bound on the relaxed optimum; for
+                               O3 under the constraint only iterates meeting it count, −inf if none):
+                               D: log det; A, V: tr(W M⁻¹) (W = I for A; here smaller is better);
+                               O3: λmin
+    bound : float              certified bound over every n-point design of the pool (and the relaxed
+                               optimum): D: upper bound on log det; A, V: lower bound on tr(W M_S⁻¹);
+                               O3: upper bound on λmin
+    gap : float                relative gap of the index between value and bound: D: O1, O3: O3 = √λ,
+                               A, V: the trace
+    iterations : int           Frank–Wolfe iterations
+    converged : bool           gap ≤ tolerance
+    seconds : float
+    multiplier : float         O3 under the constraint: the last ρ of the Lagrangian bound
+    E : ndarray (m, m) or None O3: the trace-one E ⪰ 0 of the best bound
+    nmax_bound : float         O3 without constraint: n·max_c tr(E B_c) for that E (a looser bound)
+    """
+
+    criterion: str
+    indices: np.ndarray
+    weights: np.ndarray
+    M: np.ndarray
+    value: float
+    bound: float
+    gap: float
+    iterations: int
+    converged: bool
+    seconds: float
+    multiplier: float = 0.0
+    E: np.ndarray | None = None
+    nmax_bound: float = math.inf
 
 
-def certify(J, n, M_design, o3, o1=None, *, M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False,
-                p=4):
-    """O3 and O1 upper bounds with the design's gaps (percent of the bound).
+def _cap(v, n):
+    """min(1, τ v) with τ such that the sum is n (v ≥ 0 with at least n positive entries)."""
+    lo, hi = 0.0, 1.0
+    while np.minimum(1.0, hi * v).sum() < n:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if np.minimum(1.0, mid * v).sum() < n:
+            lo = mid
+        else:
+            hi = mid
+    return np.minimum(1.0, hi * v)
+
+
+def _bisect_step(fp, gmax, iters=30):
+    """Largest-ascent step of a concave 1-D function with decreasing derivative ``fp`` on [0, gmax]."""
+    if fp(gmax) >= 0:
+        return gmax
+    lo, hi = 0.0, gmax
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if fp(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+class _LogDet:
+    """f(w) = log det M(w); gradient d_c = tr(M⁻¹B_c); bound log det M + m·log(U/m)."""
+
+    name = "D"
+
+    def __init__(self, m):
+        self.m = m
+
+    def grad_matrix(self, M):
+        F = pd_factor(M, ridge=False)
+        if F is None:
+            raise OptcalError("the relaxed design's information matrix is singular")
+        self._Linv = F.Linv
+        return F.Linv.T @ F.Linv
+
+    def step(self, M, Dm, gmax):
+        Linv = self._Linv
+        Nm = Linv @ Dm @ Linv.T
+        nu = np.linalg.eigvalsh(0.5 * (Nm + Nm.T))
+        if np.any(nu < 0):
+            gmax = min(gmax, (1.0 - 1e-12) / float(-nu.min()))
+        return _bisect_step(lambda t: float(np.sum(nu / (1.0 + t * nu))), gmax, 40)
+
+    def refresh(self, M, scores, n):
+        G = self.grad_matrix(M)
+        F = pd_factor(M, ridge=False)
+        U = _top_sum(scores.sym(G), n)
+        return F.logdet, F.logdet + self.m * math.log(max(U, 1e-300) / self.m)
+
+    def gap(self, value, bound):
+        return math.exp((bound - value) / (2 * self.m)) - 1.0 if np.isfinite(value) else math.inf
+
+
+class _NegTrace:
+    """f(w) = −tr(W M(w)⁻¹) (W = R Rᵀ, R = None: W = I); gradient a_c = tr(M⁻¹WM⁻¹B_c); bound −φ²/U."""
+
+    def __init__(self, R, name):
+        self.R, self.name = R, name
+
+    def _C(self, Linv):
+        return Linv if self.R is None else Linv @ self.R  # L⁻¹R
+
+    def grad_matrix(self, M):
+        F = pd_factor(M, ridge=False)
+        if F is None:
+            raise OptcalError("the relaxed design's information matrix is singular")
+        self._Linv = F.Linv
+        T = F.Linv.T @ self._C(F.Linv)  # M⁻¹R
+        return T @ T.T
+
+    def step(self, M, Dm, gmax):
+        Linv = self._Linv
+        Nm = Linv @ Dm @ Linv.T
+        nu, U = np.linalg.eigh(0.5 * (Nm + Nm.T))
+        h = np.sum((U.T @ self._C(Linv)) ** 2, axis=1)  # tr(W (M + tΔ)⁻¹) = Σ h_i / (1 + t ν_i)
+        if np.any(nu < 0):
+            gmax = min(gmax, (1.0 - 1e-12) / float(-nu.min()))
+        return _bisect_step(lambda t: float(np.sum(h * nu / (1.0 + t * nu) ** 2)), gmax, 40)
+
+    def refresh(self, M, scores, n):
+        G = self.grad_matrix(M)
+        phi = float(np.sum(self._C(self._Linv) ** 2))
+        U = _top_sum(scores.sym(G), n)
+        return -phi, -(phi * phi / U) if U > 0 else -0.0
+
+    def gap(self, value, bound):
+        return (bound - value) / -value if value < 0 else 0.0
+
+
+class _SoftMin:
+    """f(w) = softmin_β λ(M(w)) + μ·log det M(w), for the E bound (μ = 0) or O3 under O1 ≥ O1ˢ.
+
+    softmin_β(λ) = −(1/β)·log Σ exp(−β λ_i) ∈ [λmin − log(m)/β, λmin]; its gradient is tr(E_β B_c) with
+    E_β = Σ π_i u_i u_iᵀ (π = softmax(−βλ)): a trace-one E ⪰ 0, so every iterate gives an E bound. β
+    doubles whenever the Frank–Wolfe gap falls below a quarter of the smoothing error log(m)/β. With
+    the constraint (log det threshold ``c``), μ follows dual ascent μ ← μ·exp(log det threshold − log det M)
+    and the bound is the Lagrangian one at E = E_β, M0 = M(w), ρ minimised exactly.
+    """
+
+    smoothing = 0.01  # initial smoothing error log(m)/β relative to λmin of the start
+    ascent = 0.3  # dual-ascent rate of μ per iteration (constrained)
+
+    def __init__(self, m, lam0, c=-math.inf):
+        self.m, self.c = m, c
+        self.constrained = np.isfinite(c)
+        self.beta = math.log(m) / (self.smoothing * max(lam0, 1e-300))
+        self.mu = 0.0
+        self.rho = 0.0
+        self.name = "O3"
+        self.best_bound, self.best_E, self.best_nmax = math.inf, None, math.inf
+
+    def _E(self, M):
+        lam, U = np.linalg.eigh(M)
+        z = -self.beta * (lam - lam[0])
+        p = np.exp(z)
+        p /= p.sum()
+        return (U * p) @ U.T, lam
+
+    def grad_matrix(self, M):
+        E, _ = self._E(M)
+        if self.mu > 0:
+            F = pd_factor(M, ridge=False)
+            if F is not None:
+                self.mu = min(self.mu * math.exp(self.ascent * (self.c - F.logdet)), 1e12)
+                E = E + self.mu * (F.Linv.T @ F.Linv)
+        return E
+
+    def step(self, M, Dm, gmax):
+        mu, beta = self.mu, self.beta
+
+        def fp(t):
+            lam, V = np.linalg.eigh(M + t * Dm)
+            if mu > 0 and lam[0] <= 0:
+                return -math.inf
+            p = np.exp(-beta * (lam - lam[0]))
+            p /= p.sum()
+            q = np.einsum("ij,ik,kj->j", V, Dm, V)
+            return float(p @ q + (mu * np.sum(q / lam) if mu > 0 else 0.0))
+
+        return _bisect_step(fp, gmax, 20)
+
+    def _keep(self, bound, E, s):
+        if bound < self.best_bound:
+            self.best_bound, self.best_E, self.best_nmax = bound, E, float(np.max(s))
+
+    def refresh(self, M, scores, n):
+        E, lam = self._E(M)
+        s = scores.sym(E)
+        if not self.constrained:
+            bound = _top_sum(s, n)
+            self._keep(bound, E, s)
+            return float(lam[0]), bound
+        F = pd_factor(M, ridge=False)
+        if F is None:
+            return -math.inf, math.inf
+        con = _Constraint(scores, M, self.c)
+        bound, rho = con.rho_min(s, n)
+        self._keep(bound, E, s)
+        self.rho = rho
+        ld = F.logdet
+        if self.mu == 0.0:
+            self.mu = rho if np.isfinite(rho) and rho > 0 else 1e-3 * lam[0] / self.m
+        return (float(lam[0]) if ld >= self.c else -math.inf), bound
+
+    def adapt(self, fw_gap):
+        if fw_gap < 0.25 * math.log(self.m) / self.beta:
+            self.beta *= 2.0
+
+    def gap(self, value, bound):
+        if not np.isfinite(value) or value <= 0:
+            return math.inf
+        return 1.0 - math.sqrt(value / bound) if bound > 0 else 0.0
+
+
+def _start_weights(scores, n, start, work):
+    N = scores.N
+    if start is not None:
+        S = np.unique(np.asarray(start, dtype=int))
+        if S.size == n and S.min() >= 0 and S.max() < N and pd_factor(scores.info(S, np.ones(n)), ridge=False) is not None:
+            w = np.zeros(N)
+            w[S] = 1.0
+            return w
+    if n == N:
+        return np.ones(N)
+    # Multiplicative D iterations from uniform weights, then the support is cut to the best candidates
+    # by weight (capped-renormalised), so that away steps can act.
+    w = np.full(N, n / N)
+    obj = _LogDet(scores.m)
+    for _ in range(10):
+        g = scores.sym(obj.grad_matrix(scores.info(slice(None), w)))
+        w = _cap(w * g, n)
+    keep = _top(w, min(N, max(work, 2 * n)))
+    out = np.zeros(N)
+    out[keep] = _cap(w[keep], n)
+    return out
+
+
+def _capped_fw(scores, n, obj, w, *, tol, max_iter, time_limit, work, refresh):
+    """Frank–Wolfe with away steps for max f(w) over {0 ≤ w ≤ 1, Σ w = n} (see :func:`relaxed_design`)."""
+    t0 = time.perf_counter()
+    N = scores.N
+    best_value, best_bound = -math.inf, math.inf
+    it = 0
+    while True:
+        support = np.flatnonzero(w > 0)
+        M = scores.info(support, w[support])  # afresh: no drift
+        value, bound = obj.refresh(M, scores, n)
+        best_value, best_bound = max(best_value, value), min(best_bound, bound)
+        gap = obj.gap(best_value, best_bound)
+        if (gap <= tol or it >= max_iter
+                or (time_limit is not None and time.perf_counter() - t0 > time_limit)):
+            return w, M, best_value, best_bound, gap, it, gap <= tol, time.perf_counter() - t0
+        g = scores.sym(obj.grad_matrix(M))
+        if hasattr(obj, "adapt"):
+            obj.adapt(_top_sum(g, n) - float(g @ w))
+        cand = np.union1d(support, _top(g, min(N, work)))
+        Bw = scores.packed_rows(cand)
+        wc = w[cand]
+        for _ in range(min(refresh, max_iter - it)):
+            it += 1
+            gw = Bw @ scores.vec(obj.grad_matrix(M))
+            s = _top(gw, n)
+            gap_fw = float(gw[s].sum() - gw @ wc)
+            ones = wc >= 1.0 - 1e-12
+            frac = np.flatnonzero((wc > 0) & ~ones)
+            need = n - int(ones.sum())
+            gap_aw = -1.0
+            if frac.size > need > 0:
+                fa = frac[np.argpartition(gw[frac], need - 1)[:need]]
+                gap_aw = float(gw[frac] @ wc[frac] - gw[fa].sum())
+            if max(gap_fw, gap_aw) <= 0:
+                break
+            if gap_fw >= gap_aw:  # towards the best vertex
+                d = -wc.copy()
+                d[s] += 1.0
+                gmax = 1.0
+            else:  # away from the worst vertex of the current face
+                d = np.zeros_like(wc)
+                d[frac] = wc[frac]
+                d[fa] -= 1.0
+                ww, dd = wc[frac], d[frac]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    gmax = float(min(np.min(np.where(dd < 0, ww / -dd, np.inf)),
+                                     np.min(np.where(dd > 0, (1.0 - ww) / dd, np.inf))))
+            nz = np.flatnonzero(d)
+            Dm = scores.unvec(Bw[nz].T @ d[nz])
+            gamma = obj.step(M, Dm, gmax)
+            if gamma <= 0:
+                break
+            wc = np.clip(wc + gamma * d, 0.0, 1.0)
+            wc[wc < 1e-13] = 0.0
+            M = 0.5 * (M + gamma * Dm + (M + gamma * Dm).T)
+        w = np.zeros(N)
+        w[cand] = wc
+
+
+def relaxed_design(J, n, criterion="D", *, W=None, o1_min=None, start=None, tol=1e-3, max_iter=3000,
+                   time_limit=None, work=3000, refresh=25, scores=None):
+    """The relaxed optimal design over the pool by Frank–Wolfe with away steps, and its certified bound.
+
+    Weights 0 ≤ w_c ≤ 1 with Σ w_c = n (the n-point designs of distinct configurations are the
+    vertices); M(w) = Σ w_c B_c. The linear oracle puts weight 1 on the n candidates with the largest
+    gradient; away steps move weight off the worst fractional candidates; exact line searches. The
+    iterations run on a working set (the support and the ``work`` best candidates of the whole pool),
+    refreshed every ``refresh`` iterations, when the certified bound over the whole pool is evaluated.
+
+    Objectives: D: log det M (gradient d_c = tr(M⁻¹B_c)); A, V: −tr(W M⁻¹) (a_c = tr(M⁻¹WM⁻¹B_c));
+    O3: a smoothed λmin whose gradient is an E of the E bound (and, with ``o1_min``, the Lagrangian
+    bound of O3 under O1 ≥ O1ˢ; see the module docstring).
 
     Parameters
     ----------
     J : ndarray (N, q, m)       pool Jacobian blocks
-    n : int
-    M_design : ndarray (m, m)   the design's information matrix (chooses E; any M gives a valid bound)
-    o3, o1 : float              the design's indices
-    M_refs : sequence           further matrices for the D bound (e.g. a high-O1 design)
-    E_refs : sequence           further matrices whose low eigenvectors span E (e.g. a high-O3 design);
-                                the smallest bound is kept (each is valid)
+    n : int                     design size
+    criterion : str             "D" (alias "O1"), "A", "V", "O3" (any case)
+    W : ndarray (m, m)          validation weight for "V"
+    o1_min : float              O3 only: the O1 ≥ O1ˢ constraint
+    start : array of int        pool indices of an n-point design to start from (its M must be
+                                positive definite); default: multiplicative iterations from uniform weights
+    tol : float                 stop when the relative gap of the index (O1 for D, O3 for O3, the trace
+                                for A, V) is at most ``tol``
+    max_iter : int              Frank–Wolfe iterations at most
+    time_limit : float          seconds at most (checked at each refresh)
+
+    Returns
+    -------
+    RelaxedDesign
     """
-    bounds = [o3_upper_bound(J, n, M, p=p) for M in (M_design, *E_refs)]
-    e = {"O3_upper": min(b["O3_upper"] for b in bounds), "O3_upper_nmax": min(b["O3_upper_nmax"] for b in bounds),
-         "p": p}
-    o1_up = o1_upper_bound(J, n, [M_design, *M_refs])
-    gap = 100.0 * (e["O3_upper"] - o3) / e["O3_upper"] if e["O3_upper"] > 0 else 0.0
-    cert = {
-        "O3_upper": e["O3_upper"],
-        "O3_upper_nmax": e["O3_upper_nmax"],
-        "O3_gap_percent": gap,
-        "O1_upper": o1_up,
-        "E_subspace_dim": e["p"],
-        "pool": pool_label,
-    }
+    name = criterion_name(criterion)
+    scores = _scores_for(J, scores)
+    N, m = scores.N, scores.m
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= N:
+        raise OptcalError(f"n = {n!r} must be a whole number between 1 and the pool size {N}")
+    thr = logdet_threshold(o1_min, n, m)
+    if np.isfinite(thr) and name != "O3":
+        raise OptcalError("relaxed_design takes o1_min only with criterion O3")
+    w = _start_weights(scores, n, start, work)
+    if name == "D":
+        obj = _LogDet(m)
+    elif name == "O3":
+        support = np.flatnonzero(w > 0)
+        M0 = scores.info(support, w[support])
+        lam = np.linalg.eigvalsh(M0)
+        obj = _SoftMin(m, lam[0] if lam[0] > 0 else 1e-2 * float(np.trace(M0)) / m, thr)
+    else:
+        obj = _NegTrace(getattr(make_criterion(name, W), "R", None), name)
+    w, M, value, bound, gap, it, ok, secs = _capped_fw(scores, n, obj, w, tol=tol, max_iter=max_iter,
+                                                       time_limit=time_limit, work=work, refresh=refresh)
+    if isinstance(obj, _NegTrace):
+        value, bound = -value, -bound
+    label = name if not np.isfinite(thr) else f"O3 | O1 >= {o1_min:.6g}"
+    support = np.flatnonzero(w > 0)
+    return RelaxedDesign(label, support, w[support], M, value, bound, gap, it, bool(ok), secs,
+                         getattr(obj, "rho", 0.0), getattr(obj, "best_E", None),
+                         n * getattr(obj, "best_nmax", math.inf))
+
+
+def o1_upper_bound(J, n, M_refs):
+    """Upper bound on O1 of any n-point design from the pool (D bound), minimised over ``M_refs``.
+
+    The tangent bound at each reference matrix; see :func:`relaxed_design` for the tight bound.
+    """
+    scores = _scores_for(J, None) if not isinstance(J, _Scores) else J
+    N, m = scores.N, scores.m
+    best = math.inf
+    for M in M_refs:
+        F = pd_factor(np.asarray(M, dtype=float), ridge=False)
+        if F is None:
+            continue
+        U = _top_sum(scores.sym(F.Linv.T @ F.Linv), n)
+        best = min(best, F.logdet + m * math.log(U / m))
+    return o1_from_logdet(best, n, m) if np.isfinite(best) else math.inf
+
+
+def trace_lower_bound(J, n, M0, W=None):
+    """Lower bound on tr(W M_S⁻¹) (W = I: tr M_S⁻¹) of any n-point design S from the pool (tangent at M0)."""
+    scores = _scores_for(J, None)
+    F = pd_factor(np.asarray(M0, dtype=float), ridge=False)
+    if F is None:
+        raise OptcalError("the reference matrix of the trace bound is not positive definite")
+    C = F.Linv if W is None else F.Linv @ make_criterion("V", W).R
+    T = F.Linv.T @ C
+    phi = float(np.sum(C * C))
+    U = _top_sum(scores.sym(T @ T.T), n)
+    return phi * phi / U if U > 0 else 0.0
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The certificate
+
+_SETTINGS = {
+    # per bound: (relative tolerance, Frank–Wolfe iterations at most)
+    "quick": {"E": (1e-3, 100), "E_con": (1e-3, 100), "D": (1e-2, 100), "trace": (1e-2, 150)},
+    "full": {"E": (1e-5, 600), "E_con": (1e-4, 1500), "D": (1e-3, 3000), "trace": (1e-3, 2000)},
+}
+
+
+def certify(J, n, M_design, o3, o1=None, *, mode="full", o1_min=None, criterion="O3", W=None, start=None,
+            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None):
+    """Bounds over every n-point design of distinct pool configurations, with the design's gaps.
+
+    Parameters
+    ----------
+    J : ndarray (N, q, m)       pool Jacobian blocks (weighted as the design's were)
+    n : int
+    M_design : ndarray (m, m)   the design's information matrix (its tangent D bound is also used)
+    o3, o1 : float              the design's O3 and O1 (gaps in percent of the bounds)
+    mode : {"full", "quick", "none"}
+        ``quick``: short Frank–Wolfe runs (the D bound to 1 % in O1; the A or V bound only for that
+        criterion); ``full``: long runs (O3 to 0.001 %, D to 0.1 %, A and V (with ``W``) to 0.1 %);
+        ``none``: returns None.
+    o1_min : float, optional    O1ˢ > 0 adds the bound on O3 under O1 ≥ O1ˢ
+    criterion : str             the design's criterion (its bound is always included)
+    W : ndarray (m, m)          validation weight (adds the V bound)
+    start : array of int        pool indices of a good n-point design (starts every relaxed design;
+                                default: multiplicative iterations from uniform weights)
+    M_refs : sequence           further matrices for the tangent D bound
+    E_refs : sequence           kept for compatibility (the E bound no longer needs reference designs)
+    value : float               the design's trace criterion value (A: tr M⁻¹, V: tr(W M⁻¹)) for its gap
+    p : int                     kept for compatibility
+
+    Returns
+    -------
+    dict or None
+        ``O3_upper`` (no O1 constraint), ``O3_upper_nmax``, ``O3_gap_percent``, ``O1_upper``,
+        ``O1_gap_percent``, ``O3_upper_constrained`` and ``O3_constrained_gap_percent`` (with ``o1_min``),
+        ``O3_relaxed`` / ``O3_relaxed_constrained`` / ``D_relaxed`` / ``A`` / ``V`` (dicts with the relaxed
+        values, gaps, iterations), ``covers`` (bound name → the problem it covers), ``mode``,
+        ``seconds`` and ``timings``, ``pool``, ``note``.
+    """
+    if not isinstance(mode, str) or mode.lower() not in CERTIFICATE_MODES:
+        raise OptcalError(f"unknown certificate mode {mode!r}; expected one of {', '.join(CERTIFICATE_MODES)}")
+    mode = mode.lower()
+    if mode == "none":
+        return None
+    t0 = time.perf_counter()
+    crit_name = criterion_name(criterion)
+    if crit_name == "V" and W is None:
+        raise OptcalError("the certificate of a V design needs the validation weight W")
+    if W is not None:
+        make_criterion("V", W)  # validates
+    cfg = _SETTINGS[mode]
+    scores = _scores_for(J, None)
+    N, m = scores.N, scores.m
+    M_design = np.asarray(M_design, dtype=float)
+    where = f"n-point designs of distinct configurations from the {pool_label}"
+    covers, timings = {}, {}
+
+    def run(name, key, **kw):
+        tol, iters = cfg[key]
+        t = time.perf_counter()
+        r = relaxed_design(scores.J, n, name, tol=tol, max_iter=iters, start=start, scores=scores, **kw)
+        timings[name if "o1_min" not in kw else "O3_constrained"] = time.perf_counter() - t
+        return r
+
+    # --- O3, no constraint: smoothed-λmin Frank–Wolfe, the E of every iterate gives a bound
+    re_ = run("O3", "E")
+    o3_up = math.sqrt(max(re_.bound, 0.0))
+    cert = {"O3_upper": o3_up, "O3_upper_nmax": math.sqrt(max(re_.nmax_bound, 0.0)),
+            "O3_gap_percent": 100.0 * (o3_up - o3) / o3_up if o3_up > 0 else 0.0,
+            "O3_relaxed": {"O3_relaxed": math.sqrt(max(re_.value, 0.0)), "O3_upper": o3_up,
+                           "gap_O3_percent": 100.0 * re_.gap, "iterations": re_.iterations,
+                           "converged": re_.converged}}
+    covers["O3_upper"] = f"O3 over {where} (no O1 constraint)"
+
+    # --- O3 under O1 >= O1s: the Lagrangian bound along the constrained relaxed design
+    if np.isfinite(logdet_threshold(o1_min, n, m)):
+        rc = run("O3", "E_con", o1_min=o1_min)
+        lam_c = min(rc.bound, re_.bound)
+        if lam_c == -math.inf:
+            cert.update(O3_upper_constrained=0.0, O3_constrained_gap_percent=None, O1_min_infeasible=True)
+        else:
+            o3c = math.sqrt(max(lam_c, 0.0))
+            cert.update(O3_upper_constrained=o3c,
+                        O3_constrained_gap_percent=100.0 * (o3c - o3) / o3c if o3c > 0 else 0.0)
+        cert["O3_relaxed_constrained"] = {
+            "O3_relaxed": math.sqrt(rc.value) if rc.value > 0 else None, "O3_upper": cert["O3_upper_constrained"],
+            "gap_O3_percent": 100.0 * rc.gap if np.isfinite(rc.gap) else None, "iterations": rc.iterations,
+            "converged": rc.converged, "multiplier": rc.multiplier}
+        covers["O3_upper_constrained"] = f"O3 over {where} with O1 >= {o1_min:.6g}"
+
+    # --- D: the relaxed D-optimal design (and the tangent bounds at the given matrices)
+    rd = run("D", "D")
+    o1_fw = o1_from_logdet(rd.bound, n, m)
+    o1_up = min(o1_fw, o1_upper_bound(scores, n, [M_design, *M_refs]))
+    cert["O1_upper"] = o1_up
     if o1 is not None:
         cert["O1_gap_percent"] = 100.0 * (o1_up - o1) / o1_up
-    cert["note"] = ("bounds hold for every n-point design of distinct configurations from the pool; "
-                    + ("this design is off-grid (shrunk/polished), so it is not covered and may exceed them"
-                       if off_grid else "this design is from the pool"))
+    cert["D_relaxed"] = {"O1_relaxed": o1_from_logdet(rd.value, n, m), "O1_upper": o1_fw,
+                         "logdet_relaxed": rd.value, "logdet_upper": rd.bound, "gap_O1_percent": 100.0 * rd.gap,
+                         "iterations": rd.iterations, "support": int(rd.indices.size), "converged": rd.converged}
+    covers["O1_upper"] = f"O1 over {where}"
+    covers["D_relaxed"] = ("the relaxed D-optimum (weights 0 <= w <= 1 summing to n): between O1_relaxed and "
+                           "O1_upper")
+
+    # --- A and V
+    want = []
+    if crit_name == "A" or mode == "full":
+        want.append(("A", None))
+    if W is not None and (crit_name == "V" or mode == "full"):
+        want.append(("V", W))
+    for name, Wx in want:
+        ra = run(name, "trace", W=Wx)
+        entry = {"trace_lower": ra.bound, "relaxed_trace": ra.value, "gap_percent": 100.0 * ra.gap,
+                 "iterations": ra.iterations, "converged": ra.converged}
+        if name == crit_name and value is not None:
+            entry["design_trace"] = float(value)
+            entry["design_gap_percent"] = 100.0 * (value - ra.bound) / value if value > 0 else 0.0
+        cert[name] = entry
+        what = "tr(M^-1)" if name == "A" else "tr(W M^-1) (mean predicted position variance)"
+        covers[name] = f"trace_lower: a lower bound on {what} over {where} (no O1 constraint)"
+    cert.update({
+        "pool": pool_label,
+        "mode": mode,
+        "covers": covers,
+        "note": ("bounds hold for every n-point design of distinct configurations from the pool; "
+                 + ("this design is off-grid (shrunk/polished), so it is not covered and may exceed them"
+                    if off_grid else "this design is from the pool")),
+        "timings": timings,
+    })
+    cert["seconds"] = time.perf_counter() - t0
     return cert

@@ -3,25 +3,34 @@
 Problem (28): maximise O3 of an n-point design from the pool subject to O1 ≥ O1ˢ. The exchange
 alternates
 
-- PoseAdded: the candidate outside the set that maximises O3 of the (n+1)-set with O1(n+1) ≥ O1ˢ;
-- PoseRemoved: the member of the (n+1)-set whose removal leaves the largest O3 with O1(n) ≥ O1ˢ
-  (ties go to the configuration just added, so every completed exchange strictly raises O3);
+- PoseAdded: the candidate outside the set that maximises the criterion of the (n+1)-set with
+  O1(n+1) ≥ O1ˢ;
+- PoseRemoved: the member of the (n+1)-set whose removal leaves the best criterion value with
+  O1(n) ≥ O1ˢ (ties go to the configuration just added, so every completed exchange strictly improves
+  the criterion);
 
 until the removed configuration is the one just added. While the current set is below O1ˢ (a poor
-initial set) the exchange maximises O1 instead (a feasibility phase). ``criterion="O1"`` gives the
-classical DETMAX maximising det M (the paper's control group).
+initial set), or its information matrix is singular for the D, A and V criteria, the exchange maximises
+log det M instead (a feasibility phase).
+
+Criteria (:mod:`optcal.doe.criteria`, names in any case): ``"O3"`` (λmin, the paper), ``"D"`` (log det;
+``"O1"`` is an alias: the classical DETMAX, the paper's control group), ``"A"`` (−tr M⁻¹) and ``"V"``
+(−tr(W M⁻¹), the mean predicted end-effector position variance over validation configurations; needs
+``W``). The O1 ≥ O1ˢ constraint is available with each.
 
 Scoring is fast and exact:
 
-- O1 of an addition by the determinant lemma, det(M + J_cᵀJ_c) = det M · det(I_q + J_c M⁻¹ J_cᵀ),
-  i.e. one q×q determinant per candidate, batched (the whole pool for O1 steps; for O3 steps only the
-  candidates that reach the exact evaluation);
+- D, A, V over the whole pool, in chunks, by rank-q updates with q×q matrices only (determinant lemma,
+  Sherman–Morrison–Woodbury: :func:`optcal.doe._pool.update_terms`); the same kernels give log det of
+  every enlarged set for the O1 constraint. A singular M (a rank-deficient start; decided by whether its
+  Cholesky factorisation succeeds) is scored against M + εI, ε = 1e-9·tr(M)/m;
 - O3 of additions: the Rayleigh–Ritz bound λmin(M + B_c) ≤ λmin(V_pᵀ(M + B_c)V_p) on the p lowest
   eigenvectors of M sorts the candidates; an exact inertia test with q×q matrices
   (:func:`optcal.doe._pool.beats`) removes those that cannot reach the best value found so far;
   exact batched ``eigvalsh`` is evaluated in bound order only until the bound drops below the best
   exact value. Ties are broken by the smallest pool index, so the choice is exactly the brute-force
-  choice (``prune=False`` gives brute force).
+  choice (``prune=False`` gives brute force). The O1 constraint is checked (determinant lemma) only for
+  the candidates that reach the exact evaluation.
 """
 
 from __future__ import annotations
@@ -32,13 +41,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import (add_lmin_exact, beats, add_logdet_lemma, information, logdet_threshold,
-                    o1_from_logdet, rayleigh_ritz_upper, remove_scores, slogdet_pd)
+from ._pool import (add_lmin_exact, beats, information, logdet_threshold, o1_from_logdet, pd_factor,
+                    rayleigh_ritz_upper, remove_scores, slogdet_pd, update_terms)
+from .criteria import make_criterion
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
-           "detmax", "exchange_design", "random_subset"]
+           "detmax", "exchange_design", "random_subset", "INIT_METHODS"]
+
+INIT_METHODS = ("incremental", "decreasing", "random")
 
 _BIG = 1 << 15  # candidates per chunk for the q×q scoring over the whole pool
+_REL_TIE = 1e-12  # D/A/V removal scores within this relative distance of the best count as ties
 
 
 @dataclass
@@ -54,9 +67,11 @@ class ExchangeResult:
     feasible : bool                        O1 ≥ O1ˢ
     iterations : int                       completed exchanges (all tries for :func:`exchange_design`)
     evaluated : int                        exact eigenvalue evaluations of additions
-    scored : int                           candidates scored by bounds / the determinant lemma
+    scored : int                           candidates scored by bounds / rank-q updates
     init : str                             initial-set method of the kept try
     tries : list of dict                   per-try summary
+    criterion : str                        the criterion maximised ("O3", "D", "A", "V")
+    value : float                          its score of M (λmin, log det, −tr M⁻¹ or −tr(W M⁻¹))
     """
 
     indices: np.ndarray
@@ -70,6 +85,8 @@ class ExchangeResult:
     scored: int = 0
     init: str = ""
     tries: list = field(default_factory=list)
+    criterion: str = "O3"
+    value: float = math.nan
 
 
 def _tol(M):
@@ -84,17 +101,25 @@ def _chunked(fn, M, J, **kw):
     return np.concatenate([fn(M, J[s:s + _BIG], **kw) for s in range(0, N, _BIG)])
 
 
+def _factor(M):
+    F = pd_factor(M, ridge=True)
+    if F is None:
+        raise OptcalError("the information matrix has non-finite entries")
+    return F
+
+
+def _logdets(F, J):
+    """log det(M + B_c) for the blocks J (k, q, m) from a :class:`~optcal.doe._pool.Factor` of M."""
+    N = J.shape[0]
+    return np.concatenate([update_terms(F, J[s:s + _BIG], 1.0)[0] for s in range(0, N, _BIG)]) if N else np.empty(0)
+
+
 def _pool_logdets(M, J):
-    """log det(M + B_c) for every candidate (determinant lemma; a ridge when M is singular)."""
-    ld = float(slogdet_pd(M))
-    if not np.isfinite(ld):  # rank-deficient start: score against a tiny ridge instead
-        eps = 1e-9 * max(float(np.trace(M)) / M.shape[0], 1e-12)
-        M = M + eps * np.eye(M.shape[0])
-        ld = float(slogdet_pd(M))
-    return _chunked(lambda M_, J_: add_logdet_lemma(M_, J_, logdet_M=ld), M, J)
+    """log det(M + B_c) for every candidate (determinant lemma; against M + εI when M is singular)."""
+    return _logdets(_factor(M), J)
 
 
-def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, p=1, stats=None):
+def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None):
     """The best candidate to add to the set ``S``.
 
     Parameters
@@ -102,30 +127,40 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
     J : ndarray, shape (N, q, m)       pool Jacobian blocks
     S : array of int                   current set (pool indices)
     M : ndarray, shape (m, m)          its information matrix
-    criterion : {"O3", "O1"}           maximise λmin or log det of M + B_c
+    criterion : str or Criterion       ``"O3"``, ``"D"`` (alias ``"O1"``), ``"A"``, ``"V"`` (any case)
     logdet_min : float                 O1 constraint on the enlarged set, as a log det threshold
-    prune : bool                       use the Rayleigh–Ritz bounds (False: exact λmin of every candidate)
+    W : ndarray, shape (m, m)          validation weight of criterion ``"V"``
+    prune : bool                       O3 only: Rayleigh–Ritz bounds (False: exact λmin of every candidate)
     p : int                            Rayleigh–Ritz subspace dimension
     stats : dict, optional             counters ``evaluated`` and ``scored`` are added to it
 
     Returns
     -------
-    (index, value) : the chosen pool index and its λmin (O3) or log det (O1); (None, -inf) when no
-    candidate meets the constraint. Ties go to the smallest pool index.
+    (index, value) : the chosen pool index and the criterion's score of the enlarged set (λmin for O3,
+    log det for D, −tr M⁻¹ for A, −tr(W M⁻¹) for V); (None, -inf) when no candidate meets the
+    constraint. Ties go to the smallest pool index.
     """
+    crit = make_criterion(criterion, W)
     N = J.shape[0]
     mask = np.ones(N, dtype=bool)
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
     constrained = np.isfinite(logdet_min)
-    if criterion == "O1" or (constrained and not prune):
-        ld = _pool_logdets(M, J)
+    if crit.name != "O3":
+        F = _factor(M)
+        vals, ld = crit.add_scores(M, J, factor=F)
         stats["scored"] = stats.get("scored", 0) + N
-        if criterion == "O1":
-            ld_m = np.where(mask, ld, -np.inf)
-            i = int(np.argmax(ld_m))
-            return (i, float(ld_m[i])) if np.isfinite(ld_m[i]) else (None, -math.inf)
-        mask &= ld >= logdet_min
+        ok = mask & np.isfinite(vals)
+        if constrained:
+            ok &= ld >= logdet_min
+        if not np.any(ok):
+            return None, -math.inf
+        v = np.where(ok, vals, -np.inf)
+        i = int(np.argmax(v))
+        return i, float(v[i])
+    if constrained and not prune:
+        mask &= _pool_logdets(M, J) >= logdet_min
+        stats["scored"] = stats.get("scored", 0) + N
     cand = np.flatnonzero(mask)
     if cand.size == 0:
         return None, -math.inf
@@ -136,12 +171,9 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
         return int(cand[k]), float(vals[k])
     # Pruned search. The O1 constraint is checked lazily (determinant lemma) only for the candidates
     # that reach the exact evaluation; infeasible ones are skipped, so the result is the brute-force one.
-    ld_M = float(slogdet_pd(M))
-    if constrained and not np.isfinite(ld_M):
-        ld_all = _pool_logdets(M, J)
-        feasible_of = lambda idx: ld_all[idx] >= logdet_min  # noqa: E731
-    elif constrained:
-        feasible_of = lambda idx: add_logdet_lemma(M, J[idx], logdet_M=ld_M) >= logdet_min  # noqa: E731
+    if constrained:
+        F = _factor(M)
+        feasible_of = lambda idx: update_terms(F, J[idx], 1.0)[0] >= logdet_min  # noqa: E731
     else:
         feasible_of = None
     ub = _chunked(rayleigh_ritz_upper, M, J, p=p)
@@ -180,24 +212,45 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, prune=True, 
     return best_i, best_v
 
 
-def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None):
-    """The member of ``S1`` whose removal leaves the best set.
-
-    Returns ``(index, lmin, logdet)`` of the set after removal. Among equal scores the configuration
-    ``prefer`` (the one just added) is removed first, then the smallest index. Members whose removal
-    would violate ``logdet_min`` are skipped; None when every removal does.
-    """
+def _removal(J, S1, M1, crit, logdet_min, prefer):
     S1 = np.asarray(S1, dtype=int)
-    lm, ld = remove_scores(M1, J[S1])
-    score = (lm if criterion == "O3" else ld).copy()
+    if crit.name == "O3":
+        lm, ld = remove_scores(M1, J[S1])
+        score = lm.copy()
+    else:
+        score, ld = crit.remove_scores(M1, J[S1], factor=_factor(M1))
+        score = score.copy()
+        lm = None
+    score[~np.isfinite(score)] = -np.inf
     score[ld < logdet_min] = -np.inf
     best = score.max()
     if not np.isfinite(best):
-        return None, -math.inf, -math.inf
-    ties = S1[score == best]
+        return None, None, None, -math.inf, -math.inf
+    if crit.name == "O3":
+        ties = S1[score == best]
+    else:  # scores from rank-q updates: equal within round-off counts as a tie
+        ties = S1[score >= best - _REL_TIE * max(1.0, abs(best))]
     i = int(prefer) if prefer is not None and prefer in ties else int(ties.min())
     k = int(np.flatnonzero(S1 == i)[0])
-    return i, float(lm[k]), float(ld[k])
+    if lm is None:
+        A = M1 - J[i].T @ J[i]
+        lm_k = float(np.linalg.eigvalsh(0.5 * (A + A.T))[0])
+    else:
+        lm_k = float(lm[k])
+    return i, k, float(score[k]), lm_k, float(ld[k])
+
+
+def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None, *, W=None):
+    """The member of ``S1`` whose removal leaves the best set.
+
+    Returns ``(index, lmin, logdet)`` of the set after removal. Among equal scores the configuration
+    ``prefer`` (the one just added) is removed first, then the smallest index (for D, A and V, scores
+    within a relative 1e-12 of the best count as equal). Members whose removal would violate
+    ``logdet_min`` are skipped; ``(None, -inf, -inf)`` when every removal does.
+    """
+    crit = make_criterion(criterion, W)
+    i, _, _, lm, ld = _removal(J, S1, M1, crit, logdet_min, prefer)
+    return i, lm, ld
 
 
 def initial_incremental(J, n, rng, n_start):
@@ -205,8 +258,9 @@ def initial_incremental(J, n, rng, n_start):
     N = J.shape[0]
     S = list(rng.choice(N, size=min(n_start, n), replace=False))
     M = information(J[S])
+    crit = make_criterion("D")
     while len(S) < n:
-        i, _ = best_addition(J, S, M, "O1")
+        i, _ = best_addition(J, S, M, crit)
         S.append(i)
         M = M + J[i].T @ J[i]
     return np.sort(np.array(S, dtype=int))
@@ -216,28 +270,41 @@ def initial_decreasing(J, n, rng, n_start):
     """The decreasing method: ``n_start`` random candidates, then remove the one costing least O1, down to n."""
     N = J.shape[0]
     S = np.sort(rng.choice(N, size=min(max(n_start, n), N), replace=False))
+    crit = make_criterion("D")
     while S.size > n:
         M = information(J[S])
-        i, _, _ = best_removal(J, S, M, "O1")
+        i, _, _ = best_removal(J, S, M, crit)
         if i is None:  # singular big set: drop the last one
             i = int(S[-1])
         S = S[S != i]
     return S
 
 
-def _summary(J, S, logdet_n):
+def _summary(J, S, logdet_n, crit=None):
     M = information(J[S])
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
     n, m = len(S), J.shape[2]
-    return M, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), ld >= logdet_n
+    value = math.nan if crit is None else float(crit.value(M))
+    return M, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), ld >= logdet_n, value
 
 
-def detmax(J, S0, o1_min=None, criterion="O3", *, prune=True, p=1, max_iter=1000):
+def _feasible(M, thr, crit):
+    """Is the set feasible for the criterion's phase: log det M ≥ thr (and M ≻ 0 for D, A, V)?"""
+    if crit.name == "O3":
+        return float(slogdet_pd(M)) >= thr
+    F = pd_factor(M, ridge=False)
+    return F is not None and F.logdet >= thr
+
+
+def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000):
     """Run the exchange from the initial set ``S0`` (pool indices) to convergence.
 
-    Returns an :class:`ExchangeResult`. See the module docstring for the rules.
+    ``criterion`` and ``W`` as in :func:`best_addition`; ``o1_min`` (O1ˢ, None or 0 for none) constrains
+    every criterion. Returns an :class:`ExchangeResult`. See the module docstring for the rules.
     """
+    crit = make_criterion(criterion, W)
+    d_crit = make_criterion("D")
     S = np.sort(np.asarray(S0, dtype=int))
     n, m = S.size, J.shape[2]
     thr_n, thr_n1 = logdet_threshold(o1_min, n, m), logdet_threshold(o1_min, n + 1, m)
@@ -245,58 +312,104 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, prune=True, p=1, max_iter=1000
     iterations = 0
     M = information(J[S])
     for _ in range(max_iter):
-        feasible = float(slogdet_pd(M)) >= thr_n
-        crit = criterion if feasible else "O1"
-        a, _ = best_addition(J, S, M, crit, thr_n1 if crit == "O3" else -math.inf,
-                             prune=prune, p=p, stats=stats)
+        feasible = _feasible(M, thr_n, crit)
+        phase = crit if feasible else d_crit
+        a, _ = best_addition(J, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats)
         if a is None:
             break
         S1 = np.sort(np.append(S, a))
         M1 = M + J[a].T @ J[a]
-        r, _, _ = best_removal(J, S1, M1, crit, thr_n if crit == "O3" else -math.inf, prefer=a)
+        r, _, _, _, _ = _removal(J, S1, M1, phase, thr_n if feasible else -math.inf, a)
         if r is None or r == a:
-            if crit == criterion:
-                break
-            break  # feasibility phase stalled: O1ˢ not reached from this start
+            break  # converged (or, in the feasibility phase, O1ˢ not reached from this start)
         S = S1[S1 != r]
         M = information(J[S])
         iterations += 1
-    _, lm, ld, o1, o3, ok = _summary(J, S, thr_n)
-    return ExchangeResult(S, lm, ld, o1, o3, bool(ok), iterations, stats["evaluated"], stats["scored"])
+    _, lm, ld, o1, o3, ok, value = _summary(J, S, thr_n, crit)
+    return ExchangeResult(S, lm, ld, o1, o3, bool(ok), iterations, stats["evaluated"], stats["scored"],
+                          criterion=crit.name, value=value)
 
 
-def _better(a, b, criterion):
+def _better(a, b):
     if b is None:
         return True
     if a.feasible != b.feasible:
         return a.feasible
     if not a.feasible:
         return a.logdet > b.logdet
-    key_a = (a.lmin, a.logdet) if criterion == "O3" else (a.logdet, a.lmin)
-    key_b = (b.lmin, b.logdet) if criterion == "O3" else (b.logdet, b.lmin)
-    return key_a > key_b
+    if a.criterion == "O3":
+        return (a.lmin, a.logdet) > (b.lmin, b.logdet)
+    if a.criterion == "D":
+        return (a.logdet, a.lmin) > (b.logdet, b.lmin)
+    return (a.value, a.logdet) > (b.value, b.logdet)
 
 
-def exchange_design(J, n, o1_min=None, criterion="O3", *, n_tries=6, init=("incremental", "decreasing"),
+def _whole(value, what, lo=1):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise OptcalError(f"{what} must be a whole number, got {value!r}")
+    if value < lo:
+        raise OptcalError(f"{what} must be at least {lo}, got {value}")
+    return int(value)
+
+
+def check_o1_min(o1_min):
+    """O1ˢ as a float (None stays None); OptcalError unless finite and ≥ 0."""
+    if o1_min is None:
+        return None
+    try:
+        value = float(o1_min)
+    except (TypeError, ValueError):
+        raise OptcalError(f"O1_min must be a number, got {o1_min!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise OptcalError(f"O1_min must be a finite number >= 0, got {o1_min!r}")
+    return value
+
+
+def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
                     n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None):
     """Several tries of initial set + exchange; the best result is kept.
 
     Parameters
     ----------
-    J : ndarray, shape (N, q, m)        pool Jacobian blocks
+    J : ndarray, shape (N, q, m)        pool Jacobian blocks (weighted by σ if the design is to be)
     n : int                             design size
-    o1_min : float or None              O1ˢ (criterion "O3" only)
-    criterion : {"O3", "O1"}
-    n_tries : int                       tries; they cycle through ``init``
+    o1_min : float or None              O1ˢ: the constraint O1 ≥ O1ˢ (None or 0: none), with any criterion
+    criterion : str                     ``"O3"`` (default), ``"D"`` (alias ``"O1"``), ``"A"``, ``"V"``; any case
+    W : ndarray, shape (m, m)           validation weight for ``"V"`` (:func:`optcal.doe.validation_weight`)
+    n_tries : int                       tries (≥ 1); they cycle through ``init``
     init : sequence of {"incremental", "decreasing", "random"}
     n_start : int                       random start of the incremental method (default: rows ≥ m)
     n_start_decreasing : int            random start of the decreasing method (default max(3n, 50))
     rng : int, Generator or None
     progress : callable, optional       called once per try
+
+    Raises
+    ------
+    OptcalError
+        Unknown criterion (the message lists the valid names), ``"V"`` without ``W``, a bad n, n_tries,
+        O1ˢ or initial-set method.
     """
+    crit = make_criterion(criterion, W)
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 3:
+        raise OptcalError(f"pool Jacobian blocks must have shape (N, q, m), got {J.shape}")
     N, q, m = J.shape
+    if crit.name == "V" and crit.W.shape != (m, m):
+        raise OptcalError(f"the V criterion's weight W must have shape ({m}, {m}), got {crit.W.shape}")
+    n = _whole(n, "n (the number of configurations)")
     if n > N:
         raise OptcalError(f"n = {n} is larger than the candidate pool ({N} configurations)")
+    n_tries = _whole(n_tries, "n_tries (the number of initial sets)")
+    o1_min = check_o1_min(o1_min)
+    init = (init,) if isinstance(init, str) else tuple(init)
+    if not init:
+        raise OptcalError("init must name at least one initial-set method")
+    for method in init:
+        if method not in INIT_METHODS:
+            raise OptcalError(f"unknown initial-set method {method!r}; expected one of {', '.join(INIT_METHODS)}")
     rng = np.random.default_rng(rng)
     n_start = n_start or max(1, math.ceil(m / q))
     n_start_decreasing = n_start_decreasing or max(3 * n, 50)
@@ -307,17 +420,15 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, n_tries=6, init=("incr
             S0 = initial_incremental(J, n, rng, n_start)
         elif method == "decreasing":
             S0 = initial_decreasing(J, n, rng, n_start_decreasing)
-        elif method == "random":
-            S0 = np.sort(rng.choice(N, size=n, replace=False))
         else:
-            raise OptcalError(f"unknown initial-set method {method!r}")
-        res = detmax(J, S0, o1_min if criterion == "O3" else None, criterion, prune=prune, p=p)
+            S0 = np.sort(rng.choice(N, size=n, replace=False))
+        res = detmax(J, S0, o1_min, crit, prune=prune, p=p)
         res.init = method
         for k in total:
             total[k] += getattr(res, k)
         tries.append({"init": method, "O1": res.o1, "O3": res.o3, "feasible": res.feasible,
-                      "iterations": res.iterations})
-        if _better(res, best, criterion):
+                      "iterations": res.iterations, "value": res.value})
+        if _better(res, best):
             best = res
         if progress is not None:
             progress()
@@ -331,5 +442,5 @@ def random_subset(J, n, o1_min=None, rng=None):
     N, _, m = J.shape
     rng = np.random.default_rng(rng)
     S = np.sort(rng.choice(N, size=n, replace=False))
-    _, lm, ld, o1, o3, ok = _summary(J, S, logdet_threshold(o1_min, n, m))
+    _, lm, ld, o1, o3, ok, _ = _summary(J, S, logdet_threshold(o1_min, n, m))
     return ExchangeResult(S, lm, ld, o1, o3, bool(ok), init="random")

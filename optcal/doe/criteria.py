@@ -1,0 +1,315 @@
+"""Design criteria: "larger is better" scores of an information matrix, with fast rank-q updates.
+
+For a design S of configurations with identification Jacobian blocks J_c (q×m) the information matrix
+is M = Σ_{c∈S} J_cᵀJ_c (m×m). The criteria, each a score to *maximise*:
+
+========  =====================  ==================================================================
+name      score of M             meaning
+========  =====================  ==================================================================
+``O3``    λmin(M)                the paper's criterion (O3 = √λmin, E-optimality)
+``D``     log det M              D-optimality (O1 = det(M)^(1/2m)/√n); ``"O1"`` is an alias
+``A``     −tr(M⁻¹)               A-optimality: the summed variance of the identified parameters
+``V``     −tr(W M⁻¹)             the mean predicted variance of the end-effector position over a set of
+                                 validation configurations, W = (1/N_v) Σ_v G_vᵀG_v with G_v (3×m)
+                                 the position rows of the identification Jacobian at configuration v
+========  =====================  ==================================================================
+
+``V`` is the linearised expectation of δ_D² (squared end-effector position error after calibration,
+averaged over the validation configurations): with identified-parameter covariance M⁻¹ the position
+error at v has covariance G_v M⁻¹ G_vᵀ, whose trace averaged over v is tr(W M⁻¹).
+
+Units. With the blocks weighted by the measurement standard deviations (:func:`weight_rows`: position
+rows divided by σ_pos [m], rotation rows by σ_rot [rad]) M⁻¹ is the covariance of the identified
+parameters (SI: m², rad²), tr(M⁻¹) mixes them, and tr(W M⁻¹) is in m² when W is built from
+*unweighted* position rows (m per parameter unit), as :func:`validation_weight` does. Unweighted blocks
+give the same quantities per unit measurement variance (σ = 1 m and 1 rad).
+
+Fast updates (every criterion has batched addition and removal scores, equal to direct m×m
+evaluation): D by the determinant lemma, A and V by Sherman–Morrison–Woodbury
+(:func:`optcal.doe._pool.update_terms`: one q×q determinant and one q×q solve per candidate). For O3 the
+exact λmin of each updated matrix needs an m×m eigenvalue problem; the exchange avoids most of them by
+Rayleigh–Ritz bounds and pruning (:func:`optcal.doe.exchange.best_addition`).
+
+Each score comes with log det of the same updated matrix, so the O1 ≥ O1ˢ constraint (a log det
+threshold, :func:`optcal.doe._pool.logdet_threshold`) can be checked alongside any criterion.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import OptcalError
+from ._pool import _CHUNK, add_lmin_exact, lmin, pd_factor, remove_scores, slogdet_pd, update_terms
+
+__all__ = ["CRITERIA", "Criterion", "criterion_name", "make_criterion", "weight_rows", "validation_weight"]
+
+CRITERIA = ("O3", "D", "A", "V")
+"""Canonical criterion names."""
+
+_ALIASES = {"O1": "D"}
+
+
+def criterion_name(criterion):
+    """The canonical name (``O3``, ``D``, ``A``, ``V``) of a criterion given in any case (``O1`` → ``D``).
+
+    Raises
+    ------
+    OptcalError
+        For anything else, listing the valid names.
+    """
+    if isinstance(criterion, Criterion):
+        return criterion.name
+    if isinstance(criterion, str):
+        key = criterion.upper()
+        key = _ALIASES.get(key, key)
+        if key in CRITERIA:
+            return key
+    raise OptcalError(f"unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)} "
+                      f"(any case; O1 is an alias of D)")
+
+
+def _check_weight(W, m=None):
+    try:
+        W = np.array(W, dtype=float)
+    except (TypeError, ValueError):
+        raise OptcalError("the V criterion's weight W must be a numeric m×m matrix") from None
+    if W.ndim != 2 or W.shape[0] != W.shape[1] or (m is not None and W.shape[0] != m):
+        want = f"({m}, {m})" if m is not None else "(m, m)"
+        raise OptcalError(f"the V criterion's weight W must have shape {want}, got {W.shape}")
+    if not np.all(np.isfinite(W)):
+        raise OptcalError("the V criterion's weight W has non-finite entries")
+    scale = max(float(np.abs(W).max()), 1e-300)
+    if np.abs(W - W.T).max() > 1e-10 * scale:
+        raise OptcalError("the V criterion's weight W must be symmetric")
+    W = 0.5 * (W + W.T)
+    w = np.linalg.eigvalsh(W)
+    if w[0] < -1e-10 * max(w[-1], 1e-300):
+        raise OptcalError("the V criterion's weight W must be positive semidefinite")
+    if w[-1] <= 0:
+        raise OptcalError("the V criterion's weight W is zero")
+    return W
+
+
+def _sqrt_factor(W):
+    """R (m, r) with W = R Rᵀ, from the eigen-decomposition (eigenvalues ≤ 1e-14·max dropped)."""
+    w, U = np.linalg.eigh(W)
+    keep = w > 1e-14 * w[-1]
+    return U[:, keep] * np.sqrt(w[keep])
+
+
+def _factor(M, factor):
+    F = pd_factor(M) if factor is None else factor
+    if F is None:
+        raise OptcalError("the information matrix has non-finite entries")
+    return F
+
+
+def _chunked(fn, J_sub, axis=0, rows=None):
+    """Concatenate ``fn`` over chunks of the candidate blocks (bounded temporaries)."""
+    k = J_sub.shape[0]
+    if k == 0:
+        return np.empty((0,) if rows is None else (rows, 0))
+    if k <= _CHUNK:
+        return fn(J_sub)
+    return np.concatenate([fn(J_sub[s:s + _CHUNK]) for s in range(0, k, _CHUNK)], axis=axis)
+
+
+class Criterion:
+    """A design criterion: a score of the information matrix M, larger is better.
+
+    Use :func:`make_criterion` to build one. Subclasses implement :meth:`value`, :meth:`add_scores` and
+    :meth:`remove_scores`; all three agree with direct m×m evaluation.
+    """
+
+    name = ""
+    description = ""
+
+    def value(self, M):
+        """Score of symmetric matrices M (..., m, m): float or array (...)."""
+        raise NotImplementedError
+
+    def add_scores(self, M, J_sub, factor=None):
+        """Scores and log dets of M + J_cᵀJ_c for blocks J_sub (k, q, m): two arrays (k,)."""
+        raise NotImplementedError
+
+    def remove_scores(self, M, J_sub, factor=None):
+        """Scores and log dets of M − J_cᵀJ_c for blocks J_sub (k, q, m) of members of the set: (k,), (k,).
+
+        −inf where the reduced matrix is not positive definite (O3: its λmin, which may be ≤ 0).
+        """
+        raise NotImplementedError
+
+    def __repr__(self):
+        return f"<criterion {self.name}: {self.description}>"
+
+
+class _O3(Criterion):
+    name = "O3"
+    description = "maximise lambda_min(M) (O3 = sqrt(lambda_min))"
+
+    def value(self, M):
+        out = lmin(np.asarray(M, dtype=float))
+        return float(out) if np.ndim(out) == 0 else out
+
+    def add_scores(self, M, J_sub, factor=None):
+        F = _factor(M, factor)
+        return add_lmin_exact(M, J_sub), _chunked(lambda Jc: update_terms(F, Jc, 1.0)[0], J_sub)
+
+    def remove_scores(self, M, J_sub, factor=None):
+        return remove_scores(M, J_sub)
+
+
+class _D(Criterion):
+    name = "D"
+    description = "maximise log det M (O1 = det(M)^(1/2m)/sqrt(n))"
+
+    def value(self, M):
+        out = slogdet_pd(np.asarray(M, dtype=float))
+        return float(out) if np.ndim(out) == 0 else out
+
+    def _scores(self, M, J_sub, factor, sign):
+        F = _factor(M, factor)
+        ld = _chunked(lambda Jc: update_terms(F, Jc, sign)[0], J_sub)
+        return ld, ld.copy()
+
+    def add_scores(self, M, J_sub, factor=None):
+        return self._scores(M, J_sub, factor, 1.0)
+
+    def remove_scores(self, M, J_sub, factor=None):
+        return self._scores(M, J_sub, factor, -1.0)
+
+
+class _Trace(Criterion):
+    """−tr(W M⁻¹) for W = R Rᵀ (A: W = I)."""
+
+    def __init__(self, W=None):
+        self.W = None if W is None else np.array(W, dtype=float)
+        self.R = None if W is None else _sqrt_factor(self.W)
+
+    def _C(self, F):
+        return F.Linv if self.R is None else F.Linv @ self.R
+
+    def value(self, M):
+        M = np.asarray(M, dtype=float)
+        w, U = np.linalg.eigh(M)
+        # tr(W M⁻¹) = Σ_i (UᵀWU)_ii / λ_i
+        h = np.ones(w.shape) if self.R is None else np.sum((np.swapaxes(U, -1, -2) @ self.R) ** 2, axis=-1)
+        out = np.where(w[..., 0] > 0, -np.sum(h / np.where(w > 0, w, 1.0), axis=-1), -np.inf)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def _scores(self, M, J_sub, factor, sign):
+        F = _factor(M, factor)
+        C = self._C(F)
+        base = float(np.sum(C * C))  # tr(W M⁻¹) = ‖L⁻¹R‖²
+        out = _chunked(lambda Jc: np.stack(update_terms(F, Jc, sign, C)), J_sub, axis=1, rows=2)
+        return -(base + out[1]), out[0]
+
+    def add_scores(self, M, J_sub, factor=None):
+        return self._scores(M, J_sub, factor, 1.0)
+
+    def remove_scores(self, M, J_sub, factor=None):
+        return self._scores(M, J_sub, factor, -1.0)
+
+
+class _A(_Trace):
+    name = "A"
+    description = "maximise -tr(M^-1) (A-optimality)"
+
+    def __init__(self):
+        super().__init__(None)
+
+
+class _V(_Trace):
+    name = "V"
+    description = "maximise -tr(W M^-1): mean predicted end-effector position variance over validation configurations"
+
+
+def make_criterion(criterion="O3", W=None):
+    """A :class:`Criterion` from its name (any case; ``O1`` = ``D``) and, for ``V``, the weight W (m, m).
+
+    A :class:`Criterion` instance is returned as it is (``W`` must then be None).
+
+    Raises
+    ------
+    OptcalError
+        Unknown name, ``V`` without W, W given for another criterion, or a W that is not a symmetric
+        positive semidefinite matrix.
+    """
+    if isinstance(criterion, Criterion):
+        if W is not None:
+            raise OptcalError("W cannot be given together with a criterion object")
+        return criterion
+    name = criterion_name(criterion)
+    if name == "V":
+        if W is None:
+            raise OptcalError("criterion V needs the validation weight W (see optcal.doe.validation_weight)")
+        return _V(_check_weight(W))
+    if W is not None:
+        raise OptcalError(f"the weight W is used only by criterion V, not by {name}")
+    return {"O3": _O3, "D": _D, "A": _A}[name]()
+
+
+def weight_rows(J, sigma_pos, sigma_rot=None):
+    """Jacobian blocks with each row divided by its measurement standard deviation.
+
+    Parameters
+    ----------
+    J : array-like, shape (..., q, m)
+        Identification Jacobian blocks, q = 3 (position [m]) or 6 (position [m], then rotation [rad]).
+    sigma_pos : float
+        Standard deviation of a position coordinate [m].
+    sigma_rot : float, optional
+        Standard deviation of a rotation-vector component [rad] (needed when q = 6).
+
+    Returns
+    -------
+    ndarray, shape (..., q, m)
+        Rows 0–2 divided by ``sigma_pos``, rows 3–5 by ``sigma_rot``: the blocks of the σ-weighted
+        least squares, so (Σ J_wᵀJ_w)⁻¹ is the covariance of the identified parameters.
+    """
+    J = np.asarray(J, dtype=float)
+    if J.ndim < 2 or J.shape[-2] not in (3, 6):
+        raise OptcalError(f"Jacobian blocks must have 3 or 6 rows per configuration, got shape {J.shape}")
+
+    def _sigma(v, what):
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise OptcalError(f"{what} must be a number, got {v!r}") from None
+        if not math.isfinite(v) or v <= 0:
+            raise OptcalError(f"{what} must be a positive finite standard deviation, got {v}")
+        return v
+
+    w = [1.0 / _sigma(sigma_pos, "sigma_pos [m]")] * 3
+    if J.shape[-2] == 6:
+        if sigma_rot is None:
+            raise OptcalError("sigma_rot [rad] is needed to weight the rotation rows of pose blocks")
+        w += [1.0 / _sigma(sigma_rot, "sigma_rot [rad]")] * 3
+    return J * np.array(w)[:, None]
+
+
+def validation_weight(J_val):
+    """W = (1/N_v) Σ_v G_vᵀG_v from identification Jacobian blocks at validation configurations.
+
+    Parameters
+    ----------
+    J_val : array-like, shape (N_v, q, m)
+        *Unweighted* identification Jacobian blocks at the validation configurations; G_v are their
+        position rows (the first 3; all rows of a position problem) [m per parameter unit].
+
+    Returns
+    -------
+    ndarray, shape (m, m)
+        Symmetric positive semidefinite; tr(W M⁻¹) is the mean predicted position variance [m²] when
+        M⁻¹ is the parameter covariance.
+    """
+    J_val = np.asarray(J_val, dtype=float)
+    if J_val.ndim != 3 or J_val.shape[1] not in (3, 6) or J_val.shape[0] < 1:
+        raise OptcalError(f"validation Jacobian blocks must have shape (N_v >= 1, 3 or 6, m), got {J_val.shape}")
+    if not np.all(np.isfinite(J_val)):
+        raise OptcalError("validation Jacobian blocks have non-finite entries")
+    G = J_val[:, :3, :]
+    W = np.einsum("kri,krj->ij", G, G) / G.shape[0]
+    return 0.5 * (W + W.T)
