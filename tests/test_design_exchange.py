@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import optcal as oc
-from optcal.doe._pool import (Pool, add_lmin_exact, add_logdet_exact, add_logdet_lemma, information,
+from optcal.doe._pool import (Pool, add_lmin_exact, add_logdet_exact, add_logdet_lemma, information, pd_factor,
                                  logdet_threshold, o1_from_logdet, rayleigh_ritz_upper, slogdet_pd)
 from optcal.doe.certificate import o1_upper_bound, o3_upper_bound
 from optcal.doe.exchange import best_addition, best_removal, detmax, exchange_design
@@ -134,3 +134,185 @@ def test_certificates_bound_every_design_of_the_tiny_pool(tiny):
     # any E gives a valid bound, even one from a random (poor) design
     M_rand = pool.M(_random_set(pool, n, 9))
     assert o3_upper_bound(pool.J, n, M_rand)["O3_upper"] >= math.sqrt(lm.max()) - 1e-12
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Criteria O3, D, A, V in the exchange
+
+from optcal.doe import _pool as pool_module  # noqa: E402
+from optcal.doe.criteria import make_criterion, validation_weight  # noqa: E402
+
+
+def _direct_value(name, M, W=None):
+    """Criterion score by direct m×m evaluation (the brute-force reference)."""
+    M = 0.5 * (M + M.T)
+    if name == "O3":
+        return np.linalg.eigvalsh(M)[0]
+    sign, ld = np.linalg.slogdet(M)
+    if name == "D":
+        return ld if sign > 0 else -np.inf
+    if np.linalg.eigvalsh(M)[0] <= 0:
+        return -np.inf
+    Minv = np.linalg.inv(M)
+    return -np.trace(Minv) if name == "A" else -np.trace(W @ Minv)
+
+
+@pytest.fixture(scope="module")
+def pool500(pool4):
+    """500 candidates of the 60°-grid 4-DOF pool, and a validation weight from 40 other candidates."""
+    rng = np.random.default_rng(7)
+    idx = rng.permutation(pool4.size)
+    return pool4.J[np.sort(idx[:500])], validation_weight(pool4.J[idx[500:540]])
+
+
+def _exhaustive_addition(name, J, S, M, thr, W):
+    vals = np.array([_direct_value(name, M + Jc.T @ Jc, W) for Jc in J])
+    lds = np.array([np.linalg.slogdet(M + Jc.T @ Jc)[1] for Jc in J])
+    ok = np.ones(len(J), bool)
+    ok[S] = False
+    ok &= lds >= thr
+    vals = np.where(ok, vals, -np.inf)
+    return vals
+
+
+def _assert_same_pick(i, v, vals):
+    order = np.argsort(-vals)
+    best, second = vals[order[0]], vals[order[1]]
+    np.testing.assert_allclose(v, best, rtol=1e-9)
+    if best - second > 1e-9 * abs(best):  # a unique maximum: the same candidate
+        assert i == int(order[0])
+    else:
+        assert vals[i] >= best - 1e-9 * abs(best)
+
+
+@pytest.mark.parametrize("name", ["O3", "D", "A", "V"])
+@pytest.mark.parametrize("constrained", [False, True])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_every_criterion_picks_the_exhaustive_best_addition(pool500, name, constrained, seed):
+    J, W = pool500
+    S = np.sort(np.random.default_rng(seed).choice(len(J), 7, replace=False))
+    M = information(J[S])
+    lds = np.array([np.linalg.slogdet(M + Jc.T @ Jc)[1] for Jc in J])
+    thr = float(np.median(lds)) + 1e-7 if constrained else -math.inf
+    Wc = W if name == "V" else None
+    vals = _exhaustive_addition(name, J, S, M, thr, Wc)
+    i, v = best_addition(J, S, M, name, thr, W=Wc)
+    _assert_same_pick(i, v, vals)
+
+
+@pytest.mark.parametrize("name", ["O3", "D", "A", "V"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_every_criterion_picks_the_exhaustive_best_removal(pool500, name, seed):
+    J, W = pool500
+    S1 = np.sort(np.random.default_rng(seed + 10).choice(len(J), 9, replace=False))
+    M1 = information(J[S1])
+    Wc = W if name == "V" else None
+    vals = np.array([_direct_value(name, M1 - J[k].T @ J[k], Wc) for k in S1])
+    lds = np.array([np.linalg.slogdet(M1 - J[k].T @ J[k])[1] for k in S1])
+    for thr in (-math.inf, float(np.median(lds)) + 1e-7):
+        v = np.where(lds >= thr, vals, -np.inf)
+        r, lm, ld = best_removal(J, S1, M1, name, thr, W=Wc)
+        k = int(np.flatnonzero(S1 == r)[0])
+        assert v[k] >= v.max() - 1e-9 * abs(v.max())
+        np.testing.assert_allclose(ld, lds[k], rtol=1e-9)
+        np.testing.assert_allclose(lm, np.linalg.eigvalsh(M1 - J[r].T @ J[r])[0], rtol=1e-9, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def tiny40():
+    """40 candidates of the 90°-grid 3-DOF pool (m = 12): all 9 880 designs of n = 3, every criterion."""
+    pool = Pool(oc.load_problem("paper_3dof", grid_step=90 * oc.deg))
+    rng = np.random.default_rng(3)
+    J = pool.J[np.sort(rng.choice(pool.size, 40, replace=False))]
+    W = validation_weight(pool.J[:20])
+    combos = np.array(list(itertools.combinations(range(40), 3)))
+    B = np.matmul(np.swapaxes(J, 1, 2), J)
+    Ms = B[combos].sum(axis=1)
+    lam, U = np.linalg.eigh(Ms)
+    ok = lam[:, 0] > 1e-9 * lam[:, -1]  # numerically nonsingular designs
+    ld = np.where(ok, np.sum(np.log(np.abs(lam)), axis=1), -np.inf)
+    h = np.einsum("kji,jl,kli->ki", U, W, U)  # (UᵀWU)_ii
+    with np.errstate(divide="ignore"):
+        vals = {"O3": lam[:, 0], "D": ld,
+                "A": np.where(ok, -np.sum(1.0 / np.abs(lam), axis=1), -np.inf),
+                "V": np.where(ok, -np.sum(h / np.abs(lam), axis=1), -np.inf)}
+    return J, W, combos, vals, ld
+
+
+def _index(name, value, m=12):
+    """The criterion's natural index (O3 = √λmin, O1 ∝ det^(1/2m), trace) for ratios."""
+    return {"O3": math.sqrt(max(value, 0.0)), "D": math.exp(value / (2 * m)), "A": -value, "V": -value}[name]
+
+
+@pytest.mark.parametrize("name", ["O3", "D", "A", "V"])
+def test_detmax_reaches_the_exhaustive_optimum_on_a_tiny_pool(tiny40, name):
+    J, W, combos, vals, ld = tiny40
+    Wc = W if name == "V" else None
+    r = exchange_design(J, 3, None, name, W=Wc, n_tries=20, rng=0)
+    best = vals[name].max()
+    np.testing.assert_allclose(r.value, _direct_value(name, information(J[r.indices]), Wc), rtol=1e-10)
+    assert r.value <= best + 1e-9 * abs(best)
+    ratio = _index(name, r.value) / _index(name, best)
+    # measured (seed 0, 20 tries; DETMAX is a local search): O3 99.91 %, O1 100 %, tr M⁻¹ 100 %,
+    # tr(W M⁻¹) 102.7 % (larger is worse) of the exhaustive optimum
+    assert (ratio >= 0.99) if name in ("O3", "D") else (ratio <= 1.04)
+
+
+@pytest.mark.parametrize("name", ["O3", "D", "A", "V"])
+def test_constrained_detmax_on_a_tiny_pool(tiny40, name):
+    J, W, combos, vals, ld = tiny40
+    Wc = W if name == "V" else None
+    o1s = float(o1_from_logdet(np.quantile(ld[np.isfinite(ld)], 0.9), 3, J.shape[2]))  # 10 % of designs qualify
+    feasible = ld >= logdet_threshold(o1s, 3, J.shape[2])
+    r = exchange_design(J, 3, o1s, name, W=Wc, n_tries=20, rng=0)
+    assert r.feasible and r.o1 >= o1s
+    best = vals[name][feasible].max()
+    assert r.value <= best + 1e-9 * abs(best)
+    ratio = _index(name, r.value) / _index(name, best)
+    # measured (seed 0, 20 tries): O3 99.997 %, O1 100 %, tr M⁻¹ 100 %, tr(W M⁻¹) 100.09 % of the constrained optimum
+    assert (ratio >= 0.99) if name in ("O3", "D") else (ratio <= 1.01)
+
+
+def test_criterion_names_any_case_give_the_same_design(pool3):
+    a = exchange_design(pool3.J, 6, None, "O3", n_tries=2, rng=1)
+    b = exchange_design(pool3.J, 6, None, "o3", n_tries=2, rng=1)
+    assert a.indices.tolist() == b.indices.tolist() and b.criterion == "O3"
+    d = [exchange_design(pool3.J, 6, None, c, n_tries=2, rng=1) for c in ("D", "d", "O1", "o1")]
+    assert all(x.indices.tolist() == d[0].indices.tolist() for x in d) and d[0].criterion == "D"
+    assert d[0].logdet >= a.logdet - 1e-9 and a.lmin >= d[0].lmin - 1e-12  # each is best at its own criterion
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"criterion": "E"}, "unknown criterion"), ({"criterion": "o2"}, "expected one of O3, D, A, V"),
+    ({"criterion": "V"}, "needs the validation weight"), ({"n_tries": 0}, "n_tries"),
+    ({"n_tries": 2.5}, "n_tries"), ({"init": ("sideways",)}, "initial-set method"), ({"o1_min": -1.0}, "O1_min"),
+    ({"o1_min": "high"}, "O1_min"), ({"criterion": "A", "W": np.eye(12)}, "only by criterion V")])
+def test_exchange_design_bad_input_is_one_line_error(pool3, kwargs, match):
+    with pytest.raises(oc.OptcalError, match=match) as e:
+        exchange_design(pool3.J, 6, **kwargs)
+    assert "\n" not in str(e.value)
+
+
+def test_rank_deficient_start_uses_the_ridge_not_full_determinants(pool4, monkeypatch):
+    """Two configurations (12 rows, 16 parameters): log det is finite from round-off but Cholesky fails."""
+    S = np.sort(np.random.default_rng(0).choice(pool4.size, 2, replace=False))
+    M = information(pool4.J[S])
+    sign, _ = np.linalg.slogdet(M)
+    assert sign > 0  # a finite log det from round-off (seed chosen so)
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(M)
+    calls = []
+    real = pool_module.add_logdet_exact
+    monkeypatch.setattr(pool_module, "add_logdet_exact", lambda *a, **k: calls.append(1) or real(*a, **k))
+    i, v = best_addition(pool4.J, S, M, "D")
+    best_addition(pool4.J, S, M, "O3", logdet_min=-50.0)
+    best_addition(pool4.J, S, M, "A")
+    r = detmax(pool4.J, np.append(S, [5, 100, 700]), None, "D")
+    assert calls == []
+    # the ridge choice ranks the candidates as log det(M + εI + B_c) does, computed directly
+    F = pd_factor(M)
+    assert F.ridge > 0
+    direct = add_logdet_exact(M + F.ridge * np.eye(16), pool4.J)
+    direct[S] = -np.inf
+    assert i == int(np.argmax(direct))
+    assert r.feasible and np.isfinite(r.logdet)

@@ -104,14 +104,26 @@ class _Scores:
         return E + np.triu(E, 1).T
 
     def sym(self, E):
-        """tr(E B_c) for every candidate, shape (N,)."""
-        e = self.vec(E)
+        """tr(E B_c) for every candidate and a symmetric E (m, m), shape (N,)."""
         if self.Bp is not None:
-            return self.Bp @ e
+            return self.Bp @ self.vec(E)
+        # tr(E B_c) = ‖J_c R₊‖² − ‖J_c R₋‖² from the eigen-decomposition of E (small eigenvalues dropped)
+        lam, U = np.linalg.eigh(0.5 * (E + E.T))
+        big = np.abs(lam) > 1e-14 * max(float(np.abs(lam).max()), 1e-300)
+        Rp = U[:, big & (lam > 0)] * np.sqrt(lam[big & (lam > 0)])
+        Rn = U[:, big & (lam < 0)] * np.sqrt(-lam[big & (lam < 0)])
         out = np.empty(self.N)
         step = 4 * _CHUNK
         for s in range(0, self.N, step):
-            out[s:s + step] = self._pack(slice(s, s + step)) @ e
+            X = self.J[s:s + step].reshape(-1, self.m)
+            v = np.zeros(X.shape[0])
+            if Rp.shape[1]:
+                Y = X @ Rp
+                v += np.einsum("ij,ij->i", Y, Y)
+            if Rn.shape[1]:
+                Y = X @ Rn
+                v -= np.einsum("ij,ij->i", Y, Y)
+            out[s:s + step] = v.reshape(-1, self.q).sum(axis=1)
         return out
 
     def rank_one(self, v):
@@ -125,7 +137,15 @@ class _Scores:
 
     def info(self, idx, w):
         """Σ w_c B_c over the candidates ``idx``, shape (m, m)."""
-        return self.unvec(self.packed_rows(idx).T @ w)
+        if self.Bp is not None:
+            return self.unvec(self.packed_rows(idx).T @ w)
+        idx = np.arange(self.N)[idx]
+        M = np.zeros((self.m, self.m))
+        step = 4 * _CHUNK
+        for s in range(0, idx.size, step):
+            X = (self.J[idx[s:s + step]] * np.sqrt(w[s:s + step])[:, None, None]).reshape(-1, self.m)
+            M += X.T @ X
+        return 0.5 * (M + M.T)
 
 
 def _scores_for(J, scores):
@@ -382,17 +402,40 @@ def _cap(v, n):
     return np.minimum(1.0, hi * v)
 
 
-def _bisect_step(fp, gmax, iters=30):
-    """Largest-ascent step of a concave 1-D function with decreasing derivative ``fp`` on [0, gmax]."""
-    if fp(gmax) >= 0:
+def _bisect_step(fp, gmax, iters=30, rtol=1e-6):
+    """Maximiser over [0, gmax] of a concave 1-D function given its decreasing derivative ``fp``.
+
+    The root of fp in the bracket [0, gmax], alternating regula-falsi (Illinois) and bisection steps (so
+    the bracket halves at least every second step, even when fp is huge near a singular end point); at
+    most ``iters`` evaluations after the end points, stopping at a bracket of relative width ``rtol``.
+    Returns the lower end of the final bracket (where fp > 0: the step never overshoots).
+    """
+    f_hi = fp(gmax)
+    if f_hi >= 0:
         return gmax
-    lo, hi = 0.0, gmax
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        if fp(mid) > 0:
-            lo = mid
+    lo, hi, f_lo = 0.0, gmax, fp(0.0)
+    if not f_lo > 0:
+        return 0.0
+    side = 0
+    for k in range(iters):
+        t = 0.5 * (lo + hi)
+        if k % 2 == 1 and math.isfinite(f_hi):
+            s = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+            if lo < s < hi:
+                t = s
+        f_t = fp(t)
+        if f_t > 0:
+            lo, f_lo = t, f_t
+            if side == 1 and math.isfinite(f_hi):
+                f_hi *= 0.5
+            side = 1
         else:
-            hi = mid
+            hi, f_hi = t, f_t
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        if hi - lo <= rtol * hi or f_t == 0:
+            break
     return lo
 
 
@@ -417,7 +460,7 @@ class _LogDet:
         nu = np.linalg.eigvalsh(0.5 * (Nm + Nm.T))
         if np.any(nu < 0):
             gmax = min(gmax, (1.0 - 1e-12) / float(-nu.min()))
-        return _bisect_step(lambda t: float(np.sum(nu / (1.0 + t * nu))), gmax, 40)
+        return _bisect_step(lambda t: float(np.sum(nu / (1.0 + t * nu))), gmax, 40, rtol=1e-6)
 
     def refresh(self, M, scores, n):
         G = self.grad_matrix(M)
@@ -453,7 +496,7 @@ class _NegTrace:
         h = np.sum((U.T @ self._C(Linv)) ** 2, axis=1)  # tr(W (M + tΔ)⁻¹) = Σ h_i / (1 + t ν_i)
         if np.any(nu < 0):
             gmax = min(gmax, (1.0 - 1e-12) / float(-nu.min()))
-        return _bisect_step(lambda t: float(np.sum(h * nu / (1.0 + t * nu) ** 2)), gmax, 40)
+        return _bisect_step(lambda t: float(np.sum(h * nu / (1.0 + t * nu) ** 2)), gmax, 40, rtol=1e-6)
 
     def refresh(self, M, scores, n):
         G = self.grad_matrix(M)
@@ -515,7 +558,7 @@ class _SoftMin:
             q = np.einsum("ij,ik,kj->j", V, Dm, V)
             return float(p @ q + (mu * np.sum(q / lam) if mu > 0 else 0.0))
 
-        return _bisect_step(fp, gmax, 20)
+        return _bisect_step(fp, gmax, 20, rtol=1e-3)
 
     def _keep(self, bound, E, s):
         if bound < self.best_bound:
@@ -733,7 +776,7 @@ _SETTINGS = {
 }
 
 
-def certify(J, n, M_design, o3, o1=None, *, mode="full", o1_min=None, criterion="O3", W=None, start=None,
+def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion="O3", W=None, start=None,
             M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None):
     """Bounds over every n-point design of distinct pool configurations, with the design's gaps.
 
@@ -743,15 +786,17 @@ def certify(J, n, M_design, o3, o1=None, *, mode="full", o1_min=None, criterion=
     n : int
     M_design : ndarray (m, m)   the design's information matrix (its tangent D bound is also used)
     o3, o1 : float              the design's O3 and O1 (gaps in percent of the bounds)
-    mode : {"full", "quick", "none"}
-        ``quick``: short Frank–Wolfe runs (the D bound to 1 % in O1; the A or V bound only for that
+    mode : {"quick", "full", "none"}
+        ``quick`` (default): short Frank–Wolfe runs (the D bound to 1 % in O1; the A or V bound only for that
         criterion); ``full``: long runs (O3 to 0.001 %, D to 0.1 %, A and V (with ``W``) to 0.1 %);
         ``none``: returns None.
     o1_min : float, optional    O1ˢ > 0 adds the bound on O3 under O1 ≥ O1ˢ
     criterion : str             the design's criterion (its bound is always included)
     W : ndarray (m, m)          validation weight (adds the V bound)
     start : array of int        pool indices of a good n-point design (starts every relaxed design;
-                                default: multiplicative iterations from uniform weights)
+                                default: the n candidates with the largest tr(M_design⁻¹B_c) if they
+                                make a nonsingular design, else multiplicative iterations from uniform
+                                weights)
     M_refs : sequence           further matrices for the tangent D bound
     E_refs : sequence           kept for compatibility (the E bound no longer needs reference designs)
     value : float               the design's trace criterion value (A: tr M⁻¹, V: tr(W M⁻¹)) for its gap
@@ -781,6 +826,10 @@ def certify(J, n, M_design, o3, o1=None, *, mode="full", o1_min=None, criterion=
     scores = _scores_for(J, None)
     N, m = scores.N, scores.m
     M_design = np.asarray(M_design, dtype=float)
+    if start is None:
+        F = pd_factor(M_design, ridge=False)
+        if F is not None:
+            start = _top(scores.sym(F.Linv.T @ F.Linv), n)
     where = f"n-point designs of distinct configurations from the {pool_label}"
     covers, timings = {}, {}
 
