@@ -183,7 +183,8 @@ def test_relaxed_a_and_v_bounds_against_the_multiplicative_algorithm(pool4):
         ex = oc.doe.exchange_design(J, n, None, name, W=Wx, n_tries=1, rng=0)
         assert -ex.value >= r.bound  # DETMAX's trace is never below the bound
     # the tangent bound at any matrix is valid too
-    assert trace_lower_bound(J, n, information(J[::30])) <= -oc.doe.exchange_design(J, n, None, "A", n_tries=1, rng=0).value
+    best_a = -oc.doe.exchange_design(J, n, None, "A", n_tries=1, rng=0).value
+    assert trace_lower_bound(J, n, information(J[::30])) <= best_a
 
 
 def test_relaxed_o3_meets_its_bound_on_the_4dof_pool(pool4):

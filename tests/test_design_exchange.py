@@ -140,7 +140,7 @@ def test_certificates_bound_every_design_of_the_tiny_pool(tiny):
 # Criteria O3, D, A, V in the exchange
 
 from optcal.doe import _pool as pool_module  # noqa: E402
-from optcal.doe.criteria import make_criterion, validation_weight  # noqa: E402
+from optcal.doe.criteria import validation_weight  # noqa: E402
 
 
 def _direct_value(name, M, W=None):

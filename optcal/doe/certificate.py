@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import _CHUNK, logdet_threshold, o1_from_logdet, pd_factor, slogdet_pd
+from ._pool import _CHUNK, logdet_threshold, o1_from_logdet, pd_factor
 from .criteria import criterion_name, make_criterion
 
 __all__ = ["o3_upper_bound", "o1_upper_bound", "relaxed_design", "RelaxedDesign", "trace_lower_bound", "certify",
@@ -463,10 +463,11 @@ class _LogDet:
         return _bisect_step(lambda t: float(np.sum(nu / (1.0 + t * nu))), gmax, 40, rtol=1e-6)
 
     def refresh(self, M, scores, n):
-        G = self.grad_matrix(M)
+        """(value, certified bound, gradient over the whole pool) at M."""
+        g = scores.sym(self.grad_matrix(M))
         F = pd_factor(M, ridge=False)
-        U = _top_sum(scores.sym(G), n)
-        return F.logdet, F.logdet + self.m * math.log(max(U, 1e-300) / self.m)
+        U = _top_sum(g, n)
+        return F.logdet, F.logdet + self.m * math.log(max(U, 1e-300) / self.m), g
 
     def gap(self, value, bound):
         return math.exp((bound - value) / (2 * self.m)) - 1.0 if np.isfinite(value) else math.inf
@@ -499,10 +500,10 @@ class _NegTrace:
         return _bisect_step(lambda t: float(np.sum(h * nu / (1.0 + t * nu) ** 2)), gmax, 40, rtol=1e-6)
 
     def refresh(self, M, scores, n):
-        G = self.grad_matrix(M)
+        g = scores.sym(self.grad_matrix(M))
         phi = float(np.sum(self._C(self._Linv) ** 2))
-        U = _top_sum(scores.sym(G), n)
-        return -phi, -(phi * phi / U) if U > 0 else -0.0
+        U = _top_sum(g, n)
+        return -phi, -(phi * phi / U) if U > 0 else -0.0, g
 
     def gap(self, value, bound):
         return (bound - value) / -value if value < 0 else 0.0
@@ -570,10 +571,10 @@ class _SoftMin:
         if not self.constrained:
             bound = _top_sum(s, n)
             self._keep(bound, E, s)
-            return float(lam[0]), bound
+            return float(lam[0]), bound, s
         F = pd_factor(M, ridge=False)
         if F is None:
-            return -math.inf, math.inf
+            return -math.inf, math.inf, s
         con = _Constraint(scores, M, self.c)
         bound, rho = con.rho_min(s, n)
         self._keep(bound, E, s)
@@ -581,7 +582,7 @@ class _SoftMin:
         ld = F.logdet
         if self.mu == 0.0:
             self.mu = rho if np.isfinite(rho) and rho > 0 else 1e-3 * lam[0] / self.m
-        return (float(lam[0]) if ld >= self.c else -math.inf), bound
+        return (float(lam[0]) if ld >= self.c else -math.inf), bound, s + self.mu * con.d
 
     def adapt(self, fw_gap):
         if fw_gap < 0.25 * math.log(self.m) / self.beta:
@@ -597,7 +598,8 @@ def _start_weights(scores, n, start, work):
     N = scores.N
     if start is not None:
         S = np.unique(np.asarray(start, dtype=int))
-        if S.size == n and S.min() >= 0 and S.max() < N and pd_factor(scores.info(S, np.ones(n)), ridge=False) is not None:
+        if (S.size == n and S.min() >= 0 and S.max() < N
+                and pd_factor(scores.info(S, np.ones(n)), ridge=False) is not None):
             w = np.zeros(N)
             w[S] = 1.0
             return w
@@ -625,13 +627,12 @@ def _capped_fw(scores, n, obj, w, *, tol, max_iter, time_limit, work, refresh):
     while True:
         support = np.flatnonzero(w > 0)
         M = scores.info(support, w[support])  # afresh: no drift
-        value, bound = obj.refresh(M, scores, n)
+        value, bound, g = obj.refresh(M, scores, n)
         best_value, best_bound = max(best_value, value), min(best_bound, bound)
         gap = obj.gap(best_value, best_bound)
         if (gap <= tol or it >= max_iter
                 or (time_limit is not None and time.perf_counter() - t0 > time_limit)):
             return w, M, best_value, best_bound, gap, it, gap <= tol, time.perf_counter() - t0
-        g = scores.sym(obj.grad_matrix(M))
         if hasattr(obj, "adapt"):
             obj.adapt(_top_sum(g, n) - float(g @ w))
         cand = np.union1d(support, _top(g, min(N, work)))
@@ -742,7 +743,7 @@ def o1_upper_bound(J, n, M_refs):
     The tangent bound at each reference matrix; see :func:`relaxed_design` for the tight bound.
     """
     scores = _scores_for(J, None) if not isinstance(J, _Scores) else J
-    N, m = scores.N, scores.m
+    m = scores.m
     best = math.inf
     for M in M_refs:
         F = pd_factor(np.asarray(M, dtype=float), ridge=False)
@@ -772,12 +773,12 @@ def trace_lower_bound(J, n, M0, W=None):
 _SETTINGS = {
     # per bound: (relative tolerance, Frank–Wolfe iterations at most)
     "quick": {"E": (1e-3, 100), "E_con": (1e-3, 100), "D": (1e-2, 100), "trace": (1e-2, 150)},
-    "full": {"E": (1e-5, 600), "E_con": (1e-4, 1500), "D": (1e-3, 3000), "trace": (1e-3, 2000)},
+    "full": {"E": (1e-5, 600), "E_con": (1e-4, 800), "D": (1e-3, 3000), "trace": (2e-3, 1200)},
 }
 
 
 def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion="O3", W=None, start=None,
-            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None):
+            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None, timings=None):
     """Bounds over every n-point design of distinct pool configurations, with the design's gaps.
 
     Parameters
@@ -787,9 +788,11 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     M_design : ndarray (m, m)   the design's information matrix (its tangent D bound is also used)
     o3, o1 : float              the design's O3 and O1 (gaps in percent of the bounds)
     mode : {"quick", "full", "none"}
-        ``quick`` (default): short Frank–Wolfe runs (the D bound to 1 % in O1; the A or V bound only for that
-        criterion); ``full``: long runs (O3 to 0.001 %, D to 0.1 %, A and V (with ``W``) to 0.1 %);
-        ``none``: returns None.
+        ``quick`` (default): short Frank–Wolfe runs (100 iterations for O3 and for O3 under the
+        constraint, the D bound to 1 % in O1; the A or V bound, to 1 %, only for that criterion);
+        ``full``: long runs (O3 to 0.001 % or 600 iterations, O3 under the constraint 800 iterations, D
+        to 0.1 %, A and V (with ``W``) to 0.2 % or 1200 iterations); ``none``: returns None. The
+        iteration counts are fixed, so the result does not depend on the machine's speed.
     o1_min : float, optional    O1ˢ > 0 adds the bound on O3 under O1 ≥ O1ˢ
     criterion : str             the design's criterion (its bound is always included)
     W : ndarray (m, m)          validation weight (adds the V bound)
@@ -801,6 +804,8 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     E_refs : sequence           kept for compatibility (the E bound no longer needs reference designs)
     value : float               the design's trace criterion value (A: tr M⁻¹, V: tr(W M⁻¹)) for its gap
     p : int                     kept for compatibility
+    timings : dict, optional    filled with the seconds spent on each bound (kept out of the result, so
+                                that the same inputs give the same certificate)
 
     Returns
     -------
@@ -808,8 +813,8 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
         ``O3_upper`` (no O1 constraint), ``O3_upper_nmax``, ``O3_gap_percent``, ``O1_upper``,
         ``O1_gap_percent``, ``O3_upper_constrained`` and ``O3_constrained_gap_percent`` (with ``o1_min``),
         ``O3_relaxed`` / ``O3_relaxed_constrained`` / ``D_relaxed`` / ``A`` / ``V`` (dicts with the relaxed
-        values, gaps, iterations), ``covers`` (bound name → the problem it covers), ``mode``,
-        ``seconds`` and ``timings``, ``pool``, ``note``.
+        values, gaps, iterations), ``covers`` (bound name → the problem it covers), ``mode``, ``pool``,
+        ``note``.
     """
     if not isinstance(mode, str) or mode.lower() not in CERTIFICATE_MODES:
         raise OptcalError(f"unknown certificate mode {mode!r}; expected one of {', '.join(CERTIFICATE_MODES)}")
@@ -817,6 +822,7 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     if mode == "none":
         return None
     t0 = time.perf_counter()
+    timings = {} if timings is None else timings
     crit_name = criterion_name(criterion)
     if crit_name == "V" and W is None:
         raise OptcalError("the certificate of a V design needs the validation weight W")
@@ -824,14 +830,14 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
         make_criterion("V", W)  # validates
     cfg = _SETTINGS[mode]
     scores = _scores_for(J, None)
-    N, m = scores.N, scores.m
+    m = scores.m
     M_design = np.asarray(M_design, dtype=float)
     if start is None:
         F = pd_factor(M_design, ridge=False)
         if F is not None:
             start = _top(scores.sym(F.Linv.T @ F.Linv), n)
     where = f"n-point designs of distinct configurations from the {pool_label}"
-    covers, timings = {}, {}
+    covers = {}
 
     def run(name, key, **kw):
         tol, iters = cfg[key]
@@ -850,22 +856,6 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
                            "converged": re_.converged}}
     covers["O3_upper"] = f"O3 over {where} (no O1 constraint)"
 
-    # --- O3 under O1 >= O1s: the Lagrangian bound along the constrained relaxed design
-    if np.isfinite(logdet_threshold(o1_min, n, m)):
-        rc = run("O3", "E_con", o1_min=o1_min)
-        lam_c = min(rc.bound, re_.bound)
-        if lam_c == -math.inf:
-            cert.update(O3_upper_constrained=0.0, O3_constrained_gap_percent=None, O1_min_infeasible=True)
-        else:
-            o3c = math.sqrt(max(lam_c, 0.0))
-            cert.update(O3_upper_constrained=o3c,
-                        O3_constrained_gap_percent=100.0 * (o3c - o3) / o3c if o3c > 0 else 0.0)
-        cert["O3_relaxed_constrained"] = {
-            "O3_relaxed": math.sqrt(rc.value) if rc.value > 0 else None, "O3_upper": cert["O3_upper_constrained"],
-            "gap_O3_percent": 100.0 * rc.gap if np.isfinite(rc.gap) else None, "iterations": rc.iterations,
-            "converged": rc.converged, "multiplier": rc.multiplier}
-        covers["O3_upper_constrained"] = f"O3 over {where} with O1 >= {o1_min:.6g}"
-
     # --- D: the relaxed D-optimal design (and the tangent bounds at the given matrices)
     rd = run("D", "D")
     o1_fw = o1_from_logdet(rd.bound, n, m)
@@ -879,6 +869,26 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     covers["O1_upper"] = f"O1 over {where}"
     covers["D_relaxed"] = ("the relaxed D-optimum (weights 0 <= w <= 1 summing to n): between O1_relaxed and "
                            "O1_upper")
+
+    # --- O3 under O1 >= O1s: the Lagrangian bound along the constrained relaxed design
+    thr = logdet_threshold(o1_min, n, m)
+    if np.isfinite(thr) and o1_min > o1_up:  # the D bound already shows that no design reaches O1ˢ
+        cert.update(O3_upper_constrained=0.0, O3_constrained_gap_percent=None, O1_min_infeasible=True)
+        covers["O3_upper_constrained"] = f"O3 over {where} with O1 >= {o1_min:.6g}: no such design (O1 <= O1_upper)"
+    elif np.isfinite(thr):
+        rc = run("O3", "E_con", o1_min=o1_min)
+        lam_c = min(rc.bound, re_.bound)
+        if lam_c == -math.inf:
+            cert.update(O3_upper_constrained=0.0, O3_constrained_gap_percent=None, O1_min_infeasible=True)
+        else:
+            o3c = math.sqrt(max(lam_c, 0.0))
+            cert.update(O3_upper_constrained=o3c,
+                        O3_constrained_gap_percent=100.0 * (o3c - o3) / o3c if o3c > 0 else 0.0)
+        cert["O3_relaxed_constrained"] = {
+            "O3_relaxed": math.sqrt(rc.value) if rc.value > 0 else None, "O3_upper": cert["O3_upper_constrained"],
+            "gap_O3_percent": 100.0 * rc.gap if np.isfinite(rc.gap) else None, "iterations": rc.iterations,
+            "converged": rc.converged, "multiplier": rc.multiplier}
+        covers["O3_upper_constrained"] = f"O3 over {where} with O1 >= {o1_min:.6g}"
 
     # --- A and V
     want = []
@@ -903,7 +913,6 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
         "note": ("bounds hold for every n-point design of distinct configurations from the pool; "
                  + ("this design is off-grid (shrunk/polished), so it is not covered and may exceed them"
                     if off_grid else "this design is from the pool")),
-        "timings": timings,
     })
-    cert["seconds"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t0
     return cert
