@@ -530,6 +530,7 @@ class _SoftMin:
         self.rho = 0.0
         self.name = "O3"
         self.best_bound, self.best_E, self.best_nmax = math.inf, None, math.inf
+        self.free_bound = math.inf
 
     def _E(self, M):
         lam, U = np.linalg.eigh(M)
@@ -550,16 +551,56 @@ class _SoftMin:
     def step(self, M, Dm, gmax):
         mu, beta = self.mu, self.beta
 
-        def fp(t):
+        def derivs(t):
+            """First and second derivative of f(M + tΔ) from one eigen-decomposition."""
             lam, V = np.linalg.eigh(M + t * Dm)
             if mu > 0 and lam[0] <= 0:
-                return -math.inf
+                return -math.inf, -math.inf
             p = np.exp(-beta * (lam - lam[0]))
             p /= p.sum()
-            q = np.einsum("ij,ik,kj->j", V, Dm, V)
-            return float(p @ q + (mu * np.sum(q / lam) if mu > 0 else 0.0))
+            Q = V.T @ Dm @ V
+            d1 = np.diag(Q)  # λ_i'
+            s1 = float(p @ d1)
+            # Σ p_i λ_i'' = Σ_{i≠j} Q_ij² (p_i − p_j)/(λ_i − λ_j); the quotient tends to −β p_i for equal λ
+            dl = lam[:, None] - lam[None, :]
+            dp = p[:, None] - p[None, :]
+            close = np.abs(dl) <= 1e-12 * max(abs(lam[-1]), 1e-300)
+            ratio = np.where(close, -beta * 0.5 * (p[:, None] + p[None, :]), dp / np.where(close, 1.0, dl))
+            np.fill_diagonal(ratio, 0.0)
+            s2 = float(np.sum(Q * Q * ratio)) - beta * (float(p @ (d1 * d1)) - s1 * s1)
+            if mu > 0:
+                R = Q / np.sqrt(np.outer(lam, lam))
+                s1 += mu * float(np.sum(d1 / lam))
+                s2 -= mu * float(np.sum(R * R))
+            return s1, s2
 
-        return _bisect_step(fp, gmax, 20, rtol=1e-3)
+        # Newton's method on f' with a bracket [lo, hi] (f' > 0 at lo, < 0 at hi) and bisection fallback
+        f_hi, _ = derivs(gmax)
+        if f_hi >= 0:
+            return gmax
+        lo, hi = 0.0, gmax
+        t = 0.0
+        f1, f2 = derivs(0.0)
+        if not f1 > 0:
+            return 0.0
+        for _ in range(12):
+            step = -f1 / f2 if f2 < 0 else math.inf
+            t_new = t + step
+            if not lo < t_new < hi:
+                t_new = 0.5 * (lo + hi)
+            f1, f2 = derivs(t_new)
+            if f1 > 0:
+                lo = t_new
+            else:
+                hi = t_new
+            converged = abs(t_new - t) <= 1e-3 * max(t_new, 1e-300)
+            t = t_new
+            if converged:
+                return t  # Newton converged (from either side; a 0.1 % overshoot of a concave maximum is harmless)
+            if hi - lo <= 1e-3 * hi:
+                break
+        return lo
+
 
     def _keep(self, bound, E, s):
         if bound < self.best_bound:
@@ -578,6 +619,7 @@ class _SoftMin:
         con = _Constraint(scores, M, self.c)
         bound, rho = con.rho_min(s, n)
         self._keep(bound, E, s)
+        self.free_bound = min(self.free_bound, _top_sum(s, n))  # ρ = 0: valid without the constraint too
         self.rho = rho
         ld = F.logdet
         if self.mu == 0.0:
@@ -771,9 +813,10 @@ def trace_lower_bound(J, n, M0, W=None):
 # The certificate
 
 _SETTINGS = {
-    # per bound: (relative tolerance, Frank–Wolfe iterations at most)
-    "quick": {"E": (1e-3, 100), "E_con": (1e-3, 100), "D": (1e-2, 100), "trace": (1e-2, 150)},
-    "full": {"E": (1e-5, 600), "E_con": (1e-4, 800), "D": (1e-3, 3000), "trace": (2e-3, 1200)},
+    # per bound: (relative tolerance, Frank–Wolfe iterations at most, working-set size)
+    "quick": {"E": (1e-3, 80, 1500), "E_con": (1e-3, 80, 1500), "D": (1e-2, 100, 3000), "trace": (1e-2, 150, 3000)},
+    "full": {"E": (1e-5, 600, 3000), "E_con": (1e-4, 800, 3000), "D": (1e-3, 3000, 3000),
+             "trace": (2e-3, 1200, 3000)},
 }
 
 
@@ -788,7 +831,7 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     M_design : ndarray (m, m)   the design's information matrix (its tangent D bound is also used)
     o3, o1 : float              the design's O3 and O1 (gaps in percent of the bounds)
     mode : {"quick", "full", "none"}
-        ``quick`` (default): short Frank–Wolfe runs (100 iterations for O3 and for O3 under the
+        ``quick`` (default): short Frank–Wolfe runs (80 iterations for O3 and for O3 under the
         constraint, the D bound to 1 % in O1; the A or V bound, to 1 %, only for that criterion);
         ``full``: long runs (O3 to 0.001 % or 600 iterations, O3 under the constraint 800 iterations, D
         to 0.1 %, A and V (with ``W``) to 0.2 % or 1200 iterations); ``none``: returns None. The
@@ -840,9 +883,9 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     covers = {}
 
     def run(name, key, **kw):
-        tol, iters = cfg[key]
+        tol, iters, work = cfg[key]
         t = time.perf_counter()
-        r = relaxed_design(scores.J, n, name, tol=tol, max_iter=iters, start=start, scores=scores, **kw)
+        r = relaxed_design(scores.J, n, name, tol=tol, max_iter=iters, start=start, scores=scores, work=work, **kw)
         timings[name if "o1_min" not in kw else "O3_constrained"] = time.perf_counter() - t
         return r
 
