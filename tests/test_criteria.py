@@ -32,7 +32,7 @@ def _random_case(seed, m, q, k):
     return M, J, R @ R.T
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2 ** 32 - 1), m=st.integers(2, 9), q=st.sampled_from([1, 2, 3, 6]),
        k=st.integers(1, 6), name=st.sampled_from(CRITERIA))
 def test_additions_equal_direct_evaluation(seed, m, q, k, name):
@@ -46,7 +46,7 @@ def test_additions_equal_direct_evaluation(seed, m, q, k, name):
         np.testing.assert_allclose(lds[c], np.linalg.slogdet(M1)[1], rtol=1e-9)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2 ** 32 - 1), m=st.integers(2, 9), q=st.sampled_from([1, 2, 3, 6]),
        k=st.integers(1, 6), name=st.sampled_from(CRITERIA))
 def test_removals_equal_direct_evaluation(seed, m, q, k, name):
