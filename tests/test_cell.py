@@ -382,3 +382,22 @@ def test_measurement_option_changes_the_loaded_model(capsys, tmp_path, measureme
         page = tmp_path / f"{measurement}.html"
         _cli(capsys, "report", name, "--measurement", measurement, "--design", str(design_json), "--out", str(page))
         assert f"{measurement} ({problem.n_rows} rows per configuration)" in page.read_text()
+
+
+def test_exchange_never_adds_a_candidate_within_the_separation():
+    """A pool of near-duplicates (clusters 0.5° wide): with replicates the exchange takes neighbours, by default
+    never two candidates less than 5° apart (every method, every initial set)."""
+    problem = oc.load_problem("paper_3dof")
+    grid = problem.candidates()
+    base = grid[np.random.default_rng(0).choice(len(grid), 40, replace=False)]
+    Q = np.clip(np.vstack([base + np.radians([k * 0.5, 0, 0]) for k in range(5)]), *problem.robot.limits.T)
+    pool = oc.Pool(problem, Q=Q)
+    common = dict(n_poses=20, rng=0, pool=pool, shrink=False, polish=False, certificate="none")
+    close = oc.design(problem, o1_min=0, replicates=True, n_tries=2, **common)
+    assert pairwise_min(close.Q) < 1 * deg
+    for method, tries in (("proposed", 3), ("detmax-o1", 2), ("random", 1)):
+        r = oc.design(problem, method=method, o1_min=0 if method == "proposed" else None, n_tries=tries, **common)
+        assert pairwise_min(r.Q) >= 5 * deg * (1 - 1e-9), method
+    with pytest.raises(oc.OptcalError, match="apart"):
+        oc.design(problem, n_poses=41, rng=0, pool=pool, shrink=False, polish=False, certificate="none",
+                  method="random")

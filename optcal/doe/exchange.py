@@ -47,7 +47,7 @@ from ._pool import (add_lmin_exact, beats, information, logdet_threshold, o1_fro
 from .criteria import make_criterion
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
-           "detmax", "exchange_design", "random_subset", "INIT_METHODS"]
+           "detmax", "exchange_design", "random_subset", "separated", "INIT_METHODS"]
 
 INIT_METHODS = ("incremental", "decreasing", "random")
 
@@ -119,7 +119,8 @@ def _pool_logdets(M, J):
     return _logdets(_factor(M), J)
 
 
-def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None):
+def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None,
+                  allowed=None):
     """The best candidate to add to the set ``S``.
 
     Parameters
@@ -133,6 +134,8 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     prune : bool                       O3 only: Rayleigh–Ritz bounds (False: exact λmin of every candidate)
     p : int                            Rayleigh–Ritz subspace dimension
     stats : dict, optional             counters ``evaluated`` and ``scored`` are added to it
+    allowed : ndarray of bool (N,)     candidates that may be added (default all; e.g. those at least the
+                                       minimum separation away from every member, :func:`separated`)
 
     Returns
     -------
@@ -142,7 +145,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     """
     crit = make_criterion(criterion, W)
     N = J.shape[0]
-    mask = np.ones(N, dtype=bool)
+    mask = np.ones(N, dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
     constrained = np.isfinite(logdet_min)
@@ -253,14 +256,48 @@ def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None, *
     return i, lm, ld
 
 
-def initial_incremental(J, n, rng, n_start):
-    """The incremental method: ``n_start`` random candidates, then greedily the one maximising O1, up to n."""
+def separated(Q, S, delta):
+    """Candidates (rows of Q, (N, d)) at least ``delta`` [rad, m] from every member of ``S``: bool (N,)."""
+    ok = np.ones(Q.shape[0], dtype=bool)
+    for i in np.asarray(S, dtype=int):
+        ok &= np.einsum("kj,kj->k", Q - Q[i], Q - Q[i]) >= delta * delta * (1 - 1e-9)
+    return ok
+
+
+def _spread(J, S, n, separation):
+    """The set S with members closer than the minimum separation replaced (greedy O1 additions), n kept."""
+    if separation is None:
+        return np.sort(np.asarray(S, dtype=int))
+    Q, delta = separation
+    kept = []
+    for i in np.asarray(S, dtype=int):   # keep the members that are far enough from those kept before them
+        if all(np.sum((Q[i] - Q[k]) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
+            kept.append(int(i))
+    crit = make_criterion("D")
+    while len(kept) < n:
+        i, _ = best_addition(J, kept, information(J[kept]), crit, allowed=separated(Q, kept, delta))
+        if i is None:
+            raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
+        kept.append(i)
+    return np.sort(np.array(kept, dtype=int))
+
+
+def initial_incremental(J, n, rng, n_start, separation=None):
+    """The incremental method: ``n_start`` random candidates, then greedily the one maximising O1, up to n.
+
+    ``separation = (Q, delta)``: only candidates at least delta from every member are added.
+    """
     N = J.shape[0]
     S = list(rng.choice(N, size=min(n_start, n), replace=False))
+    if separation is not None:
+        S = list(_spread(J, S, len(S), separation))
     M = information(J[S])
     crit = make_criterion("D")
     while len(S) < n:
-        i, _ = best_addition(J, S, M, crit)
+        allowed = None if separation is None else separated(separation[0], S, separation[1])
+        i, _ = best_addition(J, S, M, crit, allowed=allowed)
+        if i is None:
+            raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
         S.append(i)
         M = M + J[i].T @ J[i]
     return np.sort(np.array(S, dtype=int))
@@ -297,11 +334,13 @@ def _feasible(M, thr, crit):
     return F is not None and F.logdet >= thr
 
 
-def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000):
+def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000, separation=None):
     """Run the exchange from the initial set ``S0`` (pool indices) to convergence.
 
     ``criterion`` and ``W`` as in :func:`best_addition`; ``o1_min`` (O1ˢ, None or 0 for none) constrains
-    every criterion. Returns an :class:`ExchangeResult`. See the module docstring for the rules.
+    every criterion; ``separation = (Q, delta)`` (pool configurations (N, d), minimum separation [rad, m]):
+    a candidate closer than delta to a member is never added. Returns an :class:`ExchangeResult`. See the
+    module docstring for the rules.
     """
     crit = make_criterion(criterion, W)
     d_crit = make_criterion("D")
@@ -314,7 +353,9 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit)
         phase = crit if feasible else d_crit
-        a, _ = best_addition(J, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats)
+        allowed = None if separation is None else separated(separation[0], S, separation[1])
+        a, _ = best_addition(J, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats,
+                             allowed=allowed)
         if a is None:
             break
         S1 = np.sort(np.append(S, a))
@@ -376,7 +417,8 @@ def check_o1_min(o1_min):
 
 
 def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
-                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None):
+                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None,
+                    separation=None):
     """Several tries of initial set + exchange; the best result is kept.
 
     Parameters
@@ -392,6 +434,8 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     n_start_decreasing : int            random start of the decreasing method (default max(3n, 50))
     rng : int, Generator or None
     progress : callable, optional       called once per try
+    separation : (Q, delta), optional   pool configurations (N, d) and the minimum separation [rad, m] of the
+                                        design's configurations (None: distinct pool indices only)
 
     Raises
     ------
@@ -424,12 +468,12 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     for t in range(n_tries):
         method = init[t % len(init)]
         if method == "incremental":
-            S0 = initial_incremental(J, n, rng, n_start)
+            S0 = initial_incremental(J, n, rng, n_start, separation)
         elif method == "decreasing":
-            S0 = initial_decreasing(J, n, rng, n_start_decreasing)
+            S0 = _spread(J, initial_decreasing(J, n, rng, n_start_decreasing), n, separation)
         else:
-            S0 = np.sort(rng.choice(N, size=n, replace=False))
-        res = detmax(J, S0, o1_min, crit, prune=prune, p=p)
+            S0 = _spread(J, rng.choice(N, size=n, replace=False), n, separation)
+        res = detmax(J, S0, o1_min, crit, prune=prune, p=p, separation=separation)
         res.init = method
         for k in total:
             total[k] += getattr(res, k)
@@ -444,10 +488,23 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     return best
 
 
-def random_subset(J, n, o1_min=None, rng=None):
-    """A random n-point design from the pool (the paper's random control group)."""
+def random_subset(J, n, o1_min=None, rng=None, separation=None):
+    """A random n-point design from the pool (the paper's random control group); with ``separation = (Q, delta)``
+    the candidates are drawn in random order and kept when at least delta from those kept."""
     N, _, m = J.shape
     rng = np.random.default_rng(rng)
-    S = np.sort(rng.choice(N, size=n, replace=False))
+    if separation is None:
+        S = np.sort(rng.choice(N, size=n, replace=False))
+    else:
+        Q, delta = separation
+        kept = []
+        for i in rng.permutation(N):
+            if all(np.sum((Q[i] - Q[k]) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
+                kept.append(int(i))
+                if len(kept) == n:
+                    break
+        if len(kept) < n:
+            raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
+        S = np.sort(np.array(kept, dtype=int))
     _, lm, ld, o1, o3, ok, _ = _summary(J, S, logdet_threshold(o1_min, n, m))
     return _result(S, lm, ld, o1, o3, ok, init="random")

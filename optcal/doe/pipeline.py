@@ -535,13 +535,44 @@ def _stage_size(problem, pool, s, rng):
     return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
 
 
+def _separation(problem, pool, delta):
+    """``(Q, delta)`` for the exchange when the pool has two candidates closer than delta, else None.
+
+    Two points of a grid differ by at least one grid step in some joint, so a grid pool needs nothing when its
+    smallest step is at least delta; other pools are checked by nearest neighbours.
+    """
+    if delta <= 0 or pool.size < 2:
+        return None
+    grid = problem.candidates() if pool.size <= problem.pool_size else None
+    steps = [s for s, g in zip(problem.steps, problem.joint_grids()) if len(g) > 1]
+    if grid is not None and steps and min(steps) >= delta and _on_grid(pool.Q, problem):
+        return None
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(pool.Q).query(pool.Q, k=2)
+    return (pool.Q, delta) if dist[:, 1].min() < delta * (1 - 1e-9) else None
+
+
+def _on_grid(Q, problem):
+    """Every row of Q is a point of the problem's grid (to 1e-9)."""
+    grids = problem.joint_grids()
+    for j, g in enumerate(grids):
+        k = np.clip(np.searchsorted(g, Q[:, j]), 1, max(len(g) - 1, 1)) if len(g) > 1 else np.zeros(len(Q), int)
+        near = np.minimum(np.abs(Q[:, j] - g[k]), np.abs(Q[:, j] - g[k - 1]) if len(g) > 1 else np.inf)
+        if not np.all(near <= 1e-9):
+            return False
+    return True
+
+
 def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
+    separation = _separation(problem, pool, s.separation(problem))
     if s.method == "random":
-        return random_subset(pool.J, n, rng=rng)
+        return random_subset(pool.J, n, rng=rng, separation=separation)
     bar = st.inner(s.n_tries, "exchange tries")
     try:
         ex = exchange_design(pool.J, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
-                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1))
+                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1),
+                             separation=separation)
     finally:
         if bar is not None:
             bar.close()
