@@ -156,13 +156,11 @@ def test_without_pinocchio_the_output_says_not_checked(monkeypatch, capsys, tmp_
     status = oc_collision.collision_status(problem)
     assert status["checked"] is False and "pinocchio is not installed" in status["reason"]
     assert oc_collision.collision_free(problem, np.zeros((2, 6))) is None
-    out_file = tmp_path / "d.json"
-    code = main(["design", "ur5_urdf", "--measurement", "position", "--n-poses", "12", "--o1-min", "0", "--tries", "1",
-                 "--no-shrink", "--no-polish", "--quiet", "--out", str(out_file)])
-    out, err = capsys.readouterr()
-    assert code == 0, err
-    assert "self-collision not checked: pinocchio is not installed" in out
-    data = json.loads(out_file.read_text())
+    from optcal.cli.design import summary
+
+    result = oc.design(problem, n_poses=12, o1_min=0, n_tries=1, shrink=False, polish=False, certificate="none")
+    assert "self-collision not checked: pinocchio is not installed" in summary(result)
+    data = json.loads(json.dumps(result.to_dict()))
     assert data["self_collision"]["checked"] is False and "self-collision" not in data["stages"]["pool"]["removed"]
     code = main(["info", "ur5_urdf"])
     assert "self-collision not checked: pinocchio is not installed" in capsys.readouterr().out
