@@ -1,4 +1,4 @@
-"""Input checks shared by every module: numbers, whole numbers, choices, seeds.
+"""Input checks shared by every module: numbers, whole numbers, choices, seeds, tables, memory.
 
 Each returns the checked value in its canonical type or raises :class:`~optcal.errors.OptcalError` with a
 message that names the input (``what``) and the bad value.
@@ -7,12 +7,14 @@ message that names the input (``what``) and the bad value.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
 from .errors import OptcalError
 
-__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator"]
+__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "real_array",
+           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE"]
 
 
 def finite(value, what):
@@ -84,3 +86,109 @@ def seed(rng, what="seed"):
 def generator(rng, what="seed"):
     """A numpy Generator from anything :func:`seed` accepts."""
     return np.random.default_rng(seed(rng, what))
+
+
+def real_array(value, what, ndim=1):
+    """A float ndarray from nested lists of real numbers (decoded JSON), every entry checked.
+
+    ``np.array(value, dtype=float)`` alone would turn ``"1.5"`` into 1.5 and ``True`` into 1.0; here every
+    entry must be an int or a float (not a bool, a string or null), finite, and the nesting must be a
+    regular ``ndim``-dimensional table. The message names the first bad entry (``what[i][j]``).
+    """
+    def walk(v, depth, where):
+        if depth == ndim:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise OptcalError(f"{what}{where} must be a number, got {_short(v)}")
+            if not math.isfinite(float(v)):
+                raise OptcalError(f"{what}{where} must be finite, got {v}")
+            return float(v)
+        if not isinstance(v, (list, tuple)):
+            level = "a list of numbers" if depth == ndim - 1 else "a list of rows (lists of numbers)"
+            raise OptcalError(f"{what}{where} must be {level}, got {_short(v)}")
+        return [walk(x, depth + 1, f"{where}[{i}]") for i, x in enumerate(v)]
+
+    rows = walk(value, 0, "")
+    if ndim == 2:
+        widths = {len(r) for r in rows}
+        if len(widths) > 1:
+            first = len(rows[0])
+            bad = next(i for i, r in enumerate(rows) if len(r) != first)
+            raise OptcalError(f"{what}[{bad}] has {len(rows[bad])} entries, {what}[0] has {first}")
+    arr = np.array(rows, dtype=float)
+    return arr.reshape(0, 0) if arr.ndim < ndim else arr
+
+
+def _short(v):
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def finite_values(array, what, names=None):
+    """Raise when ``array`` (..., k) holds a non-finite value; ``names`` (k,) name the last axis.
+
+    Returns the array unchanged. The message names the first column (``names``) with a non-finite value.
+    """
+    array = np.asarray(array)
+    bad = ~np.isfinite(array)
+    if bad.any():
+        if names is not None and array.ndim >= 1 and array.shape[-1] == len(names):
+            cols = np.flatnonzero(bad.reshape(-1, array.shape[-1]).any(axis=0))
+            listed = ", ".join(names[c] for c in cols[:6]) + (", ..." if cols.size > 6 else "")
+            raise OptcalError(f"{what} are not finite (for {listed})")
+        raise OptcalError(f"{what} are not finite")
+    return array
+
+
+MEMORY_SHARE = 0.5
+"""The largest share of the available memory that one array of a computation may claim (:func:`memory_fits`).
+The other half leaves room for the working copies the stages make and for other processes."""
+
+
+def available_memory():
+    """Bytes of memory this process can still get: ``MemAvailable`` (``/proc/meminfo``), lowered by a cgroup
+    limit (``memory.max`` − ``memory.current``); ``os.sysconf`` elsewhere; None when unknown."""
+    avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    try:
+        with open("/sys/fs/cgroup/memory.max") as fh:
+            limit = fh.read().strip()
+        if limit != "max":
+            with open("/sys/fs/cgroup/memory.current") as fh:
+                used = int(fh.read().strip())
+            room = max(0, int(limit) - used)
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def _bytes(n):
+    for unit in ("bytes", "KB", "MB", "GB", "TB", "PB"):
+        if n < 1024 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
+        n /= 1024.0
+    return f"{n:.1f} EB"
+
+
+def memory_fits(nbytes, what, advice):
+    """Refuse to allocate ``nbytes`` for ``what`` when it exceeds :data:`MEMORY_SHARE` of :func:`available_memory`.
+
+    The message says how large the allocation would be, how much memory there is, and ``advice``.
+    """
+    avail = available_memory()
+    if avail is not None and nbytes > MEMORY_SHARE * avail:
+        raise OptcalError(f"{what} would take {_bytes(nbytes)}, more than {MEMORY_SHARE:.0%} of the "
+                          f"{_bytes(avail)} of memory available; {advice}")
+    return nbytes

@@ -81,7 +81,8 @@ def _stacked_jacobian(model, q):
     """
     f = model.jacobian.map(len(q))
     J = np.array(f(q.T, model.nominal))  # (rows, N * m): the blocks side by side
-    return J.reshape(model.n_rows, len(q), model.n_params).transpose(1, 0, 2).reshape(-1, model.n_params)
+    X = J.reshape(model.n_rows, len(q), model.n_params).transpose(1, 0, 2).reshape(-1, model.n_params)
+    return model.check_jacobian(X)
 
 
 def _rank(A, rtol):

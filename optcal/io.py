@@ -1,16 +1,29 @@
-"""Input and output: problem loading, configuration files, atomic writes.
+"""Input and output: problem loading, configuration files, reading text files, writing outputs.
 
 Degrees appear only here, at the edges: configuration CSV files hold joint angles in degrees (columns
-``q1_deg, q2_deg, …``), and design JSON files hold ``configurations_deg``.
+``q1_deg, q2_deg, …``; a prismatic joint's column is ``qj_m``, in metres), and design JSON files hold
+``configurations_deg``.
+
+Every input file goes through :func:`read_text` (and :func:`read_json` / :func:`read_csv_table` on top of
+it): UTF-8 text, a byte-order mark accepted; a binary, UTF-16 or Latin-1 file, a directory, an unreadable
+or missing file is one :class:`~optcal.errors.OptcalError` line naming it.
+
+Every output goes through :func:`write_outputs`: all targets are checked first (an existing parent
+directory we may write in, not a directory, not a device), each file is written to a temporary file next
+to its target, and only when every temporary is complete are they renamed into place. On any failure the
+temporaries are removed and every pre-existing file is left as it was.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import importlib.util
+import io as _io
 import json
 import math
 import os
+import stat
 import sys
 import tempfile
 from pathlib import Path
@@ -21,7 +34,12 @@ from .errors import OptcalError
 from .problem import Problem
 
 __all__ = ["load_problem", "problem_dirs", "list_problems", "read_configurations", "write_configurations_csv",
-           "read_parameter_file", "atomic_write", "atomic_write_bytes", "write_json", "to_json"]
+           "configurations_csv", "joint_columns", "read_parameter_file", "read_text", "read_json",
+           "read_csv_table", "check_output", "write_outputs", "atomic_write", "atomic_write_bytes", "write_json",
+           "to_json", "MAX_INPUT_BYTES"]
+
+MAX_INPUT_BYTES = 256 * 2**20
+"""The largest input file read (256 MiB): a measurement CSV of a million rows is about 150 MB."""
 
 _REPO_PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
@@ -74,6 +92,8 @@ def _problem_path(spec):
             raise OptcalError(f"URDF file not found: {path}")
         return path
     if path.suffix == ".py" or os.sep in spec or "/" in spec:
+        if path.is_dir():
+            raise OptcalError(f"{spec} is a directory, not a problem file (a Python file defining make_problem(**overrides))")
         if not path.is_file():
             raise OptcalError(f"problem file not found: {spec}")
         if path.suffix != ".py":
@@ -156,42 +176,40 @@ def load_problem(spec, **overrides) -> Problem:
     return problem
 
 
-def read_configurations(path, problem: Problem):
-    """Joint configurations in SI (radians), shape (n, d), from a CSV in degrees or a design JSON.
+def joint_columns(problem: Problem):
+    """The joint columns of configuration and measurement CSVs: ``qj_deg`` (degrees) for a revolute joint,
+    ``qj_m`` (metres) for a prismatic one."""
+    return [f"{name}_m" if joint.kind == "prismatic" else f"{name}_deg"
+            for name, joint in zip(problem.joint_names, problem.robot.joints)]
 
-    CSV: one configuration per row, ``d`` numbers in degrees; a header row (``q1_deg,q2_deg,…``) is
-    allowed. JSON: a design file with ``configurations_deg``.
+
+def _joints_from_columns(problem: Problem, values):
+    """Joint values (n, d) in SI from the :func:`joint_columns` units (degrees, metres)."""
+    prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
+    return np.where(prismatic, values, np.radians(values))
+
+
+def _joints_to_columns(problem: Problem, q):
+    prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
+    return np.where(prismatic, q, np.degrees(q))
+
+
+def read_configurations(path, problem: Problem):
+    """Joint configurations in SI (radians, metres), shape (n, d), from a configuration CSV or a design JSON.
+
+    CSV: a header row naming the joints (:func:`joint_columns`: ``q1_deg, q2_deg, …`` in degrees, ``qj_m``
+    in metres for a prismatic joint), in any order, then one configuration per row. Missing, unknown or
+    duplicate columns, empty, non-numeric or non-finite cells and joint values outside the limits are
+    errors naming the line and column. JSON (suffix ``.json``): a design file with ``configurations_deg``.
     """
     path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"configuration file not found: {path}")
-    d = problem.n_joints
     if path.suffix.lower() == ".json":
         from .doe.pipeline import read_design
 
         return read_design(path, problem).Q
-    else:
-        with path.open(newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-        if rows and not any(_is_number(c) for c in rows[0]):  # a header row: no cell is a number
-            header = [c.strip() for c in rows[0]]
-            if len(header) != d:
-                raise OptcalError(f"{path}: header has {len(header)} columns, the robot has {d} joints")
-            rows = rows[1:]
-        if not rows:
-            raise OptcalError(f"{path}: no configurations")
-        q_deg = np.empty((len(rows), d))
-        for i, row in enumerate(rows, 1):
-            if len(row) != d:
-                raise OptcalError(f"{path}: row {i} has {len(row)} columns, expected {d} (one angle per joint, degrees)")
-            for j, cell in enumerate(row):
-                try:
-                    q_deg[i - 1, j] = float(cell)
-                except ValueError:
-                    raise OptcalError(f"{path}: row {i}, column {j + 1}: {cell.strip()!r} is not a number") from None
-    if q_deg.shape[0] == 0:
-        raise OptcalError(f"{path}: no configurations")
-    return problem.check_configurations(np.radians(q_deg), what=f"{path}: configuration")
+    columns = joint_columns(problem)
+    values, _ = read_csv_table(path, columns, what="configuration", example=",".join(columns))
+    return problem.check_configurations(_joints_from_columns(problem, values), what=f"{path}: configuration")
 
 
 def read_parameter_file(path, problem: Problem, *, what="parameter"):
@@ -202,14 +220,7 @@ def read_parameter_file(path, problem: Problem, *, what="parameter"):
     non-finite values, ``"success": false`` and a ``"problem"`` other than ``problem.name`` are errors.
     """
     path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"{what} file not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OptcalError(f"{path}: cannot read ({exc})") from None
+    data = read_json(path, what)
     values = data.get("parameters") if isinstance(data, dict) else None
     if isinstance(data, dict) and data.get("success") is False:
         raise OptcalError(f"{path}: the identification did not succeed ({data.get('message', 'success is false')}); "
@@ -239,36 +250,272 @@ def _is_number(cell):
         return False
 
 
+# --- reading --------------------------------------------------------------------------------------------
+
+def read_text(path, what="input"):
+    """The text of an input file: UTF-8 (a byte-order mark is accepted and dropped).
+
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file is, for messages (``"configuration"`` gives "configuration file not found: …").
+
+    Raises
+    ------
+    OptcalError
+        One line: the file is missing, a directory, not a regular file, unreadable (permissions), larger
+        than :data:`MAX_INPUT_BYTES`, binary, UTF-16/32 or not valid UTF-8 (e.g. Latin-1).
+    """
+    path = Path(path)
+    try:
+        st = path.stat()
+    except (FileNotFoundError, NotADirectoryError):
+        raise OptcalError(f"{what} file not found: {path}") from None
+    except OSError as exc:
+        raise OptcalError(f"cannot read {what} file {path}: {_reason(exc)}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise OptcalError(f"{path} is a directory, not a {what} file")
+    if not stat.S_ISREG(st.st_mode):
+        raise OptcalError(f"{path} is not a regular file (a {what} file is needed)")
+    if st.st_size > MAX_INPUT_BYTES:
+        raise OptcalError(f"{path} is {st.st_size / 2**20:.0f} MiB, larger than the {MAX_INPUT_BYTES // 2**20} MiB "
+                          f"a {what} file may have")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise OptcalError(f"cannot read {what} file {path}: {_reason(exc)}") from None
+    return decode_text(data, path)
+
+
+def _reason(exc):
+    if isinstance(exc, PermissionError):
+        return "permission denied"
+    return exc.strerror.lower() if exc.strerror else str(exc)
+
+
+_UTF16_32 = ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"), (codecs.BOM_UTF16_LE, "UTF-16"),
+             (codecs.BOM_UTF16_BE, "UTF-16"))
+
+
+def decode_text(data, path):
+    """``data`` (bytes) decoded as UTF-8 with an optional byte-order mark; OptcalError naming ``path`` if not."""
+    for bom, name in _UTF16_32:
+        if data.startswith(bom):
+            raise OptcalError(f"{path} is not UTF-8 text (it is {name}); save it as UTF-8")
+    if b"\0" in data:
+        even, odd = data[0::2], data[1::2]
+        if data and (even.count(0) > 0.4 * len(even) or odd.count(0) > 0.4 * len(odd)):
+            raise OptcalError(f"{path} is not UTF-8 text (it looks like UTF-16); save it as UTF-8")
+        raise OptcalError(f"{path} is not UTF-8 text (it holds binary data: byte 0x00 at offset {data.index(0)})")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        byte = data[exc.start]
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise OptcalError(f"{path} is not UTF-8 text (byte 0x{byte:02x} on line {line}, offset {exc.start}; "
+                          "Latin-1 or another encoding?); save it as UTF-8") from None
+
+
+def _no_constant(name):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def read_json(path, what="JSON"):
+    """The decoded content of a JSON input file (through :func:`read_text`).
+
+    Strict JSON: ``NaN`` and ``Infinity`` are refused; a syntax error names its line and column.
+    """
+    path = Path(path)
+    text = read_text(path, what)
+    try:
+        return json.loads(text, parse_constant=_no_constant)
+    except json.JSONDecodeError as exc:
+        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno}, column {exc.colno})") from None
+    except RecursionError:
+        raise OptcalError(f"{path}: not valid JSON for optcal (nested too deeply)") from None
+    except ValueError as exc:  # NaN / Infinity, integers with too many digits
+        raise OptcalError(f"{path}: not valid JSON ({exc})") from None
+
+
+def read_csv_rows(path, what="CSV"):
+    """The non-blank rows of a CSV input file as ``(line_number, cells)`` (through :func:`read_text`)."""
+    path = Path(path)
+    text = read_text(path, what)
+    rows = []
+    try:
+        reader = csv.reader(_io.StringIO(text, newline=""))
+        for cells in reader:
+            if cells and any(c.strip() for c in cells):
+                rows.append((reader.line_num, cells))
+    except csv.Error as exc:
+        raise OptcalError(f"{path}: malformed CSV ({exc})") from None
+    return rows
+
+
+def match_columns(path, header, needed, *, optional=(), hints=None):
+    """Column positions of ``needed`` (and present ``optional``) names in a CSV ``header``, by name.
+
+    Duplicate, unknown and missing columns are errors naming them; ``hints`` maps a column name to a
+    sentence added to the message when that column is unknown or missing (e.g. a prismatic joint's
+    ``q3_deg``).
+    """
+    def hint(names):
+        sentences = dict.fromkeys(hints[c] for c in names if hints and c in hints)
+        return "".join(f"; {h}" for h in sentences)
+
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise OptcalError(f"{path}: duplicate column(s) {', '.join(dup)}")
+    allowed = set(needed) | set(optional)
+    unknown = [c for c in header if c not in allowed]
+    if unknown:
+        shown = ", ".join(repr(c) if (not c or not c.isprintable()) else c for c in unknown)
+        raise OptcalError(f"{path}: unknown column(s) {shown} (expected {','.join(needed)}){hint(unknown)}")
+    missing = [c for c in needed if c not in header]
+    if missing:
+        raise OptcalError(f"{path}: missing column(s) {', '.join(missing)} (expected {','.join(needed)})"
+                          f"{hint(missing)}")
+    return {c: header.index(c) for c in header}
+
+
+def read_csv_table(path, columns, *, optional=(), what="CSV", example=None, hints=None):
+    """The numeric table of a CSV input file whose header names ``columns`` (any order).
+
+    Returns ``(values, lines)``: ``values`` of shape (n, len(columns)) in the order of ``columns``, and the
+    file line of each row. A header is required; cells must be finite numbers; ``optional`` columns may be
+    present (and are not read).
+    """
+    path = Path(path)
+    rows = read_csv_rows(path, what)
+    example = example or ",".join(columns)
+    if not rows:
+        raise OptcalError(f"{path}: empty file (expected a header row {example})")
+    header = [c.strip() for c in rows[0][1]]
+    if any(_is_number(c) for c in header):
+        raise OptcalError(f"{path}: the first row must be a header naming the columns ({example})")
+    if hints is None:
+        hints = {}
+    col = match_columns(path, header, list(columns), optional=optional, hints=hints)
+    data = rows[1:]
+    if not data:
+        raise OptcalError(f"{path}: no {what}s after the header")
+    values = np.empty((len(data), len(columns)))
+    for i, (line, cells) in enumerate(data):
+        if len(cells) != len(header):
+            raise OptcalError(f"{path}: line {line} has {len(cells)} cells, the header has {len(header)}")
+        for k, name in enumerate(columns):
+            cell = cells[col[name]].strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                raise OptcalError(f"{path}: line {line}, column {name}: {cell!r} is not a number") from None
+            if not math.isfinite(v):
+                raise OptcalError(f"{path}: line {line}, column {name}: {cell!r} is not a finite number")
+            values[i, k] = v
+    return values, [line for line, _ in data]
+
+
+# --- writing --------------------------------------------------------------------------------------------
+
+def check_output(path, what="output"):
+    """Validate an output target before anything is computed or written; returns the path to write.
+
+    The parent directory must exist and be writable; the target must not be a directory or anything but
+    a regular file (a device, a FIFO). A symbolic link is followed: its target is what gets replaced.
+    """
+    path = Path(path)
+    if not str(path) or path.name in ("", ".", ".."):
+        raise OptcalError(f"cannot write {what} {str(path)!r}: not a file name")
+    if path.is_dir():
+        raise OptcalError(f"cannot write {what} {path}: it is a directory")
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.exists():
+        raise OptcalError(f"cannot write {what} {path}: directory {directory} does not exist")
+    if not directory.is_dir():
+        raise OptcalError(f"cannot write {what} {path}: {directory} is not a directory")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise OptcalError(f"cannot write {what} {path}: directory {directory} is not writable")
+    if path.exists() and not path.is_file():
+        raise OptcalError(f"cannot write {what} {path}: it exists and is not a regular file")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OptcalError(f"cannot write {what} {path}: the file is read-only")
+    return path
+
+
+def check_outputs(named):
+    """Validate several output targets (``{what: path}``; None values skipped) and that they differ.
+
+    Returns ``{what: checked path}`` (see :func:`check_output`).
+    """
+    out, seen = {}, {}
+    for what, path in named.items():
+        if path is None:
+            continue
+        checked = check_output(path, what)
+        key = os.path.realpath(checked)
+        if key in seen:
+            raise OptcalError(f"{seen[key]} and {what} name the same file {path}")
+        seen[key] = what
+        out[what] = checked
+    return out
+
+
+def write_outputs(outputs):
+    """Write several files all or nothing: ``outputs`` maps a path to its content (str: UTF-8 text; bytes).
+
+    Every target is checked (:func:`check_outputs`), every content written to a temporary file in its
+    target's directory, and only when all of them are complete are they renamed over their targets (the
+    renames are the last step and do not fail on a sane file system). On any failure, or an interrupt,
+    the temporaries are removed and every existing file is left untouched.
+    """
+    items = [(Path(p), c) for p, c in (outputs.items() if isinstance(outputs, dict) else outputs)]
+    for path, content in items:
+        if not isinstance(content, (str, bytes, bytearray)):
+            raise TypeError(f"output {path}: content must be str or bytes, got {type(content).__name__}")
+    targets = list(check_outputs({str(p): p for p, _ in items}).values()) if items else []
+    if len(targets) != len(items):  # two keys naming one file are caught by check_outputs; paranoia
+        raise OptcalError("two outputs name the same file")
+    temps = []
+    try:
+        for target, (_, content) in zip(targets, items):
+            try:
+                fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+            except OSError as exc:
+                raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
+            temps.append(tmp)
+            try:
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(content.encode("utf-8") if isinstance(content, str) else bytes(content))
+                os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
+            except OSError as exc:
+                raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
+        for target, tmp in zip(targets, temps):
+            try:
+                os.replace(tmp, target)
+            except OSError as exc:
+                raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
+        temps = []
+    finally:
+        for tmp in temps:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+    return targets
+
+
 def atomic_write(path, text):
     """Write ``text`` to ``path`` through a temporary file and a rename: no half-written file, ever."""
-    _atomic(path, text, "w")
+    write_outputs({path: text})
 
 
 def atomic_write_bytes(path, data):
     """Binary twin of :func:`atomic_write` (images, archives)."""
-    _atomic(path, data, "wb")
-
-
-def _atomic(path, content, mode):
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise OptcalError(f"cannot write {path}: {exc.strerror}") from None
-    try:
-        with os.fdopen(fd, mode, **({"newline": ""} if mode == "w" else {})) as fh:
-            fh.write(content)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    write_outputs({path: bytes(data)})
 
 
 def _umask():
@@ -294,12 +541,20 @@ def write_json(path, obj):
     atomic_write(path, to_json(obj))
 
 
+def configurations_csv(problem: Problem, q):
+    """The text of a configuration CSV: a :func:`joint_columns` header (``q1_deg,…``), degrees (metres
+    for prismatic joints), one configuration (SI, rows of ``q`` (n, d)) per row."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != problem.n_joints:
+        raise OptcalError(f"configurations must have {problem.n_joints} joint values each, got shape {q.shape}")
+    lines = [",".join(joint_columns(problem))]
+    lines += [",".join(_fmt(v) for v in row) for row in _joints_to_columns(problem, q)]
+    return "\n".join(lines) + "\n"
+
+
 def write_configurations_csv(path, problem: Problem, q):
-    """Configurations (SI, shape (n, d)) as a CSV in degrees with a ``q1_deg,…`` header."""
-    q_deg = np.degrees(np.asarray(q, dtype=float))
-    lines = [",".join(f"{name}_deg" for name in problem.joint_names)]
-    lines += [",".join(_fmt(v) for v in row) for row in q_deg]
-    atomic_write(path, "\n".join(lines) + "\n")
+    """Write :func:`configurations_csv` atomically."""
+    atomic_write(path, configurations_csv(problem, q))
 
 
 def _fmt(value):

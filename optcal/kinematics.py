@@ -323,8 +323,34 @@ class KinematicModel:
         return self._batch("predict")(self._configs(q), self._params(p))[0][:, :, 0]
 
     def jacobian_batch(self, q, p=None):
-        """Identification Jacobians, shape (N, n_rows, n_params), one block per configuration."""
-        return self._batch("jacobian")(self._configs(q), self._params(p))[0]
+        """Identification Jacobians, shape (N, n_rows, n_params), one block per configuration.
+
+        At the nominal parameters (``p`` None) the values are checked (:meth:`check_jacobian`): a robot
+        whose numbers overflow is an OptcalError, not a NaN that fails later.
+        """
+        J = self._batch("jacobian")(self._configs(q), self._params(p))[0]
+        return self.check_jacobian(J) if p is None else J
+
+    JACOBIAN_LIMIT = 1e100
+    """Largest |entry| of a nominal identification Jacobian: above it, JᵀJ of a large pool may overflow."""
+
+    def check_jacobian(self, J):
+        """Raise OptcalError naming the parameters whose Jacobian columns (J: (..., n_params)) are not finite
+        or larger than :attr:`JACOBIAN_LIMIT` in magnitude; return ``J``."""
+        J = np.asarray(J)
+        flat = J.reshape(-1, J.shape[-1]) if J.size else J.reshape(0, self.n_params)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(flat).all(axis=0) | (np.abs(flat) > self.JACOBIAN_LIMIT).any(axis=0)
+        if bad.any():
+            names = [self.parameters[i] for i in np.flatnonzero(bad)]
+            shown = ", ".join(names[:6]) + (", ..." if len(names) > 6 else "")
+            big = [f"{n} = {v:g}" for n, v in zip(self.robot.parameter_names, self.nominal)
+                   if not abs(v) < 1e6]
+            hint = f" (nominal {', '.join(big[:3])})" if big else ""
+            raise OptcalError(f"robot {self.robot.name!r}: the identification Jacobian is not finite or overflows "
+                              f"(above {self.JACOBIAN_LIMIT:g}) for {shown}: check the robot's dimensions{hint}; "
+                              "lengths are in metres")
+        return J
 
     def stacked_jacobian(self, q, p=None):
         """The stacked identification matrix X, shape (N * n_rows, n_params)."""

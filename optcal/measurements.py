@@ -6,7 +6,8 @@ A header row, then one measured configuration per row::
 
     q1_deg,q2_deg,...,qd_deg,x,y,z[,qw,qx,qy,qz]
 
-- ``q1_deg … qd_deg``: the joint angles read from the encoders [degrees] (prismatic joints: metres);
+- ``q1_deg … qd_deg``: the joint angles read from the encoders [degrees] (a prismatic joint's column is
+  ``qj_m``, in metres: :func:`optcal.io.joint_columns`);
 - ``x, y, z``: the measured end-effector position in the base frame [m];
 - ``qw, qx, qy, qz``: for ``pose`` problems, the measured orientation as a unit quaternion, scalar
   first (``R = quaternion_to_matrix([qw, qx, qy, qz])``, Hamilton convention, the rotation from the
@@ -14,7 +15,8 @@ A header row, then one measured configuration per row::
   from 1 by more than 1e-6 is refused; within that tolerance the quaternion is normalised.
 
 Columns are matched by name (any order); a missing column, an unknown column, an empty, non-numeric or
-non-finite cell is an error naming the row and column. Position problems ignore quaternion columns if
+non-finite cell is an error naming the line and column. The file is UTF-8 text (a byte-order mark is
+accepted; :func:`optcal.io.read_text`). Position problems ignore quaternion columns if
 present. Joint angles outside the problem's joint limits are an error (``allow_outside_limits=True``,
 CLI ``--allow-outside-limits``, turns that into a warning).
 
@@ -49,7 +51,6 @@ a random sign (so P_Ω's denominator never vanishes); ``normal`` draws N(0, magn
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import warnings
@@ -57,14 +58,15 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _checks
 from .errors import OptcalError
 from .identification import matrix_to_quaternion, quaternion_to_matrix
-from .io import _is_number, atomic_write, read_parameter_file, write_json
+from .io import _joints_from_columns, _joints_to_columns, atomic_write, joint_columns, read_csv_table, read_parameter_file, write_json
 from .problem import Problem, deg
 
-__all__ = ["Measurements", "NOISE_PRESETS", "noise_levels", "parameter_errors", "true_parameters",
-           "read_truth", "write_truth", "read_measurements", "write_measurements", "simulate_measurements",
-           "expmap"]
+__all__ = ["Measurements", "NOISE_PRESETS", "MAX_NOISE", "MAX_ERRORS", "noise_levels", "parameter_errors",
+           "true_parameters", "read_truth", "write_truth", "truth_dict", "read_measurements", "write_measurements",
+           "simulate_measurements", "expmap"]
 
 NOISE_PRESETS = {
     "paper": {"sigma_pos": 1e-6, "sigma_rot": 1e-3, "sigma_enc": 1e-8},
@@ -75,6 +77,19 @@ NOISE_PRESETS = {
 
 PAPER_ERRORS = {"angle": 0.1 * deg, "length": 0.01}
 """The paper's parameter error sizes for the 4-DOF study (Section 5.3)."""
+
+MAX_NOISE = {
+    "sigma_pos": (1.0, "simulated position noise above 1 m swamps any robot's dimensions"),
+    "sigma_rot": (math.pi, "a rotation noise above pi rad is no longer small: rotations wrap around"),
+    "sigma_enc": (math.pi, "an encoder noise above pi rad is no longer small: joint angles wrap around"),
+}
+"""Largest simulated noise standard deviations (:func:`simulate_measurements`) [m, rad, rad] and why."""
+
+MAX_ERRORS = {
+    "angle": (math.pi / 2, "a calibration error is a small deviation from the nominal: at most 90 degrees"),
+    "length": (1.0, "a calibration error is a small deviation from the nominal: at most 1 m"),
+}
+"""Largest simulated parameter error sizes (:func:`parameter_errors`) [rad, m] and why."""
 
 QUAT_TOL = 1e-6
 _QUAT = ("qw", "qx", "qy", "qz")
@@ -141,9 +156,13 @@ def parameter_errors(problem: Problem, *, angle=PAPER_ERRORS["angle"], length=PA
     """
     if distribution not in ("sign", "normal"):
         raise OptcalError(f"unknown error distribution {distribution!r}; expected 'sign' or 'normal'")
-    for what, v in (("angle error", angle), ("length error", length)):
-        if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
-            raise OptcalError(f"{what} must be a non-negative number, got {v!r}")
+    for key, v in (("angle", angle), ("length", length)):
+        if isinstance(v, (bool, np.bool_)) or not (isinstance(v, (int, float, np.integer, np.floating))
+                                                   and math.isfinite(v) and v >= 0):
+            raise OptcalError(f"{key} error must be a non-negative number, got {v!r}")
+        limit, why = MAX_ERRORS[key]
+        if v > limit:
+            raise OptcalError(f"{key} error {v:g} {'rad' if key == 'angle' else 'm'} is too large ({why})")
     rng = np.random.default_rng(rng)
     units = {name: unit for name, _, unit in problem.robot.parameters}
     size = np.array([angle if units[name] == "rad" else length for name in problem.parameters])
@@ -167,7 +186,12 @@ def read_truth(path, problem: Problem):
 
 
 def write_truth(path, problem: Problem, p_true, **extra):
-    """Write a truth file: ``parameters`` (declared), ``errors`` (true − nominal), ``full_parameters``."""
+    """Write a truth file (:func:`truth_dict`) atomically."""
+    write_json(path, truth_dict(problem, p_true, **extra))
+
+
+def truth_dict(problem: Problem, p_true, **extra):
+    """A truth file's content: ``parameters`` (declared), ``errors`` (true − nominal), ``full_parameters``."""
     p_true = np.asarray(p_true, dtype=float)
     model = problem.model
     names = model.all_names
@@ -176,7 +200,7 @@ def write_truth(path, problem: Problem, p_true, **extra):
             "errors": {n: float(p_true[i] - model.nominal[i]) for n, i in zip(problem.parameters, problem.param_index)},
             "full_parameters": {n: float(v) for n, v in zip(names, p_true)}}
     data.update(extra)
-    write_json(path, data)
+    return data
 
 
 def expmap(w):
@@ -213,6 +237,11 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
     Measurements
     """
     rng = np.random.default_rng(rng)
+    for key, value in (("sigma_pos", sigma_pos), ("sigma_rot", sigma_rot), ("sigma_enc", sigma_enc)):
+        value = _checks.non_negative(value, key)
+        limit, why = MAX_NOISE[key]
+        if value > limit:
+            raise OptcalError(f"{key} = {value:g} is too large ({why})")
     q = np.array(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != problem.n_joints:
         raise OptcalError(f"configurations must have {problem.n_joints} joint values each, got shape {q.shape}")
@@ -223,6 +252,8 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
     e_pos = rng.standard_normal((n, 3))
     e_rot = rng.standard_normal((n, 3))
     T = model.fk_batch(q + sigma_enc * e_enc, p_true)
+    if not np.all(np.isfinite(T)):
+        raise OptcalError("the simulated poses are not finite: the robot's dimensions or parameters overflow")
     pos = T[:, :3, 3] + sigma_pos * e_pos
     rot = None
     if problem.measurement == "pose":
@@ -237,18 +268,21 @@ def _fmt(v):
 
 def measurement_columns(problem: Problem):
     """Column names of a measurement CSV for this problem."""
-    cols = [f"{j}_deg" for j in problem.joint_names] + list(_POS)
+    cols = joint_columns(problem) + list(_POS)
     return cols + (list(_QUAT) if problem.measurement == "pose" else [])
 
 
 def measurements_csv(problem: Problem, meas: Measurements):
-    """The CSV text of :func:`write_measurements`."""
+    """The CSV text of :func:`write_measurements`; non-finite values are refused (nothing to write)."""
     lines = [",".join(measurement_columns(problem))]
-    quat = matrix_to_quaternion(meas.rotation) if problem.measurement == "pose" else None
     if problem.measurement == "pose" and meas.rotation is None:
         raise OptcalError("pose measurements need orientations")
-    prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
-    q_out = np.where(prismatic, meas.q, np.degrees(meas.q))  # degrees; prismatic joints in metres
+    quat = matrix_to_quaternion(meas.rotation) if problem.measurement == "pose" else None
+    q_out = _joints_to_columns(problem, meas.q)  # degrees; prismatic joints in metres
+    for what, values in (("joint values", q_out), ("positions", meas.position), ("orientations", quat)):
+        if values is not None and not np.all(np.isfinite(values)):
+            raise OptcalError(f"the measurements' {what} are not finite numbers (overflow: check the noise "
+                              "levels and the robot's dimensions); nothing written")
     for i in range(len(meas)):
         row = [_fmt(round(v, 12)) for v in q_out[i]] + [_fmt(v) for v in meas.position[i]]
         if quat is not None:
@@ -262,6 +296,17 @@ def write_measurements(path, problem: Problem, meas: Measurements):
     atomic_write(path, measurements_csv(problem, meas))
 
 
+def _unit_hints(problem):
+    """Messages for a joint column in the wrong unit (``q3_deg`` for a prismatic joint, ``q1_m`` for a revolute)."""
+    hints = {}
+    for name, joint in zip(problem.joint_names, problem.robot.joints):
+        if joint.kind == "prismatic":
+            hints[f"{name}_deg"] = f"{name} is a prismatic joint: its column is {name}_m, in metres"
+        else:
+            hints[f"{name}_m"] = f"{name} is a revolute joint: its column is {name}_deg, in degrees"
+    return hints
+
+
 def read_measurements(path, problem: Problem, *, allow_outside_limits=False):
     """Read and validate a measurement CSV (module docstring).
 
@@ -273,65 +318,27 @@ def read_measurements(path, problem: Problem, *, allow_outside_limits=False):
     Raises
     ------
     OptcalError
-        Naming the first problem found (file, row, column).
+        Naming the first problem found (file, line, column).
     """
     path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"measurement file not found: {path}")
-    try:
-        with path.open(newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-    except UnicodeDecodeError:
-        raise OptcalError(f"{path}: not a text CSV file") from None
-    except csv.Error as exc:
-        raise OptcalError(f"{path}: malformed CSV ({exc})") from None
-    if not rows:
-        raise OptcalError(f"{path}: empty file (expected a header row {','.join(measurement_columns(problem))})")
-    header = [c.strip() for c in rows[0]]
-    joint_cols = [f"{j}_deg" for j in problem.joint_names]
     pose = problem.measurement == "pose"
-    needed = joint_cols + list(_POS) + (list(_QUAT) if pose else [])
-    allowed = set(needed) | set(_QUAT)
-    if all(_is_number(c) for c in header):
-        raise OptcalError(f"{path}: the first row must be a header ({','.join(needed)})")
-    dup = sorted({c for c in header if header.count(c) > 1})
-    if dup:
-        raise OptcalError(f"{path}: duplicate column(s) {', '.join(dup)}")
-    unknown = [c for c in header if c not in allowed]
-    if unknown:
-        raise OptcalError(f"{path}: unknown column(s) {', '.join(unknown)} (expected {','.join(needed)})")
-    missing = [c for c in needed if c not in header]
-    if missing:
-        what = " (a pose problem needs the orientation quaternion qw,qx,qy,qz)" if set(missing) <= set(_QUAT) else ""
-        raise OptcalError(f"{path}: missing column(s) {', '.join(missing)}{what}")
-    data = rows[1:]
-    if not data:
-        raise OptcalError(f"{path}: no measurements after the header")
-    col = {c: header.index(c) for c in needed}
-    values = np.empty((len(data), len(needed)))
-    for i, row in enumerate(data, 2):
-        if len(row) != len(header):
-            raise OptcalError(f"{path}: line {i} has {len(row)} cells, the header has {len(header)}")
-        for k, name in enumerate(needed):
-            cell = row[col[name]].strip()
-            try:
-                v = float(cell)
-            except ValueError:
-                raise OptcalError(f"{path}: line {i}, column {name}: {cell!r} is not a number") from None
-            if not math.isfinite(v):
-                raise OptcalError(f"{path}: line {i}, column {name}: {cell!r} is not a finite number")
-            values[i - 2, k] = v
+    needed = measurement_columns(problem)
+    hints = _unit_hints(problem)
+    if pose:
+        hints.update(dict.fromkeys(_QUAT, "a pose problem needs the orientation quaternion qw,qx,qy,qz"))
+    values, lines = read_csv_table(path, needed, optional=() if pose else _QUAT, what="measurement", hints=hints)
     d = problem.n_joints
-    q = np.radians(values[:, :d])
-    for j, joint in enumerate(problem.robot.joints):
-        if joint.kind == "prismatic":
-            q[:, j] = values[:, j]
+    q = _joints_from_columns(problem, values[:, :d])
     lims = problem.robot.limits
     bad = (q < lims[:, 0] - 1e-9) | (q > lims[:, 1] + 1e-9)
     if bad.any():
         r, c = (int(v) for v in np.argwhere(bad)[0])
-        msg = (f"{path}: line {r + 2}: joint {problem.joint_names[c]} = {values[r, c]:.10g} is outside its limits "
-               f"[{math.degrees(lims[c, 0]):.6g}, {math.degrees(lims[c, 1]):.6g}] deg")
+        if problem.robot.joints[c].kind == "prismatic":
+            limits = f"[{lims[c, 0]:.6g}, {lims[c, 1]:.6g}] m"
+        else:
+            limits = f"[{math.degrees(lims[c, 0]):.6g}, {math.degrees(lims[c, 1]):.6g}] deg"
+        msg = (f"{path}: line {lines[r]}: joint {problem.joint_names[c]} = {values[r, c]:.10g} is outside its limits "
+               f"{limits}")
         if not allow_outside_limits:
             raise OptcalError(msg + " (--allow-outside-limits accepts it)")
         warnings.warn(f"{msg}; {int(bad.any(axis=1).sum())} measurement(s) outside the limits", stacklevel=2)
@@ -342,7 +349,7 @@ def read_measurements(path, problem: Problem, *, allow_outside_limits=False):
         norms = np.linalg.norm(quat, axis=1)
         off = np.flatnonzero(np.abs(norms - 1) > QUAT_TOL)
         if off.size:
-            raise OptcalError(f"{path}: line {off[0] + 2}: quaternion (qw,qx,qy,qz) has norm {norms[off[0]]:.9g}, "
+            raise OptcalError(f"{path}: line {lines[off[0]]}: quaternion (qw,qx,qy,qz) has norm {norms[off[0]]:.9g}, "
                               f"not a unit quaternion (tolerance {QUAT_TOL:g})")
         rot = quaternion_to_matrix(quat)
     return Measurements(q=q, position=pos, rotation=rot)

@@ -430,21 +430,35 @@ def plot_study(result, *, title=None):
 
 def figure_png(fig, dpi=120):
     """The figure as PNG bytes."""
+    return figure_bytes(fig, "png", dpi=dpi)
+
+
+def figure_bytes(fig, fmt="png", dpi=120):
+    """The figure as a file's bytes in format ``fmt`` (``png``, ``pdf``, ``svg``, …; see :func:`image_format`)."""
     import io as _io
 
     buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format=fmt, dpi=dpi)
     return buf.getvalue()
+
+
+def image_format(path):
+    """The image format named by ``path``'s suffix (png without one); an unknown suffix is an OptcalError."""
+    from pathlib import Path
+
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from .errors import OptcalError
+
+    fmt = Path(path).suffix.lstrip(".").lower() or "png"
+    supported = FigureCanvasBase.get_supported_filetypes()
+    if fmt not in supported:
+        raise OptcalError(f"{path}: unknown image format {fmt!r}; use one of {', '.join(sorted(supported))}")
+    return fmt
 
 
 def save_figure(fig, path, dpi=120):
     """Save a figure atomically (a failed save never leaves a partial image); format from the suffix."""
-    import io as _io
-
     from .io import atomic_write_bytes
 
-    from pathlib import Path
-
-    buf = _io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".").lower() or "png", dpi=dpi)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, figure_bytes(fig, image_format(path), dpi=dpi))

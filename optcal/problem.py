@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -94,6 +93,9 @@ def _origin_from_matrix(T):
     T = np.asarray(T, dtype=float)
     return tuple(float(v) for v in T[:3, 3]), tuple(float(v) for v in rpy_from_matrix(T[:3, :3]))
 
+
+MAX_GRID_VALUES = 1_000_000
+"""Most candidate values one joint's grid may have (:meth:`Joint.grid`)."""
 
 _IDENTITY3 = (0.0, 0.0, 0.0)
 _DEFAULT_AXIS = (1.0, 0.0, 0.0)  # URDF's default joint axis
@@ -198,6 +200,10 @@ class Joint:
         if step <= 0:
             raise OptcalError(f"grid step must be positive, got {step}")
         count = math.floor((hi - lo) / step + 1e-9)
+        if count > MAX_GRID_VALUES:
+            unit = f"{step:g} m" if self.kind == "prismatic" else f"{math.degrees(step):g}°"
+            raise OptcalError(f"grid step {unit} gives {count + 1:.3g} values for one joint, more than "
+                              f"{MAX_GRID_VALUES}: use a coarser grid_step")
         if self.full_turn:
             # (lo, hi]: hi, hi - step, ... down to just above lo.
             values = [hi - k * step for k in range(count) if hi - k * step > lo + 1e-12]
@@ -460,12 +466,26 @@ class Problem:
 
     @property
     def pool_size(self):
-        return int(np.prod([len(g) for g in self.joint_grids()]))
+        return math.prod(len(g) for g in self.joint_grids())
 
     def candidates(self):
-        """The candidate pool: every grid combination, shape (N, d), joint 1 varying slowest."""
+        """The candidate pool: every grid combination, shape (N, d), joint 1 varying slowest.
+
+        Raises OptcalError, saying how large the pool is, when its array would not fit in memory
+        (:func:`optcal._checks.memory_fits`).
+        """
+        from ._checks import memory_fits
+
         grids = self.joint_grids()
-        return np.array(list(itertools.product(*grids)), dtype=float).reshape(-1, self.n_joints)
+        n = math.prod(len(g) for g in grids)
+        memory_fits(n * self.n_joints * 8, f"the candidate pool of {self.name!r} ({n:.4g} configurations of "
+                    f"{self.n_joints} joints)", "use a coarser grid_step or a sampled pool")
+        out = np.empty((n, self.n_joints))
+        inner = n
+        for j, g in enumerate(grids):  # joint j's value repeats for every combination of the later joints
+            inner //= len(g)
+            out[:, j] = np.tile(np.repeat(np.asarray(g, dtype=float), inner), n // (len(g) * inner) if n else 0)
+        return out
 
     @functools.cached_property
     def model(self):

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 from pathlib import Path
 
@@ -26,7 +25,8 @@ import numpy as np
 
 from .errors import OptcalError
 from .indices import observability_indices
-from .io import atomic_write, read_configurations
+from . import _checks
+from .io import atomic_write, read_configurations, read_json
 
 __all__ = ["load_design", "load_size", "design_report", "write_report"]
 
@@ -91,7 +91,7 @@ def load_design(problem, design):
         Missing or malformed file, configurations that do not fit the problem, a design made for another
         problem, malformed ``indices`` / ``certificate`` / ``stages`` / ``size_selection`` fields.
     """
-    from .doe.pipeline import DesignResult, design_for, read_design
+    from .doe.pipeline import DesignResult, design_for
 
     if isinstance(design, DesignResult):
         return design_for(problem, design).Q, design.to_dict()
@@ -100,8 +100,12 @@ def load_design(problem, design):
         return result.Q, design
     path = Path(design)
     if path.suffix.lower() == ".json":
-        result = read_design(path, problem)
-        return result.Q, json.loads(path.read_text(encoding="utf-8"))
+        data = read_json(path, "design")
+        try:
+            result = design_for(problem, data)
+        except OptcalError as exc:
+            raise OptcalError(f"{path}: {exc}") from None
+        return result.Q, data
     return read_configurations(path, problem), {}
 
 
@@ -118,26 +122,28 @@ def load_size(problem, size):
 
     Returns a dict with ``sizes``, ``O1_mean``, ``O3_mean`` (equal-length numeric lists), ``n``, ``O1_min``.
     """
+    where = ""
     if not isinstance(size, dict):
         path = Path(size)
-        if not path.is_file():
-            raise OptcalError(f"size file not found: {path}")
-        try:
-            size = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise OptcalError(f"{path}: not valid JSON ({exc})") from None
+        where = f"{path}: "
+        size = read_json(path, "size")
         if not isinstance(size, dict):
             raise OptcalError(f"{path}: a size file must be a JSON object (optcal size --json)")
+    try:
+        return _size_curves(problem, size)
+    except OptcalError as exc:
+        raise OptcalError(f"{where}{exc}") from None
+
+
+def _size_curves(problem, size):
     name = size.get("problem")
     if name is not None and name != problem.name:
         raise OptcalError(f"the size curves were made for problem {name!r}, not {problem.name!r}")
-    try:
-        arrays = [np.asarray(size[k], dtype=float) for k in ("sizes", "O1_mean", "O3_mean")]
-    except KeyError as exc:
-        raise OptcalError(f"size curves need 'sizes', 'O1_mean' and 'O3_mean' (missing {exc})") from None
-    except (TypeError, ValueError):
-        raise OptcalError("size curves: 'sizes', 'O1_mean' and 'O3_mean' must be numeric lists") from None
-    if any(a.ndim != 1 for a in arrays) or len({a.size for a in arrays}) != 1 or arrays[0].size == 0:
+    missing = [k for k in ("sizes", "O1_mean", "O3_mean") if k not in size]
+    if missing:
+        raise OptcalError(f"size curves need 'sizes', 'O1_mean' and 'O3_mean' (missing {', '.join(missing)})")
+    arrays = [_checks.real_array(size[k], f"size curves: {k}") for k in ("sizes", "O1_mean", "O3_mean")]
+    if len({a.size for a in arrays}) != 1 or arrays[0].size == 0:
         raise OptcalError("size curves: 'sizes', 'O1_mean' and 'O3_mean' must be lists of the same length")
     for k in ("n", "O1_min"):
         v = size.get(k)

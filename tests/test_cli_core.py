@@ -92,13 +92,17 @@ def test_malformed_problem_file(capsys, tmp_path, kind):
     assert message in err and len(err.strip().splitlines()) == 1
 
 
+H = "q1_deg,q2_deg,q3_deg,q4_deg\n"
+
+
 @pytest.mark.parametrize("content, message", [
-    ("q1_deg,q2_deg,q3_deg\n0,0,0\n", "header has 3 columns"),
-    ("0,0,0,0\n1,2,3\n", "row 2 has 3 columns, expected 4"),
-    ("0,0,abc,0\n", "row 1, column 3: 'abc' is not a number"),
-    ("0,0,nan,0\n", "non-finite"),
-    ("0,0,0,200\n", "joint q4 = 200° is outside its limits"),
-    ("q1_deg,q2_deg,q3_deg,q4_deg\n", "no configurations"),
+    ("q1_deg,q2_deg,q3_deg\n0,0,0\n", "missing column(s) q4_deg"),
+    ("0,0,0,0\n1,2,3,4\n", "the first row must be a header"),
+    (H + "0,0,0,0\n1,2,3\n", "line 3 has 3 cells, the header has 4"),
+    (H + "0,0,abc,0\n", "line 2, column q3_deg: 'abc' is not a number"),
+    (H + "0,0,nan,0\n", "'nan' is not a finite number"),
+    (H + "0,0,0,200\n", "joint q4 = 200° is outside its limits"),
+    (H, "no configurations after the header"),
 ])
 def test_bad_configuration_csv(capsys, tmp_path, content, message):
     path = tmp_path / "c.csv"
@@ -110,9 +114,7 @@ def test_bad_configuration_csv(capsys, tmp_path, content, message):
 def test_missing_file_and_bad_arguments(capsys, tmp_path):
     code, _, err = run(capsys, "indices", "paper_4dof", "--configs", str(tmp_path / "none.csv"))
     assert code == 2 and "configuration file not found" in err
-    with pytest.raises(SystemExit) as exc:
-        main(["identifiability", "paper_4dof", "--measurement", "sonar"])
-    assert exc.value.code == 2
+    assert main(["identifiability", "paper_4dof", "--measurement", "sonar"]) == 2
     assert "invalid choice" in capsys.readouterr().err
 
 

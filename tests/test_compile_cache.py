@@ -184,7 +184,7 @@ def test_planted_jacobian_of_another_robot_gives_correct_indices(cache, tmp_path
     expected_lib.with_suffix(".json").write_bytes(planted.with_suffix(".json").read_bytes())
     _fresh_process_cache(monkeypatch)
     configs = tmp_path / "table5.csv"
-    configs.write_text("\n".join(",".join(str(v) for v in row) for row in TABLE5_DEG) + "\n")
+    configs.write_text("q1_deg,q2_deg,q3_deg,q4_deg\n" + "\n".join(",".join(str(v) for v in row) for row in TABLE5_DEG) + "\n")
     assert main(["indices", "paper_4dof", "--configs", str(configs), "--json"]) == 0
     captured = capsys.readouterr()
     got = json.loads(captured.out)

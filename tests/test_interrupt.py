@@ -138,7 +138,7 @@ def test_sigterm_during_compile_kills_the_compiler_and_removes_partial_files(tmp
                   "wait\n")
     cc.chmod(0o755)
     configs = tmp_path / "table5.csv"
-    configs.write_text("\n".join(",".join(str(v) for v in row) for row in TABLE5_DEG) + "\n")
+    configs.write_text("q1_deg,q2_deg,q3_deg,q4_deg\n" + "\n".join(",".join(str(v) for v in row) for row in TABLE5_DEG) + "\n")
     env = dict(os.environ, OPTCAL_CACHE_DIR=str(cache), CC=str(cc), TMPDIR=str(tmp))
     env.pop("OPTCAL_NO_COMPILE", None)
     proc = _start(["indices", "paper_4dof", "--configs", str(configs)], env, tmp_path)

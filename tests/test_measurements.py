@@ -257,7 +257,7 @@ def test_measure_bad_input(design, tmp_path, capsys):
     cases = [
         (["--truth", str(truth)], "unknown parameter(s) 'nope': they do not exist"),
         (["--truth", str(tmp_path / "missing.json")], "truth file not found"),
-        (["--truth-errors", "paper", "--sigma-pos", "-1"], "sigma_pos must be finite and non-negative"),
+        (["--truth-errors", "paper", "--sigma-pos", "-1"], "argument --sigma-pos: value must be at least 0, got -1"),
         (["--truth-errors", "paper", "--truth-out", str(out)], "name the same file"),
     ]
     for extra, expect in cases:

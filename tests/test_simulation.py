@@ -139,11 +139,11 @@ def test_cli_simulate(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, expect", [
-    (["--designs", "MISSING.json"], "configuration file not found"),
+    (["--designs", "MISSING.json"], "design file not found"),
     ([], "nothing to simulate"),
-    (["--random", "10", "--runs", "0"], "--runs and --workers must be positive"),
+    (["--random", "10", "--runs", "0"], "argument --runs: value must be at least 1, got 0"),
     (["--sweep", "--sizes", "5:3"], "--sizes must look like"),
-    (["--random", "10", "--noise", "none", "--sigma-rot", "-2"], "sigma_rot must be finite"),
+    (["--random", "10", "--noise", "none", "--sigma-rot", "-2"], "argument --sigma-rot: value must be at least 0"),
 ])
 def test_cli_simulate_bad_input(args, expect, tmp_path, capsys):
     plot = tmp_path / "fig.png"
@@ -210,6 +210,5 @@ def test_cli_workers_capped_and_checked(capsys):
         assert main(args + ["--workers", bad]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--workers" in err
-    with pytest.raises(SystemExit) as exc:  # argparse's own error: exit 2, one line
-        main(args + ["--workers", "x"])
-    assert exc.value.code == 2 and capsys.readouterr().err.count("\n") == 1
+    assert main(args + ["--workers", "x"]) == 2  # argparse's own error: exit 2, one line
+    assert capsys.readouterr().err.count("\n") == 1

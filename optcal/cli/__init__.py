@@ -4,6 +4,12 @@ Each sub-command is a module in this package with ``register(subparsers)``, whic
 sets ``func`` to a handler ``func(args) -> int``. Bad input raises :class:`optcal.OptcalError`, which
 :func:`main` prints as one line on stderr with exit code 2.
 
+Exit codes: 0 success, 1 a solver failed or a design missed its constraint, 2 bad input (one line on
+stderr, nothing written), 3 an internal error: any other exception is still one line,
+``optcal COMMAND: internal error: TypeName: message (please report)``; set ``OPTCAL_DEBUG=1`` in the
+environment to get the Python traceback instead. Messages are printed on one line whatever they hold
+(newlines and other control characters are escaped).
+
 Signals: SIGINT (Ctrl-C) ends a command with exit code 130 and SIGTERM with 143, each with one line on
 stderr. While :func:`main` runs, SIGTERM raises :class:`Terminated` (a ``KeyboardInterrupt``) in the
 main thread, so every ``finally`` runs: worker processes are stopped, a compiler is killed and partial
@@ -15,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -30,9 +37,32 @@ COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
 COMMANDS.append("report")  # optcal/cli/report.py
 
 
+INTERNAL_ERROR = 3
+"""Exit code of an unexpected exception (a bug: please report it)."""
+
+
+def _one_line(text):
+    """``text`` on one printable line: newlines, tabs and other control characters escaped."""
+    text = str(text)
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+
+
+def _say(line, file=None):
+    """Print one line on stderr, whatever characters it holds (undecodable file names included)."""
+    stream = sys.stderr if file is None else file
+    line = _one_line(line)
+    try:
+        print(line, file=stream)
+    except UnicodeEncodeError:
+        print(line.encode("ascii", "backslashreplace").decode("ascii"), file=stream)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, as for every other bad input
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        _say(f"{self.prog}: error: {message}")
+        self.exit(2)
 
 
 def build_parser():
@@ -69,7 +99,7 @@ def _catch_sigterm():
 
 def _one_line_warnings(command):
     def show(message, category, filename, lineno, file=None, line=None):
-        print(f"optcal {command}: warning: {message}", file=sys.stderr if file is None else file)
+        _say(f"optcal {command}: warning: {message}", file)
 
     return show
 
@@ -79,25 +109,40 @@ def main(argv=None):
     command = "optcal"
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version, or a usage error already printed as one line
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
         command = f"optcal {args.command}"
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warnings(args.command)
             return int(args.func(args) or 0)
     except OptcalError as exc:
-        print(f"{command}: error: {exc}", file=sys.stderr)
+        _say(f"{command}: error: {exc}")
         return 2
     except SolverError as exc:
-        print(f"{command}: solver failed: {exc}", file=sys.stderr)
+        _say(f"{command}: solver failed: {exc}")
         return 1
     except Terminated:
-        print(f"{command}: terminated", file=sys.stderr)
+        _say(f"{command}: terminated")
         return 143
     except KeyboardInterrupt:
-        print(f"{command}: interrupted", file=sys.stderr)
+        _say(f"{command}: interrupted")
         return 130
     except BrokenPipeError:
         return 0
+    except MemoryError:
+        if os.environ.get("OPTCAL_DEBUG"):
+            raise
+        _say(f"{command}: error: out of memory; ask for less (a coarser grid_step or a sampled pool, fewer "
+             "configurations, runs or measurements)")
+        return INTERNAL_ERROR
+    except Exception as exc:  # the last line of defence: a bug, still one line
+        if os.environ.get("OPTCAL_DEBUG"):
+            raise
+        _say(f"{command}: internal error: {type(exc).__name__}: {exc} (please report; OPTCAL_DEBUG=1 shows "
+             "the traceback)")
+        return INTERNAL_ERROR
     finally:
         restore()
 

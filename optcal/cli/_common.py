@@ -1,10 +1,13 @@
-"""Helpers shared by the sub-commands: problem arguments, printing, JSON output."""
+"""Helpers shared by the sub-commands: problem arguments, number options, outputs, printing, JSON."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 
-from ..io import load_problem, to_json
+from .. import _checks
+from ..errors import OptcalError
+from ..io import check_outputs, load_problem, to_json
 
 
 def add_problem_argument(parser):
@@ -18,6 +21,69 @@ def add_json_argument(parser):
 
 def problem_from_args(args, **overrides):
     return load_problem(args.problem, **overrides)
+
+
+def integer(minimum=None, maximum=None):
+    """An argparse ``type``: a whole number checked by :func:`optcal._checks.whole` (one-line error, exit 2)."""
+    def whole_number(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        try:
+            return _checks.whole(value, "value", minimum=minimum, maximum=maximum)
+        except OptcalError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return whole_number
+
+
+def number(minimum=None, maximum=None, *, positive=False, why=""):
+    """An argparse ``type``: a finite real number (:func:`optcal._checks.finite`), optionally > 0 and within
+    [minimum, maximum]; ``why`` is added to an out-of-range message."""
+    def real_number(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        try:
+            value = _checks.positive(value, "value") if positive else _checks.finite(value, "value")
+        except OptcalError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        reason = f" ({why})" if why else ""
+        if minimum is not None and value < minimum:
+            raise argparse.ArgumentTypeError(f"value must be at least {minimum:g}, got {value:g}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"value must be at most {maximum:g}, got {value:g}{reason}")
+        return value
+
+    return real_number
+
+
+SEED = integer(minimum=0)
+"""The ``type`` of every ``--seed`` option: a non-negative whole number."""
+
+
+def outputs(**named):
+    """Check output options before any work (``outputs(**{"--out": args.out, ...})``; None skipped).
+
+    Each must name a file we can write (not a directory, an existing writable parent directory), and no two
+    may name the same file. Returns ``{option: path}`` (see :func:`optcal.io.check_outputs`).
+    """
+    return check_outputs(named)
+
+
+def plot_output(path, option="--plot"):
+    """Check a figure output (:func:`outputs`) and its image format (:func:`optcal.plots.image_format`)."""
+    if path is None:
+        return None
+    from ..plots import image_format
+
+    try:
+        image_format(path)
+    except OptcalError as exc:
+        raise OptcalError(f"{option} {exc}") from None
+    return outputs(**{option: path})[option]
 
 
 def emit(args, data, text):

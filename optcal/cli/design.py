@@ -6,9 +6,10 @@ import sys
 
 import numpy as np
 
+from .. import _checks
 from ..errors import OptcalError
-from ..io import to_json, write_configurations_csv, write_json
-from ._common import add_json_argument, add_problem_argument, problem_from_args, table
+from ..io import configurations_csv, to_json, write_outputs
+from ._common import SEED, add_json_argument, add_problem_argument, integer, outputs, problem_from_args, table
 
 
 def _count(text):
@@ -23,9 +24,10 @@ def _count(text):
 
 def _number(text):
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise OptcalError(f"--o1-min must be a number, got {text!r}") from None
+    return _checks.non_negative(value, "--o1-min")
 
 
 def register(sub):
@@ -37,11 +39,11 @@ def register(sub):
                    help="proposed (max O3 s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
     p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
     p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")
-    p.add_argument("--tries", type=int, default=6, metavar="T", help="initial-set tries (default 6)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--tries", type=integer(minimum=1), default=6, metavar="T", help="initial-set tries (default 6)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of every random choice (default 0)")
     p.add_argument("--out", metavar="FILE.json", help="write the design JSON here")
     p.add_argument("--csv", metavar="FILE.csv", help="write the configurations (degrees, with header) here")
-    p.add_argument("--pareto", type=int, nargs="?", const=6, default=None, metavar="K",
+    p.add_argument("--pareto", type=integer(minimum=1), nargs="?", const=6, default=None, metavar="K",
                    help="instead of one design: the (O1, O3) Pareto front of grid designs, sweeping O1s over "
                         "K values (default 6), and the max-O1 design among the best-O3 ones")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -74,6 +76,9 @@ def run(args):
         raise OptcalError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
     n = _count(args.n_poses) if args.n_poses is not None else None
     o1_min = _number(args.o1_min) if args.o1_min is not None else None
+    if args.pareto is not None and args.csv:
+        raise OptcalError("--csv goes with a single design, not --pareto (use --out for the front)")
+    outputs(**{"--out": args.out, "--csv": args.csv})  # before any work: a bad target fails now
     problem = problem_from_args(args)
     if args.pareto is not None:
         return run_pareto(args, problem, n)
@@ -82,10 +87,10 @@ def run(args):
                     n_tries=args.tries, rng=args.seed, progress=progress)
     data = result.to_dict()
     text = to_json(data)  # validated (serialisable) before anything is written
-    if args.out:
-        write_json(args.out, data)
+    files = {args.out: text} if args.out else {}
     if args.csv:
-        write_configurations_csv(args.csv, problem, result.Q)
+        files[args.csv] = configurations_csv(problem, result.Q)
+    write_outputs(files)  # all or nothing
     sys.stdout.write(text if args.json else summary(result) + "\n")
     return 0 if result.success else 1
 
@@ -106,8 +111,7 @@ def run_pareto(args, problem, n):
             "front": front, "max_O1_at_best_O3": {"O1": best.o1, "O3": best.o3, "configurations_deg":
                                                   [[float(v) for v in row] for row in np.degrees(pool.Q[best.indices])]}}
     text = to_json(data)
-    if args.out:
-        write_json(args.out, data)
+    write_outputs({args.out: text} if args.out else {})
     rows = [[f"{pt['O1_min']:.4f}" if pt["O1_min"] is not None else "-", f"{pt['O1']:.4f}", f"{pt['O3']:.5f}"]
             for pt in front]
     summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of grid designs ({pool.describe()})\n"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args
+from ._common import SEED, add_json_argument, add_problem_argument, emit, problem_from_args
 
 
 def register(sub):
@@ -10,7 +10,7 @@ def register(sub):
     add_problem_argument(p)
     p.add_argument("--measurement", choices=["pose", "position"],
                    help="measurement model (default: the problem's; the declared set stays the problem's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random configurations (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random configurations (default 0)")
     add_json_argument(p)
     p.set_defaults(func=run)
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 import warnings
 
 from ..errors import SolverError
+from . import _say
 from ..identification import HESSIANS, LOSSES, identify, min_measurements
 from ..io import write_json
 from ..measurements import NOISE_PRESETS, read_measurements
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+from ._common import add_json_argument, add_problem_argument, emit, number, outputs, problem_from_args, table
 
 
 def register(sub):
@@ -24,20 +24,20 @@ def register(sub):
                    default="paper",
                    help=f"noise preset giving the default sigmas, as in 'optcal measure' (default paper: "
                         f"{paper['sigma_pos']:g} m, {paper['sigma_rot']:g} rad)")
-    p.add_argument("--sigma-pos", type=float, metavar="M",
+    p.add_argument("--sigma-pos", type=number(positive=True), metavar="M",
                    help="standard deviation of measured positions [m] (default: the --noise preset's)")
-    p.add_argument("--sigma-rot", type=float, metavar="RAD",
+    p.add_argument("--sigma-rot", type=number(positive=True), metavar="RAD",
                    help="standard deviation of measured orientations [rad] (default: the --noise preset's)")
     p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss (default linear)")
-    p.add_argument("--f-scale", type=float, default=3.0, metavar="K",
+    p.add_argument("--f-scale", type=number(positive=True), default=3.0, metavar="K",
                    help="robust-loss threshold in units of sigma (default 3)")
     p.add_argument("--hessian", choices=HESSIANS, default="gauss-newton",
                    help="IPOPT: Gauss-Newton (default) or exact Hessian")
-    p.add_argument("--sigma-factor", type=float, default=3.0, metavar="K",
+    p.add_argument("--sigma-factor", type=number(minimum=1), default=3.0, metavar="K",
                    help="warn when the residuals say the sigmas are off by more than this factor (default 3)")
-    p.add_argument("--outlier-threshold", type=float, default=5.0, metavar="Z",
+    p.add_argument("--outlier-threshold", type=number(positive=True), default=5.0, metavar="Z",
                    help="report measurements whose standardised residual exceeds Z (default 5)")
-    p.add_argument("--rho-threshold", type=float, default=0.95, metavar="R",
+    p.add_argument("--rho-threshold", type=number(positive=True, maximum=1), default=0.95, metavar="R",
                    help="report parameter pairs whose correlation exceeds R in magnitude (default 0.95)")
     p.add_argument("--allow-outside-limits", action="store_true",
                    help="warn about joint angles outside the limits instead of refusing them")
@@ -65,12 +65,13 @@ def _diagnostics_text(res):
 
 
 def run(args):
+    outputs(**{"--out": args.out})  # before any work: a bad target fails now
     problem = problem_from_args(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         meas = read_measurements(args.measurements, problem, allow_outside_limits=args.allow_outside_limits)
     for w in caught:
-        print(f"optcal identify: warning: {w.message}", file=sys.stderr)
+        _say(f"optcal identify: warning: {w.message}")
     res = identify(problem, meas.q, meas, method=args.method, noise=args.noise, sigma_pos=args.sigma_pos,
                    sigma_rot=args.sigma_rot, loss=args.loss, f_scale=args.f_scale, hessian=args.hessian,
                    chi2_factor=args.sigma_factor, outlier_threshold=args.outlier_threshold,
@@ -81,7 +82,7 @@ def run(args):
     if args.out:
         write_json(args.out, data)
     for message in res.warnings:
-        print(f"optcal identify: warning: {message}", file=sys.stderr)
+        _say(f"optcal identify: warning: {message}")
     rows = [[n, f"{res.x_nominal[i]:.9g}", f"{res.x[i]:.9g}", f"{res.x_error[i]:+.4g}", f"{res.x_std[i]:.3g}"]
             for i, n in enumerate(res.names)]
     lines = [f"{problem.name}: {len(meas)} measurements ({min_measurements(problem)} needed), {len(res.names)} "

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import os
-
 from ..errors import OptcalError
-from ..io import read_configurations
-from ..measurements import (NOISE_PRESETS, PAPER_ERRORS, measurements_csv, noise_levels, read_truth,
-                            simulate_measurements, true_parameters, write_truth)
-from ..io import atomic_write
+from ..io import read_configurations, to_json, write_outputs
+from ..measurements import (MAX_NOISE, NOISE_PRESETS, PAPER_ERRORS, MAX_ERRORS, measurements_csv, noise_levels,
+                            read_truth, simulate_measurements, true_parameters, truth_dict)
 from ..problem import deg
-from ._common import add_problem_argument, problem_from_args
+from ._common import SEED, add_problem_argument, number, outputs, problem_from_args
 
 import numpy as np
 
@@ -19,15 +16,18 @@ def add_noise_arguments(p, default="paper"):
     p.add_argument("--noise", choices=tuple(NOISE_PRESETS), default=default,
                    help="noise preset: 'paper' = sigma 1e-6 m, 1e-3 rad, encoder 1e-8 rad (the paper's N(0, 1e-3) "
                         "read as a standard deviation); 'paper-variance' = read as a variance; 'none'")
-    p.add_argument("--sigma-pos", type=float, metavar="M", help="position noise standard deviation [m]")
-    p.add_argument("--sigma-rot", type=float, metavar="RAD", help="orientation noise standard deviation [rad]")
-    p.add_argument("--sigma-enc", type=float, metavar="RAD", help="encoder noise standard deviation [rad]")
+    for name, unit, what in (("pos", "M", "position"), ("rot", "RAD", "orientation"), ("enc", "RAD", "encoder")):
+        limit, why = MAX_NOISE[f"sigma_{name}"]
+        p.add_argument(f"--sigma-{name}", type=number(minimum=0, maximum=limit, why=why), metavar=unit,
+                       help=f"{what} noise standard deviation [{unit.lower()}] (at most {limit:g})")
 
 
 def add_error_arguments(p):
-    p.add_argument("--angle-error", type=float, default=PAPER_ERRORS["angle"] / deg, metavar="DEG",
+    p.add_argument("--angle-error", type=number(minimum=0, maximum=MAX_ERRORS["angle"][0] / deg, why=MAX_ERRORS["angle"][1]),
+                   default=PAPER_ERRORS["angle"] / deg, metavar="DEG",
                    help="size of angular parameter errors [deg] (default 0.1)")
-    p.add_argument("--length-error", type=float, default=PAPER_ERRORS["length"], metavar="M",
+    p.add_argument("--length-error", type=number(minimum=0, maximum=MAX_ERRORS["length"][0], why=MAX_ERRORS["length"][1]),
+                   default=PAPER_ERRORS["length"], metavar="M",
                    help="size of length parameter errors [m] (default 0.01)")
     p.add_argument("--error-distribution", choices=("sign", "normal"), default="sign",
                    help="'sign': exactly +-size with random sign (default); 'normal': N(0, size^2)")
@@ -45,35 +45,33 @@ def register(sub):
     add_error_arguments(p)
     p.add_argument("--truth-out", metavar="truth.json", help="with --truth-errors: write the drawn truth here")
     add_noise_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, metavar="FILE.csv", help="measurement CSV to write")
     p.set_defaults(func=run)
 
 
 def run(args):
+    if args.truth and args.truth_out:
+        raise OptcalError("--truth-out goes with --truth-errors (the truth is already in --truth)")
+    outputs(**{"--out": args.out, "--truth-out": args.truth_out})  # before any work: a bad target fails now
     problem = problem_from_args(args)
-    if args.seed < 0:
-        raise OptcalError(f"--seed must be non-negative, got {args.seed}")
     q = read_configurations(args.design, problem)
     s_pos, s_rot, s_enc = noise_levels(args.noise, args.sigma_pos, args.sigma_rot, args.sigma_enc)
     truth_rng, noise_rng = np.random.SeedSequence(args.seed).spawn(2)
     if args.truth:
-        if args.truth_out:
-            raise OptcalError("--truth-out goes with --truth-errors (the truth is already in --truth)")
         p_true = read_truth(args.truth, problem)
     else:
         p_true = true_parameters(problem, angle=args.angle_error * deg, length=args.length_error,
                                  distribution=args.error_distribution, rng=np.random.default_rng(truth_rng))
-    if args.truth_out and os.path.abspath(args.truth_out) == os.path.abspath(args.out):
-        raise OptcalError("--truth-out and --out name the same file")
     meas = simulate_measurements(problem, q, p_true, sigma_pos=s_pos, sigma_rot=s_rot, sigma_enc=s_enc,
                                  rng=np.random.default_rng(noise_rng))
-    text = measurements_csv(problem, meas)
-    atomic_write(args.out, text)
+    files = {args.out: measurements_csv(problem, meas)}  # refuses non-finite values
+    if args.truth_out:
+        files[args.truth_out] = to_json(truth_dict(problem, p_true, seed=args.seed))
+    write_outputs(files)  # all or nothing
     msg = (f"wrote {args.out}: {len(meas)} measurements, noise sigma_pos {s_pos:g} m, sigma_rot {s_rot:g} rad, "
            f"sigma_enc {s_enc:g} rad, seed {args.seed}")
     if args.truth_out:
-        write_truth(args.truth_out, problem, p_true, seed=args.seed)
         msg += f"; truth in {args.truth_out}"
     print(msg)
     return 0

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_problem_argument, problem_from_args
+from ._common import add_problem_argument, outputs, problem_from_args
 
 
 def register(sub):
@@ -19,6 +19,7 @@ def register(sub):
 def run(args):
     from ..report import write_report
 
+    outputs(**{"--out": args.out})  # before any work: a bad target fails now
     problem = problem_from_args(args)
     text = write_report(args.out, problem, args.design, title=args.title, size=args.size)
     print(f"wrote {args.out} ({len(text.encode()) // 1024} KB)")

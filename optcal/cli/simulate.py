@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OptcalError
-from ..io import read_configurations, to_json
+from ..io import read_configurations, to_json, write_outputs
 from ..problem import deg
 from ..simulation import random_configurations, simulate_study, size_sweep
-from ._common import add_json_argument, add_problem_argument, problem_from_args
+from ._common import SEED, add_json_argument, add_problem_argument, integer, plot_output, problem_from_args
 from .measure import add_error_arguments, add_noise_arguments
 
 
@@ -21,15 +21,15 @@ def register(sub):
     add_problem_argument(p)
     p.add_argument("--designs", nargs="+", default=[], metavar="FILE",
                    help="design JSON files (configurations_deg) or CSVs of joint angles in degrees")
-    p.add_argument("--random", nargs="+", type=int, default=[], metavar="N",
+    p.add_argument("--random", nargs="+", type=integer(minimum=1), default=[], metavar="N",
                    help="add random designs of N configurations from the candidate pool (drawn with --seed)")
     p.add_argument("--sweep", action="store_true",
                    help="also run the size sweep (random designs of each size, Figures 11-12)")
     p.add_argument("--sizes", metavar="A:B[:STEP]", help="sweep sizes (default n_min:n_max of the problem)")
-    p.add_argument("--runs", type=int, default=500, help="runs per design / size (default 500)")
-    p.add_argument("--validation", type=int, default=100, metavar="N",
+    p.add_argument("--runs", type=integer(minimum=1), default=500, help="runs per design / size (default 500)")
+    p.add_argument("--validation", type=integer(minimum=1), default=100, metavar="N",
                    help="validation configurations from the pool (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=_workers, default="auto", metavar="N|auto",
                    help="worker processes, at most the CPUs available (default auto: one process unless the "
                         "study is long enough for a pool to pay for its ~1 s start-up per worker)")
@@ -48,9 +48,10 @@ def _workers(text):
     if text == "auto":
         return text
     try:
-        return int(text)
+        int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', got {text!r}") from None
+    return integer(minimum=1)(text)
 
 
 def _sizes(text, problem):
@@ -66,11 +67,15 @@ def _sizes(text, problem):
 
 
 def run(args):
-    problem = problem_from_args(args)
     if not (args.designs or args.random or args.sweep):
         raise OptcalError("nothing to simulate: give --designs, --random N or --sweep")
-    if args.runs < 1 or (args.workers != "auto" and args.workers < 1) or args.seed < 0:
-        raise OptcalError("--runs and --workers must be positive and --seed non-negative")
+    plot = plot_output(args.plot)  # before any work: a bad target fails now
+    sweep_plot = None
+    if plot is not None and args.sweep and (args.designs or args.random):
+        sweep_plot = plot_output(str(plot.with_name(f"{plot.stem}_sweep{plot.suffix or '.png'}")), "--plot (sweep)")
+        if sweep_plot == plot:
+            raise OptcalError(f"--plot {args.plot}: the sweep figure would overwrite the study figure")
+    problem = problem_from_args(args)
     designs, seen = [], set()
     for path in args.designs:
         q = read_configurations(path, problem)
@@ -85,10 +90,6 @@ def run(args):
         seen.add(name)
         designs.append((name, random_configurations(problem, n, rng)))
     sizes = _sizes(args.sizes, problem) if args.sweep else None
-    if args.plot:
-        plot_dir = Path(args.plot).parent if str(Path(args.plot).parent) else Path(".")
-        if not plot_dir.is_dir():
-            raise OptcalError(f"cannot write {args.plot}: directory {plot_dir} does not exist")
     common = dict(runs=args.runs, n_validation=args.validation, rng=args.seed, workers=args.workers,
                   noise=args.noise, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot, sigma_enc=args.sigma_enc,
                   angle_error=args.angle_error * deg, length_error=args.length_error,
@@ -96,15 +97,16 @@ def run(args):
                   progress=sys.stderr.isatty() and not args.json)
     study = simulate_study(problem, designs, **common) if designs else None
     sweep = size_sweep(problem, sizes, **common) if args.sweep else None
-    if args.plot:
-        from ..plots import plot_study, plot_sweep, save_figure
+    if plot is not None:
+        from ..plots import figure_bytes, image_format, plot_study, plot_sweep
 
+        files = {}
         if study is not None:
-            save_figure(plot_study(study), args.plot, dpi=110)
+            files[plot] = figure_bytes(plot_study(study), image_format(plot), dpi=110)
         if sweep is not None:
-            p = Path(args.plot)
-            save_figure(plot_sweep(sweep), p if study is None else p.with_name(f"{p.stem}_sweep{p.suffix or '.png'}"),
-                        dpi=110)
+            target = plot if study is None else sweep_plot
+            files[target] = figure_bytes(plot_sweep(sweep), image_format(target), dpi=110)
+        write_outputs(files)  # all or nothing
     if args.json:
         data = {}
         if study is not None:

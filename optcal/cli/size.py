@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 from ..errors import OptcalError
-from ._common import add_json_argument, add_problem_argument, emit, problem_from_args, table
+from ._common import SEED, add_json_argument, add_problem_argument, emit, integer, number, plot_output, problem_from_args, table
 
 
 def register(sub):
     p = sub.add_parser("size", help="choose the number of configurations (O1 convergence of random sets)")
     add_problem_argument(p)
-    p.add_argument("--sets", type=int, default=None, metavar="K",
+    p.add_argument("--sets", type=integer(minimum=1), default=None, metavar="K",
                    help="random sets per size (default 30; 1 = the paper's single draw)")
-    p.add_argument("--threshold", type=float, default=None, metavar="T",
+    p.add_argument("--threshold", type=number(), default=None, metavar="T",
                    help="relative convergence tolerance of the O1 curve (default 0.05)")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed (default 0)")
     p.add_argument("--plot", metavar="FILE.png", help="save the O1/O3 curves as a PNG")
     p.add_argument("--vp-sizes", default="5,10,20", metavar="H,H,...",
                    help="sizes for the V_P spread of 50 random sets (paper eq. 33; default 5,10,20; '' for none)")
@@ -39,13 +39,14 @@ def run(args):
         vp_sizes = [int(v) for v in args.vp_sizes.split(",") if v.strip()]
     except ValueError:
         raise OptcalError(f"--vp-sizes must be comma-separated whole numbers, got {args.vp_sizes!r}") from None
+    plot_path = plot_output(args.plot)  # before any work: a bad target fails now
     problem = problem_from_args(args)
     for h in vp_sizes:
         if not problem.n_min <= h <= problem.pool_size:
             raise OptcalError(f"--vp-sizes: {h} is outside n_L = {problem.n_min} ... pool size {problem.pool_size}")
     r = select_size(problem, n_sets=args.sets, threshold=args.threshold, rng=args.seed)
-    if args.plot:
-        plot(r, args.plot, problem.name)
+    if plot_path is not None:
+        plot(r, plot_path, problem.name)
     vp = size_spread(problem, vp_sizes, n_sets=50, rng=args.seed) if vp_sizes else {}
     data = {"problem": problem.name, **r.to_dict(),
             "V_P": {str(h): {"O1_percent": v["V_P_O1"], "O3_percent": v["V_P_O3"]} for h, v in vp.items()}}

@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from .._checks import memory_fits
+
 _CHUNK = 8192  # candidates per chunk when m×m matrices are formed
 
 
@@ -168,6 +170,12 @@ class Pool:
 
     def __init__(self, problem, Q=None, J=None):
         self.problem = problem
+        if J is None:
+            n = problem.pool_size if Q is None else len(Q)
+            q, m = problem.n_rows, problem.n_params
+            memory_fits(n * (q * m + problem.n_joints) * 8,
+                        f"the Jacobian stack of the candidate pool of {problem.name!r} ({n:.4g} configurations x "
+                        f"{q} rows x {m} parameters x 8 bytes)", "use a coarser grid_step or a sampled pool")
         self.Q = np.ascontiguousarray(problem.candidates() if Q is None else Q, dtype=float)
         if J is None:
             J = problem.model.jacobian_batch(self.Q)

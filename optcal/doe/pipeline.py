@@ -12,7 +12,6 @@ followed by set shrinking and the IPOPT polish; ``"detmax-o1"`` is DETMAX maximi
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -197,17 +196,19 @@ class DesignResult(Result):
 
     @classmethod
     def from_dict(cls, data):
-        """A design back from its JSON dict (:meth:`to_dict`); malformed fields are an OptcalError."""
+        """A design back from its JSON dict (:meth:`to_dict`); malformed fields are an OptcalError.
+
+        Every field is type-checked: ``configurations_deg`` must be a table of real numbers (strings such
+        as ``"1.5"`` and booleans are refused, not converted), finite; numbers must be numbers, names
+        strings, flags booleans.
+        """
         if not isinstance(data, dict):
             raise OptcalError(f"a design JSON must be an object, got {type(data).__name__}")
         if "configurations_deg" not in data:
             raise OptcalError("design JSON: a 'configurations_deg' list is needed")
-        try:
-            q_deg = np.array(data["configurations_deg"], dtype=float)
-        except (TypeError, ValueError):
-            raise OptcalError("design JSON: 'configurations_deg' must be a list of numeric rows") from None
-        if q_deg.ndim != 2 or q_deg.shape[0] == 0 or not np.all(np.isfinite(q_deg)):
-            raise OptcalError(f"design JSON: 'configurations_deg' must be a non-empty table of finite numbers, "
+        q_deg = _checks.real_array(data["configurations_deg"], "design JSON: configurations_deg", ndim=2)
+        if q_deg.shape[0] == 0 or q_deg.shape[1] == 0:
+            raise OptcalError(f"design JSON: 'configurations_deg' must be a non-empty table of numbers, "
                               f"got shape {q_deg.shape}")
         for key in ("indices", "certificate", "stages", "size_selection", "timings", "settings"):
             if data.get(key) is not None and not isinstance(data[key], dict):
@@ -220,15 +221,30 @@ class DesignResult(Result):
         status = data.get("status", 0)
         if isinstance(status, bool) or not isinstance(status, int):
             raise OptcalError(f"design JSON: 'status' must be an integer, got {status!r}")
-        problem = data.get("problem")
-        if problem is not None and not isinstance(problem, str):
-            raise OptcalError(f"design JSON: 'problem' must be a name, got {problem!r}")
-        return cls(problem=problem, method=str(data.get("method", "")), seed=data.get("seed"),
-                   n=int(q_deg.shape[0]), joint_names=tuple(data.get("joint_names") or
-                                                         (f"q{i}" for i in range(1, q_deg.shape[1] + 1))),
-                   Q=np.radians(q_deg), indices=indices, o1_min=data.get("O1_min"),
-                   certificate=data.get("certificate"), success=bool(data.get("success", True)), status=status,
-                   message=str(data.get("message", "")), nit=int(data.get("nit", 0)), stages=data.get("stages") or {},
+        for key in ("problem", "method", "message"):
+            if data.get(key) is not None and not isinstance(data[key], str):
+                raise OptcalError(f"design JSON: {key!r} must be a string, got {data[key]!r}")
+        if not isinstance(data.get("success", True), bool):
+            raise OptcalError(f"design JSON: 'success' must be true or false, got {data['success']!r}")
+        seed = data.get("seed")
+        if seed is not None:
+            seed = _checks.whole(seed, "design JSON: 'seed'", minimum=0)
+        nit = _checks.whole(data.get("nit", 0), "design JSON: 'nit'", minimum=0)
+        o1_min = data.get("O1_min")
+        if o1_min is not None:
+            o1_min = _checks.non_negative(o1_min, "design JSON: 'O1_min'")
+        names = data.get("joint_names")
+        if names is None:
+            names = tuple(f"q{i}" for i in range(1, q_deg.shape[1] + 1))
+        elif (not isinstance(names, list) or len(names) != q_deg.shape[1]
+              or not all(isinstance(v, str) for v in names)):
+            raise OptcalError(f"design JSON: 'joint_names' must be a list of {q_deg.shape[1]} names (one per "
+                              f"column of configurations_deg), got {names!r}"[:200])
+        return cls(problem=data.get("problem"), method=data.get("method") or "", seed=seed,
+                   n=int(q_deg.shape[0]), joint_names=tuple(names),
+                   Q=np.radians(q_deg), indices=indices, o1_min=o1_min,
+                   certificate=data.get("certificate"), success=data.get("success", True), status=status,
+                   message=data.get("message") or "", nit=nit, stages=data.get("stages") or {},
                    timings=data.get("timings") or {}, size_selection=data.get("size_selection"),
                    settings=data.get("settings") or {})
 
@@ -239,15 +255,10 @@ def read_design(path, problem=None):
     With ``problem``, the design must have been made for it (same name) and its configurations must fit
     it (number of joints, joint limits).
     """
+    from ..io import read_json
+
     path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"design file not found: {path}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OptcalError(f"{path}: cannot read ({exc})") from None
+    data = read_json(path, "design")
     try:
         return design_for(problem, data)
     except OptcalError as exc:
