@@ -439,7 +439,11 @@ def _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, xtol):
     for nit in range(1, max_iter + 1):
         Jw = (model.jacobian_batch(q, p) * w[None, :, None]).reshape(-1, model.n_params)
         sw = np.sqrt(drho)
-        dx, s = _svd_solve(Jw * sw[:, None], rw * sw)
+        try:
+            dx, s = _svd_solve(Jw * sw[:, None], rw * sw)
+        except np.linalg.LinAlgError as exc:  # non-finite values on the way: a failure, reported
+            status, message = -2, f"the linearised least-squares step failed ({exc})"
+            break
         x = p[idx]
         step = 1.0
         for _ in range(31):
@@ -764,7 +768,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
     rows = model.n_rows
     w = np.array([1 / sigma_pos] * 3 + ([1 / sigma_rot] * 3 if rows == 6 else []))
 
-    J0 = (model.jacobian_batch(q, p_start) * w[None, :, None]).reshape(-1, model.n_params)
+    J0 = (model.check_jacobian(model.jacobian_batch(q, p_start)) * w[None, :, None]).reshape(-1, model.n_params)
     norms = np.linalg.norm(J0, axis=0)
     scale = np.where(norms > 1e-12 * max(norms.max(), 1e-300), norms, np.inf)  # a zero column stays zero
     s0 = np.linalg.svd(J0 / scale, compute_uv=False)
@@ -772,6 +776,14 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
     if rank0 < model.n_params:
         raise OptcalError(f"these {n} configurations do not identify the {model.n_params} parameters: the "
                           f"identification matrix has rank {rank0} (choose other or more configurations)")
+
+    with np.errstate(over="ignore", invalid="ignore"):
+        r0 = _residuals(model, q, pos, rot, p_start) * w
+        finite0 = bool(np.all(np.isfinite(r0)) and np.isfinite(np.sum(r0**2)))
+    if not finite0:
+        raise OptcalError(f"the weighted residuals at the start point overflow (largest measured |position| "
+                          f"{np.max(np.abs(pos)):g} m): check the measurements' units (metres) and sigma_pos / "
+                          "sigma_rot")
 
     if method == "lls":
         p, nit, status, message = _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale,

@@ -149,7 +149,13 @@ def load_problem(spec, **overrides) -> Problem:
     """
     if isinstance(spec, Problem):
         return spec.replace(**overrides) if overrides else spec
-    path = _problem_path(str(spec))
+    try:
+        path = _problem_path(str(spec))
+    except (OSError, ValueError) as exc:  # a name too long for the file system, an embedded NUL
+        if isinstance(exc, OptcalError):
+            raise
+        reason = exc.strerror.lower() if getattr(exc, "strerror", None) else str(exc)
+        raise OptcalError(f"cannot read problem {_clip(str(spec))}: {reason}") from None
     urdf = _urdf_spec(str(spec))
     if urdf is not None:
         from .problem_spec import ProblemSpec
@@ -194,6 +200,17 @@ def _joints_to_columns(problem: Problem, q):
     return np.where(prismatic, q, np.degrees(q))
 
 
+def _unit_hints(problem):
+    """Messages for a joint column in the wrong unit (``q3_deg`` for a prismatic joint, ``q1_m`` for a revolute)."""
+    hints = {}
+    for name, joint in zip(problem.joint_names, problem.robot.joints):
+        if joint.kind == "prismatic":
+            hints[f"{name}_deg"] = f"{name} is a prismatic joint: its column is {name}_m, in metres"
+        else:
+            hints[f"{name}_m"] = f"{name} is a revolute joint: its column is {name}_deg, in degrees"
+    return hints
+
+
 def read_configurations(path, problem: Problem):
     """Joint configurations in SI (radians, metres), shape (n, d), from a configuration CSV or a design JSON.
 
@@ -208,7 +225,7 @@ def read_configurations(path, problem: Problem):
 
         return read_design(path, problem).Q
     columns = joint_columns(problem)
-    values, _ = read_csv_table(path, columns, what="configuration", example=",".join(columns))
+    values, _ = read_csv_table(path, columns, what="configuration", hints=_unit_hints(problem))
     return problem.check_configurations(_joints_from_columns(problem, values), what=f"{path}: configuration")
 
 
@@ -273,7 +290,9 @@ def read_text(path, what="input"):
     except (FileNotFoundError, NotADirectoryError):
         raise OptcalError(f"{what} file not found: {path}") from None
     except OSError as exc:
-        raise OptcalError(f"cannot read {what} file {path}: {_reason(exc)}") from None
+        raise OptcalError(f"cannot read {what} file {_clip(str(path))}: {_reason(exc)}") from None
+    except ValueError as exc:  # an embedded NUL character
+        raise OptcalError(f"cannot read {what} file {str(path)!r}: {exc}") from None
     if stat.S_ISDIR(st.st_mode):
         raise OptcalError(f"{path} is a directory, not a {what} file")
     if not stat.S_ISREG(st.st_mode):
@@ -287,6 +306,11 @@ def read_text(path, what="input"):
     except OSError as exc:
         raise OptcalError(f"cannot read {what} file {path}: {_reason(exc)}") from None
     return decode_text(data, path)
+
+
+def _clip(text, limit=200):
+    """``text`` shortened to ``limit`` characters for a message."""
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _reason(exc):
@@ -345,7 +369,7 @@ def read_csv_rows(path, what="CSV"):
     text = read_text(path, what)
     rows = []
     try:
-        reader = csv.reader(_io.StringIO(text, newline=""))
+        reader = csv.reader(_io.StringIO(text, newline=""), strict=True)
         for cells in reader:
             if cells and any(c.strip() for c in cells):
                 rows.append((reader.line_num, cells))
@@ -371,7 +395,8 @@ def match_columns(path, header, needed, *, optional=(), hints=None):
     allowed = set(needed) | set(optional)
     unknown = [c for c in header if c not in allowed]
     if unknown:
-        shown = ", ".join(repr(c) if (not c or not c.isprintable()) else c for c in unknown)
+        shown = ", ".join(_clip(repr(c) if (not c or not c.isprintable()) else c, 40) for c in unknown[:8])
+        shown += ", ..." if len(unknown) > 8 else ""
         raise OptcalError(f"{path}: unknown column(s) {shown} (expected {','.join(needed)}){hint(unknown)}")
     missing = [c for c in needed if c not in header]
     if missing:
@@ -425,7 +450,17 @@ def check_output(path, what="output"):
     The parent directory must exist and be writable; the target must not be a directory or anything but
     a regular file (a device, a FIFO). A symbolic link is followed: its target is what gets replaced.
     """
-    path = Path(path)
+    try:
+        return _check_output(Path(path), what)
+    except OSError as exc:  # a name too long, a symbolic-link loop, ...
+        raise OptcalError(f"cannot write {what} {_clip(str(path))}: {_reason(exc)}") from None
+    except ValueError as exc:
+        if isinstance(exc, OptcalError):
+            raise
+        raise OptcalError(f"cannot write {what} {str(path)!r}: {exc}") from None
+
+
+def _check_output(path, what):
     if not str(path) or path.name in ("", ".", ".."):
         raise OptcalError(f"cannot write {what} {str(path)!r}: not a file name")
     if path.is_dir():

@@ -61,7 +61,8 @@ import numpy as np
 from . import _checks
 from .errors import OptcalError
 from .identification import matrix_to_quaternion, quaternion_to_matrix
-from .io import _joints_from_columns, _joints_to_columns, atomic_write, joint_columns, read_csv_table, read_parameter_file, write_json
+from .io import (_joints_from_columns, _joints_to_columns, _unit_hints, atomic_write, joint_columns, read_csv_table,
+                 read_parameter_file, write_json)
 from .problem import Problem, deg
 
 __all__ = ["Measurements", "NOISE_PRESETS", "MAX_NOISE", "MAX_ERRORS", "noise_levels", "parameter_errors",
@@ -92,6 +93,7 @@ MAX_ERRORS = {
 """Largest simulated parameter error sizes (:func:`parameter_errors`) [rad, m] and why."""
 
 QUAT_TOL = 1e-6
+_POSE_LIMIT = 1e100  # |pose entry| [m] above which a simulated pose is refused (as the nominal Jacobian check)
 _QUAT = ("qw", "qx", "qy", "qz")
 _POS = ("x", "y", "z")
 
@@ -252,8 +254,10 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
     e_pos = rng.standard_normal((n, 3))
     e_rot = rng.standard_normal((n, 3))
     T = model.fk_batch(q + sigma_enc * e_enc, p_true)
-    if not np.all(np.isfinite(T)):
-        raise OptcalError("the simulated poses are not finite: the robot's dimensions or parameters overflow")
+    with np.errstate(invalid="ignore"):
+        if not np.all(np.abs(T) < _POSE_LIMIT):
+            raise OptcalError(f"the simulated poses are not finite or overflow (above {_POSE_LIMIT:g} m): check the "
+                              f"robot's dimensions (lengths in metres) and the parameters")
     pos = T[:, :3, 3] + sigma_pos * e_pos
     rot = None
     if problem.measurement == "pose":
@@ -296,17 +300,6 @@ def write_measurements(path, problem: Problem, meas: Measurements):
     atomic_write(path, measurements_csv(problem, meas))
 
 
-def _unit_hints(problem):
-    """Messages for a joint column in the wrong unit (``q3_deg`` for a prismatic joint, ``q1_m`` for a revolute)."""
-    hints = {}
-    for name, joint in zip(problem.joint_names, problem.robot.joints):
-        if joint.kind == "prismatic":
-            hints[f"{name}_deg"] = f"{name} is a prismatic joint: its column is {name}_m, in metres"
-        else:
-            hints[f"{name}_m"] = f"{name} is a revolute joint: its column is {name}_deg, in degrees"
-    return hints
-
-
 def read_measurements(path, problem: Problem, *, allow_outside_limits=False):
     """Read and validate a measurement CSV (module docstring).
 
@@ -323,7 +316,7 @@ def read_measurements(path, problem: Problem, *, allow_outside_limits=False):
     path = Path(path)
     pose = problem.measurement == "pose"
     needed = measurement_columns(problem)
-    hints = _unit_hints(problem)
+    hints = _unit_hints(problem)  # a joint column in the wrong unit
     if pose:
         hints.update(dict.fromkeys(_QUAT, "a pose problem needs the orientation quaternion qw,qx,qy,qz"))
     values, lines = read_csv_table(path, needed, optional=() if pose else _QUAT, what="measurement", hints=hints)

@@ -478,7 +478,7 @@ class Problem:
 
         grids = self.joint_grids()
         n = math.prod(len(g) for g in grids)
-        memory_fits(n * self.n_joints * 8, f"the candidate pool of {self.name!r} ({n:.4g} configurations of "
+        memory_fits(n * self.n_joints * 8, f"the candidate pool of {self.name!r} ({n:.6g} configurations of "
                     f"{self.n_joints} joints)", "use a coarser grid_step or a sampled pool")
         out = np.empty((n, self.n_joints))
         inner = n

@@ -48,7 +48,7 @@ import numpy as np
 
 from . import _checks
 from .errors import OptcalError, SolverError
-from .identification import identify
+from .identification import identify, min_measurements
 from .indices import observability_indices
 from .measurements import PAPER_ERRORS, noise_levels, parameter_errors, simulate_measurements
 from .problem import Problem
@@ -696,8 +696,10 @@ def size_sweep(problem: Problem, sizes=None, settings=None, *, rng=None, executo
     settings, q_valid, seeds = _common(problem, study, rng, workers)
     pool_size = problem.pool_size
     sizes = np.arange(problem.n_min, problem.n_max + 1) if sizes is None else np.asarray(sizes, dtype=int).ravel()
-    if sizes.size == 0 or sizes.min() < 1 or sizes.max() > pool_size:
-        raise OptcalError(f"sizes must lie between 1 and the pool size {pool_size}")
+    need = min_measurements(problem)
+    if sizes.size == 0 or sizes.min() < need or sizes.max() > pool_size:
+        raise OptcalError(f"sizes must lie between {need} (the fewest configurations with more rows than the "
+                          f"{problem.n_params} parameters) and the pool size {pool_size}")
     results = _execute(problem, [(settings, q_valid, None, int(n)) for n in sizes], seeds, executor, workers,
                        chunk, progress)
     studies = [_collect(f"random n={n}", None, int(n), rows, None) for n, rows in zip(sizes, results)]

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
+from .io import read_text
 from .problem import Frame, Joint, Robot, _origin_from_matrix, origin_matrix
 
 __all__ = ["robot_from_urdf"]
@@ -134,10 +135,9 @@ def _parse_joint(element, where_file):
 def _read(path) -> _UrdfTree:
     path = Path(path)
     where = str(path)
-    if not path.is_file():
-        raise OptcalError(f"URDF file not found: {path}")
+    text = read_text(path, "URDF")  # UTF-8 text (a directory, binary or unreadable file is one line)
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(text)
     except ET.ParseError as exc:
         raise OptcalError(f"{where}: malformed XML: {exc}") from None
     if root.tag != "robot":

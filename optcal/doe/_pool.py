@@ -174,7 +174,7 @@ class Pool:
             n = problem.pool_size if Q is None else len(Q)
             q, m = problem.n_rows, problem.n_params
             memory_fits(n * (q * m + problem.n_joints) * 8,
-                        f"the Jacobian stack of the candidate pool of {problem.name!r} ({n:.4g} configurations x "
+                        f"the Jacobian stack of the candidate pool of {problem.name!r} ({n:.6g} configurations x "
                         f"{q} rows x {m} parameters x 8 bytes)", "use a coarser grid_step or a sampled pool")
         self.Q = np.ascontiguousarray(problem.candidates() if Q is None else Q, dtype=float)
         if J is None:
