@@ -23,8 +23,10 @@ def finite(value, what):
         raise OptcalError(f"{what} must be a number, got {value!r}")
     try:
         value = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise OptcalError(f"{what} must be finite, got an integer of {len(str(value))} digits") from None
     except (TypeError, ValueError):
-        raise OptcalError(f"{what} must be a number, got {value!r}") from None
+        raise OptcalError(f"{what} must be a number, got {_short(value)}") from None
     if not math.isfinite(value):
         raise OptcalError(f"{what} must be finite, got {value}")
     return value
@@ -99,9 +101,7 @@ def real_array(value, what, ndim=1):
         if depth == ndim:
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise OptcalError(f"{what}{where} must be a number, got {_short(v)}")
-            if not math.isfinite(float(v)):
-                raise OptcalError(f"{what}{where} must be finite, got {v}")
-            return float(v)
+            return finite(v, f"{what}{where}")
         if not isinstance(v, (list, tuple)):
             level = "a list of numbers" if depth == ndim - 1 else "a list of rows (lists of numbers)"
             raise OptcalError(f"{what}{where} must be {level}, got {_short(v)}")

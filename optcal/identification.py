@@ -735,6 +735,9 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         raise OptcalError(f"unknown hessian {hessian!r}; expected one of {HESSIANS}")
     sigma_pos, sigma_rot = _noise_sigmas(noise, sigma_pos, sigma_rot)
     f_scale = _positive(f_scale, "f_scale")
+    if f_scale > 1e6:
+        raise OptcalError(f"f_scale must be at most 1e6 (in units of sigma; beyond it every loss is the linear one), "
+                          f"got {f_scale:g}")
     chi2_factor = _positive(chi2_factor, "chi2_factor")
     if chi2_factor <= 1:
         raise OptcalError(f"chi2_factor must be greater than 1, got {chi2_factor:g}")

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _checks
 from .errors import OptcalError
 from .problem import Problem
 
@@ -253,9 +254,9 @@ def read_parameter_file(path, problem: Problem, *, what="parameter"):
                           f"{problem.robot.name!r}, which has {', '.join(names)}")
     p = problem.robot.nominal.copy()
     for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise OptcalError(f"{path}: parameter {name!r} must be a finite number, got {value!r}")
-        p[names.index(name)] = float(value)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise OptcalError(f"{path}: parameter {name!r} must be a finite number, got {_clip(repr(value), 40)}")
+        p[names.index(name)] = _checks.finite(value, f"{path}: parameter {name!r}")
     return p
 
 
@@ -450,6 +451,8 @@ def check_output(path, what="output"):
     The parent directory must exist and be writable; the target must not be a directory or anything but
     a regular file (a device, a FIFO). A symbolic link is followed: its target is what gets replaced.
     """
+    if "\0" in str(path):
+        raise OptcalError(f"cannot write {what} {str(path)!r}: embedded null character in the name")
     try:
         return _check_output(Path(path), what)
     except OSError as exc:  # a name too long, a symbolic-link loop, ...

@@ -79,6 +79,9 @@ NOISE_PRESETS = {
 PAPER_ERRORS = {"angle": 0.1 * deg, "length": 0.01}
 """The paper's parameter error sizes for the 4-DOF study (Section 5.3)."""
 
+MIN_NOISE = 1e-12
+"""Smallest positive noise standard deviation (:func:`noise_levels`) [m or rad]; 0 means no noise."""
+
 MAX_NOISE = {
     "sigma_pos": (1.0, "simulated position noise above 1 m swamps any robot's dimensions"),
     "sigma_rot": (math.pi, "a rotation noise above pi rad is no longer small: rotations wrap around"),
@@ -133,6 +136,9 @@ def noise_levels(noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None):
                 raise OptcalError(f"{key} must be a number, got {value!r}") from None
             if not (math.isfinite(value) and value >= 0):
                 raise OptcalError(f"{key} must be finite and non-negative, got {value}")
+            if 0 < value < MIN_NOISE:
+                raise OptcalError(f"{key} = {value:g} is below {MIN_NOISE:g} (no instrument is that precise, and the "
+                                  "weights 1/sigma would overflow); use 0 for no noise")
             levels[key] = value
     return levels["sigma_pos"], levels["sigma_rot"], levels["sigma_enc"]
 

@@ -57,6 +57,9 @@ from .results import Result
 __all__ = ["StudySettings", "DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult",
            "random_configurations"]
 
+MAX_RUNS = 1_000_000
+"""Most Monte-Carlo runs per design or size."""
+
 _METRICS = ("delta_mean", "delta_var", "p_mean", "p_var")
 _LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
            "p_mean": "mean P_Ω [%]", "p_var": "var P_Ω [%²]"}
@@ -586,7 +589,7 @@ class StudySettings:
     weighting: str = "sigma"
 
     def __post_init__(self):
-        object.__setattr__(self, "runs", _checks.whole(self.runs, "runs", minimum=1))
+        object.__setattr__(self, "runs", _checks.whole(self.runs, "runs", minimum=1, maximum=MAX_RUNS))
         object.__setattr__(self, "n_validation", _checks.whole(self.n_validation, "n_validation", minimum=1))
         self.resolved()  # validates noise, errors, method and weighting
 

@@ -44,6 +44,9 @@ def check_prefix(prefix):
         raise OptcalError(f"prefix {prefix!r} starts with '_' (reserved for the C implementation)")
     if prefix.lower().startswith("casadi"):
         raise OptcalError(f"prefix {prefix!r} starts with 'casadi' (reserved for CasADi's runtime symbols)")
+    if len(prefix) > 63:
+        raise OptcalError(f"prefix of {len(prefix)} characters is too long (at most 63, C99's significant length "
+                          "of an identifier)")
     return prefix
 
 
@@ -58,7 +61,14 @@ def read_parameters_json(path, problem: Problem):
 
 def _prepare_output(out, force):
     """Validate the output directory before anything is written; return (out, parent)."""
-    out = Path(out)
+    try:
+        return _check_output_directory(Path(out), force)
+    except OSError as exc:  # a name too long, a symbolic-link loop, ...
+        text = str(out) if len(str(out)) <= 200 else str(out)[:197] + "..."
+        raise OptcalError(f"cannot create {text}: {(exc.strerror or str(exc)).lower()}") from None
+
+
+def _check_output_directory(out, force):
     if out.exists() and not out.is_dir():
         raise OptcalError(f"output path {out} exists and is not a directory")
     if out.is_dir():

@@ -91,6 +91,10 @@ def pareto_front(source, n, *, n_points=8, rng=0, n_tries=4, shrink=False, K=3):
     from ..problem import Problem
     from ._pool import Pool
 
+    from .. import _checks
+
+    n_points = _checks.whole(n_points, "n_points (O1s values of the Pareto sweep)", minimum=1, maximum=1000)
+    n_tries = _checks.whole(n_tries, "n_tries (initial-set tries)", minimum=1, maximum=1000)
     pool = Pool(source) if isinstance(source, Problem) else source
     if isinstance(pool, Pool):
         J = pool.J

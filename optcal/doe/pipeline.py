@@ -38,6 +38,11 @@ __all__ = ["METHODS", "CERTIFICATE_MODES", "DesignSettings", "DesignResult", "de
 METHODS = ("proposed", "detmax-o1", "random")
 CERTIFICATE_MODES = ("full", "none")
 
+MAX_TRIES = 1000
+"""Most initial-set tries of the exchange (each is a full exchange run)."""
+MAX_SETS = 10_000
+"""Most random sets per size in size selection."""
+
 DISTINCT_TOL = 1e-6
 """Two configurations closer than this in every joint [rad or m] count as one (see :func:`distinct_count`)."""
 
@@ -94,8 +99,8 @@ class DesignSettings:
         if self.o1_min is not None:
             set_("o1_min", _checks.non_negative(self.o1_min, "O1_min"))
         set_("K", _checks.whole(self.K, "K (window halvings in set shrinking)", minimum=1))
-        set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1))
-        set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1))
+        set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1, maximum=MAX_TRIES))
+        set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1, maximum=MAX_SETS))
         threshold = _checks.finite(self.threshold, "threshold")
         if not 0 < threshold < 1:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")

@@ -132,6 +132,8 @@ def select_size(source, *, n_min=None, n_max=None, n_sets=DEFAULT_SETS, threshol
     N = J.shape[0]
     if isinstance(n_sets, bool) or not isinstance(n_sets, (int, np.integer)) or n_sets < 1:
         raise OptcalError(f"n_sets must be a positive integer, got {n_sets!r}")
+    if n_sets > 10_000:
+        raise OptcalError(f"n_sets must be at most 10000 random sets per size, got {n_sets}")
     if not 0 < threshold < 1:
         raise OptcalError(f"threshold must be between 0 and 1, got {threshold}")
     n_max = min(n_max, N)
