@@ -221,7 +221,8 @@ class KinematicModel:
                 raise OptcalError(f"parameter {name!r} does not exist in robot {robot.name!r}")
         self.parameters = names
         self.param_index = np.array([self.all_names.index(n) for n in names], dtype=int)
-        self.nominal = robot.nominal
+        self.nominal = robot.nominal  # a fresh array, shared by every user of this model: read-only
+        self.nominal.setflags(write=False)
         self.n_rows = MEASUREMENTS[measurement]
         self.n_params = len(names)
         self.n_all = len(self.all_names)

@@ -239,3 +239,11 @@ def test_origins_follow_the_chain():
     assert P.shape == (3, 5)  # base, three links, tool
     np.testing.assert_allclose(P[:, 0], [0, 0, 0.3], atol=1e-15)
     np.testing.assert_allclose(P[:, -1], ref.fk(robot, q, robot.nominal)[:3, 3], atol=1e-14)
+
+
+def test_model_nominal_is_read_only(p4):
+    with pytest.raises(ValueError, match="read-only"):
+        p4.model.nominal[0] = 1.0
+    p = p4.model.full_parameters()
+    p[0] = 1.0  # a copy is writable and leaves the model alone
+    assert p4.model.nominal[0] == 0.0
