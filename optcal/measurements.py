@@ -60,14 +60,14 @@ import numpy as np
 
 from . import _checks
 from .errors import OptcalError
-from .identification import matrix_to_quaternion, quaternion_to_matrix
 from .io import (_joints_from_columns, _joints_to_columns, _unit_hints, atomic_write, joint_columns, read_csv_table,
                  read_parameter_file, write_json)
 from .problem import Problem, deg
+from .rotations import expmap, matrix_to_quaternion, quaternion_to_matrix
 
-__all__ = ["Measurements", "NOISE_PRESETS", "MAX_NOISE", "MAX_ERRORS", "noise_levels", "parameter_errors",
+__all__ = ["Measurements", "NOISE_PRESETS", "MIN_NOISE", "MAX_NOISE", "MAX_ERRORS", "noise_levels", "parameter_errors",
            "true_parameters", "read_truth", "write_truth", "truth_dict", "read_measurements", "write_measurements",
-           "simulate_measurements", "expmap"]
+           "simulate_measurements"]
 
 NOISE_PRESETS = {
     "paper": {"sigma_pos": 1e-6, "sigma_rot": 1e-3, "sigma_enc": 1e-8},
@@ -209,20 +209,6 @@ def truth_dict(problem: Problem, p_true, **extra):
             "full_parameters": {n: float(v) for n, v in zip(names, p_true)}}
     data.update(extra)
     return data
-
-
-def expmap(w):
-    """Rotation matrices from rotation vectors (Rodrigues), shape (..., 3) -> (..., 3, 3)."""
-    w = np.asarray(w, dtype=float)
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        small = theta < 1e-8
-        a = np.where(small, 1.0 - theta**2 / 6, np.sin(theta) / np.where(small, 1.0, theta))
-        b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(theta)) / np.where(small, 1.0, theta) ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
 
 
 def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, sigma_rot=0.0, sigma_enc=0.0,

@@ -6,7 +6,7 @@ import warnings
 
 from ..errors import SolverError
 from . import _say
-from ..identification import HESSIANS, LOSSES, identify, min_measurements
+from ..conventions import HESSIANS, LOSSES
 from ..io import write_json
 from ..measurements import NOISE_PRESETS, read_measurements
 from ._common import add_json_argument, add_problem_argument, emit, number, outputs, problem_from_args, table
@@ -65,6 +65,8 @@ def _diagnostics_text(res):
 
 
 def run(args):
+    from ..identification import identify, min_measurements
+
     outputs(**{"--out": args.out})  # before any work: a bad target fails now
     problem = problem_from_args(args)
     with warnings.catch_warnings(record=True) as caught:

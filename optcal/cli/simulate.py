@@ -11,7 +11,6 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json, write_outputs
 from ..problem import deg
-from ..simulation import random_configurations, simulate_study, size_sweep
 from ._common import SEED, add_json_argument, add_problem_argument, integer, plot_output, problem_from_args
 from .measure import add_error_arguments, add_noise_arguments
 
@@ -67,6 +66,8 @@ def _sizes(text, problem):
 
 
 def run(args):
+    from ..simulation import random_configurations, simulate_study, size_sweep
+
     if not (args.designs or args.random or args.sweep):
         raise OptcalError("nothing to simulate: give --designs, --random N or --sweep")
     plot = plot_output(args.plot)  # before any work: a bad target fails now
