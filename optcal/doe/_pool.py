@@ -283,5 +283,7 @@ class Pool:
         text = f"grid pool of {self.size} candidate configurations (grid step {', '.join(dict.fromkeys(steps))})"
         f = self.filtering
         if f is not None and f["kept"] < f["candidates"]:
-            text = text[:-1] + f"; {f['kept']} of {f['candidates']} left by the cell and self-collision)"
+            by = " and ".join(w for w, on in (("the cell", any(k != "self-collision" and v for k, v in f["removed"].items())),
+                                              ("the self-collision check", f["removed"].get("self-collision"))) if on)
+            text = text[:-1] + f"; {f['kept']} of {f['candidates']} left by {by})"
         return text

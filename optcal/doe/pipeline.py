@@ -559,9 +559,8 @@ def _separation(problem, pool, delta):
     """
     if delta <= 0 or pool.size < 2:
         return None
-    grid = problem.candidates() if pool.size <= problem.pool_size else None
     steps = [s for s, g in zip(problem.steps, problem.joint_grids()) if len(g) > 1]
-    if grid is not None and steps and min(steps) >= delta and _on_grid(pool.Q, problem):
+    if steps and min(steps) >= delta and _on_grid(pool.Q, problem):
         return None
     from scipy.spatial import cKDTree
 
