@@ -17,6 +17,8 @@ function                               shows (paper figure)
 :func:`plot_study_typical`             one run's δ_D per validation configuration and P_Ω per parameter (13–14)
 :func:`plot_study_distributions`       the per-run means and variances over all runs (15–16)
 :func:`plot_study`                     13–16 in one figure
+:func:`plot_plan`                      a measurement plan: joint angles along the sequence before / after
+                                       ordering, and the cumulative travel (:func:`optcal.order_plan`)
 =====================================  ==================================================================
 
 Lines and markers carry labels (``"O1 mean"``, ``"n"``, ``"O1_min"``, a design's name, …) so that a
@@ -29,7 +31,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
-           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "save_figure",
+           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_plan", "save_figure",
            "figure_png"]
 
 class OptcalFigure(Figure):
@@ -421,6 +423,58 @@ def plot_study(result, *, title=None):
         _draw_distribution(ax, result, key)
     fig.suptitle(title or f"{result.problem}: calibration study, {result.runs} runs, "
                  f"{result.q_validation.shape[0]} validation configurations")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# measurement plans
+
+
+def plot_plan(plan, *, title=None):
+    """A measurement plan before and after ordering (:func:`optcal.order_plan`).
+
+    Parameters
+    ----------
+    plan : PlanResult
+
+    Returns
+    -------
+    Figure
+        Axes 0 and 1: every joint's value along the sequence (step 0 is the start configuration when the
+        plan has one) in the design's order and in the planned order, one line per joint labelled ``"q1"``
+        … (degrees; millimetres for prismatic joints); axes 2: the cumulative travel in the plan's metric
+        against the step, lines ``"design order"`` and ``"planned order"``, totals in the legend.
+    """
+    prismatic = np.array([kind == "prismatic" for kind in plan.joint_kinds], dtype=bool)
+    scale = np.where(prismatic, 1000.0, 180.0 / np.pi)
+    fig = OptcalFigure(figsize=(12, 7.5), layout="constrained")
+    grid = fig.add_gridspec(2, 2)
+    ax_b = fig.add_subplot(grid[0, 0])
+    ax_a = fig.add_subplot(grid[0, 1], sharey=ax_b)
+    ax_c = fig.add_subplot(grid[1, :])
+    names = plan.joint_names or tuple(f"q{j + 1}" for j in range(len(prismatic)))
+    for ax, ordered, label in ((ax_b, False, "design order"), (ax_a, True, "planned order")):
+        W = plan.waypoints(ordered)
+        steps = np.arange(len(W)) + (0 if plan.start is not None else 1)
+        for j, name in enumerate(names):
+            ax.plot(steps, W[:, j] * scale[j], ".-", lw=1, ms=3, label=name)
+        ax.set(xlabel="step (measurement number" + ("; 0 = start)" if plan.start is not None else ")"),
+               ylabel="joint value [deg" + (", mm" if prismatic.any() else "") + "]")
+        total = plan.travel_before if not ordered else plan.travel_after
+        ax.set_title(f"{label}: travel {total:.4g} {plan.unit}", fontsize=10)
+        ax.grid(alpha=0.3)
+    ax_a.legend(fontsize=7, loc="upper right", ncol=2)
+    for ordered, label, style in ((False, "design order", dict(color="tab:gray", ls="--")),
+                                  (True, "planned order", dict(color="tab:blue", ls="-"))):
+        cum = np.concatenate([[0.0], np.cumsum(plan.step_travel(ordered))])
+        ax_c.plot(np.arange(len(cum)) + (0 if plan.start is not None else 1), cum, marker=".", label=label, **style)
+    ax_c.set(xlabel="step", ylabel=f"cumulative travel [{plan.unit}]",
+             title=f"cumulative travel ({plan.metric}): {plan.travel_before:.4g} → {plan.travel_after:.4g} "
+                   f"{plan.unit} ({plan.saving_percent:.0f} % shorter)")
+    ax_c.title.set_fontsize(10)
+    ax_c.grid(alpha=0.3)
+    ax_c.legend(fontsize=8)
+    fig.suptitle(title or f"{plan.problem}: measurement plan, {plan.n} configurations ({plan.n_distinct} distinct)")
     return fig
 
 

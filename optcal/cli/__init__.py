@@ -28,6 +28,7 @@ COMMANDS.append("codegen")  # optcal/cli/codegen.py
 COMMANDS += ["identify", "measure", "simulate"]  # optcal/cli/{identify,measure,simulate}.py
 COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
 COMMANDS.append("report")  # optcal/cli/report.py
+COMMANDS.append("plan")  # optcal/cli/plan.py
 
 
 class _Parser(argparse.ArgumentParser):

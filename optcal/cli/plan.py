@@ -1,0 +1,167 @@
+"""``optcal plan PROBLEM --design FILE --out FILE``: the measuring order of a design, exported for a technician."""
+
+from __future__ import annotations
+
+import io as _io
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OptcalError
+from ..io import atomic_write, atomic_write_bytes, read_configurations, to_json
+from ._common import add_json_argument, add_problem_argument, problem_from_args, table
+
+_DEFAULT_SPEED_DEG = 30.0
+
+
+def register(sub):
+    p = sub.add_parser("plan", help="order a design's configurations for short joint travel and export the plan "
+                                    "(CSV, JSON, URScript)")
+    add_problem_argument(p)
+    p.add_argument("--design", required=True, metavar="FILE",
+                   help="a design JSON (optcal design --out) or a CSV of configurations in degrees")
+    p.add_argument("--out", required=True, metavar="FILE", help="write the ordered plan here (atomically)")
+    p.add_argument("--format", metavar="csv|json|urscript",
+                   help="export format (default from the --out suffix: .csv, .json, .script)")
+    p.add_argument("--start", metavar="q1_deg,...|home",
+                   help="where the robot stands before the first measurement: joint angles in degrees, comma "
+                        "separated, or 'home' (the middle of every joint range); default: anywhere")
+    p.add_argument("--return", dest="return_to_start", action="store_true",
+                   help="end the plan back at --start")
+    p.add_argument("--metric", default="time", metavar="time|distance",
+                   help="what the order keeps short: synchronous move time, max_j |dq_j| / v (default), or "
+                        "the summed joint motion")
+    p.add_argument("--speed", type=float, default=None, metavar="DEG_S",
+                   help=f"joint speed [deg/s] for the move times and URScript's movej v (default "
+                        f"{_DEFAULT_SPEED_DEG:g})")
+    p.add_argument("--acceleration", type=float, default=None, metavar="DEG_S2",
+                   help="URScript movej joint acceleration a [deg/s^2] (default 60)")
+    p.add_argument("--dwell", type=float, default=None, metavar="S",
+                   help="URScript: seconds to stand still at each configuration for the reading (default 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random restarts (default 0)")
+    p.add_argument("--plot", metavar="FILE.png", help="figure: joint angles along the sequence before and after "
+                                                      "ordering, and the cumulative travel")
+    add_json_argument(p)
+    p.set_defaults(func=run)
+
+
+def _start(text, problem):
+    if text is None:
+        return None
+    if text.strip().lower() == "home":
+        return "home"
+    cells = [c.strip() for c in text.split(",")]
+    try:
+        values = [float(c) for c in cells]
+    except ValueError:
+        raise OptcalError(f"--start must be 'home' or {problem.n_joints} comma-separated joint angles in degrees, "
+                          f"got {text!r}") from None
+    if len(values) != problem.n_joints or not all(math.isfinite(v) for v in values):
+        raise OptcalError(f"--start must be 'home' or {problem.n_joints} comma-separated finite joint angles in "
+                          f"degrees, got {len(values)} value(s): {text!r}")
+    return np.radians(values)
+
+
+def _format(args):
+    from ..export import EXPORTERS, SUFFIXES
+
+    fmt = args.format
+    if fmt is None:
+        fmt = SUFFIXES.get(Path(args.out).suffix.lower())
+        if fmt is None:
+            raise OptcalError(f"cannot tell the export format from {args.out!r}: give --format "
+                              f"({', '.join(sorted(EXPORTERS))}) or an .csv/.json/.script file")
+    fmt = fmt.lower()
+    if fmt not in EXPORTERS:
+        raise OptcalError(f"unknown --format {args.format!r}; expected one of {', '.join(sorted(EXPORTERS))}")
+    return fmt
+
+
+def _positive(value, flag):
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise OptcalError(f"{flag} must be a positive number, got {value:g}")
+    return value
+
+
+def _render_plot(plan, path):
+    from ..plots import plot_plan
+
+    fmt = Path(path).suffix.lstrip(".").lower() or "png"
+    fig = plot_plan(plan)
+    if fmt not in fig.canvas.get_supported_filetypes():
+        raise OptcalError(f"cannot write {path}: unknown image format {fmt!r} (use .png, .pdf or .svg)")
+    buf = _io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=110)
+    return buf.getvalue()
+
+
+def _check_dir(path):
+    directory = Path(path).parent if str(Path(path).parent) else Path(".")
+    if not directory.is_dir():
+        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
+
+
+def run(args):
+    from ..export import export_plan, plan_dict
+    from ..plan import joint_speeds, order_plan
+
+    problem = problem_from_args(args)
+    fmt = _format(args)
+    speed = math.radians(_positive(args.speed, "--speed") or _DEFAULT_SPEED_DEG)
+    _positive(args.acceleration, "--acceleration")
+    if args.dwell is not None and not (math.isfinite(args.dwell) and args.dwell >= 0):
+        raise OptcalError(f"--dwell must be a non-negative number of seconds, got {args.dwell:g}")
+    if fmt != "urscript" and (args.dwell is not None or args.acceleration is not None):
+        raise OptcalError("--dwell and --acceleration apply to --format urscript only")
+    if args.return_to_start and args.start is None:
+        raise OptcalError("--return needs --start")
+    if args.seed < 0:
+        raise OptcalError(f"--seed must be non-negative, got {args.seed}")
+    start = _start(args.start, problem)
+    for path in (args.out, args.plot):
+        if path:
+            _check_dir(path)
+    Q = read_configurations(args.design, problem)
+    plan = order_plan(problem, Q, start=start, return_to_start=args.return_to_start, metric=args.metric,
+                      speeds=joint_speeds(problem, speed), rng=args.seed, source=str(args.design))
+    options = {}
+    if fmt == "urscript":
+        options = {"speed": speed, "dwell": args.dwell,
+                   "acceleration": None if args.acceleration is None else math.radians(args.acceleration)}
+    text = export_plan(problem, plan, fmt, **options)  # everything is built before anything is written
+    image = _render_plot(plan, args.plot) if args.plot else None
+    atomic_write(args.out, text)
+    if image is not None:
+        atomic_write_bytes(args.plot, image)
+    if args.json:
+        sys.stdout.write(to_json(plan_dict(problem, plan)))
+        return 0
+    sys.stdout.write(summary(problem, plan, speed, args, fmt) + "\n")
+    return 0
+
+
+def summary(problem, plan, speed, args, fmt):
+    """The plan in words: travel before / after per joint and in total, n and n_distinct."""
+    deg = np.degrees
+    rows = [[f"move time [s at {math.degrees(speed):g} deg/s]", f"{plan.time_before:.1f}", f"{plan.time_after:.1f}",
+             _pct(plan.time_before, plan.time_after)],
+            ["joint travel, all joints [deg]", f"{deg(plan.distance_before):.0f}", f"{deg(plan.distance_after):.0f}",
+             _pct(plan.distance_before, plan.distance_after)]]
+    for j, name in enumerate(problem.joint_names):
+        prismatic = problem.robot.joints[j].kind == "prismatic"
+        scale, unit = (1000.0, "mm") if prismatic else (180.0 / math.pi, "deg")
+        b, a = plan.joint_travel_before[j], plan.joint_travel_after[j]
+        rows.append([f"  {name} [{unit}]", f"{b * scale:.0f}", f"{a * scale:.0f}", _pct(b, a)])
+    start = "" if plan.start is None else (", from the start configuration" +
+                                           (" and back" if plan.return_to_start else ""))
+    head = (f"{problem.name}: {plan.n} configurations ({plan.n_distinct} distinct) from {args.design}, ordered by "
+            f"{plan.metric}{start} (seed {args.seed})")
+    order = "order (design rows): " + " ".join(str(i + 1) for i in plan.order)
+    return "\n".join([head, table(rows, ["", "design order", "planned order", "change"]), order,
+                      f"wrote {args.out} ({fmt})" + (f" and {args.plot}" if args.plot else "")])
+
+
+def _pct(before, after):
+    return f"{100.0 * (after / before - 1):+.0f} %" if before > 0 else "-"
