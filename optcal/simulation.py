@@ -317,6 +317,7 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
     """
     n_runs = len(seeds)
     rows = [[None] * n_runs for _ in jobs]
+    executor = _as_executor(executor)
     if executor is None:
         workers = _worker_count(workers)
         if workers == 1:
@@ -333,7 +334,7 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
                 _run_here(problem, jobs, seeds, rows, progress)
                 return rows
         if chunk is None:
-            width = workers if executor is None else getattr(executor, "_max_workers", None) or _available_cpus()
+            width = workers if executor is None else _executor_width(executor)
             chunk = _chunk_size(cost, left, width)
     chunk = max(1, int(chunk))
     portable = _portable(problem)
@@ -358,6 +359,27 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
         if own:
             _stop_pool(executor, finished)
     return rows
+
+
+def _as_executor(executor):
+    """A ``concurrent.futures.Executor`` from one, or from a Dask ``distributed.Client`` (its ``get_executor()``)."""
+    if executor is None or isinstance(executor, concurrent.futures.Executor):
+        return executor
+    get = getattr(executor, "get_executor", None)
+    if callable(get):
+        return get()
+    raise OptcalError(f"executor must be a concurrent.futures.Executor or a Dask distributed.Client, "
+                      f"got {type(executor).__name__}")
+
+
+def _executor_width(executor):
+    """How many tasks an executor runs at once: its ``_max_workers``, a Dask cluster's threads, else our CPUs."""
+    width = getattr(executor, "_max_workers", None)
+    client = getattr(executor, "_client", None)  # distributed.cfexecutor.ClientExecutor
+    if width is None and client is not None:
+        with contextlib.suppress(Exception):
+            width = sum(client.nthreads().values()) or None
+    return int(width) if width else _available_cpus()
 
 
 def _run_here(problem, jobs, seeds, rows, progress):
@@ -638,9 +660,10 @@ def simulate_study(problem: Problem, designs, settings=None, *, rng=None, execut
         configurations, paper noise and errors, LLS weighted by σ); ``overrides`` (any StudySettings
         field, e.g. ``runs=50``) change single settings.
     rng : int, SeedSequence, Generator or None
-    executor : concurrent.futures.Executor, optional
-        Where runs execute (any Executor: thread or process pool, a Dask client's executor). The
-        problem and settings are pickled to it.
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Where runs execute (any Executor: thread or process pool, a Dask client's ``get_executor()``, or
+        the Dask client itself). The problem and settings are pickled to it; results are the same as
+        serial, bit for bit (every run has its own seed).
     workers : int, "auto" or None
         Without ``executor``: number of spawned worker processes (1 or None: in this process),
         capped to the CPUs available (with a warning). ``"auto"`` chooses from the work size: the
