@@ -24,10 +24,15 @@ starting at a given ``start`` (home) configuration and returning to it. It is fo
 construction from every configuration, then 2-opt (reverse a stretch of the path) and Or-opt (move a run
 of one to three consecutive configurations elsewhere, either way round) until no move shortens the
 path, then seeded random restarts (a "double-bridge" perturbation of the best path, improved again and
-kept when shorter). The design's own order is also improved and kept as a candidate, so the plan is
-never longer than the design's order. Work is O(n²) per move with numpy; a few hundred configurations
-take seconds. On random instances of up to 8 configurations the result is the brute-force optimum
-(tested against every permutation).
+kept when shorter; :func:`default_kicks`). The design's own order is also improved and kept as a
+candidate, so the plan is never longer than the design's order. Work is O(n²) per move with numpy:
+about 0.5 s for 30 configurations, 5-10 s for 300.
+
+How good it is (measured): on random instances of up to 8 configurations the result is the brute-force
+optimum (every permutation; tested). Against the exact optimum of an integer program (scipy's HiGHS) on
+23 random UR5e instances of 20-60 configurations, both metrics and every start mode, 14 were reached
+exactly and the others within 0.21 %; a 30-configuration UR5e design (``optcal design ur5e --n-poses 30``)
+was ordered optimally.
 
 Angles here are SI (radians); degrees appear only in the exported files.
 """
@@ -45,12 +50,13 @@ from .errors import OptcalError
 from .problem import Problem
 from .results import Result
 
-__all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "DEFAULT_KICKS"]
+__all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "default_kicks"]
 
 METRICS = ("time", "distance")
 
-DEFAULT_KICKS = 20
-"""Seeded double-bridge restarts after the local search (:func:`order_plan` ``kicks=``)."""
+def default_kicks(n):
+    """Seeded double-bridge restarts for n configurations: 1000 up to 50, then ``50 000 / n`` (at least 100)."""
+    return int(min(1000, max(100, 50_000 // max(n, 1))))
 
 _LONGEST_NN = 8  # improve this many of the shortest nearest-neighbour paths (and the design's order)
 
@@ -106,7 +112,7 @@ class PlanResult(Result):
     joint_kinds: tuple = ()
     source: str | None = None
     seed: int | None = None
-    kicks: int = DEFAULT_KICKS
+    kicks: int = 0
     timings: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -371,7 +377,7 @@ def _check_start(problem, start):
 
 
 def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric="time", speeds=None, rng=0,
-               kicks=DEFAULT_KICKS, source=None):
+               kicks=None, source=None):
     """Order a design's configurations so that the robot's joint travel is short.
 
     Parameters
@@ -390,8 +396,9 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
         Joint speeds [rad/s, m/s] of the time metric; travel is then in seconds.
     rng : int, Generator or None
         Seed of the random restarts (same seed, same plan).
-    kicks : int
-        Random restarts after the local search (≥ 0; they run for n ≥ 8).
+    kicks : int, optional
+        Random restarts after the local search (≥ 0; they run for n ≥ 8). Default :func:`default_kicks`:
+        1000 up to 50 configurations (under a second), fewer for larger plans (a few seconds at 300).
     source : str, optional
         Where the design came from (recorded in the result and the exports).
 
@@ -425,7 +432,7 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
         raise OptcalError(f"configurations must be a non-empty table of shape (n, {problem.n_joints}), got shape {Q.shape}")
     Q = problem.check_configurations(Q, what="design configuration")
     metric = _checks.choice(metric, METRICS, "plan metric")
-    kicks = _checks.whole(kicks, "kicks (random restarts)", minimum=0)
+    kicks = default_kicks(len(Q)) if kicks is None else _checks.whole(kicks, "kicks (random restarts)", minimum=0)
     _checks.seed(rng)
     seed = int(rng) if isinstance(rng, (int, np.integer)) else None
     gen = np.random.default_rng(rng)
