@@ -27,7 +27,8 @@ def register(sub):
                    help="export format (default from the --out suffix: .csv, .json, .script)")
     p.add_argument("--start", metavar="q1_deg,...|home",
                    help="where the robot stands before the first measurement: joint angles in degrees, comma "
-                        "separated, or 'home' (the middle of every joint range); default: anywhere")
+                        "separated (--start=-10,-90,... when the first is negative), or 'home' (the middle "
+                        "of every joint range); default: anywhere")
     p.add_argument("--return", dest="return_to_start", action="store_true",
                    help="end the plan back at --start")
     p.add_argument("--metric", default="time", metavar="time|distance",
