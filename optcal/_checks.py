@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import OptcalError
 
-__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator"]
+__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "executor"]
 
 
 def finite(value, what):
@@ -84,3 +84,16 @@ def seed(rng, what="seed"):
 def generator(rng, what="seed"):
     """A numpy Generator from anything :func:`seed` accepts."""
     return np.random.default_rng(seed(rng, what))
+
+
+def executor(value):
+    """A ``concurrent.futures.Executor``: one as given, a Dask ``distributed.Client``'s ``get_executor()``, or None."""
+    import concurrent.futures
+
+    if value is None or isinstance(value, concurrent.futures.Executor):
+        return value
+    get = getattr(value, "get_executor", None)
+    if callable(get):
+        return get()
+    raise OptcalError(f"executor must be a concurrent.futures.Executor or a Dask distributed.Client, "
+                      f"got {type(value).__name__}")

@@ -317,7 +317,7 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
     """
     n_runs = len(seeds)
     rows = [[None] * n_runs for _ in jobs]
-    executor = _as_executor(executor)
+    executor = _checks.executor(executor)
     if executor is None:
         workers = _worker_count(workers)
         if workers == 1:
@@ -359,17 +359,6 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
         if own:
             _stop_pool(executor, finished)
     return rows
-
-
-def _as_executor(executor):
-    """A ``concurrent.futures.Executor`` from one, or from a Dask ``distributed.Client`` (its ``get_executor()``)."""
-    if executor is None or isinstance(executor, concurrent.futures.Executor):
-        return executor
-    get = getattr(executor, "get_executor", None)
-    if callable(get):
-        return get()
-    raise OptcalError(f"executor must be a concurrent.futures.Executor or a Dask distributed.Client, "
-                      f"got {type(executor).__name__}")
 
 
 def _executor_width(executor):

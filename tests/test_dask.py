@@ -71,3 +71,15 @@ def test_size_sweep_on_a_dask_cluster_equals_serial(p4, client):
 def test_an_executor_that_is_neither_is_refused(p4):
     with pytest.raises(oc.OptcalError, match="executor must be a concurrent.futures.Executor or a Dask"):
         simulate_study(p4, {"a": random_configurations(p4, 8, rng=1)}, runs=2, rng=0, executor=object())
+
+
+def test_multi_start_design_on_a_dask_cluster_equals_serial(client):
+    """The exchange's tries on the cluster (the pool's Jacobian scattered to the workers once): the serial
+    design, bit for bit, through the client or its executor."""
+    p3 = oc.load_problem("paper_3dof")
+    kw = dict(shrink=False, polish=False, certificate="none", n_tries=4)
+    serial = oc.design(p3, 7, 0.9, rng=2, **kw)
+    for executor in (client, client.get_executor()):
+        on_dask = oc.design(p3, 7, 0.9, rng=2, executor=executor, **kw)
+        np.testing.assert_array_equal(on_dask.Q, serial.Q)
+        assert on_dask.indices == serial.indices and on_dask.stages["exchange"] == serial.stages["exchange"]

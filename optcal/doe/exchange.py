@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import _checks
 from ..errors import OptcalError
 from ..results import Result
 from ._pool import (add_lmin_exact, beats, information, logdet_threshold, o1_from_logdet, pd_factor,
@@ -253,10 +254,17 @@ def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None, *
     return i, lm, ld
 
 
-def initial_incremental(J, n, rng, n_start):
-    """The incremental method: ``n_start`` random candidates, then greedily the one maximising O1, up to n."""
-    N = J.shape[0]
-    S = list(rng.choice(N, size=min(n_start, n), replace=False))
+def _random_start(method, N, n, rng, n_start, n_start_decreasing):
+    """The random part of a try's initial set (its only random draw): candidates drawn from the pool of N."""
+    if method == "incremental":
+        return rng.choice(N, size=min(n_start, n), replace=False)
+    if method == "decreasing":
+        return np.sort(rng.choice(N, size=min(max(n_start_decreasing, n), N), replace=False))
+    return np.sort(rng.choice(N, size=n, replace=False))
+
+
+def _complete_incremental(J, n, start):
+    S = list(start)
     M = information(J[S])
     crit = make_criterion("D")
     while len(S) < n:
@@ -266,10 +274,17 @@ def initial_incremental(J, n, rng, n_start):
     return np.sort(np.array(S, dtype=int))
 
 
+def initial_incremental(J, n, rng, n_start):
+    """The incremental method: ``n_start`` random candidates, then greedily the one maximising O1, up to n."""
+    return _complete_incremental(J, n, _random_start("incremental", J.shape[0], n, rng, n_start, None))
+
+
 def initial_decreasing(J, n, rng, n_start):
     """The decreasing method: ``n_start`` random candidates, then remove the one costing least O1, down to n."""
-    N = J.shape[0]
-    S = np.sort(rng.choice(N, size=min(max(n_start, n), N), replace=False))
+    return _complete_decreasing(J, n, _random_start("decreasing", J.shape[0], n, rng, None, n_start))
+
+
+def _complete_decreasing(J, n, S):
     crit = make_criterion("D")
     while S.size > n:
         M = information(J[S])
@@ -375,9 +390,38 @@ def check_o1_min(o1_min):
     return value
 
 
+def _one_try(J, n, o1_min, criterion, W, method, start, prune, p):
+    """One try (the unit sent to an executor): the initial set completed from its random ``start`` by
+    ``method``, then the exchange. Deterministic: the try's random draw happened before (in try order)."""
+    if method == "incremental":
+        S0 = _complete_incremental(J, n, start)
+    elif method == "decreasing":
+        S0 = _complete_decreasing(J, n, start)
+    else:
+        S0 = start
+    res = detmax(J, S0, o1_min, criterion, W=W, prune=prune, p=p)
+    res.init = method
+    return res
+
+
+def _share(executor, J):
+    """What to send with every try: J itself, or for a Dask executor a future of one copy scattered to every
+    worker (Dask hands each task the worker's copy)."""
+    client = getattr(executor, "_client", None)  # distributed.cfexecutor.ClientExecutor
+    if client is None or not hasattr(client, "scatter"):
+        return J, None
+    future = client.scatter(J, broadcast=True, hash=False)
+    return future, future
+
+
 def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
-                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None):
+                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None,
+                    executor=None):
     """Several tries of initial set + exchange; the best result is kept.
+
+    A try's only random choice is the random start of its initial set; these are drawn here, in try
+    order, from ``rng``, and the rest of each try (completing the initial set, the exchange) is
+    deterministic, so the tries can run in parallel (``executor``) and give the result of this process.
 
     Parameters
     ----------
@@ -391,7 +435,11 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     n_start : int                       random start of the incremental method (default: rows ≥ m)
     n_start_decreasing : int            random start of the decreasing method (default max(3n, 50))
     rng : int, Generator or None
-    progress : callable, optional       called once per try
+    progress : callable, optional       called once per try (as each finishes)
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Run the tries there (a process pool, a Dask client or its ``get_executor()``); same result as
+        serial. With Dask, ``J`` is scattered to every worker once; with other executors it is pickled
+        with every try.
 
     Raises
     ------
@@ -420,25 +468,40 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     rng = np.random.default_rng(rng)
     n_start = n_start or max(1, math.ceil(m / q))
     n_start_decreasing = n_start_decreasing or max(3 * n, 50)
+    methods = [init[t % len(init)] for t in range(n_tries)]
+    starts = [_random_start(method, N, n, rng, n_start, n_start_decreasing) for method in methods]
+    executor = _checks.executor(executor)
+    if executor is None:
+        results = []
+        for method, start in zip(methods, starts):
+            results.append(_one_try(J, n, o1_min, crit, None, method, start, prune, p))
+            if progress is not None:
+                progress()
+    else:
+        import concurrent.futures
+
+        shared, handle = _share(executor, J)
+        W_arg = crit.W if crit.name == "V" else None
+        futures = [executor.submit(_one_try, shared, n, o1_min, crit.name, W_arg, method, start, prune, p)
+                   for method, start in zip(methods, starts)]
+        try:
+            for _ in concurrent.futures.as_completed(futures):
+                if progress is not None:
+                    progress()
+            results = [f.result() for f in futures]
+        finally:
+            for f in futures:
+                f.cancel()
+            if handle is not None:
+                handle.release()
     best, tries, total = None, [], {"nit": 0, "evaluated": 0, "scored": 0}
-    for t in range(n_tries):
-        method = init[t % len(init)]
-        if method == "incremental":
-            S0 = initial_incremental(J, n, rng, n_start)
-        elif method == "decreasing":
-            S0 = initial_decreasing(J, n, rng, n_start_decreasing)
-        else:
-            S0 = np.sort(rng.choice(N, size=n, replace=False))
-        res = detmax(J, S0, o1_min, crit, prune=prune, p=p)
-        res.init = method
+    for method, res in zip(methods, results):
         for k in total:
             total[k] += getattr(res, k)
         tries.append({"init": method, "O1": res.o1, "O3": res.o3, "feasible": res.feasible,
                       "iterations": res.nit, "value": res.value})
         if _better(res, best):
             best = res
-        if progress is not None:
-            progress()
     best.tries = tries
     best.nit, best.evaluated, best.scored = total["nit"], total["evaluated"], total["scored"]
     return best

@@ -317,7 +317,8 @@ class _Stages:
             self.bar.close()
 
 
-def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, **options):
+def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, executor=None,
+           **options):
     """Design n measurement configurations for ``problem``.
 
     Parameters
@@ -332,6 +333,10 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         Seed of every random choice.
     pool : Pool, optional
         A precomputed candidate pool (default: the problem's grid).
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Run the exchange's tries in parallel there (a process pool, a Dask client or its
+        ``get_executor()``). Every try has its own seed spawned from ``rng``, so the design is the same
+        with or without an executor. (Process pools need the ``if __name__ == "__main__":`` guard.)
 
     Returns
     -------
@@ -365,7 +370,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         n = check_size(problem, n, pool.size)
         o1_min = o1_min if proposed else None
         ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
-                    st)
+                    st, executor)
         stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.nit, "exact_evaluations": ex.evaluated,
                               "tries": ex.tries, "pool_indices": ex.indices.tolist()}
         Q, lm, off_grid = pool.Q[ex.indices], ex.lmin, False
@@ -450,19 +455,20 @@ def _stage_size(problem, pool, s, rng):
     return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
 
 
-def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
+def _stage_exchange(problem, pool, s, n, o1_min, rng, st, executor=None):
     if s.method == "random":
         return random_subset(pool.J, n, rng=rng)
     bar = st.inner(s.n_tries, "exchange tries")
     try:
         ex = exchange_design(pool.J, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
-                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1))
+                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1),
+                             executor=executor)
     finally:
         if bar is not None:
             bar.close()
     if s.method == "proposed" and not ex.feasible:
         ref = exchange_design(pool.J, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
-                              rng=np.random.default_rng(0))
+                              rng=np.random.default_rng(0), executor=executor)
         bound = o1_upper_bound(pool.J, n, [pool.M(ref.indices), pool.M(ex.indices)])
         certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
         raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
