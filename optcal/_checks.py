@@ -192,6 +192,8 @@ def memory_fits(nbytes, what, advice):
         raise OptcalError(f"{what} would take {_bytes(nbytes)}, more than {MEMORY_SHARE:.0%} of the "
                           f"{_bytes(avail)} of memory available; {advice}")
     return nbytes
+
+
 def executor(value):
     """A ``concurrent.futures.Executor``: one as given, a Dask ``distributed.Client``'s ``get_executor()``, or None."""
     import concurrent.futures

@@ -8,7 +8,7 @@ format          text
 ==============  ==================================================================================
 ``csv``         one row per measurement in measuring order: ``step`` (1…n), ``design_row`` (the row of
                 the design, 1-based as ``optcal design`` prints it), then ``q1_deg … qd_deg`` (the
-                column names of :func:`optcal.write_configurations_csv`)
+                columns of :func:`optcal.write_configurations_csv`; a configuration CSV itself)
 ``json``        the plan: problem, source design, metric, order, configurations in degrees and radians,
                 start, travel before / after (total and per joint), n and n_distinct
 ``urscript``    a URScript program for Universal Robots arms (see :func:`urscript`)
@@ -53,9 +53,9 @@ import numpy as np
 
 from . import _checks
 from .errors import OptcalError
-from .io import _fmt, to_json
+from .io import _fmt, _joints_to_columns, joint_columns, to_json
 
-__all__ = ["EXPORTERS", "register_exporter", "export_plan", "plan_csv", "plan_json", "plan_dict", "urscript", "is_universal_robot",
+__all__ = ["EXPORTERS", "register_exporter", "export_plan", "plan_csv", "plan_json", "plan_dict", "PLAN_COLUMNS", "urscript", "is_universal_robot",
            "URSCRIPT_DEFAULTS"]
 
 URSCRIPT_DEFAULTS = {"speed": math.radians(30.0), "acceleration": math.radians(60.0), "dwell": 2.0}
@@ -70,10 +70,16 @@ def _rows(plan):
     return [(k, int(i) + 1, q) for k, (i, q) in enumerate(zip(plan.order, plan.Q), 1)]
 
 
+PLAN_COLUMNS = ("step", "design_row")
+"""The columns a plan CSV has before the joint columns (:func:`optcal.read_configurations` skips them)."""
+
+
 def plan_csv(problem, plan):
-    """The plan as CSV: ``step,design_row,q1_deg,…,qd_deg`` (degrees; design rows 1-based)."""
-    lines = [",".join(["step", "design_row"] + [f"{name}_deg" for name in problem.joint_names])]
-    lines += [",".join([str(k), str(row)] + [_fmt(v) for v in np.degrees(q)]) for k, row, q in _rows(plan)]
+    """The plan as CSV: ``step,design_row,q1_deg,…`` (the joint columns of a configuration CSV: degrees,
+    ``qj_m`` in metres for a prismatic joint; design rows 1-based)."""
+    lines = [",".join(list(PLAN_COLUMNS) + joint_columns(problem))]
+    values = _joints_to_columns(problem, plan.Q)
+    lines += [",".join([str(k), str(row)] + [_fmt(v) for v in q]) for (k, row, _), q in zip(_rows(plan), values)]
     return "\n".join(lines) + "\n"
 
 
@@ -86,7 +92,7 @@ def plan_dict(problem, plan):
     """The JSON document of :func:`plan_json` as a dict."""
     from . import __version__
 
-    deg = lambda a: None if a is None else [float(v) for v in np.degrees(a)]  # noqa: E731
+    deg = lambda a: None if a is None else [float(v) for v in _joints_to_columns(problem, a)]  # noqa: E731
     data = {
         "problem": problem.name,
         "source_design": plan.source,
@@ -99,6 +105,8 @@ def plan_dict(problem, plan):
         "order_note": "design rows (1-based) in measuring order",
         "configurations_deg": [deg(q) for q in plan.Q],
         "configurations_rad": [[float(v) for v in q] for q in plan.Q],
+        "units": "configurations_deg, start_deg: degrees (metres for prismatic joints); configurations_rad: "
+                 "radians (metres)",
         "start_deg": deg(plan.start),
         "return_to_start": plan.return_to_start,
         "speeds": [float(v) for v in plan.speeds],

@@ -216,7 +216,8 @@ def read_configurations(path, problem: Problem):
     """Joint configurations in SI (radians, metres), shape (n, d), from a configuration CSV or a design JSON.
 
     CSV: a header row naming the joints (:func:`joint_columns`: ``q1_deg, q2_deg, …`` in degrees, ``qj_m``
-    in metres for a prismatic joint), in any order, then one configuration per row. Missing, unknown or
+    in metres for a prismatic joint), in any order, then one configuration per row; the ``step`` and
+    ``design_row`` columns of a measurement plan (``optcal plan --format csv``) are allowed and skipped. Missing, unknown or
     duplicate columns, empty, non-numeric or non-finite cells and joint values outside the limits are
     errors naming the line and column. JSON (suffix ``.json``): a design file with ``configurations_deg``.
     """
@@ -226,7 +227,8 @@ def read_configurations(path, problem: Problem):
 
         return read_design(path, problem).Q
     columns = joint_columns(problem)
-    values, _ = read_csv_table(path, columns, what="configuration", hints=_unit_hints(problem))
+    values, _ = read_csv_table(path, columns, optional=("step", "design_row"), what="configuration",
+                               hints=_unit_hints(problem))
     return problem.check_configurations(_joints_from_columns(problem, values), what=f"{path}: configuration")
 
 

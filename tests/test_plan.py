@@ -343,6 +343,20 @@ def test_csv_export(ur5e, ur_plan):
     np.testing.assert_allclose(np.radians(body[:, 2:]), ur_plan.Q, atol=1e-10, rtol=0)
 
 
+def test_csv_export_reads_back_as_configurations(ur5e, ur_plan, slider, tmp_path):
+    path = tmp_path / "plan.csv"
+    path.write_text(plan_csv(ur5e, ur_plan))
+    np.testing.assert_allclose(oc.read_configurations(path, ur5e), ur_plan.Q, atol=1e-10, rtol=0)
+    Q = np.array([[0.1, 0.05, -0.2], [0.3, 0.35, 0.4], [-0.5, 0.2, 0.0]])
+    plan = order_plan(slider, Q)
+    text = plan_csv(slider, plan)
+    assert text.splitlines()[0] == "step,design_row,q1_deg,q2_m,q3_deg"  # a prismatic joint in metres
+    path.write_text(text)
+    np.testing.assert_allclose(oc.read_configurations(path, slider), plan.Q, atol=1e-9, rtol=0)
+    data = json.loads(plan_json(slider, plan))
+    np.testing.assert_allclose(np.array(data["configurations_deg"])[:, 1], plan.Q[:, 1], rtol=1e-15)
+
+
 def test_json_export(ur5e, ur_plan):
     data = json.loads(plan_json(ur5e, ur_plan))
     assert data["problem"] == "ur5e" and data["source_design"] == "d.json" and data["n_distinct"] == 12
@@ -438,12 +452,15 @@ def test_cli_plan_writes_every_format(ur5e, design_json, tmp_path, capsys):
 @pytest.mark.parametrize("extra, message", [
     (["--format", "krl"], "unknown --format 'krl'; expected one of csv, json, urscript"),
     (["--out", "OUT/plan.txt"], "cannot tell the export format from"),
-    (["--start", "0,-90,0"], "--start must be 'home' or 6 comma-separated finite joint angles in degrees, got 3"),
-    (["--start", "0,-90,0,0,0,x"], "--start must be 'home' or 6 comma-separated joint angles in degrees"),
+    (["--start", "0,-90,0"], r"--start must be 'home' or 6 comma-separated finite joint values \(q1_deg, .*got 3"),
+    (["--start", "0,-90,0,0,0,x"], r"--start must be 'home' or 6 comma-separated joint values \(q1_deg"),
     (["--start", "0,45,0,0,0,0"], "start configuration 1: joint q2 = 45° is outside its limits"),
     (["--return"], "--return needs --start"),
-    (["--metric", "fast"], "unknown plan metric 'fast'"),
-    (["--speed", "0"], "--speed must be a positive number"),
+    (["--metric", "fast"], "unknown --metric 'fast'; expected one of time, distance"),
+    (["--speed", "0"], "argument --speed: value must be positive, got 0"),
+    (["--dwell", "-1"], "argument --dwell: value must be at least 0"),
+    (["--seed", "-3"], "argument --seed: value must be at least 0"),
+    (["--out", "OUT/plan.png", "--format", "csv", "--plot", "OUT/plan.png"], "--out and --plot name the same file"),
     (["--format", "csv", "--dwell", "2"], "--dwell and --acceleration apply to --format urscript only"),
     (["--out", "OUT/missing/plan.csv"], "directory .*missing does not exist"),
     (["--plot", "OUT/plan.xyz"], "unknown image format 'xyz'"),

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import io as _io
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from .. import _checks
 from ..errors import OptcalError
-from ..io import atomic_write, atomic_write_bytes, read_configurations, to_json
-from ._common import add_json_argument, add_problem_argument, problem_from_args, table
+from ..io import joint_columns, read_configurations, to_json, write_outputs
+from ._common import (SEED, add_json_argument, add_problem_argument, number, outputs, plot_output, problem_from_args,
+                      table)
 
 _DEFAULT_SPEED_DEG = 30.0
 
@@ -26,22 +27,23 @@ def register(sub):
     p.add_argument("--format", metavar="csv|json|urscript",
                    help="export format (default from the --out suffix: .csv, .json, .script)")
     p.add_argument("--start", metavar="q1_deg,...|home",
-                   help="where the robot stands before the first measurement: joint angles in degrees, comma "
-                        "separated (--start=-10,-90,... when the first is negative), or 'home' (the middle "
-                        "of every joint range); default: anywhere")
+                   help="where the robot stands before the first measurement: joint values, comma separated, in "
+                        "the units of the configuration CSV columns (degrees; metres for a prismatic joint; "
+                        "--start=-10,-90,... when the first is negative), or 'home' (the middle of every "
+                        "joint range); default: anywhere")
     p.add_argument("--return", dest="return_to_start", action="store_true",
                    help="end the plan back at --start")
     p.add_argument("--metric", default="time", metavar="time|distance",
                    help="what the order keeps short: synchronous move time, max_j |dq_j| / v (default), or "
                         "the summed joint motion")
-    p.add_argument("--speed", type=float, default=None, metavar="DEG_S",
+    p.add_argument("--speed", type=number(positive=True), default=None, metavar="DEG_S",
                    help=f"joint speed [deg/s] for the move times and URScript's movej v (default "
                         f"{_DEFAULT_SPEED_DEG:g})")
-    p.add_argument("--acceleration", type=float, default=None, metavar="DEG_S2",
+    p.add_argument("--acceleration", type=number(positive=True), default=None, metavar="DEG_S2",
                    help="URScript movej joint acceleration a [deg/s^2] (default 60)")
-    p.add_argument("--dwell", type=float, default=None, metavar="S",
+    p.add_argument("--dwell", type=number(minimum=0), default=None, metavar="S",
                    help="URScript: seconds to stand still at each configuration for the reading (default 2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random restarts (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random restarts (default 0)")
     p.add_argument("--plot", metavar="FILE.png", help="figure: joint angles along the sequence before and after "
                                                       "ordering, and the cumulative travel")
     add_json_argument(p)
@@ -49,20 +51,22 @@ def register(sub):
 
 
 def _start(text, problem):
+    """The --start configuration in SI, or "home", or None."""
     if text is None:
         return None
     if text.strip().lower() == "home":
         return "home"
-    cells = [c.strip() for c in text.split(",")]
+    units = ", ".join(joint_columns(problem))
     try:
-        values = [float(c) for c in cells]
+        values = [float(c.strip()) for c in text.split(",")]
     except ValueError:
-        raise OptcalError(f"--start must be 'home' or {problem.n_joints} comma-separated joint angles in degrees, "
+        raise OptcalError(f"--start must be 'home' or {problem.n_joints} comma-separated joint values ({units}), "
                           f"got {text!r}") from None
     if len(values) != problem.n_joints or not all(math.isfinite(v) for v in values):
-        raise OptcalError(f"--start must be 'home' or {problem.n_joints} comma-separated finite joint angles in "
-                          f"degrees, got {len(values)} value(s): {text!r}")
-    return np.radians(values)
+        raise OptcalError(f"--start must be 'home' or {problem.n_joints} comma-separated finite joint values "
+                          f"({units}), got {len(values)} value(s): {text!r}")
+    prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
+    return np.where(prismatic, values, np.radians(values))
 
 
 def _format(args):
@@ -80,62 +84,38 @@ def _format(args):
     return fmt
 
 
-def _positive(value, flag):
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise OptcalError(f"{flag} must be a positive number, got {value:g}")
-    return value
+def _figure(plan, path):
+    from ..plots import figure_bytes, image_format, plot_plan
 
-
-def _render_plot(plan, path):
-    from ..plots import plot_plan
-
-    fmt = Path(path).suffix.lstrip(".").lower() or "png"
-    fig = plot_plan(plan)
-    if fmt not in fig.canvas.get_supported_filetypes():
-        raise OptcalError(f"cannot write {path}: unknown image format {fmt!r} (use .png, .pdf or .svg)")
-    buf = _io.BytesIO()
-    fig.savefig(buf, format=fmt, dpi=110)
-    return buf.getvalue()
-
-
-def _check_dir(path):
-    directory = Path(path).parent if str(Path(path).parent) else Path(".")
-    if not directory.is_dir():
-        raise OptcalError(f"cannot write {path}: directory {directory} does not exist")
+    return figure_bytes(plot_plan(plan), image_format(path), dpi=110)
 
 
 def run(args):
     from ..export import export_plan, plan_dict
-    from ..plan import joint_speeds, order_plan
+    from ..plan import METRICS, joint_speeds, order_plan
 
-    problem = problem_from_args(args)
+    metric = _checks.choice(args.metric, METRICS, "--metric")
     fmt = _format(args)
-    speed = math.radians(_positive(args.speed, "--speed") or _DEFAULT_SPEED_DEG)
-    _positive(args.acceleration, "--acceleration")
-    if args.dwell is not None and not (math.isfinite(args.dwell) and args.dwell >= 0):
-        raise OptcalError(f"--dwell must be a non-negative number of seconds, got {args.dwell:g}")
+    speed = math.radians(args.speed or _DEFAULT_SPEED_DEG)
     if fmt != "urscript" and (args.dwell is not None or args.acceleration is not None):
         raise OptcalError("--dwell and --acceleration apply to --format urscript only")
     if args.return_to_start and args.start is None:
         raise OptcalError("--return needs --start")
-    if args.seed < 0:
-        raise OptcalError(f"--seed must be non-negative, got {args.seed}")
+    plot_output(args.plot)  # before any work: a bad target fails now
+    outputs(**{"--out": args.out, "--plot": args.plot})
+    problem = problem_from_args(args)
     start = _start(args.start, problem)
-    for path in (args.out, args.plot):
-        if path:
-            _check_dir(path)
     Q = read_configurations(args.design, problem)
-    plan = order_plan(problem, Q, start=start, return_to_start=args.return_to_start, metric=args.metric,
+    plan = order_plan(problem, Q, start=start, return_to_start=args.return_to_start, metric=metric,
                       speeds=joint_speeds(problem, speed), rng=args.seed, source=str(args.design))
     options = {}
     if fmt == "urscript":
         options = {"speed": speed, "dwell": args.dwell,
                    "acceleration": None if args.acceleration is None else math.radians(args.acceleration)}
-    text = export_plan(problem, plan, fmt, **options)  # everything is built before anything is written
-    image = _render_plot(plan, args.plot) if args.plot else None
-    atomic_write(args.out, text)
-    if image is not None:
-        atomic_write_bytes(args.plot, image)
+    files = {args.out: export_plan(problem, plan, fmt, **options)}  # everything is built before anything is written
+    if args.plot:
+        files[args.plot] = _figure(plan, args.plot)
+    write_outputs(files)  # all or nothing
     if args.json:
         sys.stdout.write(to_json(plan_dict(problem, plan)))
         return 0
