@@ -39,8 +39,8 @@ Angles here are SI (radians); degrees appear only in the exported files.
 
 from __future__ import annotations
 
-import dataclasses
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,11 +54,12 @@ __all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joi
 
 METRICS = ("time", "distance")
 
+_NN_IMPROVED = 8  # the local search improves this many of the shortest nearest-neighbour paths (and the design's order)
+
+
 def default_kicks(n):
     """Seeded double-bridge restarts for n configurations: 1000 up to 50, then ``50 000 / n`` (at least 100)."""
     return int(min(1000, max(100, 50_000 // max(n, 1))))
-
-_LONGEST_NN = 8  # improve this many of the shortest nearest-neighbour paths (and the design's order)
 
 
 @dataclass(kw_only=True)
@@ -86,6 +87,9 @@ class PlanResult(Result):
     n_distinct : int                         distinct configurations (repeats within 1e-6 count once)
     joint_names, joint_kinds : tuple of str  "q1" …; "revolute" / "prismatic"
     source : str or None                     the design file the plan came from
+    seed : int or None                       the seed of the restarts (None for a Generator)
+    kicks : int                              restarts made
+    timings : dict                           seconds
     """
 
     problem: str | None
@@ -341,7 +345,7 @@ def _search(D, n, first, last, kicks, rng):
         return min(cands, key=lambda p: _path_cost(p, D)), 0
     starts = [ends(_nearest_neighbour(c, D, n)) for c in range(n)]
     unique = {tuple(p): p for p in starts}
-    ranked = sorted(unique.values(), key=lambda p: (_path_cost(p, D), tuple(p)))[:_LONGEST_NN]
+    ranked = sorted(unique.values(), key=lambda p: (_path_cost(p, D), tuple(p)))[:_NN_IMPROVED]
     best, best_cost, moves = None, math.inf, 0
     for p0 in [design] + ranked:
         p, k = _local_search(p0, D, tol)
@@ -413,8 +417,6 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     OptcalError
         Configurations of the wrong shape or outside the joint limits, a bad start, speed, metric or seed.
     """
-    import time
-
     t0 = time.perf_counter()
     if not isinstance(problem, Problem):
         raise OptcalError(f"expected an optcal.Problem, got {type(problem).__name__}")

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 import optcal as oc
 from optcal.cli import main
 from optcal.export import EXPORTERS, export_plan, is_universal_robot, plan_csv, plan_json, urscript
-from optcal.plan import home_configuration, joint_speeds, order_plan, plan_travel
+from optcal.plan import home_configuration, joint_speeds, order_plan
 from optcal.simulation import random_configurations
 
 deg = math.pi / 180
