@@ -189,8 +189,8 @@ def urscript(problem, plan, *, speed=None, acceleration=None, dwell=None, name="
 
     n = len(Q)
     lines = [f"def {name}():",
-             f"  # optcal measurement plan for {problem.name}: {n} configurations ({plan.n_distinct} distinct)",
-             f"  # from {plan.source or 'a design'}; order by {plan.metric}: travel {plan.travel_before:.6g} -> "
+             f"  # optcal measurement plan for {_comment(problem.name)}: {n} configurations ({plan.n_distinct} distinct)",
+             f"  # from {_comment(plan.source or 'a design')}; order by {plan.metric}: travel {plan.travel_before:.6g} -> "
              f"{plan.travel_after:.6g} {plan.unit}",
              f"  # joint angles in rad; movej a = {math.degrees(a):.6g} deg/s^2, v = {math.degrees(v):.6g} deg/s; "
              f"dwell {t:g} s at each configuration for the tracker reading"]
@@ -203,6 +203,11 @@ def urscript(problem, plan, *, speed=None, acceleration=None, dwell=None, name="
         lines += ["  # return to the start", move(plan.start)]
     lines += ['  textmsg("optcal: plan finished")', "end", ""]
     return "\n".join(lines)
+
+
+def _comment(text):
+    """Text safe inside a one-line program comment (no line breaks or control characters)."""
+    return "".join(c if c.isprintable() else "?" for c in str(text))[:200]
 
 
 EXPORTERS = {"csv": plan_csv, "json": plan_json, "urscript": urscript}

@@ -325,6 +325,12 @@ def test_urscript_is_for_ur_arms_only(ur5e, p4):
         urscript(ur5e, order_plan(ur5e, random_configurations(ur5e, 3, rng=0)), dwell=-1)
 
 
+def test_urscript_names_cannot_inject_lines(ur5e):
+    plan = order_plan(ur5e, random_configurations(ur5e, 3, rng=0), source="d.json\n  movej([9, 9, 9, 9, 9, 9])")
+    moves, _, _ = _parse_urscript(urscript(ur5e, plan))
+    assert len(moves) == 3
+
+
 def test_urscript_refuses_angles_outside_the_limits(ur5e, ur_plan):
     import dataclasses
 
