@@ -14,7 +14,7 @@ import numpy as np
 from .errors import OptcalError
 
 __all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "real_array",
-           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE"]
+           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE", "executor"]
 
 
 def finite(value, what):
@@ -192,3 +192,16 @@ def memory_fits(nbytes, what, advice):
         raise OptcalError(f"{what} would take {_bytes(nbytes)}, more than {MEMORY_SHARE:.0%} of the "
                           f"{_bytes(avail)} of memory available; {advice}")
     return nbytes
+
+
+def executor(value):
+    """A ``concurrent.futures.Executor``: one as given, a Dask ``distributed.Client``'s ``get_executor()``, or None."""
+    import concurrent.futures
+
+    if value is None or isinstance(value, concurrent.futures.Executor):
+        return value
+    get = getattr(value, "get_executor", None)
+    if callable(get):
+        return get()
+    raise OptcalError(f"executor must be a concurrent.futures.Executor or a Dask distributed.Client, "
+                      f"got {type(value).__name__}")
