@@ -401,3 +401,21 @@ def test_exchange_never_adds_a_candidate_within_the_separation():
     with pytest.raises(oc.OptcalError, match="apart"):
         oc.design(problem, n_poses=41, rng=0, pool=pool, shrink=False, polish=False, certificate="none",
                   method="random")
+
+
+def test_separated_exchange_tries_give_the_same_design_on_an_executor():
+    import concurrent.futures
+
+    from optcal.doe.exchange import exchange_design
+
+    problem = oc.load_problem("paper_3dof")
+    grid = problem.candidates()
+    base = grid[np.random.default_rng(1).choice(len(grid), 30, replace=False)]
+    Q = np.clip(np.vstack([base + np.radians([k * 0.5, 0, 0]) for k in range(4)]), *problem.robot.limits.T)
+    pool = oc.Pool(problem, Q=Q)
+    kw = dict(n_tries=3, rng=0, separation=(pool.Q, 5 * deg))
+    serial = exchange_design(pool.J, 15, None, "O3", **kw)
+    with concurrent.futures.ThreadPoolExecutor(2) as ex:
+        parallel = exchange_design(pool.J, 15, None, "O3", executor=ex, **kw)
+    assert np.array_equal(serial.indices, parallel.indices)
+    assert pairwise_min(pool.Q[serial.indices]) >= 5 * deg * (1 - 1e-9)
