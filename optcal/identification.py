@@ -26,10 +26,13 @@ Residuals per configuration (``pose``: 6 rows, ``position``: 3 rows):
   smooth skew-part ``vee((R_m R_pᵀ − R_p R_mᵀ)/2)`` = ``sin(angle)·axis`` instead; the two agree to
   first order, and the reported residuals and covariance always use the rotation vector.
 
-Weighting: each row is divided by its standard deviation, ``sigma_pos`` [m] for position rows and
-``sigma_rot`` [rad] for rotation rows. Their defaults come from the noise preset ``noise="paper"``
-(:data:`optcal.measurements.NOISE_PRESETS`: 1e-6 m, 1e-3 rad), the same default as ``optcal measure``
-and ``optcal simulate``. Robust losses act on each weighted scalar residual ``z = (r/σ/f)²`` as in
+Weighting: each row is divided by its own standard deviation, for measurement i
+``σ_i = sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖p_meas,i‖`` [m] for its position rows (a laser tracker's
+distance-dependent noise: ``‖p_meas,i‖`` is the measured point's distance from the tracker frame's origin,
+:func:`optcal.measurements.position_sigma`) and ``sigma_rot`` [rad] for its rotation rows. The defaults
+come from the noise preset ``noise="paper"`` (:data:`optcal.measurements.NOISE_PRESETS`: 1e-6 m, 0 ppm,
+1e-3 rad), the same default as ``optcal measure`` and ``optcal simulate``; ``noise="tracker"`` gives
+0.02 mm + 5 ppm. Robust losses act on each weighted scalar residual ``z = (r/σ/f)²`` as in
 :func:`scipy.optimize.least_squares`: ``cost = ½ f² Σ ρ(z)`` with ``f = f_scale`` (in units of σ) and
 ``ρ`` one of ``linear``, ``huber``, ``soft_l1``, ``cauchy``. The LLS solver handles robust losses by
 iteratively reweighted least squares.
@@ -117,6 +120,10 @@ class IdentificationResult(Result):
         Final weighted identification matrix X_w.
     rank : int
         Numerical rank of X_w at the solution.
+    sigma_pos, sigma_pos_ppm, sigma_rot : float
+        The assumed noise: position σ ``sigma_pos`` [m] + ``sigma_pos_ppm`` [ppm] of the distance, rotation σ [rad].
+    sigma_position : ndarray, shape (N,)
+        Each measurement's position σ [m] (the weights of its position rows are 1/σ).
     warnings : list of str
         Diagnostics worth reading even when ``success`` is True: assumed σ that the residuals
         contradict (by more than ``chi2_factor``), outliers (see :func:`_diagnostics`).
@@ -163,6 +170,8 @@ class IdentificationResult(Result):
     sigma_pos: float
     sigma_rot: float
     f_scale: float
+    sigma_pos_ppm: float = 0.0
+    sigma_position: np.ndarray | None = None
     warnings: list = dataclasses.field(default_factory=list)
     sigma_factor: dict = dataclasses.field(default_factory=dict)
     outliers: list = dataclasses.field(default_factory=list)
@@ -189,7 +198,9 @@ class IdentificationResult(Result):
             "nit": int(self.nit),
             "n_measurements": int(self.residual_position_mm.shape[0]),
             "sigma_pos": float(self.sigma_pos),
+            "sigma_pos_ppm": float(self.sigma_pos_ppm),
             "sigma_rot": float(self.sigma_rot),
+            "sigma_position": None if self.sigma_position is None else [float(v) for v in self.sigma_position],
             "f_scale": float(self.f_scale),
             "parameters": {k: float(v) for k, v in self.parameters.items()},
             "nominal": {k: float(v) for k, v in zip(names, self.x_nominal)},
@@ -242,6 +253,9 @@ class IdentificationResult(Result):
                        rms_position_mm=data["rms_position_mm"],
                        rms_rotation_deg=math.nan if data["rms_rotation_deg"] is None else data["rms_rotation_deg"],
                        jac=None, rank=len(names), sigma_pos=data["sigma_pos"], sigma_rot=data["sigma_rot"],
+                       sigma_pos_ppm=data.get("sigma_pos_ppm", 0.0),
+                       sigma_position=(None if data.get("sigma_position") is None
+                                       else np.array(data["sigma_position"], dtype=float)),
                        f_scale=data.get("f_scale", 3.0), warnings=list(data.get("warnings", [])),
                        sigma_factor=dict(data.get("sigma_factor", {})), outliers=list(data.get("outliers", [])),
                        outlier_threshold=data.get("outlier_threshold"),
@@ -382,15 +396,15 @@ def _rank(s, shape):
 # solvers
 
 
-def _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, xtol):
+def _solve_lls(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, xtol):
     idx = model.param_index
     p = p_start.copy()
     r = _residuals(model, q, pos, rot, p)
-    rw = (r * w).ravel()
+    rw = (r * W).ravel()
     cost, drho = _cost(rw, loss, f_scale)
     nit, status, message = 0, -1, f"iteration limit ({max_iter}) reached before convergence"
     for nit in range(1, max_iter + 1):
-        Jw = (model.jacobian_batch(q, p) * w[None, :, None]).reshape(-1, model.n_params)
+        Jw = (model.jacobian_batch(q, p) * W[:, :, None]).reshape(-1, model.n_params)
         sw = np.sqrt(drho)
         try:
             dx, s = _svd_solve(Jw * sw[:, None], rw * sw)
@@ -403,7 +417,7 @@ def _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, xtol):
             p_new = p.copy()
             p_new[idx] = x + step * dx
             r_new = _residuals(model, q, pos, rot, p_new)
-            rw_new = (r_new * w).ravel()
+            rw_new = (r_new * W).ravel()
             cost_new, drho_new = _cost(rw_new, loss, f_scale)
             if cost_new <= cost * (1 + 1e-12) + 1e-300 or not np.isfinite(cost):
                 break
@@ -450,7 +464,8 @@ def _measurement_terms(model, loss, hessian):
     ``cost_grad`` (cost and its gradient in ``x``) and ``hess`` (the upper or lower triangle, as this
     CasADi wants it, of the exact Hessian or of the Gauss–Newton matrix
     ``a · Σ ρ'(z) (∂(r·w)/∂x)ᵀ (∂(r·w)/∂x)``). ``y`` is the measured position followed, for pose
-    problems, by the measured rotation column-major; ``a`` is 1 for a measurement and 0 for padding.
+    problems, by the measured rotation column-major; ``a`` is 1 for a measurement and 0 for padding; ``w``
+    the measurement's row weights (1/σ).
     Compiled through :func:`optcal._compile.compile_function` (cached on disk) when a C compiler is
     present; cached per model, loss and Hessian kind.
     """
@@ -515,12 +530,12 @@ def _padded_size(n):
 
 
 def _mapped_sum(f, n):
-    """``f`` evaluated for n measurements (inputs q, y, a mapped; the rest shared), outputs summed.
+    """``f`` evaluated for n measurements (inputs q, y, a, w mapped; the rest shared), outputs summed.
 
     Two levels (blocks of ``_BLOCK`` measurements, then the blocks), because a one-level map's
     construction time and sparsity patterns grow faster than n.
     """
-    shared, outs = [3, 4, 5, 6], list(range(f.n_out()))
+    shared, outs = [3, 4, 6], list(range(f.n_out()))   # x, base, f_scale; q, y, a and w per measurement
     if n <= _BLOCK:
         return f.map(f"{f.name()}_map{n}", "serial", n, shared, outs)
     inner = f.map(f"{f.name()}_map{_BLOCK}", "serial", _BLOCK, shared, outs)
@@ -534,7 +549,8 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian):
     The objective is one measurement's cost mapped over the measurements (``Function.map`` with the
     sums taken inside the map), so the expression graph has a fixed small size whatever their number
     is; the gradient and the Hessian of the Lagrangian (exact, or Gauss–Newton) are given to IPOPT as
-    mapped Functions too. Parameter vector: ``vec(Q), vec(Y), a, w, base, f_scale, 1/n``.
+    mapped Functions too. Parameter vector: ``vec(Q), vec(Y), a, vec(W), base, f_scale, 1/n`` (W: the row
+    weights, rows × n).
     """
     cache = getattr(_local, "solvers", None)
     if cache is None:
@@ -550,12 +566,14 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian):
     ny = 12 if rows == 6 else 3
     n = n_pad
     x = ca.MX.sym("x", m)
-    par = ca.MX.sym("p", (d + ny + 1) * n + rows + n_all + 2)
+    par = ca.MX.sym("p", (d + ny + 1 + rows) * n + n_all + 2)
     Q = ca.reshape(par[:d * n], d, n)
     Y = ca.reshape(par[d * n:(d + ny) * n], ny, n)
     A = ca.reshape(par[(d + ny) * n:(d + ny + 1) * n], 1, n)
     o = (d + ny + 1) * n
-    W, base, fs, inv_n = par[o:o + rows], par[o + rows:o + rows + n_all], par[o + rows + n_all], par[-1]
+    W = ca.reshape(par[o:o + rows * n], rows, n)
+    o += rows * n
+    base, fs, inv_n = par[o:o + n_all], par[o + n_all], par[-1]
     args = [Q, Y, A, x, base, W, fs]
     f = _mapped_sum(cost, n)(*args) * inv_n
     c, g = _mapped_sum(cost_grad, n)(*args)
@@ -576,7 +594,7 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian):
     return solver
 
 
-def _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, hessian):
+def _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, hessian):
     n = q.shape[0]
     n_pad = _padded_size(n)
     solver = _ipopt_solver(model, n_pad, loss, max_iter, hessian)
@@ -585,7 +603,9 @@ def _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, hessia
     Qp = np.hstack([q.T, np.repeat(q[:1].T, pad, axis=1)])
     Yp = np.hstack([Y, np.repeat(Y[:, :1], pad, axis=1)])
     active = np.r_[np.ones(n), np.zeros(pad)]
-    par = np.concatenate([Qp.ravel(order="F"), Yp.ravel(order="F"), active, w, p_start, [f_scale, 1.0 / n]])
+    Wp = np.hstack([W.T, np.repeat(W[:1].T, pad, axis=1)])
+    par = np.concatenate([Qp.ravel(order="F"), Yp.ravel(order="F"), active, Wp.ravel(order="F"), p_start,
+                          [f_scale, 1.0 / n]])
     sol = solver(x0=p_start[model.param_index], p=par)
     stats = solver.stats()
     p = p_start.copy()
@@ -607,20 +627,22 @@ def _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale, max_iter, hessia
 # public entry point
 
 
-def _noise_sigmas(noise, sigma_pos, sigma_rot):
-    """The weighting σ [m], [rad]: the preset's values unless overridden (must be positive)."""
-    from .measurements import NOISE_PRESETS, noise_levels   # measurements imports this module
+def _noise_sigmas(noise, sigma_pos, sigma_rot, sigma_pos_ppm=None):
+    """The weighting σ: ``(sigma_pos [m], sigma_rot [rad], sigma_pos_ppm [ppm])``, the preset's values unless
+    overridden (σ must be positive, the ppm non-negative)."""
+    from .measurements import NOISE_PRESETS, noise_levels, noise_ppm
 
     s_pos, s_rot, _ = noise_levels(noise, sigma_pos, sigma_rot)
+    ppm = noise_ppm(noise, sigma_pos_ppm)
     for what, value, given in (("sigma_pos", s_pos, sigma_pos), ("sigma_rot", s_rot, sigma_rot)):
         if given is None and not value > 0:
             raise OptcalError(f"noise preset {noise!r} has {what} = {value:g}: identification weights the "
                               f"residuals by 1/sigma, give {what} (one of {tuple(NOISE_PRESETS)} or a value)")
-    return _positive(s_pos, "sigma_pos"), _positive(s_rot, "sigma_rot")
+    return _positive(s_pos, "sigma_pos"), _positive(s_rot, "sigma_rot"), ppm
 
 
 def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=None, sigma_rot=None, noise="paper",
-             loss="linear", f_scale=3.0, p0=None, max_iter=None, xtol=1e-10, check_limits=True,
+             sigma_pos_ppm=None, loss="linear", f_scale=3.0, p0=None, max_iter=None, xtol=1e-10, check_limits=True,
              raise_on_failure=False, hessian="gauss-newton", chi2_factor=3.0, outlier_threshold=5.0,
              rho_threshold=0.95):
     """Identify the problem's declared kinematic parameters from measurements.
@@ -637,12 +659,18 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         A :class:`~optcal.measurements.Measurements` object is accepted too.
     method : {"ipopt", "lls"}
     sigma_pos : float, optional
-        Standard deviation of a measured position coordinate [m] (default: the ``noise`` preset's).
+        Standard deviation of a measured position coordinate [m] (default: the ``noise`` preset's), the
+        distance-independent part.
     sigma_rot : float, optional
         Standard deviation of a measured rotation component [rad] (default: the ``noise`` preset's).
     noise : str
         A preset of :data:`optcal.measurements.NOISE_PRESETS` giving the default σ (``"paper"``:
-        1e-6 m, 1e-3 rad, the same default as ``optcal measure`` and ``optcal simulate``).
+        1e-6 m, 1e-3 rad, the same default as ``optcal measure`` and ``optcal simulate``; ``"tracker"``:
+        2e-5 m + 5 ppm, 1.75e-4 rad).
+    sigma_pos_ppm : float, optional
+        Distance-dependent part of the position σ [ppm] (default: the preset's, 0 except ``tracker``):
+        measurement i's position rows have ``σ_i = sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖p_meas,i‖``, with
+        ``‖p_meas,i‖`` its distance from the tracker frame's origin (module docstring).
     loss : {"linear", "huber", "soft_l1", "cauchy"}
     f_scale : float
         Robust-loss threshold, in units of σ (ignored for ``linear``).
@@ -685,7 +713,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         raise OptcalError(f"unknown loss {loss!r}; expected one of {LOSSES}")
     if hessian not in HESSIANS:
         raise OptcalError(f"unknown hessian {hessian!r}; expected one of {HESSIANS}")
-    sigma_pos, sigma_rot = _noise_sigmas(noise, sigma_pos, sigma_rot)
+    sigma_pos, sigma_rot, sigma_pos_ppm = _noise_sigmas(noise, sigma_pos, sigma_rot, sigma_pos_ppm)
     f_scale = _positive(f_scale, "f_scale")
     if f_scale > 1e6:
         raise OptcalError(f"f_scale must be at most 1e6 (in units of sigma; beyond it every loss is the linear one), "
@@ -721,9 +749,14 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
             raise OptcalError(f"p0 must be the full parameter vector of {model.n_all} finite values")
         p_start = p_start.copy()
     rows = model.n_rows
-    w = np.array([1 / sigma_pos] * 3 + ([1 / sigma_rot] * 3 if rows == 6 else []))
+    from .measurements import position_sigma
 
-    J0 = (model.check_jacobian(model.jacobian_batch(q, p_start)) * w[None, :, None]).reshape(-1, model.n_params)
+    sigma_i = position_sigma(sigma_pos, sigma_pos_ppm, pos)   # (n,) [m]; finite: pos is checked
+    W = np.empty((n, rows))
+    W[:, :3] = (1.0 / sigma_i)[:, None]
+    W[:, 3:] = 1.0 / sigma_rot
+
+    J0 = (model.check_jacobian(model.jacobian_batch(q, p_start)) * W[:, :, None]).reshape(-1, model.n_params)
     norms = np.linalg.norm(J0, axis=0)
     scale = np.where(norms > 1e-12 * max(norms.max(), 1e-300), norms, np.inf)  # a zero column stays zero
     s0 = np.linalg.svd(J0 / scale, compute_uv=False)
@@ -733,7 +766,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
                           f"identification matrix has rank {rank0} (choose other or more configurations)")
 
     with np.errstate(over="ignore", invalid="ignore"):
-        r0 = _residuals(model, q, pos, rot, p_start) * w
+        r0 = _residuals(model, q, pos, rot, p_start) * W
         finite0 = bool(np.all(np.isfinite(r0)) and np.isfinite(np.sum(r0**2)))
     if not finite0:
         raise OptcalError(f"the weighted residuals at the start point overflow (largest measured |position| "
@@ -741,13 +774,14 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
                           "sigma_rot")
 
     if method == "lls":
-        p, nit, status, message = _solve_lls(model, q, pos, rot, p_start, w, loss, f_scale,
+        p, nit, status, message = _solve_lls(model, q, pos, rot, p_start, W, loss, f_scale,
                                              50 if max_iter is None else int(max_iter), xtol)
     else:
-        p, nit, status, message = _solve_ipopt(model, q, pos, rot, p_start, w, loss, f_scale,
+        p, nit, status, message = _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale,
                                                200 if max_iter is None else int(max_iter), hessian)
 
-    result = _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot)
+    result = _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot)
+    result.sigma_pos_ppm, result.sigma_position = float(sigma_pos_ppm), sigma_i
     for key, value in _diagnostics(result, chi2_factor, outlier_threshold, rho_threshold).items():
         setattr(result, key, value)
     if raise_on_failure and not result.success:
@@ -804,7 +838,8 @@ def _chi2_cdf_sf(x, k):
 def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
     """σ check, outliers, correlations and weak estimates of a finished identification.
 
-    - **σ check.** With correct σ the reduced χ² ``s²`` (weighted RSS / dof) is about 1. It is taken
+    - **σ check.** With correct σ the reduced χ² ``s²`` (weighted RSS / dof, every row weighted by its
+      own measurement's σ) is about 1. It is taken
       per block of rows (position rows, rotation rows): ``s²_block`` = the block's weighted RSS / its
       share of the dof, ``Σ (1 − h_ii)`` over its rows with ``h_ii`` the leverages of the weighted fit
       (the shares add up to ``N·rows − m``), and ``sigma_factor[block] = √s²_block`` says by what factor
@@ -814,8 +849,8 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
       outliers are left out of this check. When one block's σ is far off, the relative weighting of
       the blocks is off too and the other block's residuals include misfit: the suggested σ are a
       first estimate, to be checked by a second run.
-    - **Outliers.** Per measurement, the norm of its position residual / σ_pos and of its rotation
-      residual / σ_rot; for a correct σ each is a 3-dof χ (slightly less: the fit absorbs part of the
+    - **Outliers.** Per measurement, the norm of its position residual / its own σ_pos (with a
+      distance-dependent σ, ``res.sigma_position``) and of its rotation residual / σ_rot; for a correct σ each is a 3-dof χ (slightly less: the fit absorbs part of the
       noise). The σ are first scaled up by the block's robust spread (median of those norms / the
       median of a 3-dof χ) when that exceeds 1, so that a σ which is simply too small is reported once
       by the σ check, not as n outliers. Measurements whose standardised position or rotation size
@@ -833,7 +868,10 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
     if not np.all(np.isfinite(r)) or not np.all(np.isfinite(res.cov)):
         return out
     n, rows = r.shape
-    sigmas = {"position": (res.sigma_pos, "m", "sigma_pos"), "rotation": (res.sigma_rot, "rad", "sigma_rot")}
+    sigma_p = (np.full(n, float(res.sigma_pos)) if res.sigma_position is None
+               else np.asarray(res.sigma_position, dtype=float))   # each measurement's position σ [m]
+    ppm = float(res.sigma_pos_ppm or 0.0)
+    sigmas = {"position": (sigma_p, "m", "sigma_pos"), "rotation": (np.full(n, float(res.sigma_rot)), "rad", "sigma_rot")}
     blocks = {"position": slice(0, 3)} if rows == 3 else {"position": slice(0, 3), "rotation": slice(3, 6)}
     # outliers
     z = {}
@@ -859,7 +897,10 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
         else:
             out["warnings"].append(head + f"; the {res.loss} loss down-weights them: check them")
     # σ check, per block, on the measurements not flagged (robust losses: the IRLS-weighted RSS, as in s²)
-    rw = (r / np.array([res.sigma_pos] * 3 + [res.sigma_rot] * (rows - 3))).ravel()
+    sig_rows = np.empty((n, rows))
+    sig_rows[:, :3] = sigma_p[:, None]
+    sig_rows[:, 3:] = res.sigma_rot
+    rw = (r / sig_rows).ravel()
     _, drho = _cost(rw, res.loss, res.f_scale)
     wrss = (drho * rw**2).reshape(n, rows)
     # each block's share of the dof: Σ (1 − h_ii) over its rows, h the leverages of the weighted fit
@@ -874,20 +915,27 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
         stat = float(wrss[inlier, sl].sum())
         factor = math.sqrt(stat / df)
         out["sigma_factor"][block] = factor
-        sigma, unit, key = sigmas[block]
+        _, unit, key = sigmas[block]
+        sigma = res.sigma_pos if block == "position" else res.sigma_rot
+        if block == "position" and ppm > 0:
+            assumed = f"{key} = {sigma:.3g} m + {ppm:.3g} ppm"
+            suggested = f"{key} ~ {sigma * factor:.2g} m + {ppm * factor:.2g} ppm"
+        else:
+            assumed, suggested = f"{key} = {sigma:.3g} {unit}", f"{key} ~ {sigma * factor:.2g} {unit}"
         below, above = _chi2_cdf_sf(stat, df)
         if factor > chi2_factor and above < _CHI2_ALPHA:
-            off.append(f"{block} residuals are {factor:.3g}x the assumed {key} = {sigma:.3g} {unit} "
-                       f"(they suggest {key} ~ {sigma * factor:.2g} {unit}, a first estimate: re-run with it)")
+            off.append(f"{block} residuals are {factor:.3g}x the assumed {assumed} "
+                       f"(they suggest {suggested}, a first estimate: re-run with it)")
         elif factor < 1 / chi2_factor and below < _CHI2_ALPHA:
-            off.append(f"{block} residuals are {factor:.3g}x the assumed {key} = {sigma:.3g} {unit}, "
-                       f"{1 / factor:.3g}x smaller (they suggest {key} ~ {sigma * factor:.2g} {unit}, a first estimate: re-run with it)")
+            off.append(f"{block} residuals are {factor:.3g}x the assumed {assumed}, "
+                       f"{1 / factor:.3g}x smaller (they suggest {suggested}, a first estimate: re-run with it)")
     if off:
         out["warnings"].append(f"the assumed noise levels look off by more than a factor {chi2_factor:g} "
                                f"(reduced chi^2 s^2 = {res.s2:.3g}, dof {res.dof}"
                                + ("; outliers left out of this check" if not inlier.all() else "") + "): "
                                + "; ".join(off)
-                               + "; give the instrument's noise levels (sigma_pos / sigma_rot, CLI --sigma-pos / "
+                               + "; give the instrument's noise levels (sigma_pos / sigma_pos_ppm / sigma_rot, CLI "
+                               "--sigma-pos / --sigma-ppm / "
                                "--sigma-rot)")
     # correlations and weak estimates
     std = res.x_std
@@ -904,18 +952,18 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
     return out
 
 
-def _finish(problem, q, pos, rot, p, w, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot):
+def _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot):
     model = problem.model
     n, rows, m = q.shape[0], model.n_rows, model.n_params
     names = tuple(model.parameters)
     finite = np.all(np.isfinite(p))
     if finite:
         r = _residuals(model, q, pos, rot, p)
-        Jw = (model.jacobian_batch(q, p) * w[None, :, None]).reshape(-1, m)
+        Jw = (model.jacobian_batch(q, p) * W[:, :, None]).reshape(-1, m)
     else:
         r = np.full((n, rows), np.nan)
         Jw = np.full((n * rows, m), np.nan)
-    rw = (r * w).ravel()
+    rw = (r * W).ravel()
     cost, drho = _cost(rw, loss, f_scale) if finite else (math.nan, np.ones(n * rows))
     dof = n * rows - m
     if finite:

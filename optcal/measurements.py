@@ -30,9 +30,18 @@ error on purpose).
 Simulated measurements
 ----------------------
 For a configuration ``q`` (what the encoder reports) the robot actually stands at ``q + ε_enc``,
-``ε_enc ~ N(0, σ_enc²)`` per joint; the instrument then reports ``p + ε_pos``, ``ε_pos ~ N(0, σ_pos² I₃)``,
+``ε_enc ~ N(0, σ_enc²)`` per joint; the instrument then reports ``p + ε_pos``, ``ε_pos ~ N(0, σ_p² I₃)``,
 and ``R_meas = exp([ε_rot]×) R``, ``ε_rot ~ N(0, σ_rot² I₃)`` (a small rotation in the base frame, the
 same convention as the identification residual).
+
+Distance-dependent position noise: a laser tracker's position standard deviation grows with the
+distance to the reflector, ``σ_p = sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖p‖`` (:func:`position_sigma`),
+per coordinate, with ``p`` the measured point in the measurement frame: the point's distance from the
+origin of the problem's tracker frame (the frame the base frame is given in), i.e. the
+tracker-to-reflector distance when the tracker frame's origin is the tracker. A problem without a base
+frame measures in the robot base frame, so there the distance is from the robot base origin. The
+simulation uses the true point's distance, identification (:func:`optcal.identify`) the measured one;
+they differ by less than a millimetre, a relative 10⁻³ change of the ppm term's 10⁻⁶.
 
 Noise presets (the paper's "N(0, 10⁻³), unit mm for the length values and rad for the angle values"
 and encoder noise "N(0, 10⁻⁸) rad" do not say whether 10⁻³ is a variance or a standard deviation):
@@ -42,7 +51,15 @@ and encoder noise "N(0, 10⁻⁸) rad" do not say whether 10⁻³ is a variance 
   the paper's Constraint C (a laser tracker accurate to 1e-6 m) and the size of its δ_D results.
 - ``paper-variance``: the second argument is the variance: ``sigma_pos = √1e-3 mm ≈ 3.16e-5 m``,
   ``sigma_rot = √1e-3 rad ≈ 0.0316 rad``, ``sigma_enc = √1e-8 = 1e-4 rad``.
+- ``tracker``: a laser tracker measuring one reflector, ``sigma_pos = 0.02 mm + 5 ppm`` of the
+  tracker-to-reflector distance (the order of a current tracker's specified accuracy, taken as a
+  standard deviation per coordinate: 30 µm at 2 m),
+  ``sigma_rot = 0.01° ≈ 1.75e-4 rad`` (the orientation of a six-degree-of-freedom tracker probe, used by
+  pose problems only) and ``sigma_enc = 5e-6 rad`` (about one count of a 20-bit joint encoder,
+  ``2π/2²⁰ ≈ 6e-6 rad``; 4.5 µm at 0.9 m from the axis).
 - ``none``: no noise.
+
+Every preset has ``sigma_pos_ppm`` (0 except ``tracker``); :func:`noise_ppm` reads it.
 
 Parameter errors (the paper's 4-DOF study: 0.1° on angles, 0.01 m on lengths), see
 :func:`parameter_errors`: ``sign`` (default) gives each declared parameter exactly that magnitude with
@@ -65,16 +82,23 @@ from .io import (_joints_from_columns, _joints_to_columns, _unit_hints, atomic_w
 from .problem import Problem, deg
 from .rotations import expmap, matrix_to_quaternion, quaternion_to_matrix
 
-__all__ = ["Measurements", "NOISE_PRESETS", "MIN_NOISE", "MAX_NOISE", "MAX_ERRORS", "noise_levels", "parameter_errors",
+__all__ = ["Measurements", "NOISE_PRESETS", "MIN_NOISE", "MAX_NOISE", "MAX_ERRORS", "MAX_PPM", "noise_levels",
+           "noise_ppm", "position_sigma", "parameter_errors",
            "true_parameters", "read_truth", "write_truth", "truth_dict", "read_measurements", "write_measurements",
            "simulate_measurements"]
 
 NOISE_PRESETS = {
-    "paper": {"sigma_pos": 1e-6, "sigma_rot": 1e-3, "sigma_enc": 1e-8},
-    "paper-variance": {"sigma_pos": math.sqrt(1e-3) * 1e-3, "sigma_rot": math.sqrt(1e-3), "sigma_enc": 1e-4},
-    "none": {"sigma_pos": 0.0, "sigma_rot": 0.0, "sigma_enc": 0.0},
+    "paper": {"sigma_pos": 1e-6, "sigma_pos_ppm": 0.0, "sigma_rot": 1e-3, "sigma_enc": 1e-8},
+    "paper-variance": {"sigma_pos": math.sqrt(1e-3) * 1e-3, "sigma_pos_ppm": 0.0, "sigma_rot": math.sqrt(1e-3),
+                       "sigma_enc": 1e-4},
+    "tracker": {"sigma_pos": 2e-5, "sigma_pos_ppm": 5.0, "sigma_rot": 0.01 * math.pi / 180, "sigma_enc": 5e-6},
+    "none": {"sigma_pos": 0.0, "sigma_pos_ppm": 0.0, "sigma_rot": 0.0, "sigma_enc": 0.0},
 }
-"""Noise standard deviations: ``sigma_pos`` [m], ``sigma_rot`` [rad], ``sigma_enc`` [rad]."""
+"""Noise standard deviations: ``sigma_pos`` [m] (+ ``sigma_pos_ppm`` [ppm] of the measured point's distance
+from the tracker frame's origin), ``sigma_rot`` [rad], ``sigma_enc`` [rad] (module docstring)."""
+
+MAX_PPM = (1e4, "a distance-dependent noise above 10 000 ppm (1 cm per metre) is no laser tracker's")
+"""Largest ``sigma_pos_ppm`` [ppm] and why."""
 
 PAPER_ERRORS = {"angle": 0.1 * deg, "length": 0.01}
 """The paper's parameter error sizes for the 4-DOF study (Section 5.3)."""
@@ -141,6 +165,51 @@ def noise_levels(noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None):
                                   "weights 1/sigma would overflow); use 0 for no noise")
             levels[key] = value
     return levels["sigma_pos"], levels["sigma_rot"], levels["sigma_enc"]
+
+
+def noise_ppm(noise="paper", sigma_pos_ppm=None):
+    """The distance-dependent part of the position noise [ppm]: the preset's ``sigma_pos_ppm`` unless given.
+
+    Parameters
+    ----------
+    noise : str
+        A preset of :data:`NOISE_PRESETS`.
+    sigma_pos_ppm : float, optional
+        Override [ppm, 1e-6 m per m of distance]; non-negative, at most :data:`MAX_PPM`.
+
+    Returns
+    -------
+    float
+    """
+    if noise not in NOISE_PRESETS:
+        raise OptcalError(f"unknown noise preset {noise!r}; expected one of {tuple(NOISE_PRESETS)}")
+    if sigma_pos_ppm is None:
+        return float(NOISE_PRESETS[noise]["sigma_pos_ppm"])
+    value = _checks.non_negative(sigma_pos_ppm, "sigma_pos_ppm")
+    if value > MAX_PPM[0]:
+        raise OptcalError(f"sigma_pos_ppm = {value:g} is too large ({MAX_PPM[1]})")
+    return value
+
+
+def position_sigma(sigma_pos, sigma_pos_ppm, points):
+    """Per-point position standard deviation ``sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖point‖`` [m].
+
+    Parameters
+    ----------
+    sigma_pos : float
+        Distance-independent part [m].
+    sigma_pos_ppm : float
+        Distance-dependent part [ppm = 1e-6 m per m].
+    points : array-like, shape (n, 3)
+        The measured points in the measurement frame [m] (their norm: the distance from the tracker
+        frame's origin).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    return float(sigma_pos) + float(sigma_pos_ppm) * 1e-6 * np.linalg.norm(points, axis=1)
 
 
 def parameter_errors(problem: Problem, *, angle=PAPER_ERRORS["angle"], length=PAPER_ERRORS["length"],
@@ -212,7 +281,7 @@ def truth_dict(problem: Problem, p_true, **extra):
 
 
 def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, sigma_rot=0.0, sigma_enc=0.0,
-                          rng=None):
+                          sigma_pos_ppm=0.0, rng=None):
     """Simulated measurements of the configurations ``q`` of a robot with parameters ``p_true``.
 
     Parameters
@@ -224,6 +293,10 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
         The actual full parameter vector (default nominal).
     sigma_pos, sigma_rot, sigma_enc : float
         Noise standard deviations [m], [rad], [rad] (module docstring).
+    sigma_pos_ppm : float
+        Distance-dependent position noise [ppm]: each point's position σ is
+        ``sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖p‖`` with ``p`` the true point in the measurement frame
+        (its distance from the tracker frame's origin; :func:`position_sigma`).
     rng : int, Generator or None
 
     Returns
@@ -236,6 +309,9 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
         limit, why = MAX_NOISE[key]
         if value > limit:
             raise OptcalError(f"{key} = {value:g} is too large ({why})")
+    ppm = _checks.non_negative(sigma_pos_ppm, "sigma_pos_ppm")
+    if ppm > MAX_PPM[0]:
+        raise OptcalError(f"sigma_pos_ppm = {ppm:g} is too large ({MAX_PPM[1]})")
     q = np.array(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != problem.n_joints:
         raise OptcalError(f"configurations must have {problem.n_joints} joint values each, got shape {q.shape}")
@@ -250,7 +326,11 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
         if not np.all(np.abs(T) < _POSE_LIMIT):
             raise OptcalError(f"the simulated poses are not finite or overflow (above {_POSE_LIMIT:g} m): check the "
                               f"robot's dimensions (lengths in metres) and the parameters")
-    pos = T[:, :3, 3] + sigma_pos * e_pos
+    sigma_p = position_sigma(sigma_pos, ppm, T[:, :3, 3])
+    limit, why = MAX_NOISE["sigma_pos"]
+    if sigma_p.size and float(sigma_p.max()) > limit:
+        raise OptcalError(f"the position noise reaches {float(sigma_p.max()):g} m at the farthest point, too large ({why})")
+    pos = T[:, :3, 3] + sigma_p[:, None] * e_pos
     rot = None
     if problem.measurement == "pose":
         rot = expmap(sigma_rot * e_rot) @ T[:, :3, :3]

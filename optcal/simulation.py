@@ -50,7 +50,7 @@ from . import _checks
 from .errors import OptcalError, SolverError
 from .identification import identify, min_measurements
 from .indices import observability_indices
-from .measurements import PAPER_ERRORS, noise_levels, parameter_errors, simulate_measurements
+from .measurements import PAPER_ERRORS, noise_levels, noise_ppm, parameter_errors, simulate_measurements
 from .problem import Problem
 from .results import Result
 
@@ -81,21 +81,25 @@ class _Settings:
     method: str
     weight_pos: float
     weight_rot: float
+    sigma_pos_ppm: float = 0.0
+    weight_pos_ppm: float = 0.0
 
     def as_dict(self):
         return dataclasses.asdict(self)
 
 
 def _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error, error_distribution, method,
-              weighting):
+              weighting, sigma_pos_ppm=None):
     s_pos, s_rot, s_enc = noise_levels(noise, sigma_pos, sigma_rot, sigma_enc)
+    ppm = noise_ppm(noise, sigma_pos_ppm)
     if method not in ("lls", "ipopt"):
         raise OptcalError(f"unknown identification method {method!r}; expected 'lls' or 'ipopt'")
     if weighting == "sigma":
         w_pos = s_pos if s_pos > 0 else 1e-6
         w_rot = s_rot if s_rot > 0 else 1e-3
+        w_ppm = ppm
     elif weighting == "unweighted":
-        w_pos, w_rot = 1.0, 1.0
+        w_pos, w_rot, w_ppm = 1.0, 1.0, 0.0
     else:
         raise OptcalError(f"unknown weighting {weighting!r}; expected 'sigma' or 'unweighted'")
     if error_distribution not in ("sign", "normal"):
@@ -104,7 +108,7 @@ def _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error,
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise OptcalError(f"{what} must be a positive number, got {v!r}")
     return _Settings(s_pos, s_rot, s_enc, float(angle_error), float(length_error), error_distribution, method,
-                     w_pos, w_rot)
+                     w_pos, w_rot, ppm, w_ppm)
 
 
 def _seed_sequence(rng):
@@ -162,11 +166,12 @@ def _one_run(problem, pool_box, settings, q_valid, design, size, seed, keep):
         pool = pool_box[0]
         design = pool[np.sort(g.choice(len(pool), size, replace=False))]
     meas = simulate_measurements(problem, design, p_true, sigma_pos=settings.sigma_pos,
-                                 sigma_rot=settings.sigma_rot, sigma_enc=settings.sigma_enc, rng=g)
+                                 sigma_rot=settings.sigma_rot, sigma_enc=settings.sigma_enc,
+                                 sigma_pos_ppm=settings.sigma_pos_ppm, rng=g)
     out = {"success": False, "nit": 0, **{k: math.nan for k in _METRICS}}
     try:
         res = identify(problem, design, meas, method=settings.method, sigma_pos=settings.weight_pos,
-                       sigma_rot=settings.weight_rot, check_limits=False)
+                       sigma_rot=settings.weight_rot, sigma_pos_ppm=settings.weight_pos_ppm, check_limits=False)
     except (OptcalError, SolverError):
         return out
     out["nit"] = res.nit
@@ -579,8 +584,11 @@ class StudySettings:
     ----------
     runs : int                          runs per design (or per size)
     n_validation : int                  validation configurations drawn from the candidate pool
-    noise : {"paper", "paper-variance", "none"}, sigma_pos, sigma_rot, sigma_enc
+    noise : {"paper", "paper-variance", "tracker", "none"}, sigma_pos, sigma_rot, sigma_enc
         Noise preset and overrides [m], [rad], [rad] (:func:`optcal.measurements.noise_levels`).
+    sigma_pos_ppm : float or None       distance-dependent position noise [ppm] (default: the preset's;
+                                        :func:`optcal.measurements.noise_ppm`), in the data and, with
+                                        ``weighting="sigma"``, in the weights
     angle_error, length_error : float   parameter error sizes [rad], [m] (default 0.1°, 0.01 m)
     error_distribution : {"sign", "normal"}
     method : {"lls", "ipopt"}           identification method in each run
@@ -593,6 +601,7 @@ class StudySettings:
     sigma_pos: float | None = None
     sigma_rot: float | None = None
     sigma_enc: float | None = None
+    sigma_pos_ppm: float | None = None
     angle_error: float = PAPER_ERRORS["angle"]
     length_error: float = PAPER_ERRORS["length"]
     error_distribution: str = "sign"
@@ -607,7 +616,8 @@ class StudySettings:
     def resolved(self):
         """The noise levels and identification weights the runs use (an internal, picklable record)."""
         return _settings(self.noise, self.sigma_pos, self.sigma_rot, self.sigma_enc, self.angle_error,
-                         self.length_error, self.error_distribution, self.method, self.weighting)
+                         self.length_error, self.error_distribution, self.method, self.weighting,
+                         self.sigma_pos_ppm)
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)

@@ -66,7 +66,8 @@ def test_noise_presets():
     s = noise_levels("paper-variance")
     np.testing.assert_allclose(np.square(s), [1e-3 * 1e-6, 1e-3, 1e-8])  # variance 1e-3 mm², 1e-3 rad², 1e-8 rad²
     assert noise_levels("paper", sigma_pos=2e-6)[0] == 2e-6
-    assert set(NOISE_PRESETS) == {"paper", "paper-variance", "none"}
+    assert set(NOISE_PRESETS) == {"paper", "paper-variance", "tracker", "none"}
+    assert noise_levels("tracker") == (2e-5, 0.01 * np.pi / 180, 5e-6)   # 0.02 mm, 0.01 deg, 5 µrad
     with pytest.raises(oc.OptcalError, match="sigma_rot"):
         noise_levels("paper", sigma_rot=-1)
 

@@ -8,7 +8,7 @@ from ..errors import SolverError
 from . import _say
 from ..conventions import HESSIANS, LOSSES
 from ..io import write_json
-from ..measurements import NOISE_PRESETS, read_measurements
+from ..measurements import MAX_PPM, NOISE_PRESETS, read_measurements
 from ._common import (add_json_argument, add_measurement_argument, add_problem_argument, emit, number, outputs,
                       problem_from_args, table)
 
@@ -28,6 +28,10 @@ def register(sub):
                         f"{paper['sigma_pos']:g} m, {paper['sigma_rot']:g} rad)")
     p.add_argument("--sigma-pos", type=number(positive=True), metavar="M",
                    help="standard deviation of measured positions [m] (default: the --noise preset's)")
+    p.add_argument("--sigma-ppm", type=number(minimum=0, maximum=MAX_PPM[0], why=MAX_PPM[1]), metavar="PPM",
+                   help="distance-dependent part of the position sigma [ppm of the measured point's distance from "
+                        "the tracker frame's origin]: each measurement is weighted by 1 / (--sigma-pos + PPM * 1e-6 "
+                        "* distance) (default: the --noise preset's, 0 except 'tracker': 5)")
     p.add_argument("--sigma-rot", type=number(positive=True), metavar="RAD",
                    help="standard deviation of measured orientations [rad] (default: the --noise preset's)")
     p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss (default linear)")
@@ -77,7 +81,7 @@ def run(args):
     for w in caught:
         _say(f"optcal identify: warning: {w.message}")
     res = identify(problem, meas.q, meas, method=args.method, noise=args.noise, sigma_pos=args.sigma_pos,
-                   sigma_rot=args.sigma_rot, loss=args.loss, f_scale=args.f_scale, hessian=args.hessian,
+                   sigma_rot=args.sigma_rot, sigma_pos_ppm=args.sigma_ppm, loss=args.loss, f_scale=args.f_scale, hessian=args.hessian,
                    chi2_factor=args.sigma_factor, outlier_threshold=args.outlier_threshold,
                    rho_threshold=args.rho_threshold, check_limits=not args.allow_outside_limits)
     if not res.success:
@@ -92,6 +96,8 @@ def run(args):
     lines = [f"{problem.name}: {len(meas)} measurements ({min_measurements(problem)} needed), {len(res.names)} "
              f"parameters, method {res.method}, loss {res.loss}",
              f"assumed noise: sigma_pos {res.sigma_pos:g} m"
+             + (f" + {res.sigma_pos_ppm:g} ppm of the distance ({res.sigma_position.min() * 1e3:.4g}-"
+                f"{res.sigma_position.max() * 1e3:.4g} mm)" if res.sigma_pos_ppm else "")
              + (f", sigma_rot {res.sigma_rot:g} rad" if res.residual_rotation_deg is not None else ""),
              f"status {res.status}: {res.message} ({res.nit} iterations)"
              + (f"; {len(res.warnings)} warning(s) on stderr" if res.warnings else ""),

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from ..errors import OptcalError
 from ..io import read_configurations, to_json, write_outputs
-from ..measurements import (MAX_NOISE, NOISE_PRESETS, PAPER_ERRORS, MAX_ERRORS, measurements_csv, noise_levels,
-                            read_truth, simulate_measurements, true_parameters, truth_dict)
+from ..measurements import (MAX_NOISE, MAX_PPM, NOISE_PRESETS, PAPER_ERRORS, MAX_ERRORS, measurements_csv, noise_levels,
+                            noise_ppm, read_truth, simulate_measurements, true_parameters, truth_dict)
 from ..problem import deg
 from ._common import SEED, add_measurement_argument, add_problem_argument, number, outputs, problem_from_args
 
@@ -15,11 +15,16 @@ import numpy as np
 def add_noise_arguments(p, default="paper"):
     p.add_argument("--noise", choices=tuple(NOISE_PRESETS), default=default,
                    help="noise preset: 'paper' = sigma 1e-6 m, 1e-3 rad, encoder 1e-8 rad (the paper's N(0, 1e-3) "
-                        "read as a standard deviation); 'paper-variance' = read as a variance; 'none'")
+                        "read as a standard deviation); 'paper-variance' = read as a variance; 'tracker' = a laser "
+                        "tracker, 2e-5 m + 5 ppm of the distance, 0.01 deg, encoder 5e-6 rad; 'none'")
     for name, unit, what in (("pos", "M", "position"), ("rot", "RAD", "orientation"), ("enc", "RAD", "encoder")):
         limit, why = MAX_NOISE[f"sigma_{name}"]
         p.add_argument(f"--sigma-{name}", type=number(minimum=0, maximum=limit, why=why), metavar=unit,
                        help=f"{what} noise standard deviation [{unit.lower()}] (at most {limit:g})")
+    p.add_argument("--sigma-ppm", type=number(minimum=0, maximum=MAX_PPM[0], why=MAX_PPM[1]), metavar="PPM",
+                   help="distance-dependent position noise [ppm of the measured point's distance from the tracker "
+                        "frame's origin]: sigma = --sigma-pos + PPM * 1e-6 * distance (default: the preset's, 0 "
+                        "except 'tracker': 5)")
 
 
 def add_error_arguments(p):
@@ -58,6 +63,7 @@ def run(args):
     problem = problem_from_args(args)
     q = read_configurations(args.design, problem)
     s_pos, s_rot, s_enc = noise_levels(args.noise, args.sigma_pos, args.sigma_rot, args.sigma_enc)
+    ppm = noise_ppm(args.noise, args.sigma_ppm)
     truth_rng, noise_rng = np.random.SeedSequence(args.seed).spawn(2)
     if args.truth:
         p_true = read_truth(args.truth, problem)
@@ -65,12 +71,14 @@ def run(args):
         p_true = true_parameters(problem, angle=args.angle_error * deg, length=args.length_error,
                                  distribution=args.error_distribution, rng=np.random.default_rng(truth_rng))
     meas = simulate_measurements(problem, q, p_true, sigma_pos=s_pos, sigma_rot=s_rot, sigma_enc=s_enc,
-                                 rng=np.random.default_rng(noise_rng))
+                                 sigma_pos_ppm=ppm, rng=np.random.default_rng(noise_rng))
     files = {args.out: measurements_csv(problem, meas)}  # refuses non-finite values
     if args.truth_out:
         files[args.truth_out] = to_json(truth_dict(problem, p_true, seed=args.seed))
     write_outputs(files)  # all or nothing
-    msg = (f"wrote {args.out}: {len(meas)} measurements, noise sigma_pos {s_pos:g} m, sigma_rot {s_rot:g} rad, "
+    pos_noise = f"{s_pos:g} m" + (f" + {ppm:g} ppm" if ppm else "")
+    rot_noise = f", sigma_rot {s_rot:g} rad" if problem.measurement == "pose" else ""
+    msg = (f"wrote {args.out}: {len(meas)} measurements, noise sigma_pos {pos_noise}{rot_noise}, "
            f"sigma_enc {s_enc:g} rad, seed {args.seed}")
     if args.truth_out:
         msg += f"; truth in {args.truth_out}"

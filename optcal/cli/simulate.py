@@ -95,6 +95,7 @@ def run(args):
     sizes = _sizes(args.sizes, problem) if args.sweep else None
     common = dict(runs=args.runs, n_validation=args.validation, rng=args.seed, workers=args.workers,
                   noise=args.noise, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot, sigma_enc=args.sigma_enc,
+                  sigma_pos_ppm=args.sigma_ppm,
                   angle_error=args.angle_error * deg, length_error=args.length_error,
                   error_distribution=args.error_distribution, method=args.method, weighting=args.weighting,
                   progress=sys.stderr.isatty() and not args.json)
@@ -122,7 +123,8 @@ def run(args):
     if study is not None:
         s = study.settings
         out.append(f"{problem.name}: {args.runs} runs, {args.validation} validation configurations, noise "
-                   f"sigma_pos {s['sigma_pos']:g} m, sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
+                   f"sigma_pos {s['sigma_pos']:g} m" + (f" + {s['sigma_pos_ppm']:g} ppm" if s['sigma_pos_ppm'] else "")
+                   + f", sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
                    f"errors {args.angle_error:g} deg / {args.length_error:g} m ({args.error_distribution}), "
                    f"{args.method}, weighting {args.weighting}, seed {args.seed}")
         out.append(study.table())

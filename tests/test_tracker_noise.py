@@ -1,0 +1,210 @@
+"""Distance-dependent (laser-tracker) position noise: simulation, per-measurement weights in identify, CLI.
+
+References: the noise formula σ = a + b·1e-6·‖p‖ with ‖p‖ from the plain-numpy kinematics of
+tests/reference.py; weighted least squares solved again by scipy.optimize.least_squares on that
+kinematics; the Monte-Carlo spread of the estimates.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+import optcal as oc
+from optcal.cli import main
+from optcal.measurements import NOISE_PRESETS, noise_ppm, position_sigma, simulate_measurements
+from optcal.simulation import random_configurations
+
+import reference
+
+
+@pytest.fixture(scope="module")
+def p4pos():
+    """The paper's 4-DOF robot, position only: the measured point 0 to 1.1 m from the base origin."""
+    return oc.load_problem("paper_4dof", measurement="position")
+
+
+def _distance(problem, q, p):
+    return np.array([np.linalg.norm(reference.fk(problem.robot, qi, p)[:3, 3]) for qi in q])
+
+
+def test_tracker_preset_numbers():
+    t = NOISE_PRESETS["tracker"]
+    assert t["sigma_pos"] == 2e-5 and t["sigma_pos_ppm"] == 5.0          # 0.02 mm + 5 ppm
+    assert t["sigma_rot"] == pytest.approx(np.radians(0.01), rel=1e-15)  # 0.01 deg
+    assert t["sigma_enc"] == 5e-6
+    assert all(NOISE_PRESETS[k]["sigma_pos_ppm"] == 0 for k in ("paper", "paper-variance", "none"))
+    assert noise_ppm("tracker") == 5.0 and noise_ppm("paper") == 0.0 and noise_ppm("paper", 7) == 7.0
+    np.testing.assert_allclose(position_sigma(2e-5, 5.0, [[2.0, 0, 0], [0, 0, -1.0]]), [3e-5, 2.5e-5], rtol=1e-15)
+    for bad, match in ((-1, "non-negative"), (2e4, "too large"), ("5", "must be a number")):
+        with pytest.raises(oc.OptcalError, match=match):
+            noise_ppm("tracker", bad)
+
+
+def test_simulated_noise_std_follows_the_distance(p4pos):
+    """Three configurations at different distances, 4000 draws each: std per coordinate = a + b·d.
+
+    The standard error of a standard deviation from N = 4000 normal draws is σ/√(2N) = 1.1 % of σ; the
+    tolerance is 5 % (4.5 standard errors)."""
+    pool = random_configurations(p4pos, 200, rng=2)
+    d_pool = _distance(p4pos, pool, p4pos.model.nominal)
+    q3 = pool[np.argsort(d_pool)[[2, 100, 197]]]   # near, middle and far
+    d = _distance(p4pos, q3, p4pos.model.nominal)
+    assert d.max() > 3 * d.min()   # the distances differ enough for the ppm term to show
+    a, b = 1e-6, 200.0             # 200 ppm: the distance term dominates
+    reps = 4000
+    q = np.repeat(q3, reps, axis=0)
+    meas = simulate_measurements(p4pos, q, sigma_pos=a, sigma_pos_ppm=b, rng=3)
+    err = meas.position - p4pos.model.fk_batch(q)[:, :3, 3]
+    for k in range(3):
+        block = err[k * reps:(k + 1) * reps]
+        np.testing.assert_allclose(block.std(axis=0, ddof=1), a + b * 1e-6 * d[k], rtol=0.05)
+        assert np.all(np.abs(block.mean(axis=0)) < 4.5 * (a + b * 1e-6 * d[k]) / np.sqrt(reps))
+    # ppm = 0 draws exactly what the constant-sigma simulation draws (same streams)
+    m0 = simulate_measurements(p4pos, q3, sigma_pos=a, rng=4)
+    m1 = simulate_measurements(p4pos, q3, sigma_pos=a, sigma_pos_ppm=0.0, rng=4)
+    np.testing.assert_array_equal(m0.position, m1.position)
+
+
+def test_simulated_noise_refuses_bad_ppm(p4pos):
+    q = random_configurations(p4pos, 3, rng=0)
+    with pytest.raises(oc.OptcalError, match="sigma_pos_ppm"):
+        simulate_measurements(p4pos, q, sigma_pos_ppm=-1)
+    with pytest.raises(oc.OptcalError, match="too large"):
+        simulate_measurements(p4pos, q, sigma_pos_ppm=1e5)
+
+
+def _truth(problem, seed):
+    return problem.model.nominal + oc.parameter_errors(problem, angle=0.05 * oc.deg, length=5e-4, rng=seed)
+
+
+def _scipy_weighted_fit(problem, q, measured, sigma):
+    """Weighted nonlinear least squares on the plain-numpy kinematics: min Σ ‖(p_meas − p(q, x)) / σ_i‖²."""
+    idx = problem.param_index
+    p0 = problem.model.nominal.copy()
+
+    def residual(x):
+        p = p0.copy()
+        p[idx] = x
+        pred = np.array([reference.fk(problem.robot, qi, p)[:3, 3] for qi in q])
+        return ((measured - pred) / sigma[:, None]).ravel()
+
+    sol = least_squares(residual, p0[idx], xtol=1e-15, ftol=1e-15, gtol=1e-15, method="lm")
+    assert sol.success
+    return sol.x
+
+
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+def test_identify_weights_each_measurement_by_its_own_sigma(p4pos, method):
+    """The estimate is the σ_i-weighted least-squares solution (σ_i from the measured point's distance),
+    the same as scipy finds on independent kinematics; constant weights give another estimate."""
+    q = random_configurations(p4pos, 70, rng=5)   # 70 > 64: the IPOPT map's padding carries weights too
+    a, b = 1e-6, 100.0
+    p_true = _truth(p4pos, 6)
+    meas = simulate_measurements(p4pos, q, p_true, sigma_pos=a, sigma_pos_ppm=b, rng=7)
+    res = oc.identify(p4pos, q, meas, method=method, sigma_pos=a, sigma_pos_ppm=b)
+    assert res.success, res.message
+    sigma = a + b * 1e-6 * np.linalg.norm(meas.position, axis=1)
+    np.testing.assert_allclose(res.sigma_position, sigma, rtol=1e-14)
+    x_ref = _scipy_weighted_fit(p4pos, q, meas.position, sigma)
+    assert np.all(np.abs(res.x - x_ref) < 1e-3 * res.x_std), np.max(np.abs(res.x - x_ref) / res.x_std)
+    plain = oc.identify(p4pos, q, meas, method=method, sigma_pos=a + b * 1e-6 * 0.7)
+    assert np.max(np.abs(plain.x - x_ref) / res.x_std) > 0.05   # the weights make a difference
+    assert res.to_dict()["sigma_pos_ppm"] == b and len(res.to_dict()["sigma_position"]) == 70
+
+
+def test_per_measurement_sigma_covariance_matches_monte_carlo(p4pos):
+    """300 noisy runs with σ_i = 1 µm + 100 ppm: the spread of the estimates equals the reported std (15 %),
+    s² ≈ 1, and the σ_i-weighted estimates scatter less than constant-weighted ones (Gauss–Markov)."""
+    q = random_configurations(p4pos, 16, rng=8)
+    a, b = 1e-6, 100.0
+    p_true = _truth(p4pos, 9)
+    idx = p4pos.param_index
+    rng = np.random.default_rng(10)
+    est, est_plain, stds, s2 = [], [], [], []
+    for _ in range(300):
+        meas = simulate_measurements(p4pos, q, p_true, sigma_pos=a, sigma_pos_ppm=b, rng=rng)
+        res = oc.identify(p4pos, q, meas, method="lls", sigma_pos=a, sigma_pos_ppm=b)
+        assert res.success
+        est.append(res.x)
+        stds.append(res.x_std)
+        s2.append(res.s2)
+        est_plain.append(oc.identify(p4pos, q, meas, method="lls", sigma_pos=6e-5).x)
+    est, est_plain = np.array(est), np.array(est_plain)
+    empirical = est.std(axis=0, ddof=1)
+    np.testing.assert_allclose(empirical / np.sqrt(np.mean(np.square(stds), axis=0)), 1.0, atol=0.15)
+    assert abs(np.mean(s2) - 1.0) < 0.06
+    assert np.all(np.abs(est.mean(axis=0) - p_true[idx]) < 4 * empirical / np.sqrt(len(est)))
+    assert np.sum(empirical**2 / est_plain.std(axis=0, ddof=1) ** 2) < 0.9 * len(idx)
+
+
+def test_sigma_check_and_outliers_use_each_measurements_sigma(p4pos):
+    q = random_configurations(p4pos, 40, rng=11)
+    a, b = 1e-6, 200.0
+    p_true = _truth(p4pos, 12)
+    meas = simulate_measurements(p4pos, q, p_true, sigma_pos=a, sigma_pos_ppm=b, rng=13)
+    good = oc.identify(p4pos, q, meas, method="lls", sigma_pos=a, sigma_pos_ppm=b)
+    assert good.warnings == [] and good.outliers == []
+    assert 1 / 1.5 < good.sigma_factor["position"] < 1.5
+    # the same data weighted with the constant part only: the residuals are far larger than assumed
+    small = oc.identify(p4pos, q, meas, method="lls", sigma_pos=a)
+    assert small.sigma_factor["position"] > 3 and "sigma_pos" in small.warnings[0]
+    # a 10-sigma error at a near point (0.3 m) is an outlier for its own sigma, invisible at the farthest's
+    dist = np.linalg.norm(meas.position, axis=1)
+    near = int(np.argsort(dist)[5])
+    assert 0.25 < dist[near] < 0.35 and dist.max() > 1.0
+    pos = meas.position.copy()
+    pos[near] += 10 * (a + b * 1e-6 * dist[near]) * np.array([1.0, 0.0, 0.0])
+    bad = oc.identify(p4pos, q, pos, method="lls", sigma_pos=a, sigma_pos_ppm=b)
+    assert [o["measurement"] for o in bad.outliers] == [near + 1]
+    assert oc.identify(p4pos, q, pos, method="lls", sigma_pos=a + b * 1e-6 * dist.max()).outliers == []
+    # ppm in the σ check's message and suggestion
+    off = oc.identify(p4pos, q, meas, method="lls", sigma_pos=a / 10, sigma_pos_ppm=b / 10)
+    assert any("ppm" in w and "sigma_pos_ppm" in w for w in off.warnings), off.warnings
+
+
+def test_cli_tracker_noise_measure_identify(tmp_path):
+    design = tmp_path / "d.csv"
+    problem = oc.load_problem("paper_4dof", measurement="position")
+    oc.write_configurations_csv(design, problem, random_configurations(problem, 20, rng=14))
+    out, truth = tmp_path / "m.csv", tmp_path / "t.json"
+    assert main(["measure", "paper_4dof", "--measurement", "position", "--design", str(design), "--truth-errors",
+                 "paper", "--angle-error", "0.05", "--length-error", "0.0005", "--error-distribution", "normal",
+                 "--truth-out", str(truth), "--noise", "tracker", "--out", str(out)]) == 0
+    params = tmp_path / "p.json"
+    assert main(["identify", "paper_4dof", "--measurement", "position", "--measurements", str(out), "--noise",
+                 "tracker", "--method", "lls", "--out", str(params)]) == 0
+    data = json.loads(params.read_text())
+    assert data["sigma_pos"] == 2e-5 and data["sigma_pos_ppm"] == 5.0
+    meas = oc.read_measurements(out, problem)
+    np.testing.assert_allclose(data["sigma_position"], 2e-5 + 5e-6 * np.linalg.norm(meas.position, axis=1),
+                               rtol=1e-12)
+    p_true = oc.measurements.read_truth(truth, problem)
+    z = [(data["parameters"][n] - p_true[i]) / data["std"][n] for n, i in zip(problem.parameters, problem.param_index)]
+    assert np.max(np.abs(z)) < 5
+    # --sigma-ppm overrides the preset
+    assert main(["identify", "paper_4dof", "--measurement", "position", "--measurements", str(out), "--noise",
+                 "tracker", "--sigma-ppm", "0", "--method", "lls", "--out", str(params)]) == 0
+    assert json.loads(params.read_text())["sigma_pos_ppm"] == 0.0
+
+
+@pytest.mark.parametrize("argv", [
+    ["identify", "paper_4dof", "--measurements", "M", "--sigma-ppm", "-1"],
+    ["identify", "paper_4dof", "--measurements", "M", "--sigma-ppm", "1e9"],
+    ["measure", "paper_4dof", "--design", "D", "--truth-errors", "paper", "--out", "o.csv", "--sigma-ppm", "nan"],
+    ["simulate", "paper_4dof", "--random", "5", "--sigma-ppm", "abc"],
+])
+def test_cli_bad_ppm_is_one_line_exit_2(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--sigma-ppm" in err
+
+
+def test_study_with_tracker_noise(p4pos):
+    """The study draws ppm noise and weights by it: a larger ppm, a larger position error after calibration."""
+    q = random_configurations(p4pos, 15, rng=15)
+    small = oc.simulate_study(p4pos, {"d": q}, runs=20, rng=0, noise="tracker", sigma_pos_ppm=0.0)
+    large = oc.simulate_study(p4pos, {"d": q}, runs=20, rng=0, noise="tracker", sigma_pos_ppm=100.0)
+    assert small.settings["sigma_pos_ppm"] == 0.0 and large.settings["weight_pos_ppm"] == 100.0
+    assert large.designs[0].delta_mean.mean() > 1.5 * small.designs[0].delta_mean.mean()
