@@ -35,6 +35,7 @@ _EXPORTS = {
     "measurements": ("Measurements", "parameter_errors", "read_measurements", "simulate_measurements",
                      "write_measurements"),
     "simulation": ("StudySettings", "simulate_study", "size_sweep"),
+    "validation": ("ValidationResult", "validate"),
     "plan": ("PlanResult", "home_configuration", "order_plan"),
     "export": ("EXPORTERS", "export_plan", "register_exporter"),
     "doe": ("Pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",

@@ -19,6 +19,8 @@ function                               shows (paper figure)
 :func:`plot_study`                     13–16 in one figure
 :func:`plot_plan`                      a measurement plan: joint angles along the sequence before / after
                                        ordering, and the cumulative travel (:func:`optcal.order_plan`)
+:func:`plot_validation`                position errors on validation configurations before / after
+                                       calibration, mean and max marked (:func:`optcal.validate`)
 =====================================  ==================================================================
 
 Lines and markers carry labels (``"O1 mean"``, ``"n"``, ``"O1_min"``, a design's name, …) so that a
@@ -31,8 +33,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
-           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_plan", "save_figure",
-           "figure_png"]
+           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_plan", "plot_validation",
+           "save_figure", "figure_png"]
 
 class OptcalFigure(Figure):
     """A matplotlib Figure that shows itself in Jupyter (``_repr_png_``) without a pyplot backend."""
@@ -475,6 +477,61 @@ def plot_plan(plan, *, title=None):
     ax_c.grid(alpha=0.3)
     ax_c.legend(fontsize=8)
     fig.suptitle(title or f"{plan.problem}: measurement plan, {plan.n} configurations ({plan.n_distinct} distinct)")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# validation
+
+
+def plot_validation(result, *, title=None):
+    """Position errors on validation configurations before and after calibration (:func:`optcal.validate`).
+
+    Parameters
+    ----------
+    result : ValidationResult
+
+    Returns
+    -------
+    Figure
+        Axes 0: histograms of the errors before (label ``"before"``) and after (``"after"``) calibration on
+        log-spaced bins (log error axis [mm]), with vertical lines at each one's mean (``"before mean"``,
+        ``"after mean"``, dashed) and max (``"before max"``, ``"after max"``, dotted). Axes 1: the errors
+        sorted, against the share of configurations with a smaller error (%), log error axis, the mean and
+        max marked as horizontal lines with the same labels.
+    """
+    before = np.asarray(result.error_before_mm, dtype=float)
+    after = np.asarray(result.error_after_mm, dtype=float)
+    positive = np.concatenate([before[before > 0], after[after > 0]])
+    lo = float(positive.min()) if positive.size else 1e-6
+    hi = float(positive.max()) if positive.size else 1.0
+    lo, hi = lo / 1.5, max(hi * 1.5, lo * 10)
+    bins = np.geomspace(lo, hi, 50)
+    fig = OptcalFigure(figsize=(12, 4.6), layout="constrained")
+    ax_h, ax_s = fig.subplots(1, 2)
+    share = (np.arange(1, before.size + 1) - 0.5) / before.size * 100
+    for errors, label, color in ((before, "before", "tab:red"), (after, "after", "tab:blue")):
+        summary = result.before if label == "before" else result.after
+        ax_h.hist(np.clip(errors, lo, hi), bins=bins, color=color, alpha=0.55, label=label)
+        ax_h.axvline(summary["mean"], color=color, ls="--", lw=1.5, label=f"{label} mean")
+        ax_h.axvline(summary["max"], color=color, ls=":", lw=1.5, label=f"{label} max")
+        ax_s.plot(share[:errors.size], np.sort(errors), color=color, lw=1.5, label=label)
+        ax_s.axhline(summary["mean"], color=color, ls="--", lw=1, label=f"{label} mean")
+        ax_s.axhline(summary["max"], color=color, ls=":", lw=1, label=f"{label} max")
+    ax_h.set_xscale("log")
+    ax_h.set(xlabel="position error [mm]", ylabel="configurations")
+    ax_h.set_title(f"mean {result.before['mean']:.3g} → {result.after['mean']:.3g} mm, "
+                   f"max {result.before['max']:.3g} → {result.after['max']:.3g} mm", fontsize=10)
+    ax_h.legend(fontsize=7)
+    ax_h.grid(alpha=0.3, which="both")
+    ax_s.set_yscale("log")
+    ax_s.set(xlabel="configurations with a smaller error [%]", ylabel="position error [mm] (sorted)",
+             xlim=(0, 100))
+    ax_s.legend(fontsize=7, loc="upper left")
+    ax_s.grid(alpha=0.3, which="both")
+    against = "measured" if result.source == "measurements" else "true"
+    fig.suptitle(title or f"{result.problem}: position error on {result.n} validation configurations "
+                          f"(predicted vs {against}), before and after calibration")
     return fig
 
 

@@ -36,6 +36,7 @@ COMMANDS += ["identify", "measure", "simulate"]  # optcal/cli/{identify,measure,
 COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
 COMMANDS.append("report")  # optcal/cli/report.py
 COMMANDS.append("plan")  # optcal/cli/plan.py
+COMMANDS.append("validate")  # optcal/cli/validate.py
 
 
 INTERNAL_ERROR = 3
