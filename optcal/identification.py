@@ -926,6 +926,9 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
         if factor > chi2_factor and above < _CHI2_ALPHA:
             off.append(f"{block} residuals are {factor:.3g}x the assumed {assumed} "
                        f"(they suggest {suggested}, a first estimate: re-run with it)")
+        elif factor == 0:   # exact data (simulated without noise): nothing to suggest, and no division by 0
+            off.append(f"{block} residuals are zero: the data fit exactly (noise-free data?), far below the "
+                       f"assumed {assumed}")
         elif factor < 1 / chi2_factor and below < _CHI2_ALPHA:
             off.append(f"{block} residuals are {factor:.3g}x the assumed {assumed}, "
                        f"{1 / factor:.3g}x smaller (they suggest {suggested}, a first estimate: re-run with it)")

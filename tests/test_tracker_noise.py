@@ -164,6 +164,13 @@ def test_sigma_check_and_outliers_use_each_measurements_sigma(p4pos):
     assert any("ppm" in w and "sigma_pos_ppm" in w for w in off.warnings), off.warnings
 
 
+def test_exact_data_warn_instead_of_dividing_by_zero(p4pos):
+    q = random_configurations(p4pos, 12, rng=16)
+    res = oc.identify(p4pos, simulate_measurements(p4pos, q, rng=1), method="lls")   # nominal robot, no noise
+    assert res.success and res.sigma_factor["position"] == 0
+    assert any("residuals are zero" in w for w in res.warnings)
+
+
 def test_cli_tracker_noise_measure_identify(tmp_path):
     design = tmp_path / "d.csv"
     problem = oc.load_problem("paper_4dof", measurement="position")
