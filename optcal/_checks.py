@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import OptcalError
 
-__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "real_array",
+__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "vector3", "real_array",
            "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE", "executor"]
 
 
@@ -30,6 +30,17 @@ def finite(value, what):
     if not math.isfinite(value):
         raise OptcalError(f"{what} must be finite, got {value}")
     return value
+
+
+def vector3(value, what):
+    """Three finite floats, as a tuple."""
+    try:
+        values = tuple(value)
+    except TypeError:
+        raise OptcalError(f"{what} must be three numbers, got {value!r}") from None
+    if len(values) != 3:
+        raise OptcalError(f"{what} must be three numbers, got {len(values)}")
+    return tuple(finite(v, what) for v in values)
 
 
 def positive(value, what):

@@ -47,18 +47,8 @@ TOL = 1e-9
 _CHUNK = 8192
 
 
-def _vec3(value, what):
-    try:
-        values = tuple(value)
-    except TypeError:
-        raise OptcalError(f"{what} must be three numbers, got {value!r}") from None
-    if len(values) != 3:
-        raise OptcalError(f"{what} must be three numbers, got {len(values)}")
-    return tuple(_checks.finite(v, what) for v in values)
-
-
 def _unit(value, what):
-    v = np.array(_vec3(value, what))
+    v = np.array(_checks.vector3(value, what))
     norm = float(np.linalg.norm(v))
     if norm < 1e-12:
         raise OptcalError(f"{what} must not be zero")
@@ -116,7 +106,7 @@ class Cell:
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
         if self.tracker_position is not None:
-            set_("tracker_position", _vec3(self.tracker_position, "cell tracker_position"))
+            set_("tracker_position", _checks.vector3(self.tracker_position, "cell tracker_position"))
         for name in ("r_min", "r_max"):
             if getattr(self, name) is not None:
                 set_(name, _checks.non_negative(getattr(self, name), f"cell {name} [m]"))
@@ -128,7 +118,7 @@ class Cell:
             except (TypeError, ValueError):
                 raise OptcalError(f"cell box must be ((x_min, y_min, z_min), (x_max, y_max, z_max)), "
                                   f"got {self.box!r}") from None
-            lo, hi = _vec3(lo, "cell box corner"), _vec3(hi, "cell box corner")
+            lo, hi = _checks.vector3(lo, "cell box corner"), _checks.vector3(hi, "cell box corner")
             if not all(a < b for a, b in zip(lo, hi)):
                 raise OptcalError(f"cell box needs min < max on every axis, got {lo} and {hi}")
             set_("box", (lo, hi))

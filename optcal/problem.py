@@ -25,16 +25,6 @@ _JOINT_PARAMS, _TABLE_PARAMS, _FRAME_PARAMS, _UNITS = JOINT_PARAMS, TABLE_PARAMS
 _finite = _checks.finite
 
 
-def _vector3(value, what):
-    try:
-        values = tuple(value)
-    except TypeError:
-        raise OptcalError(f"{what} must be three numbers, got {value!r}") from None
-    if len(values) != 3:
-        raise OptcalError(f"{what} must be three numbers, got {len(values)}")
-    return tuple(_finite(v, what) for v in values)
-
-
 MAX_GRID_VALUES = 1_000_000
 """Most candidate values one joint's grid may have (:meth:`Joint.grid`)."""
 
@@ -92,7 +82,7 @@ class Joint:
         for name in _TABLE_PARAMS:
             object.__setattr__(self, name, _finite(getattr(self, name), f"joint parameter {name}"))
         for name in ("xyz", "rpy", "axis"):
-            object.__setattr__(self, name, _vector3(getattr(self, name), f"joint {name}"))
+            object.__setattr__(self, name, _checks.vector3(getattr(self, name), f"joint {name}"))
         if self.convention == "urdf":
             if any(getattr(self, name) != 0.0 for name in _TABLE_PARAMS):
                 raise OptcalError("urdf joints have no alpha, a, theta, d, beta: give xyz, rpy and axis")
@@ -178,7 +168,7 @@ class Frame:
         for name in _FRAME_PARAMS:
             object.__setattr__(self, name, _finite(getattr(self, name), f"frame parameter {name}"))
         for name in ("xyz", "rpy"):
-            object.__setattr__(self, name, _vector3(getattr(self, name), f"frame origin {name}"))
+            object.__setattr__(self, name, _checks.vector3(getattr(self, name), f"frame origin {name}"))
 
     @property
     def has_origin(self):

@@ -103,3 +103,18 @@ def jacobian_fd(robot, q, p, index, measurement="pose", h=1e-6):
 TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
               [134.4, 180, -60, 180], [90, -60, 70, -144], [148.5, 152, 170, 180], [-92, -40, 165, 0],
               [-90, 180, 180, 180], [148.5, 0, -158, 30]]
+
+
+def criterion_value(name, M, W=None):
+    """A design criterion's score of M by direct m×m computation (the brute-force reference for the rank-q
+    updates): O3 = λmin, D = log det, A = −tr M⁻¹, V = −tr(W M⁻¹); −inf where M is not positive definite."""
+    M = 0.5 * (M + M.T)
+    if name == "O3":
+        return np.linalg.eigvalsh(M)[0]
+    sign, ld = np.linalg.slogdet(M)
+    if name == "D":
+        return ld if sign > 0 else -np.inf
+    if np.linalg.eigvalsh(M)[0] <= 0:
+        return -np.inf
+    Minv = np.linalg.inv(M)
+    return -np.trace(Minv) if name == "A" else -np.trace(W @ Minv)

@@ -5,22 +5,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import optcal as oc
+from reference import criterion_value
 from optcal.doe._pool import pd_factor, update_terms
 from optcal.doe.criteria import CRITERIA, criterion_name, make_criterion, validation_weight, weight_rows
-
-
-def _direct(name, M, W=None):
-    """The criterion's score by a direct m×m computation (the reference)."""
-    M = 0.5 * (M + M.T)
-    if name == "O3":
-        return np.linalg.eigvalsh(M)[0]
-    sign, ld = np.linalg.slogdet(M)
-    if name == "D":
-        return ld if sign > 0 else -np.inf
-    if np.linalg.eigvalsh(M)[0] <= 0:
-        return -np.inf
-    Minv = np.linalg.inv(M)
-    return -np.trace(Minv) if name == "A" else -np.trace(W @ Minv)
 
 
 def _random_case(seed, m, q, k):
@@ -41,7 +28,7 @@ def test_additions_equal_direct_evaluation(seed, m, q, k, name):
     vals, lds = crit.add_scores(M, J)
     for c in range(k):
         M1 = M + J[c].T @ J[c]
-        ref = _direct(name, M1, W)
+        ref = criterion_value(name, M1, W)
         np.testing.assert_allclose(vals[c], ref, rtol=1e-9, atol=1e-12 * abs(ref))
         np.testing.assert_allclose(lds[c], np.linalg.slogdet(M1)[1], rtol=1e-9)
 
@@ -56,7 +43,7 @@ def test_removals_equal_direct_evaluation(seed, m, q, k, name):
     vals, lds = crit.remove_scores(M, J)
     for c in range(k):
         M1 = M - J[c].T @ J[c]
-        ref = _direct(name, M1, W)
+        ref = criterion_value(name, M1, W)
         np.testing.assert_allclose(vals[c], ref, rtol=1e-9, atol=1e-12 * abs(ref))
         np.testing.assert_allclose(lds[c], np.linalg.slogdet(M1)[1], rtol=1e-9)
 
@@ -84,8 +71,8 @@ def test_value_of_stacks_equals_direct():
     W = R @ R.T
     for name in CRITERIA:
         crit = make_criterion(name, W if name == "V" else None)
-        np.testing.assert_allclose(crit.value(Ms), [_direct(name, M, W) for M in Ms], rtol=1e-10)
-        np.testing.assert_allclose(crit.value(Ms[0]), _direct(name, Ms[0], W), rtol=1e-10)
+        np.testing.assert_allclose(crit.value(Ms), [criterion_value(name, M, W) for M in Ms], rtol=1e-10)
+        np.testing.assert_allclose(crit.value(Ms[0]), criterion_value(name, Ms[0], W), rtol=1e-10)
     singular = np.diag([1.0, 2.0, 0.0, 3.0, 1.0, 1.0])
     assert make_criterion("A").value(singular) == -np.inf
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import optcal as oc
+from reference import criterion_value
 from optcal.doe._pool import (Pool, add_lmin_exact, add_logdet_exact, add_logdet_lemma, information, pd_factor,
                                  logdet_threshold, o1_from_logdet, rayleigh_ritz_upper, slogdet_pd)
 from optcal.doe.certificate import o1_upper_bound, o3_upper_bound
@@ -143,20 +144,6 @@ from optcal.doe import _pool as pool_module  # noqa: E402
 from optcal.doe.criteria import validation_weight  # noqa: E402
 
 
-def _direct_value(name, M, W=None):
-    """Criterion score by direct m×m evaluation (the brute-force reference)."""
-    M = 0.5 * (M + M.T)
-    if name == "O3":
-        return np.linalg.eigvalsh(M)[0]
-    sign, ld = np.linalg.slogdet(M)
-    if name == "D":
-        return ld if sign > 0 else -np.inf
-    if np.linalg.eigvalsh(M)[0] <= 0:
-        return -np.inf
-    Minv = np.linalg.inv(M)
-    return -np.trace(Minv) if name == "A" else -np.trace(W @ Minv)
-
-
 @pytest.fixture(scope="module")
 def pool500(pool4):
     """500 candidates of the 60°-grid 4-DOF pool, and a validation weight from 40 other candidates."""
@@ -166,7 +153,7 @@ def pool500(pool4):
 
 
 def _exhaustive_addition(name, J, S, M, thr, W):
-    vals = np.array([_direct_value(name, M + Jc.T @ Jc, W) for Jc in J])
+    vals = np.array([criterion_value(name, M + Jc.T @ Jc, W) for Jc in J])
     lds = np.array([np.linalg.slogdet(M + Jc.T @ Jc)[1] for Jc in J])
     ok = np.ones(len(J), bool)
     ok[S] = False
@@ -207,7 +194,7 @@ def test_every_criterion_picks_the_exhaustive_best_removal(pool500, name, seed):
     S1 = np.sort(np.random.default_rng(seed + 10).choice(len(J), 9, replace=False))
     M1 = information(J[S1])
     Wc = W if name == "V" else None
-    vals = np.array([_direct_value(name, M1 - J[k].T @ J[k], Wc) for k in S1])
+    vals = np.array([criterion_value(name, M1 - J[k].T @ J[k], Wc) for k in S1])
     lds = np.array([np.linalg.slogdet(M1 - J[k].T @ J[k])[1] for k in S1])
     for thr in (-math.inf, float(np.median(lds)) + 1e-7):
         v = np.where(lds >= thr, vals, -np.inf)
@@ -250,7 +237,7 @@ def test_detmax_reaches_the_exhaustive_optimum_on_a_tiny_pool(tiny40, name):
     Wc = W if name == "V" else None
     r = exchange_design(J, 3, None, name, W=Wc, n_tries=20, rng=0)
     best = vals[name].max()
-    np.testing.assert_allclose(r.value, _direct_value(name, information(J[r.indices]), Wc), rtol=1e-10)
+    np.testing.assert_allclose(r.value, criterion_value(name, information(J[r.indices]), Wc), rtol=1e-10)
     assert r.value <= best + 1e-9 * abs(best)
     ratio = _index(name, r.value) / _index(name, best)
     # measured (seed 0, 20 tries; DETMAX is a local search): O3 99.91 %, O1 100 %, tr M⁻¹ 100 %,
