@@ -418,6 +418,143 @@ Makefile (`make -C <dir>`). The generated code computes exactly the Python model
 to 1e-12)."""),
 ]
 
+# ------------------------------------------------------------------------------------------------
+NOTEBOOKS["06_industrial_arm"] = [
+    ("md", """\
+# 6. An industrial arm, end to end: a UR5 and a laser tracker
+
+One calibration from the robot's URDF to the accuracy it reaches, on a Universal Robots UR5
+(`problems/urdf/ur5.urdf`) measured by a **laser tracker** that sees **one reflector** on the flange:
+
+1. the problem: the URDF chain, an unknown tracker frame and reflector offset (both identified with
+   the robot), the cell (tracker range, the table, the reflector's acceptance cone, self-collision);
+2. identifiability: which parameters a position-only tracker can identify;
+3. design: which configurations to measure, position-only and, for comparison, with a six-degree-of-freedom
+   probe (pose), each with its optimality certificate;
+4. the measuring order and a URScript program for the controller;
+5. a rehearsal: a "true" robot with realistic errors (0.5 mm on lengths, 0.05° on angles) measured by a
+   tracker with 0.02 mm + 5 ppm noise, identification, and the position error on 1000 validation
+   configurations before and after calibration.
+
+The same steps on the command line are in the README (*A worked example: a UR5 and a laser tracker*).
+`problems/ur5_cell.py` declares the problem in a few lines (modelled on `problems/ur5e_cell.py`)."""),
+    ("code", SETUP + """
+import tempfile
+from pathlib import Path
+from optcal.plots import plot_design_robot, plot_plan, plot_validation
+
+# QUICK (the test suite): the grid exchange only, two tries, fewer validation configurations
+DESIGN_OPTIONS = dict(shrink=False, polish=False, n_tries=2) if QUICK else {}
+N_VALIDATION = 300 if QUICK else 1000
+OUT = Path(tempfile.mkdtemp(prefix="optcal_ur5_"))   # where the exported files go"""),
+    ("md", """\
+### 1. The problem
+`ur5_cell` reads the chain `base_link → tool0` from the URDF: every joint keeps its URDF origin and axis
+and gets six error parameters (a small translation and rotation of its origin, nominal 0). The base frame
+is the tracker-to-robot transform, known only roughly (set-up measurement); the tool frame carries the
+reflector, 5 cm off the flange axis. `parameters="auto"` declares a maximal identifiable subset. The cell,
+in the robot's base frame: tracker at (2.5, 0.3, 0.5) m with a 0.5–10 m range, the table top at z = 0
+(reflector and joint origins at z ≥ 5 cm), the reflector facing the tracker within ±30°, configurations
+at least 5° apart, no self-collision on the URDF's meshes (when pinocchio is installed)."""),
+    ("code", """\
+problem = oc.load_problem("ur5_cell")          # position-only by default
+print(f"{problem.name}: {problem.robot.n_joints} joints, {problem.measurement} measurement, "
+      f"{problem.n_params} declared parameters")
+print("declared:", ", ".join(problem.parameters))
+print("cell:", problem.cell.describe(problem))
+pool = oc.Pool(problem)
+print("candidate pool:", pool.describe())"""),
+    ("md", """\
+### 2. Identifiability
+Rank-revealing QR of the identification Jacobian stacked at random configurations. A position-only
+tracker identifies 4R + 2P + 3 = 27 parameters of a 6R arm with base and tool frames: the robot's 18, the
+tracker frame's 6 and the reflector offset's 3. The rotation of the tool frame (`tool_rx … tool_rz`) is
+invisible to one reflector, and the first joint's errors are absorbed by the tracker frame."""),
+    ("code", """\
+report = oc.identifiability_report(problem)
+d, c = report["declared"], report["complete"]
+print(f"declared: {d['count']} parameters, rank {d['rank']}, full rank: {d['full_rank']}")
+print(f"complete rank {c['formula']} = {c['rank']}: reached = {c['reached']}")
+print("not identifiable (fixed at nominal):", ", ".join(report["full"]["redundant"]))"""),
+    ("md", """\
+### 3. Design: position-only, and with a pose probe
+Size selection (random sets, O1 against the size), then the paper's exchange (max O3 subject to O1 ≥ O1ˢ),
+set shrinking and the IPOPT polish. The candidate pool is the problem's grid filtered by the cell: the
+acceptance cone removes most of it. The certificate bounds O3 of *every* n-configuration design from that
+pool; the gap says how far the design can be from the best one (a design moved off the grid by shrinking
+and polishing is not covered and may exceed the bound)."""),
+    ("code", """\
+def show(name, d):
+    c = d.certificate
+    covered = "covered" if "from the pool" in c["note"] else "off-grid, not covered"
+    print(f"{name}: n = {d.n}, O1 = {d.indices['O1']:.4f} (O1s {d.o1_min:.4f}), O3 = {d.indices['O3']:.4g}; "
+          f"certificate O3 <= {c['O3_upper']:.4g}, gap {c['O3_gap_percent']:.1f} % ({covered}); "
+          f"{d.n_distinct} distinct; {d.message}")
+
+design_pos = oc.design(problem, rng=0, **DESIGN_OPTIONS)
+show("position-only", design_pos)
+print("pool:", design_pos.stages["pool"]["description"])"""),
+    ("code", """\
+problem_pose = oc.load_problem("ur5_cell", measurement="pose")   # a 6-DOF probe instead of the reflector
+design_pose = oc.design(problem_pose, rng=0, **DESIGN_OPTIONS)
+show("pose", design_pose)
+if not QUICK:   # the grid exchange alone, which the certificate covers (QUICK designs are that already)
+    show("pose, grid only", oc.design(problem_pose, design_pose.n, design_pose.o1_min, rng=0, shrink=False,
+                                      polish=False))"""),
+    ("code", 'plot_design_robot(problem, design_pos.Q[:10], title="ur5_cell: the first 10 configurations of the position-only design")'),
+    ("md", """\
+### 4. The measuring order and the robot program
+The order keeps the joints' travel short (nearest-neighbour paths, 2-opt and Or-opt moves), from the home
+configuration and back; the URScript program moves through it with `movej` and waits 2 s at each
+configuration for the tracker reading. Check the joint zeros and directions of the model against the
+controller's before running it on a robot."""),
+    ("code", """\
+plan = oc.order_plan(problem, design_pos, start="home", return_to_start=True, rng=0)
+print(f"move time {plan.travel_before:.1f} s -> {plan.travel_after:.1f} s ({plan.saving_percent:.0f} % shorter)")
+script = oc.export_plan(problem, plan, "urscript")
+(OUT / "ur5_plan.script").write_text(script)
+print("\\n".join(script.splitlines()[:12]))"""),
+    ("code", "plot_plan(plan)"),
+    ("md", """\
+### 5. A rehearsal: a true robot, a tracker, identification, validation
+The "true" robot differs from the nominal one by errors drawn from N(0, 0.5 mm²) on lengths and
+N(0, (0.05°)²) on angles, in every declared parameter (the tracker frame and the reflector offset too).
+The tracker's noise is the `tracker` preset: σ = 0.02 mm + 5 ppm of the distance per coordinate (about
+0.03 mm here, 2.3–3.3 m away), encoders 5 µrad. The measurements are written as the tracker software
+would export them, read back and identified with each measurement weighted by its own σ."""),
+    ("code", """\
+p_true = problem.model.nominal + oc.parameter_errors(problem, angle=0.05 * oc.deg, length=0.5e-3,
+                                                     distribution="normal", rng=1)
+meas = oc.simulate_measurements(problem, plan.Q, p_true, noise="tracker", rng=2)
+oc.write_measurements(OUT / "measurements.csv", problem, meas)
+fit = oc.identify(problem, oc.read_measurements(OUT / "measurements.csv", problem), noise="tracker")
+print(f"{fit.message}; rms residual {fit.rms_position_mm * 1000:.1f} um, s^2 = {fit.s2:.3f}, "
+      f"sigma factor {fit.sigma_factor['position']:.2f}; sigma per measurement "
+      f"{fit.sigma_position.min() * 1e6:.1f}-{fit.sigma_position.max() * 1e6:.1f} um")
+print("warnings:", fit.warnings or "none")
+true_error = (p_true - problem.model.nominal)[problem.param_index]
+z = (fit.x_error - true_error) / fit.x_std
+print(f"identified - true, in standard errors: max |z| = {np.max(np.abs(z)):.2f} over {len(z)} parameters")"""),
+    ("code", """\
+validation = oc.validate(problem, fit, truth=p_true, n=N_VALIDATION, rng=3)
+print(validation.describe())
+print(validation.table())"""),
+    ("code", "plot_validation(validation)"),
+    ("md", """\
+The error before calibration (a few millimetres) comes from the parameter errors *and* the rough tracker
+frame; after calibration it is a few hundredths of a millimetre, of the order of the tracker's noise
+propagated through the identified parameters.
+
+What an engineer has instead of the truth is a second set of measurements at configurations not used by
+the identification: validating against them includes the tracker's noise, so the error after
+calibration cannot fall below it."""),
+    ("code", """\
+meas_val = oc.simulate_measurements(problem, validation.q[:100], p_true, noise="tracker", rng=4)
+measured = oc.validate(problem, fit, measurements=meas_val)
+print(measured.describe())
+print(measured.table())"""),
+]
+
 
 def notebook(cells):
     out = []

@@ -280,8 +280,8 @@ def truth_dict(problem: Problem, p_true, **extra):
     return data
 
 
-def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, sigma_rot=0.0, sigma_enc=0.0,
-                          sigma_pos_ppm=0.0, rng=None):
+def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=None, sigma_rot=None, sigma_enc=None,
+                          sigma_pos_ppm=None, noise=None, rng=None):
     """Simulated measurements of the configurations ``q`` of a robot with parameters ``p_true``.
 
     Parameters
@@ -291,12 +291,17 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
         Commanded / encoder configurations [rad]; recorded as the measured ``q``.
     p_true : array-like, shape (n_all,), optional
         The actual full parameter vector (default nominal).
-    sigma_pos, sigma_rot, sigma_enc : float
-        Noise standard deviations [m], [rad], [rad] (module docstring).
-    sigma_pos_ppm : float
+    sigma_pos, sigma_rot, sigma_enc : float, optional
+        Noise standard deviations [m], [rad], [rad] (module docstring); default: the ``noise`` preset's,
+        0 without one.
+    sigma_pos_ppm : float, optional
         Distance-dependent position noise [ppm]: each point's position σ is
         ``sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖p‖`` with ``p`` the true point in the measurement frame
-        (its distance from the tracker frame's origin; :func:`position_sigma`).
+        (its distance from the tracker frame's origin; :func:`position_sigma`). Default: the preset's, 0
+        without one.
+    noise : str, optional
+        A preset of :data:`NOISE_PRESETS` (``"tracker"``, ``"paper"``, …) giving the σ not given; None: no
+        noise except the σ given.
     rng : int, Generator or None
 
     Returns
@@ -304,6 +309,11 @@ def simulate_measurements(problem: Problem, q, p_true=None, *, sigma_pos=0.0, si
     Measurements
     """
     rng = np.random.default_rng(rng)
+    if noise is not None:
+        sigma_pos, sigma_rot, sigma_enc = noise_levels(noise, sigma_pos, sigma_rot, sigma_enc)
+        sigma_pos_ppm = noise_ppm(noise, sigma_pos_ppm)
+    sigma_pos, sigma_rot, sigma_enc, sigma_pos_ppm = (0.0 if v is None else v
+                                                      for v in (sigma_pos, sigma_rot, sigma_enc, sigma_pos_ppm))
     for key, value in (("sigma_pos", sigma_pos), ("sigma_rot", sigma_rot), ("sigma_enc", sigma_enc)):
         value = _checks.non_negative(value, key)
         limit, why = MAX_NOISE[key]

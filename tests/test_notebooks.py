@@ -35,9 +35,10 @@ def _displayed_figures(nb):
     return out
 
 
-def test_there_are_five_notebooks_without_outputs():
+def test_there_are_six_notebooks_without_outputs():
     assert [nb.name for nb in NOTEBOOKS] == ["01_set_size.ipynb", "02_o1_vs_o3.ipynb", "03_design_4dof.ipynb",
-                                            "04_calibration_study.ipynb", "05_your_own_robot.ipynb"]
+                                            "04_calibration_study.ipynb", "05_your_own_robot.ipynb",
+                                            "06_industrial_arm.ipynb"]
     for nb in NOTEBOOKS:
         data = json.loads(nb.read_text())
         assert data["nbformat"] == 4

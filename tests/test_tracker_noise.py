@@ -67,6 +67,18 @@ def test_simulated_noise_std_follows_the_distance(p4pos):
     np.testing.assert_array_equal(m0.position, m1.position)
 
 
+def test_simulated_noise_from_a_preset(p4pos):
+    q = random_configurations(p4pos, 5, rng=1)
+    a = simulate_measurements(p4pos, q, noise="tracker", rng=2)
+    b = simulate_measurements(p4pos, q, sigma_pos=2e-5, sigma_pos_ppm=5.0, sigma_enc=5e-6, rng=2)
+    np.testing.assert_array_equal(a.position, b.position)
+    c = simulate_measurements(p4pos, q, noise="tracker", sigma_pos_ppm=0.0, rng=2)   # an override
+    np.testing.assert_array_equal(c.position, simulate_measurements(p4pos, q, sigma_pos=2e-5, sigma_enc=5e-6,
+                                                                    rng=2).position)
+    with pytest.raises(oc.OptcalError, match="unknown noise preset"):
+        simulate_measurements(p4pos, q, noise="laser")
+
+
 def test_simulated_noise_refuses_bad_ppm(p4pos):
     q = random_configurations(p4pos, 3, rng=0)
     with pytest.raises(oc.OptcalError, match="sigma_pos_ppm"):
