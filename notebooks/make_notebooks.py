@@ -486,7 +486,7 @@ and polishing is not covered and may exceed the bound)."""),
     ("code", """\
 def show(name, d):
     c = d.certificate
-    covered = "covered" if "from the pool" in c["note"] else "off-grid, not covered"
+    covered = "off-grid: not covered" if "off-grid" in c["note"] else "covered"
     print(f"{name}: n = {d.n}, O1 = {d.indices['O1']:.4f} (O1s {d.o1_min:.4f}), O3 = {d.indices['O3']:.4g}; "
           f"certificate O3 <= {c['O3_upper']:.4g}, gap {c['O3_gap_percent']:.1f} % ({covered}); "
           f"{d.n_distinct} distinct; {d.message}")
@@ -509,8 +509,9 @@ configuration and back; the URScript program moves through it with `movej` and w
 configuration for the tracker reading. Check the joint zeros and directions of the model against the
 controller's before running it on a robot."""),
     ("code", """\
-plan = oc.order_plan(problem, design_pos, start="home", return_to_start=True, rng=0)
-print(f"move time {plan.travel_before:.1f} s -> {plan.travel_after:.1f} s ({plan.saving_percent:.0f} % shorter)")
+plan = oc.order_plan(problem, design_pos, start="home", return_to_start=True, speeds=30 * oc.deg, rng=0)
+print(f"move time at 30 deg/s: {plan.travel_before:.1f} -> {plan.travel_after:.1f} {plan.unit} "
+      f"({plan.saving_percent:.0f} % shorter)")
 script = oc.export_plan(problem, plan, "urscript")
 (OUT / "ur5_plan.script").write_text(script)
 print("\\n".join(script.splitlines()[:12]))"""),
@@ -520,7 +521,7 @@ print("\\n".join(script.splitlines()[:12]))"""),
 The "true" robot differs from the nominal one by errors drawn from N(0, 0.5 mm²) on lengths and
 N(0, (0.05°)²) on angles, in every declared parameter (the tracker frame and the reflector offset too).
 The tracker's noise is the `tracker` preset: σ = 0.02 mm + 5 ppm of the distance per coordinate (about
-0.03 mm here, 2.3–3.3 m away), encoders 5 µrad. The measurements are written as the tracker software
+0.03 mm at 2 m; the reflector is 1.5–3.5 m from the tracker here), encoders 5 µrad. The measurements are written as the tracker software
 would export them, read back and identified with each measurement weighted by its own σ."""),
     ("code", """\
 p_true = problem.model.nominal + oc.parameter_errors(problem, angle=0.05 * oc.deg, length=0.5e-3,

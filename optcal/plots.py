@@ -279,7 +279,11 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
     model = problem.model
     p = model.nominal if p is None else np.asarray(p, dtype=float)
     origins = [np.array(model.origins(qi, p)) for qi in q]
-    reach = max(float(np.abs(np.concatenate([o.ravel() for o in origins])).max()), 1e-3)
+    # axes centred on the drawn points (a robot far from the measurement frame's origin, e.g. seen from a
+    # tracker 2.5 m away, would otherwise be a speck), the same cube for every configuration
+    points = np.concatenate([o.reshape(3, -1) for o in origins], axis=1)
+    centre = 0.5 * (points.max(axis=1) + points.min(axis=1))
+    reach = max(0.55 * float((points.max(axis=1) - points.min(axis=1)).max()), 1e-3)
     n = len(q)
     cols = min(columns, n)
     rows = -(-n // cols)
@@ -292,9 +296,9 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
         for axis, colour in zip(range(3), ("r", "g", "b")):  # the end-effector frame
             end = T[:3, 3] + 0.25 * reach * T[:3, axis]
             ax.plot([T[0, 3], end[0]], [T[1, 3], end[1]], [T[2, 3], end[2]], color=colour, lw=1)
-        ax.set_xlim(-reach, reach)
-        ax.set_ylim(-reach, reach)
-        ax.set_zlim(-reach, reach)
+        ax.set_xlim(centre[0] - reach, centre[0] + reach)
+        ax.set_ylim(centre[1] - reach, centre[1] + reach)
+        ax.set_zlim(centre[2] - reach, centre[2] + reach)
         ax.set_box_aspect((1, 1, 1))
         ax.tick_params(labelsize=5)
         unit = "°" if all(j.kind == "revolute" for j in problem.robot.joints) else ""
