@@ -104,6 +104,8 @@ def run(args):
              f"rms residual: position {res.rms_position_mm:.4g} mm"
              + (f", rotation {res.rms_rotation_deg:.4g} deg" if res.residual_rotation_deg is not None else "")
              + f"; s^2 = {res.s2:.4g} (dof {res.dof})",
+             "sigma check (residuals / assumed sigma, 1 when the sigmas are right): "
+             + ", ".join(f"{k} {v:.3g}" for k, v in res.sigma_factor.items()),
              "", table(rows, ["parameter", "nominal", "identified", "error", "std"]),
              "(SI units: m, rad)", "", *_diagnostics_text(res)]
     if args.out:
