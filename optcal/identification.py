@@ -751,7 +751,11 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
     rows = model.n_rows
     from .measurements import position_sigma
 
-    sigma_i = position_sigma(sigma_pos, sigma_pos_ppm, pos)   # (n,) [m]; finite: pos is checked
+    sigma_i = position_sigma(sigma_pos, sigma_pos_ppm, pos)   # (n,) [m]
+    if not np.all(np.isfinite(sigma_i)):
+        raise OptcalError(f"the weighted residuals at the start point overflow (largest measured |position| "
+                          f"{np.max(np.abs(pos)):g} m, its distance-dependent sigma is not finite): check the "
+                          "measurements' units (metres) and sigma_pos_ppm")
     W = np.empty((n, rows))
     W[:, :3] = (1.0 / sigma_i)[:, None]
     W[:, 3:] = 1.0 / sigma_rot

@@ -209,7 +209,10 @@ def position_sigma(sigma_pos, sigma_pos_ppm, points):
     ndarray, shape (n,)
     """
     points = np.asarray(points, dtype=float).reshape(-1, 3)
-    return float(sigma_pos) + float(sigma_pos_ppm) * 1e-6 * np.linalg.norm(points, axis=1)
+    if not sigma_pos_ppm:   # no distance term: σ is constant even where a norm would overflow
+        return np.full(points.shape[0], float(sigma_pos))
+    with np.errstate(over="ignore"):
+        return float(sigma_pos) + float(sigma_pos_ppm) * 1e-6 * np.linalg.norm(points, axis=1)
 
 
 def parameter_errors(problem: Problem, *, angle=PAPER_ERRORS["angle"], length=PAPER_ERRORS["length"],

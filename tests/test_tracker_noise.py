@@ -183,6 +183,14 @@ def test_exact_data_warn_instead_of_dividing_by_zero(p4pos):
     assert any("residuals are zero" in w for w in res.warnings)
 
 
+def test_identify_refuses_an_overflowing_distance_sigma(p4pos):
+    q = random_configurations(p4pos, 12, rng=17)
+    pos = p4pos.model.fk_batch(q)[:, :3, 3]
+    pos[3] = 1e308
+    with pytest.raises(oc.OptcalError, match="overflow"):
+        oc.identify(p4pos, q, pos, method="lls", sigma_pos_ppm=5)
+
+
 def test_cli_tracker_noise_measure_identify(tmp_path):
     design = tmp_path / "d.csv"
     problem = oc.load_problem("paper_4dof", measurement="position")
