@@ -235,3 +235,13 @@ def test_study_with_tracker_noise(p4pos):
     large = oc.simulate_study(p4pos, {"d": q}, runs=20, rng=0, noise="tracker", sigma_pos_ppm=100.0)
     assert small.settings["sigma_pos_ppm"] == 0.0 and large.settings["weight_pos_ppm"] == 100.0
     assert large.designs[0].delta_mean.mean() > 1.5 * small.designs[0].delta_mean.mean()
+
+
+def test_cli_simulate_with_sigma_ppm(capsys):
+    assert main(["simulate", "paper_4dof", "--measurement", "position", "--random", "12", "--runs", "4",
+                 "--validation", "20", "--noise", "tracker", "--sigma-ppm", "50", "--workers", "1", "--json"]) == 0
+    settings = json.loads(capsys.readouterr().out)["study"]["settings"]
+    assert settings["sigma_pos_ppm"] == 50.0 and settings["weight_pos_ppm"] == 50.0 and settings["sigma_pos"] == 2e-5
+    assert main(["simulate", "paper_4dof", "--measurement", "position", "--random", "12", "--runs", "4",
+                 "--validation", "20", "--noise", "tracker", "--workers", "1"]) == 0
+    assert "sigma_pos 2e-05 m + 5 ppm" in capsys.readouterr().out
