@@ -39,8 +39,11 @@ def test_identifiability_json(capsys):
                                 "parameters": list(oc.load_problem("paper_4dof").parameters), "redundant": []}
     assert data["full"]["count"] == 20 and data["full"]["rank"] == len(data["full"]["identifiable"])
     code, out, _ = run(capsys, "identifiability", "paper_4dof", "--measurement", "position", "--json")
-    data = json.loads(out)
-    assert data["declared"]["full_rank"] is False and data["declared"]["rank"] == 13
+    data = json.loads(out)  # the problem's position variant: the pose set minus REMOVED_POSITION, full rank
+    assert data["measurement"] == "position" and data["declared"]["count"] == 13 and data["declared"]["full_rank"]
+    # the pose set itself under position measurement loses three parameters (library call)
+    pose_set = oc.identifiability_report(oc.load_problem("paper_4dof"), "position")
+    assert pose_set["declared"]["rank"] == 13 and sorted(pose_set["declared"]["redundant"]) == ["alpha4", "beta4", "theta4"]
 
 
 def test_indices_from_csv_matches_library(capsys, tmp_path):

@@ -9,7 +9,8 @@ def register(sub):
     p = sub.add_parser("identifiability", help="find redundant kinematic parameters")
     add_problem_argument(p)
     p.add_argument("--measurement", choices=["pose", "position"],
-                   help="measurement model (default: the problem's; the declared set stays the problem's)")
+                   help="measurement model: loads the problem's variant for it, with its declared set (default: "
+                        "the problem's own)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the random configurations (default 0)")
     add_json_argument(p)
     p.set_defaults(func=run)
@@ -39,7 +40,7 @@ def report_text(r):
 def run(args):
     from ..identifiability import identifiability_report
 
-    problem = problem_from_args(args)
-    r = identifiability_report(problem, args.measurement, rng=args.seed)
+    problem = problem_from_args(args, **({"measurement": args.measurement} if args.measurement else {}))
+    r = identifiability_report(problem, rng=args.seed)
     emit(args, r, report_text(r))
     return 0
