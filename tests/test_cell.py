@@ -419,3 +419,27 @@ def test_separated_exchange_tries_give_the_same_design_on_an_executor():
         parallel = exchange_design(pool.J, 15, None, "O3", executor=ex, **kw)
     assert np.array_equal(serial.indices, parallel.indices)
     assert pairwise_min(pool.Q[serial.indices]) >= 5 * deg * (1 - 1e-9)
+
+
+def test_polish_repair_moves_back_only_the_offending_configurations():
+    from optcal.doe.polish import _repair
+
+    problem = cell_problem("position")
+    pool = oc.Pool(problem)
+    Q0 = pool.Q[:: max(1, pool.size // 6)][:6]
+    assert all(not v for v in violations(problem, Q0)[0])
+    Q1 = Q0 + np.radians(2.0)  # a small move of every configuration ...
+    Q1 = np.clip(Q1, problem.robot.limits[:, 0], problem.robot.limits[:, 1])
+    Q1[2] = [0.0, -0.1, 0.0, 0.0, 0.0, 0.0]  # ... and one far outside the cell (the arm stretched along the floor)
+    bad = violations(problem, Q1)[0]
+    assert bad[2] and all(not bad[i] for i in (0, 1, 3, 4, 5)), bad
+    Qr = _repair(problem, Q0, Q1, 0.0)
+    assert all(not v for v in violations(problem, Qr)[0])
+    np.testing.assert_array_equal(np.delete(Qr, 2, axis=0), np.delete(Q1, 2, axis=0))  # the others keep their move
+    # a row moved next to another (kept) one is reverted to its start, which is far enough away
+    Q2 = Q1.copy()
+    Q2[2] = Q0[2]
+    Q2[4] = Q2[3] + 1e-3
+    Qs = _repair(problem, Q0, Q2, np.radians(5.0))
+    assert pairwise_min(Qs) >= np.radians(5.0) * (1 - 1e-9)
+    assert all(not v for v in violations(problem, Qs)[0])

@@ -216,6 +216,44 @@ def _admissible(problem, Q, min_separation):
     return not admissible(problem, Q, min_separation)
 
 
+def _rows_ok(problem, Q):
+    """Per configuration (rows of Q): inside the cell (or the joint limits) and free of self-collision."""
+    from ..cell import TOL
+    from ..collision import collision_free
+
+    cell = getattr(problem, "cell", None)
+    if cell is not None:
+        ok = cell.feasible(problem, Q)
+    else:
+        lims = problem.robot.limits
+        ok = np.all((Q >= lims[:, 0] - TOL) & (Q <= lims[:, 1] + TOL), axis=1)
+    free = collision_free(problem, Q)
+    return ok if free is None else ok & free
+
+
+def _repair(problem, Q0, Q1, min_separation):
+    """Q1 with each inadmissible configuration moved back towards its start Q0 (the start if need be), and
+    configurations that end up too close to another reverted to their (separated) starts."""
+    from ..cell import separation_ok
+
+    Q = Q1.copy()
+    for i in np.flatnonzero(~_rows_ok(problem, Q1)):
+        Q[i] = Q0[i]
+        for alpha in (0.9, 0.75, 0.5, 0.25):
+            row = Q0[i] + alpha * (Q1[i] - Q0[i])
+            if _rows_ok(problem, row[None])[0]:
+                Q[i] = row
+                break
+    moved = np.any(Q != Q0, axis=1)
+    while min_separation > 0 and not separation_ok(Q, min_separation):
+        d2 = np.einsum("ikj,ikj->ik", Q[:, None] - Q[None], Q[:, None] - Q[None])
+        d2[np.diag_indices(len(Q))] = np.inf
+        close = np.argwhere(d2 < min_separation ** 2 * (1 - 1e-9))
+        i = next(int(k) for pair in close for k in pair if moved[k])  # a moved one: the starts are apart
+        Q[i], moved[i] = Q0[i], False
+    return Q
+
+
 def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None,
                   min_separation=0.0):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
@@ -289,6 +327,13 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
     lm1, ld1, ok1 = _indices(Q1, model.jacobian_batch, thr)
     fits1 = _admissible(problem, Q1, delta)
+    if ok1 and not fits1 and ok0:
+        # Self-collision (not an IPOPT constraint) or a cell row met only to IPOPT's tolerance, usually in a
+        # few configurations: move just those back towards their starts.
+        Qr = _repair(problem, Q0, Q1, delta)
+        lmr, ldr, okr = _indices(Qr, model.jacobian_batch, thr)
+        if okr and lmr > lm0 and _admissible(problem, Qr, delta):
+            Q1, lm1, ld1, ok1, fits1 = Qr, lmr, ldr, okr, True
     if not (ok1 and fits1) and ok0:
         # A constraint met only to IPOPT's tolerance (or a collision): step back along the segment from the start.
         for alpha in (0.999, 0.99, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2):
