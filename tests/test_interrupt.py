@@ -177,10 +177,12 @@ def test_interrupted_study_terminates_busy_workers():
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGALRM, interrupt)
-    signal.setitimer(signal.ITIMER_REAL, 3.0)  # the workers are busy by then: 1000 runs a chunk take ~5 s
+    # the workers are busy by then; a chunk of 20 000 runs takes tens of seconds even on a fast machine,
+    # so the study cannot finish before the interrupt (1000-run chunks did on CI)
+    signal.setitimer(signal.ITIMER_REAL, 3.0)
     try:
         with pytest.raises(KeyboardInterrupt):
-            simulate_study(problem, design, runs=2000, rng=0, workers=2, chunk=1000)
+            simulate_study(problem, design, runs=40000, rng=0, workers=2, chunk=20000)
         stopped = time.monotonic()
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
