@@ -22,6 +22,7 @@ axes and the β that restore the rank.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -29,6 +30,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import OptcalError
+from .indices import WEAK_THRESHOLD, direction_members, directions_from_svd
 from .kinematics import KinematicModel
 from .rotations import angular_jacobian
 
@@ -47,6 +49,8 @@ class IdentifiabilityResult:
     identifiable : tuple of str    a maximal identifiable subset (``rank`` names)
     redundant : tuple of str       the rest
     singular_values : ndarray      of the column-scaled stacked Jacobian, descending
+    right_vectors : ndarray        its right singular vectors, one row per singular value (m, m)
+    rtol : float                   the rank tolerance used
     """
 
     parameters: tuple
@@ -54,6 +58,8 @@ class IdentifiabilityResult:
     identifiable: tuple
     redundant: tuple
     singular_values: np.ndarray
+    right_vectors: np.ndarray | None = None
+    rtol: float = 1e-8
 
     @property
     def count(self):
@@ -140,8 +146,8 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     kept_set = set(kept)
     identifiable = tuple(names[i] for i in sorted(kept_set))
     redundant = tuple(names[i] for i in range(len(names)) if i not in kept_set)
-    sigma = np.linalg.svd(Xs, compute_uv=False)
-    return IdentifiabilityResult(names, rank, identifiable, redundant, sigma)
+    _, sigma, Vt = np.linalg.svd(Xs)
+    return IdentifiabilityResult(names, rank, identifiable, redundant, sigma, Vt, rtol)
 
 
 def preference_order(robot):
@@ -314,14 +320,72 @@ def _parallel_axes(problem, measurement, declared, full, rng):
     return out
 
 
-def identifiability_report(problem, measurement=None, *, rng=0):
+def _conditioning(res, threshold, what, warn_redundant=True):
+    """Singular values, condition number, weak directions and warning lines of one analysis.
+
+    The right singular vectors of a zero singular value (rank deficiency) are any basis of the null
+    space; that basis is replaced by the sparse one with one vector per redundant parameter r (weight
+    at r, zero at the other redundant parameters): r's dependence on the identifiable ones.
+    """
+    s = res.singular_values
+    cond = float(s[0] / s[-1]) if s.size and s[-1] > 0 else None
+    weak = directions_from_svd(s, res.right_vectors, res.parameters, threshold=threshold, smallest=1,
+                               redundant_tol=res.rtol)
+    k = res.count - res.rank
+    if k > 0:
+        null = res.right_vectors[res.rank:].T                       # (m, k), the smallest singular values
+        red = [res.parameters.index(r) for r in res.redundant]
+        try:
+            basis = null @ np.linalg.inv(null[red, :])             # identity on the redundant parameters
+        except np.linalg.LinAlgError:
+            basis = None
+        if basis is not None:
+            exact = [w for w in weak if w["redundant"]]
+            rest = [w for w in weak if not w["redundant"]]
+            ordered = sorted(s[res.rank:])
+            groups = []
+            for j, r in enumerate(res.redundant):
+                members = direction_members(basis[:, j], res.parameters)
+                if r not in [m_["parameter"] for m_ in members]:   # the redundant parameter itself comes first
+                    v = basis[:, j] / np.linalg.norm(basis[:, j])
+                    v = v if members[0]["weight"] * v[res.parameters.index(members[0]["parameter"])] > 0 else -v
+                    members.insert(0, {"parameter": r, "weight": float(v[res.parameters.index(r)])})
+                groups.append({"singular_value": float(ordered[min(j, len(ordered) - 1)]),
+                               "ratio": float(ordered[min(j, len(ordered) - 1)] / s[0]) if s[0] > 0 else 0.0,
+                               "below_threshold": True, "redundant": True, "parameter": r,
+                               "parameters": members})
+            weak = groups + rest if len(exact) <= len(groups) else weak
+    warnings = []
+    for w in weak:
+        if not w["below_threshold"] or (w["redundant"] and not warn_redundant):
+            continue
+        members = ", ".join(f"{p['parameter']} ({p['weight']:+.2f})" for p in w["parameters"])
+        kind = "redundant (rank deficiency)" if w["redundant"] else "near-redundant"
+        warnings.append(f"{what}: {kind} parameter group {members}: sigma/sigma_max = {w['ratio']:.2g} "
+                        f"< {threshold:g}")
+    return {"singular_values": [float(v) for v in s], "condition_number": cond, "threshold": threshold,
+            "weak_directions": weak, "warnings": warnings}
+
+
+def identifiability_report(problem, measurement=None, *, rng=0, threshold=WEAK_THRESHOLD):
     """The analysis of a problem: its declared set, the full model, the complete rank, parallel axes.
 
     Returns a JSON-ready dict:
 
-    - ``declared`` {count, rank, full_rank, parameters, redundant}: the problem's declared set;
-    - ``full`` {count, rank, identifiable, redundant}: every parameter of the robot, the declared
-      ones preferred;
+    - ``declared`` {count, rank, full_rank, parameters, redundant, singular_values, condition_number,
+      threshold, weak_directions, warnings}: the problem's declared set;
+    - ``full`` {count, rank, identifiable, redundant, singular_values, …}: every parameter of the robot,
+      the declared ones preferred;
+    - in both, the conditioning of the column-scaled stacked Jacobian (200 seeded random
+      configurations): ``singular_values`` (descending), ``condition_number`` σ_max/σ_min (inf when
+      rank deficient), and ``weak_directions``: for every singular value below ``threshold × σ_max``
+      (default :data:`optcal.indices.WEAK_THRESHOLD` = 1e-3), and at least the smallest one, the
+      parameters that dominate its right singular vector (largest |components| covering 90 % of its
+      squared norm, with their signed weights; :func:`optcal.indices.directions_from_svd`), flagged
+      ``redundant`` when the singular value is below the rank tolerance (a rank deficiency, not a
+      weak direction; then one direction per redundant parameter, ``parameter``, with its
+      dependence on the identifiable ones); ``warnings``: one line per direction below the threshold
+      (for the full model only the near-redundant ones: its redundant parameters are listed already);
     - ``complete`` {formula, revolute, prismatic, rank, applies, reached, note?}: the rank of a
       complete, minimal model of this robot, 4R + 2P + 6 with pose and 4R + 2P + 3 with position
       measurement (R revolute, P prismatic joints), which the full model reaches when it has a base
@@ -340,9 +404,11 @@ def identifiability_report(problem, measurement=None, *, rng=0):
         "problem": problem.name,
         "measurement": measurement,
         "declared": {"count": declared.count, "rank": declared.rank, "full_rank": declared.full_rank,
-                     "parameters": list(declared.parameters), "redundant": list(declared.redundant)},
+                     "parameters": list(declared.parameters), "redundant": list(declared.redundant),
+                     **_conditioning(declared, threshold, "declared")},
         "full": {"count": full.count, "rank": full.rank, "identifiable": list(full.identifiable),
-                 "redundant": list(full.redundant)},
+                 "redundant": list(full.redundant),
+                 **_conditioning(full, threshold, "full model", warn_redundant=False)},
         "complete": _complete_rank(problem.robot, measurement, full.rank),
         "parallel_axes": _parallel_axes(problem, measurement, declared, full, rng),
     }

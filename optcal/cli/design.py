@@ -28,6 +28,26 @@ def _number(text):
         raise OptcalError(f"--o1-min must be a number, got {text!r}") from None
 
 
+def _positive(text, what):
+    try:
+        value = float(text)
+    except ValueError:
+        raise OptcalError(f"{what} must be a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise OptcalError(f"{what} must be a positive finite number, got {text!r}")
+    return value
+
+
+def _whole(text, what):
+    try:
+        value = int(text)
+    except ValueError:
+        raise OptcalError(f"{what} must be a whole number, got {text!r}") from None
+    if value < 1:
+        raise OptcalError(f"{what} must be at least 1, got {value}")
+    return value
+
+
 def register(sub):
     p = sub.add_parser("design", help="design the measurement configurations (modified DETMAX)")
     add_problem_argument(p)
@@ -35,6 +55,24 @@ def register(sub):
     p.add_argument("--o1-min", metavar="X", help="O1 lower limit O1s (default: size selection)")
     p.add_argument("--method", default="proposed",
                    help="proposed (max O3 s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
+    p.add_argument("--criterion", metavar="C",
+                   help="what the design maximises: O3 (default for proposed: the smallest singular value), D "
+                        "(log det; O1 is an alias; detmax-o1's), A (-trace of M^-1), V (-mean predicted "
+                        "end-effector position variance over validation configurations); any case")
+    p.add_argument("--weighting", metavar="W",
+                   help="sigma | unweighted: divide the criterion's rows by the measurement sigma (default: "
+                        "unweighted for O3 and D, sigma for A and V); O1 and its constraint stay unweighted")
+    p.add_argument("--noise", default="paper", metavar="PRESET",
+                   help="noise preset giving the sigma of --weighting sigma: paper (1e-6 m, 1e-3 rad; default) | "
+                        "paper-variance")
+    p.add_argument("--sigma-pos", metavar="M", help="sigma of a position coordinate [m] for --weighting sigma")
+    p.add_argument("--sigma-rot", metavar="RAD", help="sigma of a rotation component [rad] for --weighting sigma")
+    p.add_argument("--validation", metavar="FILE.csv",
+                   help="criterion V: the validation configurations (CSV in degrees, as --configs); default: a "
+                        "seeded sample inside the joint limits")
+    p.add_argument("--n-validation", metavar="N", help="criterion V: size of the default sample (default 200)")
+    p.add_argument("--certificate", default=None, metavar="MODE",
+                   help="optimality certificate: quick (default) | full (long relaxed-design runs) | none")
     p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
     p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")
     p.add_argument("--tries", type=int, default=6, metavar="T", help="initial-set tries (default 6)")
@@ -50,20 +88,60 @@ def register(sub):
 
 
 def summary(result):
+    from ..indices import format_direction
+
     d = result.to_dict()
     c = d["certificate"] or {}
+    crit = d.get("criterion")
     rows = [[str(i + 1)] + [f"{v:.2f}" for v in row] for i, row in enumerate(d["configurations_deg"])]
     lines = [f"problem {d['problem']}, method {d['method']}, n = {d['n']}, seed {d['seed']}"
              + (f", O1_min = {d['O1_min']:.4f}" if d["O1_min"] is not None else ""),
              table(rows, ["#"] + [f"{n}_deg" for n in d["joint_names"]]), "",
              "  ".join(f"{k} = {v:.6g}" for k, v in d["indices"].items())]
+    if crit:
+        line = f"criterion {crit['name']} ({crit['weighting']}"
+        if "sigma_pos" in crit:
+            line += f", sigma_pos {crit['sigma_pos']:g} m, sigma_rot {crit['sigma_rot']:g} rad"
+        line += f"): value {crit['value']:.6g} {crit['units']}"
+        if crit.get("validation"):
+            line += f"; {crit['validation']['configurations']} validation configurations ({crit['validation']['source']})"
+        if "predicted_rms_position_mm" in crit:
+            line += f"; predicted RMS position error {crit['predicted_rms_position_mm']:.3g} mm"
+        lines.append(line)
+    if d.get("weakest_direction"):
+        lines.append(f"weakest direction (column-scaled): {format_direction(d['weakest_direction'])}")
     if c:
-        lines.append(f"certificate ({c['pool']}): O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %), "
-                     f"O1 <= {c['O1_upper']:.6g}")
+        lines.append(f"certificate ({c.get('mode', 'full')}, {c['pool']}):")
+        lines += ["  " + ln for ln in certificate_lines(c)]
         lines.append(f"  {c['note']}")
     lines.append(f"status: {d['status']}; {d['message']}")
     lines.append("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in d["timings"].items()))
     return "\n".join(lines)
+
+
+def certificate_lines(c):
+    """One line per bound of a certificate dict: the bound, the design's gap, and what it covers."""
+    covers = c.get("covers") or {}
+    out = [f"O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %)"]
+    if c.get("O3_upper_constrained") is not None and "O3_upper_constrained" in covers:
+        gap = c.get("O3_constrained_gap_percent")
+        out.append(f"O3 <= {c['O3_upper_constrained']:.6g} with the O1 constraint"
+                   + (f" (gap {gap:.2f} %)" if gap is not None else " (no design meets O1_min)"))
+    out.append(f"O1 <= {c['O1_upper']:.6g}" + (f" (gap {c['O1_gap_percent']:.2f} %)" if "O1_gap_percent" in c else ""))
+    for key in ("A", "V"):
+        e = c.get(key)
+        if isinstance(e, dict):
+            line = f"{'tr(M^-1)' if key == 'A' else 'tr(W M^-1)'} >= {e['trace_lower']:.6g}"
+            if "design_gap_percent" in e:
+                line += f" (design {e['design_trace']:.6g}, gap {e['design_gap_percent']:.2f} %)"
+            out.append(line + (f" [{e['weighting']}]" if "weighting" in e else ""))
+    for key in ("O3_weighted", "D_weighted"):
+        e = c.get(key)
+        if isinstance(e, dict):
+            what = "lambda_min(M)" if key.startswith("O3") else "log det M"
+            out.append(f"{what} <= {e['upper']:.6g}"
+                       + (f" (design {e['design_value']:.6g})" if "design_value" in e else "") + f" [{e['weighting']}]")
+    return out
 
 
 def run(args):
@@ -78,8 +156,17 @@ def run(args):
     if args.pareto is not None:
         return run_pareto(args, problem, n)
     progress = not args.quiet and sys.stderr.isatty()
+    extra = {}
+    for key, what in (("sigma_pos", "--sigma-pos"), ("sigma_rot", "--sigma-rot")):
+        if getattr(args, key) is not None:
+            extra[key] = _positive(getattr(args, key), what)
+    if args.n_validation is not None:
+        extra["n_validation"] = _whole(args.n_validation, "--n-validation")
+    if args.certificate is not None:
+        extra["certificate"] = args.certificate
     result = design(problem, n, o1_min, method, shrink=not args.no_shrink, polish=not args.no_polish,
-                    n_tries=args.tries, rng=args.seed, progress=progress)
+                    n_tries=args.tries, rng=args.seed, progress=progress, criterion=args.criterion,
+                    weighting=args.weighting, noise=args.noise, validation=args.validation, **extra)
     data = result.to_dict()
     text = to_json(data)  # validated (serialisable) before anything is written
     if args.out:

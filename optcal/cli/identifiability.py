@@ -25,15 +25,43 @@ def report_text(r):
         complete = f"complete rank {c['formula']} = {c['rank']}: does not apply"
     lines = [f"problem {r['problem']}, {r['measurement']} measurement",
              f"declared: {d['count']} parameters, rank {d['rank']} -> "
-             f"{'full rank' if d['full_rank'] else 'RANK DEFICIENT, redundant: ' + ', '.join(d['redundant'])}",
-             f"full model: {f['count']} parameters, rank {f['rank']}",
-             f"  identifiable: {', '.join(f['identifiable'])}",
-             f"  redundant:    {', '.join(f['redundant']) or 'none'}",
-             complete]
+             f"{'full rank' if d['full_rank'] else 'RANK DEFICIENT, redundant: ' + ', '.join(d['redundant'])}"
+             + _condition(d)]
+    lines += _directions(d)
+    lines += [f"full model: {f['count']} parameters, rank {f['rank']}" + _condition(f),
+              f"  identifiable: {', '.join(f['identifiable'])}",
+              f"  redundant:    {', '.join(f['redundant']) or 'none'}"]
+    lines += _directions(f)
+    lines.append(complete)
     if c.get("note"):
         lines.append(f"  ({c['note']})")
     lines.append(pa["message"])
+    lines += [f"warning: {w}" for w in d.get("warnings", []) + f.get("warnings", [])]
     return "\n".join(lines)
+
+
+def _condition(part):
+    if "singular_values" not in part:
+        return ""
+    s = part["singular_values"]
+    cond = part["condition_number"]
+    return (f"; column-scaled singular values {s[0]:.3g} ... {s[-1]:.3g}, condition number "
+            + (f"{cond:.3g}" if cond is not None else "inf"))
+
+
+def _directions(part):
+    """Lines for the weak directions and the redundant groups of one analysis."""
+    from ..indices import format_direction
+
+    out = []
+    for w in part.get("weak_directions", []):
+        if w.get("redundant"):
+            out.append(f"  redundant {w['parameter']}: " + format_direction(w).split(" (")[0])
+        elif w["below_threshold"]:
+            out.append(f"  near-redundant (below {part['threshold']:g}): {format_direction(w)}")
+        else:
+            out.append(f"  weakest direction: {format_direction(w)}")
+    return out
 
 
 def run(args):

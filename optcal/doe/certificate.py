@@ -821,7 +821,8 @@ _SETTINGS = {
 
 
 def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion="O3", W=None, start=None,
-            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None, timings=None):
+            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None, timings=None,
+            J_weighted=None, weighting_label="sigma-weighted rows"):
     """Bounds over every n-point design of distinct pool configurations, with the design's gaps.
 
     Parameters
@@ -845,7 +846,15 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
                                 weights)
     M_refs : sequence           further matrices for the tangent D bound
     E_refs : sequence           kept for compatibility (the E bound no longer needs reference designs)
-    value : float               the design's trace criterion value (A: tr M⁻¹, V: tr(W M⁻¹)) for its gap
+    value : float               the design's criterion value for its gap: A: tr M⁻¹, V: tr(W M⁻¹) (of the
+                                weighted rows with ``J_weighted``); with ``J_weighted`` and O3 or D:
+                                λmin or log det of the weighted information matrix
+    J_weighted : ndarray (N, q, m), optional
+        The pool's blocks as the design's criterion sees them (σ-weighted rows): the bound of the
+        design's criterion is then computed on them (A, V: the entries ``A``/``V``; O3, D: an entry
+        ``O3_weighted``/``D_weighted``), while the O3, O1 and constrained O3 bounds stay on ``J`` (the
+        paper's indices, comparable with ``o3`` and ``o1``)
+    weighting_label : str       how ``J_weighted`` is weighted (for ``covers``)
     p : int                     kept for compatibility
     timings : dict, optional    filled with the seconds spent on each bound (kept out of the result, so
                                 that the same inputs give the same certificate)
@@ -874,6 +883,9 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     cfg = _SETTINGS[mode]
     scores = _scores_for(J, None)
     m = scores.m
+    w_scores = None if J_weighted is None else _scores_for(J_weighted, None)
+    if w_scores is not None and (w_scores.N, w_scores.q, w_scores.m) != (scores.N, scores.q, m):
+        raise OptcalError(f"the weighted pool blocks must have the shape of J {(scores.N, scores.q, m)}")
     M_design = np.asarray(M_design, dtype=float)
     if start is None:
         F = pd_factor(M_design, ridge=False)
@@ -882,11 +894,12 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     where = f"n-point designs of distinct configurations from the {pool_label}"
     covers = {}
 
-    def run(name, key, **kw):
+    def run(name, key, sc=None, label=None, **kw):
         tol, iters, work = cfg[key]
+        sc = scores if sc is None else sc
         t = time.perf_counter()
-        r = relaxed_design(scores.J, n, name, tol=tol, max_iter=iters, start=start, scores=scores, work=work, **kw)
-        timings[name if "o1_min" not in kw else "O3_constrained"] = time.perf_counter() - t
+        r = relaxed_design(sc.J, n, name, tol=tol, max_iter=iters, start=start, scores=sc, work=work, **kw)
+        timings[label or (name if "o1_min" not in kw else "O3_constrained")] = time.perf_counter() - t
         return r
 
     # --- O3, no constraint: smoothed-λmin Frank–Wolfe, the E of every iterate gives a bound
@@ -933,22 +946,36 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
             "converged": rc.converged, "multiplier": rc.multiplier}
         covers["O3_upper_constrained"] = f"O3 over {where} with O1 >= {o1_min:.6g}"
 
-    # --- A and V
+    # --- A and V (on the weighted rows when given: the design's criterion sees those)
     want = []
     if crit_name == "A" or mode == "full":
         want.append(("A", None))
     if W is not None and (crit_name == "V" or mode == "full"):
         want.append(("V", W))
+    rows_text = f" of the {weighting_label}" if w_scores is not None else ""
     for name, Wx in want:
-        ra = run(name, "trace", W=Wx)
+        ra = run(name, "trace", sc=w_scores, W=Wx)
         entry = {"trace_lower": ra.bound, "relaxed_trace": ra.value, "gap_percent": 100.0 * ra.gap,
                  "iterations": ra.iterations, "converged": ra.converged}
+        if w_scores is not None:
+            entry["weighting"] = weighting_label
         if name == crit_name and value is not None:
             entry["design_trace"] = float(value)
             entry["design_gap_percent"] = 100.0 * (value - ra.bound) / value if value > 0 else 0.0
         cert[name] = entry
         what = "tr(M^-1)" if name == "A" else "tr(W M^-1) (mean predicted position variance)"
-        covers[name] = f"trace_lower: a lower bound on {what} over {where} (no O1 constraint)"
+        covers[name] = f"trace_lower: a lower bound on {what}{rows_text} over {where} (no O1 constraint)"
+    # --- O3 or D of the weighted rows: the design's own criterion
+    if w_scores is not None and crit_name in ("O3", "D"):
+        rw = run(crit_name, "E" if crit_name == "O3" else "D", sc=w_scores, label=f"{crit_name}_weighted")
+        entry = {"upper": rw.bound, "relaxed": rw.value, "gap_percent": 100.0 * rw.gap,
+                 "iterations": rw.iterations, "converged": rw.converged, "weighting": weighting_label}
+        if value is not None:
+            entry["design_value"] = float(value)
+        key = f"{crit_name}_weighted"
+        cert[key] = entry
+        what = "lambda_min(M)" if crit_name == "O3" else "log det M"
+        covers[key] = f"upper: an upper bound on {what}{rows_text} over {where} (no O1 constraint)"
     cert.update({
         "pool": pool_label,
         "mode": mode,

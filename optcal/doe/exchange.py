@@ -31,6 +31,10 @@ Scoring is fast and exact:
   exact value. Ties are broken by the smallest pool index, so the choice is exactly the brute-force
   choice (``prune=False`` gives brute force). The O1 constraint is checked (determinant lemma) only for
   the candidates that reach the exact evaluation.
+
+Separate constraint blocks. With ``J_o1`` the O1 ≥ O1ˢ constraint (and the feasibility phase) is evaluated
+on those blocks instead of ``J``: a criterion on σ-weighted blocks (:func:`optcal.doe.weight_rows`) with
+the paper's O1 of the unweighted ones. Without it both are the same blocks.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_increment
 INIT_METHODS = ("incremental", "decreasing", "random")
 
 _BIG = 1 << 15  # candidates per chunk for the q×q scoring over the whole pool
-_REL_TIE = 1e-12  # D/A/V removal scores within this relative distance of the best count as ties
+_REL_TIE = 1e-12  # D/A/V removal scores within this relative distance of the best count as ties (D: at least 1e-12)
 
 
 @dataclass(kw_only=True)
@@ -65,7 +69,7 @@ class ExchangeResult(Result):
     indices : ndarray of int, shape (n,)   pool indices, sorted
     lmin : float                           λmin(M) = O3²
     logdet : float                         log det M
-    o1, o3 : float
+    o1, o3 : float                         (these four of the O1 constraint's blocks ``J_o1`` when given)
     feasible : bool                        O1 ≥ O1ˢ
     evaluated : int                        exact eigenvalue evaluations of additions
     scored : int                           candidates scored by bounds / rank-q updates
@@ -119,7 +123,8 @@ def _pool_logdets(M, J):
     return _logdets(_factor(M), J)
 
 
-def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None):
+def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None,
+                  J_o1=None, M_o1=None):
     """The best candidate to add to the set ``S``.
 
     Parameters
@@ -133,6 +138,8 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     prune : bool                       O3 only: Rayleigh–Ritz bounds (False: exact λmin of every candidate)
     p : int                            Rayleigh–Ritz subspace dimension
     stats : dict, optional             counters ``evaluated`` and ``scored`` are added to it
+    J_o1, M_o1 : ndarray, optional     blocks (N, q, m) and information matrix of ``S`` on which the O1
+                                       constraint is evaluated (default: ``J`` and ``M``)
 
     Returns
     -------
@@ -146,12 +153,19 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
     constrained = np.isfinite(logdet_min)
+    if J_o1 is None:
+        J_o1, M_o1 = J, M
+    elif M_o1 is None:
+        M_o1 = information(J_o1[np.asarray(S, dtype=int)])
+    separate = J_o1 is not J
     if crit.name != "O3":
         F = _factor(M)
         vals, ld = crit.add_scores(M, J, factor=F)
         stats["scored"] = stats.get("scored", 0) + N
         ok = mask & np.isfinite(vals)
         if constrained:
+            if separate:
+                ld = _pool_logdets(M_o1, J_o1)
             ok &= ld >= logdet_min
         if not np.any(ok):
             return None, -math.inf
@@ -159,7 +173,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
         i = int(np.argmax(v))
         return i, float(v[i])
     if constrained and not prune:
-        mask &= _pool_logdets(M, J) >= logdet_min
+        mask &= _pool_logdets(M_o1, J_o1) >= logdet_min
         stats["scored"] = stats.get("scored", 0) + N
     cand = np.flatnonzero(mask)
     if cand.size == 0:
@@ -172,8 +186,8 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     # Pruned search. The O1 constraint is checked lazily (determinant lemma) only for the candidates
     # that reach the exact evaluation; infeasible ones are skipped, so the result is the brute-force one.
     if constrained:
-        F = _factor(M)
-        feasible_of = lambda idx: update_terms(F, J[idx], 1.0)[0] >= logdet_min  # noqa: E731
+        F = _factor(M_o1)
+        feasible_of = lambda idx: update_terms(F, J_o1[idx], 1.0)[0] >= logdet_min  # noqa: E731
     else:
         feasible_of = None
     ub = _chunked(rayleigh_ritz_upper, M, J, p=p)
@@ -212,7 +226,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     return best_i, best_v
 
 
-def _removal(J, S1, M1, crit, logdet_min, prefer):
+def _removal(J, S1, M1, crit, logdet_min, prefer, J_o1=None, M1_o1=None):
     S1 = np.asarray(S1, dtype=int)
     if crit.name == "O3":
         lm, ld = remove_scores(M1, J[S1])
@@ -221,6 +235,9 @@ def _removal(J, S1, M1, crit, logdet_min, prefer):
         score, ld = crit.remove_scores(M1, J[S1], factor=_factor(M1))
         score = score.copy()
         lm = None
+    if J_o1 is not None and J_o1 is not J and np.isfinite(logdet_min):
+        M1_o1 = information(J_o1[S1]) if M1_o1 is None else M1_o1
+        ld = remove_scores(M1_o1, J_o1[S1])[1]
     score[~np.isfinite(score)] = -np.inf
     score[ld < logdet_min] = -np.inf
     best = score.max()
@@ -228,8 +245,10 @@ def _removal(J, S1, M1, crit, logdet_min, prefer):
         return None, None, None, -math.inf, -math.inf
     if crit.name == "O3":
         ties = S1[score == best]
-    else:  # scores from rank-q updates: equal within round-off counts as a tie
-        ties = S1[score >= best - _REL_TIE * max(1.0, abs(best))]
+    else:  # scores from rank-q updates: equal within round-off counts as a tie (relative for the traces,
+        # whose scale follows the rows' weighting; log det is additive, so at least 1e-12 absolute)
+        scale = max(1.0, abs(best)) if crit.name == "D" else abs(best)
+        ties = S1[score >= best - _REL_TIE * scale]
     i = int(prefer) if prefer is not None and prefer in ties else int(ties.min())
     k = int(np.flatnonzero(S1 == i)[0])
     if lm is None:
@@ -240,16 +259,17 @@ def _removal(J, S1, M1, crit, logdet_min, prefer):
     return i, k, float(score[k]), lm_k, float(ld[k])
 
 
-def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None, *, W=None):
+def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None, *, W=None, J_o1=None):
     """The member of ``S1`` whose removal leaves the best set.
 
     Returns ``(index, lmin, logdet)`` of the set after removal. Among equal scores the configuration
     ``prefer`` (the one just added) is removed first, then the smallest index (for D, A and V, scores
     within a relative 1e-12 of the best count as equal). Members whose removal would violate
-    ``logdet_min`` are skipped; ``(None, -inf, -inf)`` when every removal does.
+    ``logdet_min`` (evaluated on ``J_o1`` when given) are skipped; ``(None, -inf, -inf)`` when every
+    removal does.
     """
     crit = make_criterion(criterion, W)
-    i, _, _, lm, ld = _removal(J, S1, M1, crit, logdet_min, prefer)
+    i, _, _, lm, ld = _removal(J, S1, M1, crit, logdet_min, prefer, J_o1)
     return i, lm, ld
 
 
@@ -280,52 +300,73 @@ def initial_decreasing(J, n, rng, n_start):
     return S
 
 
-def _summary(J, S, logdet_n, crit=None):
+def _summary(J, S, logdet_n, crit=None, J_o1=None):
+    """(M, λmin, log det, O1, O3, feasible, criterion value); the indices from ``J_o1`` when given."""
     M = information(J[S])
+    value = math.nan if crit is None else float(crit.value(M))
+    if J_o1 is not None and J_o1 is not J:
+        M = information(J_o1[S])
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
     n, m = len(S), J.shape[2]
-    value = math.nan if crit is None else float(crit.value(M))
     return M, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), ld >= logdet_n, value
 
 
-def _feasible(M, thr, crit):
-    """Is the set feasible for the criterion's phase: log det M ≥ thr (and M ≻ 0 for D, A, V)?"""
+def _feasible(M, thr, crit, M_o1=None):
+    """Is the set feasible for the criterion's phase: log det M_o1 ≥ thr (and M ≻ 0 for D, A, V)?"""
+    sep = M_o1 is not None and M_o1 is not M
     if crit.name == "O3":
-        return float(slogdet_pd(M)) >= thr
+        return float(slogdet_pd(M_o1 if sep else M)) >= thr
     F = pd_factor(M, ridge=False)
-    return F is not None and F.logdet >= thr
+    if F is None:
+        return False
+    if not sep:
+        return F.logdet >= thr
+    return not np.isfinite(thr) or float(slogdet_pd(M_o1)) >= thr
 
 
-def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000):
+def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000, J_o1=None):
     """Run the exchange from the initial set ``S0`` (pool indices) to convergence.
 
     ``criterion`` and ``W`` as in :func:`best_addition`; ``o1_min`` (O1ˢ, None or 0 for none) constrains
-    every criterion. Returns an :class:`ExchangeResult`. See the module docstring for the rules.
+    every criterion, evaluated on ``J_o1`` (N, q, m) when given (else on ``J``), as is the feasibility
+    phase. Returns an :class:`ExchangeResult` (its O1, O3, λmin and log det from ``J_o1`` when given).
+    See the module docstring for the rules.
     """
     crit = make_criterion(criterion, W)
     d_crit = make_criterion("D")
     S = np.sort(np.asarray(S0, dtype=int))
     n, m = S.size, J.shape[2]
     thr_n, thr_n1 = logdet_threshold(o1_min, n, m), logdet_threshold(o1_min, n + 1, m)
+    sep = J_o1 is not None and J_o1 is not J
+    Jc = J_o1 if sep else J
     stats = {"evaluated": 0, "scored": 0}
     iterations = 0
     M = information(J[S])
+    Mc = information(Jc[S]) if sep else M
     for _ in range(max_iter):
-        feasible = _feasible(M, thr_n, crit)
-        phase = crit if feasible else d_crit
-        a, _ = best_addition(J, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats)
+        feasible = _feasible(M, thr_n, crit, Mc)
+        if feasible:
+            a, _ = best_addition(J, S, M, crit, thr_n1, prune=prune, p=p, stats=stats,
+                                 J_o1=Jc if sep else None, M_o1=Mc if sep else None)
+        else:  # feasibility phase: maximise log det of the constraint's blocks
+            a, _ = best_addition(Jc, S, Mc, d_crit, -math.inf, prune=prune, p=p, stats=stats)
         if a is None:
             break
         S1 = np.sort(np.append(S, a))
         M1 = M + J[a].T @ J[a]
-        r, _, _, _, _ = _removal(J, S1, M1, phase, thr_n if feasible else -math.inf, a)
+        Mc1 = Mc + Jc[a].T @ Jc[a] if sep else M1
+        if feasible:
+            r, _, _, _, _ = _removal(J, S1, M1, crit, thr_n, a, Jc if sep else None, Mc1 if sep else None)
+        else:
+            r, _, _, _, _ = _removal(Jc, S1, Mc1, d_crit, -math.inf, a)
         if r is None or r == a:
             break  # converged (or, in the feasibility phase, O1ˢ not reached from this start)
         S = S1[S1 != r]
         M = information(J[S])
+        Mc = information(Jc[S]) if sep else M
         iterations += 1
-    _, lm, ld, o1, o3, ok, value = _summary(J, S, thr_n, crit)
+    _, lm, ld, o1, o3, ok, value = _summary(J, S, thr_n, crit, Jc if sep else None)
     return _result(S, lm, ld, o1, o3, ok, nit=iterations, evaluated=stats["evaluated"], scored=stats["scored"],
                    criterion=crit.name, value=value)
 
@@ -344,11 +385,9 @@ def _better(a, b):
         return a.feasible
     if not a.feasible:
         return a.logdet > b.logdet
-    if a.criterion == "O3":
-        return (a.lmin, a.logdet) > (b.lmin, b.logdet)
     if a.criterion == "D":
-        return (a.logdet, a.lmin) > (b.logdet, b.lmin)
-    return (a.value, a.logdet) > (b.value, b.logdet)
+        return (a.value, a.lmin) > (b.value, b.lmin)
+    return (a.value, a.logdet) > (b.value, b.logdet)  # O3: value = λmin of the criterion's blocks
 
 
 def _whole(value, what, lo=1):
@@ -376,7 +415,7 @@ def check_o1_min(o1_min):
 
 
 def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
-                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None):
+                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None, J_o1=None):
     """Several tries of initial set + exchange; the best result is kept.
 
     Parameters
@@ -392,6 +431,9 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     n_start_decreasing : int            random start of the decreasing method (default max(3n, 50))
     rng : int, Generator or None
     progress : callable, optional       called once per try
+    J_o1 : ndarray, shape (N, q, m)     blocks on which O1 ≥ O1ˢ is evaluated (and the initial sets are
+                                        built), e.g. the unweighted blocks of a σ-weighted criterion;
+                                        default ``J``
 
     Raises
     ------
@@ -404,6 +446,11 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     if J.ndim != 3:
         raise OptcalError(f"pool Jacobian blocks must have shape (N, q, m), got {J.shape}")
     N, q, m = J.shape
+    if J_o1 is not None:
+        J_o1 = np.asarray(J_o1, dtype=float)
+        if J_o1.shape != J.shape:
+            raise OptcalError(f"the O1 constraint's blocks must have the shape of J {J.shape}, got {J_o1.shape}")
+    Jc = J if J_o1 is None else J_o1
     if crit.name == "V" and crit.W.shape != (m, m):
         raise OptcalError(f"the V criterion's weight W must have shape ({m}, {m}), got {crit.W.shape}")
     n = _whole(n, "n (the number of configurations)")
@@ -424,12 +471,12 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     for t in range(n_tries):
         method = init[t % len(init)]
         if method == "incremental":
-            S0 = initial_incremental(J, n, rng, n_start)
+            S0 = initial_incremental(Jc, n, rng, n_start)
         elif method == "decreasing":
-            S0 = initial_decreasing(J, n, rng, n_start_decreasing)
+            S0 = initial_decreasing(Jc, n, rng, n_start_decreasing)
         else:
             S0 = np.sort(rng.choice(N, size=n, replace=False))
-        res = detmax(J, S0, o1_min, crit, prune=prune, p=p)
+        res = detmax(J, S0, o1_min, crit, prune=prune, p=p, J_o1=J_o1)
         res.init = method
         for k in total:
             total[k] += getattr(res, k)

@@ -4,6 +4,16 @@
 followed by set shrinking and the IPOPT polish; ``"detmax-o1"`` is DETMAX maximising O1 only and
 ``"random"`` a random n-point set (the paper's two control groups).
 
+Criteria (``criterion``, :mod:`optcal.doe.criteria`): the proposed method maximises O3 by default, or D,
+A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean predicted variance of the end-effector position over validation
+configurations), always subject to O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set
+shrinking, polish) optimises the chosen criterion. ``weighting="sigma"`` divides the criterion's
+Jacobian rows by the measurement standard deviations (position [m], rotation [rad]; the ``noise``
+preset's σ unless ``sigma_pos``/``sigma_rot`` are given), so M⁻¹ is the covariance of the σ-weighted
+least-squares estimate; the O1 constraint and the reported O1–O5 always use the unweighted rows (the
+paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices), ``"sigma"`` for A and V
+(variances).
+
 :func:`design` is a short sequence of stage calls (``_stage_*`` below), configured by one
 :class:`DesignSettings`; each stage's summary goes into ``DesignResult.stages`` and its time into
 ``DesignResult.timings``.
@@ -23,7 +33,7 @@ import numpy as np
 
 from .. import _checks
 from ..errors import OptcalError
-from ..indices import observability_indices
+from ..indices import observability_indices, weakest_direction
 from ..results import Result
 from ._pool import Pool, information
 from .certificate import certify as _certify, o1_upper_bound
@@ -32,12 +42,17 @@ from .polish import polish_design
 from .shrink import shrink_design
 from .size import DEFAULT_SETS, DEFAULT_THRESHOLD, o1_min_for, select_size
 
-__all__ = ["METHODS", "CERTIFICATE_MODES", "DesignSettings", "DesignResult", "design", "check_size", "read_design",
-           "design_for",
-           "distinct_count", "DISTINCT_TOL"]
+__all__ = ["METHODS", "CERTIFICATE_MODES", "WEIGHTINGS", "DesignSettings", "DesignResult", "design", "check_size",
+           "read_design", "design_for", "distinct_count", "DISTINCT_TOL", "validation_configurations",
+           "DEFAULT_CERTIFICATE", "DEFAULT_N_VALIDATION"]
 
 METHODS = ("proposed", "detmax-o1", "random")
-CERTIFICATE_MODES = ("full", "none")
+CERTIFICATE_MODES = ("full", "quick", "none")
+WEIGHTINGS = ("sigma", "unweighted")
+DEFAULT_CERTIFICATE = "quick"
+"""The certificate mode of :func:`design` (``quick`` keeps the paper_4dof pipeline within a few seconds)."""
+DEFAULT_N_VALIDATION = 200
+"""Validation configurations sampled for criterion V when none are given."""
 
 DISTINCT_TOL = 1e-6
 """Two configurations closer than this in every joint [rad or m] count as one (see :func:`distinct_count`)."""
@@ -68,7 +83,22 @@ class DesignSettings:
     n_tries : int                 initial-set tries, alternating incremental / decreasing (≥ 1)
     n_sets : int                  random sets per size in size selection (≥ 1)
     threshold : float             size-selection convergence tolerance (0 < threshold < 1)
-    certificate : {"full", "none"}  compute the optimality certificate, or not
+    criterion : str or None       "O3", "D" (alias "O1"), "A", "V" in any case (None: O3 for "proposed", D
+                                  for "detmax-o1"; "detmax-o1" takes only D, "random" none)
+    weighting : str or None       "sigma" | "unweighted": rows of the criterion's information matrix
+                                  divided by the measurement σ, or not (None: unweighted for O3 and D,
+                                  sigma for A and V)
+    noise : str                   noise preset giving the σ of σ weighting (default "paper": 1e-6 m, 1e-3 rad;
+                                  :data:`optcal.measurements.NOISE_PRESETS`)
+    sigma_pos, sigma_rot : float  σ overrides [m], [rad] for σ weighting
+    validation : None, array (N_v, d) [rad] or str / Path
+                                  criterion V's validation configurations: None samples
+                                  ``n_validation`` of them (:func:`validation_configurations`, seeded by the
+                                  design's seed); an array; or a CSV file in degrees (as ``--configs``)
+    n_validation : int            size of the sample (≥ 1)
+    certificate : {"full", "quick", "none"}
+                                  the optimality certificate (:func:`optcal.doe.certify`): short or long
+                                  relaxed-design runs, or none
     ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; the
                                   ``ipopt.`` prefix is added)
     progress : bool               progress bars on stderr (the CLI sets it on a terminal only)
@@ -83,7 +113,14 @@ class DesignSettings:
     n_tries: int = 6
     n_sets: int = DEFAULT_SETS
     threshold: float = DEFAULT_THRESHOLD
-    certificate: str = "full"
+    criterion: str | None = None
+    weighting: str | None = None
+    noise: str = "paper"
+    sigma_pos: float | None = None
+    sigma_rot: float | None = None
+    validation: object = None
+    n_validation: int = DEFAULT_N_VALIDATION
+    certificate: str = DEFAULT_CERTIFICATE
     ipopt_options: dict = field(default_factory=dict)
     progress: bool = False
 
@@ -102,6 +139,7 @@ class DesignSettings:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
         set_("threshold", threshold)
         set_("certificate", _checks.choice(self.certificate, CERTIFICATE_MODES, "certificate mode"))
+        self._check_criterion(set_)
         for flag in ("shrink", "polish", "progress"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise OptcalError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
@@ -109,12 +147,76 @@ class DesignSettings:
             raise OptcalError(f"ipopt_options must be a dict of IPOPT option names to values, got {self.ipopt_options!r}")
         set_("ipopt_options", dict(self.ipopt_options))
 
+    def _check_criterion(self, set_):
+        from .criteria import criterion_name
+
+        if self.criterion is not None:
+            set_("criterion", criterion_name(self.criterion))
+        if self.weighting is not None:
+            set_("weighting", _checks.choice(self.weighting, WEIGHTINGS, "weighting"))
+        set_("n_validation", _checks.whole(self.n_validation, "n_validation (validation configurations)", minimum=1))
+        if self.method == "random":
+            given = [k for k in ("criterion", "weighting", "validation") if getattr(self, k) is not None]
+            if given:
+                raise OptcalError(f"method 'random' has no criterion, so {' and '.join(given)} cannot be given "
+                                  f"(use method 'proposed' or 'detmax-o1')")
+        if self.method == "detmax-o1" and self.criterion not in (None, "D"):
+            raise OptcalError(f"method 'detmax-o1' maximises O1 (criterion D), not {self.criterion}; for criterion "
+                              f"{self.criterion} use method 'proposed' (o1_min=0 for no O1 constraint)")
+        if self.validation is not None:
+            if self.resolved_criterion() != "V":
+                raise OptcalError(f"validation configurations are used by criterion V only, not by "
+                                  f"{self.resolved_criterion()}")
+            if isinstance(self.validation, (str, Path)):
+                set_("validation", str(self.validation))
+            else:
+                try:
+                    v = np.array(self.validation, dtype=float)
+                except (TypeError, ValueError):
+                    raise OptcalError("validation must be a CSV path or an array of configurations (N_v, d) [rad]") from None
+                if v.ndim != 2 or v.shape[0] < 1 or not np.all(np.isfinite(v)):
+                    raise OptcalError(f"validation configurations must be a non-empty (N_v, d) array of finite "
+                                      f"joint values [rad], got shape {v.shape}")
+                v.setflags(write=False)
+                set_("validation", v)
+        if self.resolved_weighting() == "sigma":
+            self.sigma()  # validates the noise preset and σ
+
+    def resolved_criterion(self):
+        """The criterion the design maximises: the given one, else O3 ("proposed"), D ("detmax-o1"), None ("random")."""
+        if self.criterion is not None:
+            return self.criterion
+        return {"proposed": "O3", "detmax-o1": "D"}.get(self.method)
+
+    def resolved_weighting(self):
+        """"sigma" or "unweighted" (None for "random"): the given one, else unweighted for O3 and D, sigma for A and V."""
+        crit = self.resolved_criterion()
+        if crit is None:
+            return None
+        if self.weighting is not None:
+            return self.weighting
+        return "sigma" if crit in ("A", "V") else "unweighted"
+
+    def sigma(self):
+        """(σ_pos [m], σ_rot [rad]) of σ weighting: the ``noise`` preset's, overridden by ``sigma_pos``/``sigma_rot``."""
+        from ..measurements import noise_levels
+
+        s_pos, s_rot, _ = noise_levels(self.noise, self.sigma_pos, self.sigma_rot)
+        if not (s_pos > 0 and s_rot > 0):
+            raise OptcalError(f"sigma weighting needs positive standard deviations; noise {self.noise!r} gives "
+                              f"sigma_pos = {s_pos:g} m, sigma_rot = {s_rot:g} rad")
+        return s_pos, s_rot
+
     def replace(self, **changes):
         """A validated copy with some settings changed."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self):
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        v = self.validation
+        if isinstance(v, np.ndarray):
+            out["validation"] = {"configurations": int(v.shape[0]), "given": "array"}
+        return out
 
 
 @dataclass(kw_only=True)
@@ -141,6 +243,11 @@ class DesignResult(Result):
     timings : dict                 seconds per stage
     size_selection : dict or None  n / O1ˢ selection summary when it ran
     settings : dict                the :class:`DesignSettings` used
+    criterion : dict or None       the criterion maximised: ``name``, ``weighting`` (with ``sigma_pos``,
+                                   ``sigma_rot`` and which σ), ``value`` (its score of the design, larger is
+                                   better), ``units``, ``validation`` (V: source and size), and for V with
+                                   σ weighting ``predicted_rms_position_mm`` = √tr(W M⁻¹)
+    weakest_direction : dict or None  the design's weakest direction (:func:`optcal.indices.weakest_direction`)
     """
 
     problem: str | None
@@ -157,6 +264,8 @@ class DesignResult(Result):
     timings: dict = field(default_factory=dict)
     size_selection: dict | None = None
     settings: dict = field(default_factory=dict)
+    criterion: dict | None = None
+    weakest_direction: dict | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -183,6 +292,8 @@ class DesignResult(Result):
             "configurations_deg": [[float(v) for v in row] for row in self.q_deg],
             "indices": {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5") if k in self.indices},
             "O1_min": self.o1_min,
+            "criterion": self.criterion,
+            "weakest_direction": self.weakest_direction,
             "certificate": self.certificate,
             "success": self.success,
             "status": self.status,
@@ -209,7 +320,8 @@ class DesignResult(Result):
         if q_deg.ndim != 2 or q_deg.shape[0] == 0 or not np.all(np.isfinite(q_deg)):
             raise OptcalError(f"design JSON: 'configurations_deg' must be a non-empty table of finite numbers, "
                               f"got shape {q_deg.shape}")
-        for key in ("indices", "certificate", "stages", "size_selection", "timings", "settings"):
+        for key in ("indices", "certificate", "stages", "size_selection", "timings", "settings", "criterion",
+                    "weakest_direction"):
             if data.get(key) is not None and not isinstance(data[key], dict):
                 raise OptcalError(f"design JSON: {key!r} must be an object, got {type(data[key]).__name__}")
         indices = dict(data.get("indices") or {})
@@ -230,7 +342,8 @@ class DesignResult(Result):
                    certificate=data.get("certificate"), success=bool(data.get("success", True)), status=status,
                    message=str(data.get("message", "")), nit=int(data.get("nit", 0)), stages=data.get("stages") or {},
                    timings=data.get("timings") or {}, size_selection=data.get("size_selection"),
-                   settings=data.get("settings") or {})
+                   settings=data.get("settings") or {}, criterion=data.get("criterion"),
+                   weakest_direction=data.get("weakest_direction"))
 
 
 def read_design(path, problem=None):
@@ -327,7 +440,8 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         Shortcuts for the :class:`DesignSettings` fields of the same names.
     settings : DesignSettings, optional
         All settings (default ``DesignSettings()``); ``n_poses``, ``o1_min``, ``method`` and ``options``
-        (any other :class:`DesignSettings` field, e.g. ``shrink=False``, ``n_tries=2``) override it.
+        (any other :class:`DesignSettings` field, e.g. ``shrink=False``, ``n_tries=2``,
+        ``criterion="V"``) override it.
     rng : int, Generator or None
         Seed of every random choice.
     pool : Pool, optional
@@ -342,19 +456,22 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     OptcalError
         Bad settings or n; a declared parameter set that the pool cannot identify (the message names the
         redundant parameters); an O1ˢ that no design found meets (the message gives the best O1 reached and
-        a certified upper bound on O1 for the pool).
+        a certified upper bound on O1 for the pool); a validation file that does not fit the problem.
     """
     s = _settings(settings, n_poses=n_poses, o1_min=o1_min, method=method, **options)
     _checks.seed(rng)
     seed = int(rng) if isinstance(rng, (int, np.integer)) else None
     gen = np.random.default_rng(rng)
     proposed = s.method == "proposed"
+    crit_name = s.resolved_criterion()
     need_size = s.n_poses is None or (proposed and s.o1_min is None)
-    names = (["pool"] + (["size"] if need_size else []) + ["exchange"]
+    names = (["pool"] + (["size"] if need_size else []) + (["validation"] if crit_name == "V" else []) + ["exchange"]
              + (["shrink"] if proposed and s.shrink else []) + (["polish"] if proposed and s.polish else [])
              + (["certificate"] if s.certificate != "none" else []))
+    given_validation = _given_validation(problem, s) if crit_name == "V" else None  # bad files fail first
     st = _Stages(names, s.progress)
     stages = {}
+    cert_timings = {}
     try:
         pool = st.run("pool", _stage_pool, problem, pool)
         n, o1_min, size_info = s.n_poses, s.o1_min, None
@@ -364,42 +481,164 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
             n, o1_min, size_info = st.run("size", _stage_size, problem, pool, s, size_rng)
         n = check_size(problem, n, pool.size)
         o1_min = o1_min if proposed else None
-        ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
-                    st)
+        ex_rng = np.random.default_rng(gen.integers(2 ** 63))
+        crit = _Setup(problem, pool, s)
+        if crit_name == "V":
+            st.run("validation", crit.validation, problem, s, given_validation,
+                   np.random.default_rng(gen.integers(2 ** 63)))
+        ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, ex_rng, st, crit)
         stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.nit, "exact_evaluations": ex.evaluated,
                               "tries": ex.tries, "pool_indices": ex.indices.tolist()}
-        Q, lm, off_grid = pool.Q[ex.indices], ex.lmin, False
+        if crit_name is not None:
+            stages["exchange"]["value"] = ex.value
+        Q, value, off_grid = pool.Q[ex.indices], ex.value, False
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
+        kw = dict(criterion=crit_name, W=crit.W, row_weights=crit.row_weights) if crit_name else {}
         if "shrink" in names:
-            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K)
-            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.nit, "replacements": sh.replacements}
-            if sh.lmin > lm:
-                Q, lm, off_grid = sh.Q, sh.lmin, True
+            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K, **kw)
+            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "value": sh.value, "rounds": sh.nit,
+                                "replacements": sh.replacements}
+            if sh.value > value:
+                Q, value, off_grid = sh.Q, sh.value, True
         if "polish" in names:
-            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options)
-            stages["polish"] = {"O1": po.o1, "O3": po.o3, "improved": po.improved, "ipopt_status": po.ipopt_status,
-                                "ipopt_success": po.success, "iterations": po.nit, "message": po.message}
+            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options, **kw)
+            stages["polish"] = {"O1": po.o1, "O3": po.o3, "value": po.value, "improved": po.improved,
+                                "ipopt_status": po.ipopt_status, "ipopt_success": po.success, "iterations": po.nit,
+                                "message": po.message}
             if po.improved:
-                Q, lm, off_grid = po.Q, po.lmin, True
+                Q, value, off_grid = po.Q, po.value, True
             messages.append(po.message)
             if not po.success:
                 status = 1
                 messages.append("the polish stopped short of convergence" +
                                 ("; the start was kept" if not po.improved else "; its best point was kept"))
-        idx = observability_indices(problem.model.jacobian_batch(Q))
+        J_design = problem.model.jacobian_batch(Q)
+        idx = observability_indices(J_design)
+        criterion = crit.summary(J_design) if crit_name is not None else None
         cert = None
         if "certificate" in names:
-            cert = st.run("certificate", _stage_certificate, problem, pool, s, n, o1_min, ex, Q, idx, off_grid)
+            cert = st.run("certificate", _stage_certificate, problem, pool, s, n, o1_min, ex, J_design, idx,
+                          off_grid, crit, cert_timings)
     finally:
         st.close()
+    for k, v in cert_timings.items():  # the certificate's parts, e.g. "certificate: O3"
+        if k != "total":
+            st.timings[f"certificate: {k}"] = v
     success = True
     if o1_min is not None and idx["O1"] < o1_min * (1 - 1e-9):
         success, status = False, -3
         messages.append(f"O1 = {idx['O1']:.6g} is below O1_min = {o1_min:.6g}")
+    weakest = weakest_direction(J_design, problem.parameters)
     return DesignResult(problem=problem.name, method=s.method, seed=seed, n=n, joint_names=problem.joint_names,
                         Q=Q, indices=idx, o1_min=o1_min, certificate=cert, success=success, status=status,
                         message="; ".join(messages), nit=ex.nit, stages=stages, timings=st.timings,
-                        size_selection=size_info, settings=s.to_dict())
+                        size_selection=size_info, settings=s.to_dict(), criterion=criterion,
+                        weakest_direction=weakest)
+
+
+def validation_configurations(problem, n=DEFAULT_N_VALIDATION, rng=0):
+    """``n`` seeded configurations drawn uniformly inside the joint limits (and the problem's cell, when
+    it has one), shape (n, d) [rad]: the default task space of criterion V.
+
+    A continuous sample, so it never coincides with grid configurations (the calibration study draws
+    its validation configurations from the grid pool, a different sample).
+    """
+    n = _checks.whole(n, "n (validation configurations)", minimum=1)
+    gen = _checks.generator(rng)
+    cell = getattr(problem, "cell", None)
+    lims = problem.robot.limits if cell is None else cell.joint_limits(problem)
+    if cell is None:
+        return gen.uniform(lims[:, 0], lims[:, 1], size=(n, problem.n_joints))
+    kept, drawn = [], 0
+    while sum(len(k) for k in kept) < n:
+        Q = gen.uniform(lims[:, 0], lims[:, 1], size=(max(2 * n, 100), problem.n_joints))
+        drawn += Q.shape[0]
+        kept.append(Q[np.asarray(cell.feasible(problem, Q), dtype=bool)])
+        if drawn > 1000 * n and sum(len(k) for k in kept) < n:
+            raise OptcalError(f"problem {problem.name!r}: fewer than {n} of {drawn} random configurations inside "
+                              f"the joint limits meet the cell; give validation configurations")
+    return np.concatenate(kept)[:n]
+
+
+def _given_validation(problem, s):
+    """The validation configurations given in the settings (CSV path or array), checked; None if none."""
+    v = s.validation
+    if v is None:
+        return None
+    if isinstance(v, str):
+        from ..io import read_configurations
+
+        try:
+            return read_configurations(v, problem)
+        except OptcalError as exc:
+            raise OptcalError(f"validation configurations: {exc}") from None
+    if v.shape[1] != problem.n_joints:
+        raise OptcalError(f"validation configurations must have {problem.n_joints} joint values each, got shape {v.shape}")
+    return problem.check_configurations(v, what="validation configuration")
+
+
+class _Setup:
+    """The criterion as the stages see it: name, V's weight W, the row weights and the weighted pool."""
+
+    def __init__(self, problem, pool, s):
+        self.name = s.resolved_criterion()
+        self.weighting = s.resolved_weighting()
+        self.W = None
+        self.validation_info = None
+        self.row_weights = None
+        self.sigma = None
+        if self.weighting == "sigma":
+            self.sigma = s.sigma()
+            sp, sr = self.sigma
+            self.row_weights = np.array([1.0 / sp] * 3 + ([1.0 / sr] * 3 if problem.n_rows == 6 else []))
+        self.J = pool.J if self.row_weights is None else pool.J * self.row_weights[:, None]
+        self.J_o1 = None if self.row_weights is None else pool.J
+        self.noise = s.noise
+
+    def validation(self, problem, s, given, rng):
+        from .criteria import validation_weight
+
+        if given is None:
+            Qv = validation_configurations(problem, s.n_validation, rng)
+            info = {"source": "sample", "configurations": int(Qv.shape[0]),
+                    "note": "uniform inside the joint limits" + (" and the cell" if getattr(problem, "cell", None)
+                                                                 is not None else "") + ", seeded by the design's seed"}
+        else:
+            Qv = given
+            info = {"source": s.validation if isinstance(s.validation, str) else "array",
+                    "configurations": int(Qv.shape[0])}
+        self.W = validation_weight(problem.model.jacobian_batch(Qv))
+        self.validation_info = info
+
+    def criterion(self):
+        from .criteria import make_criterion
+
+        return make_criterion(self.name, self.W)
+
+    def weighted(self, J):
+        return J if self.row_weights is None else J * self.row_weights[:, None]
+
+    def summary(self, J_design):
+        """The ``criterion`` dict of the design JSON."""
+        crit = self.criterion()
+        M = information(self.weighted(J_design))
+        value = float(crit.value(M))
+        out = {"name": self.name, "description": crit.description, "weighting": self.weighting, "value": value}
+        if self.sigma is not None:
+            out.update(sigma_pos=self.sigma[0], sigma_rot=self.sigma[1],
+                       sigma_source=f"noise preset {self.noise!r} with any sigma_pos/sigma_rot overrides")
+        unit = {"O3": "lambda_min(M)", "D": "log det M", "A": "-tr(M^-1)", "V": "-tr(W M^-1)"}[self.name]
+        if self.weighting == "sigma":
+            unit += {"O3": " [1/sigma^2 units]", "D": " [1/sigma^2 units]", "A": " [m^2 and rad^2 mixed]",
+                     "V": " [m^2]"}[self.name]
+        else:
+            unit += " [rows in m and rad]" if self.name in ("O3", "D") else " [per unit measurement variance]"
+        out["units"] = unit
+        if self.name == "V":
+            out["validation"] = self.validation_info
+            if self.weighting == "sigma" and value <= 0:
+                out["predicted_rms_position_mm"] = 1e3 * math.sqrt(-value)
+        return out
 
 
 def _settings(settings, **overrides):
@@ -450,13 +689,13 @@ def _stage_size(problem, pool, s, rng):
     return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
 
 
-def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
+def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit):
     if s.method == "random":
         return random_subset(pool.J, n, rng=rng)
     bar = st.inner(s.n_tries, "exchange tries")
     try:
-        ex = exchange_design(pool.J, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
-                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1))
+        ex = exchange_design(crit.J, n, o1_min, crit.criterion(), n_tries=s.n_tries, n_start=problem.n_min, rng=rng,
+                             progress=None if bar is None else lambda: bar.update(1), J_o1=crit.J_o1)
     finally:
         if bar is not None:
             bar.close()
@@ -470,13 +709,22 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
     return ex
 
 
-def _stage_certificate(problem, pool, s, n, o1_min, ex, Q, idx, off_grid):
-    # E from the design itself and from a quick unconstrained-O3 grid design (every choice gives a valid
-    # bound; the smallest is kept); D from the design and its grid exchange result.
-    e_refs = []
-    if s.method != "proposed" or (o1_min or 0) > 0:
-        quick = exchange_design(pool.J, n, None, "O3", n_tries=1 if pool.size > 50000 else 2, n_start=problem.n_min,
-                                rng=np.random.default_rng(12345))
-        e_refs.append(pool.M(quick.indices))
-    return _certify(pool.J, n, information(problem.model.jacobian_batch(Q)), idx["O3"], idx["O1"],
-                    M_refs=[pool.M(ex.indices)], E_refs=e_refs, pool_label=pool.describe(), off_grid=off_grid)
+def _stage_certificate(problem, pool, s, n, o1_min, ex, J_design, idx, off_grid, crit, timings):
+    """The certificate, started from the grid exchange design, with the O3 bound under O1 ≥ O1ˢ.
+
+    The O3, O1 and constrained O3 bounds are of the unweighted rows (comparable with the indices); the
+    design's criterion's own bound (A, V; O3 or D when weighted) of its rows.
+    """
+    name = crit.name or "O3"
+    value = None
+    if crit.name is not None and (crit.name in ("A", "V") or crit.row_weights is not None):
+        v = float(crit.criterion().value(information(crit.weighted(J_design))))
+        value = -v if crit.name in ("A", "V") else v
+    label = "sigma-weighted rows"
+    if crit.sigma is not None:
+        label = f"sigma-weighted rows (sigma_pos {crit.sigma[0]:g} m, sigma_rot {crit.sigma[1]:g} rad)"
+    return _certify(pool.J, n, information(J_design), idx["O3"], idx["O1"], mode=s.certificate,
+                    o1_min=o1_min if o1_min else None, criterion=name, W=crit.W, start=ex.indices,
+                    pool_label=pool.describe(), off_grid=off_grid, value=value,
+                    J_weighted=crit.J if crit.row_weights is not None else None, weighting_label=label,
+                    timings=timings)

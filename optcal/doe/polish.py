@@ -1,4 +1,5 @@
-"""IPOPT polish of the continuous joint angles: maximise O3 subject to O1 ≥ O1ˢ and the joint limits.
+"""IPOPT polish of the continuous joint angles: maximise the design's criterion (O3 in the paper) subject
+to O1 ≥ O1ˢ and the joint limits.
 
 The max-min-eigenvalue problem is written in the smooth epigraph form (an eigenpair formulation M v = λ v
 can report success while violating the O1 constraint; the epigraph form with Cholesky factors cannot)::
@@ -17,6 +18,17 @@ Hessian of the Lagrangian from mapped per-configuration Functions too (:func:`_p
 expression is repeated n times. L and L2 start from
 Cholesky factors of M(q0) − t0·I and M(q0). The result is evaluated afresh; the polish keeps the
 better of start and result (O3 higher and O1 ≥ O1ˢ), so it never returns a worse design.
+
+The other criteria (:mod:`optcal.doe.criteria`) are smooth and written directly, with a Cholesky factor
+Lc of M(q) = Lc·Lcᵀ as variables (diag Lc ≥ ε):
+
+- D: maximise log det M = 2·Σ log diag Lc;
+- A and V: minimise tr(W M⁻¹) = ‖Y‖² with the linear solve Lc·Y = R (W = R·Rᵀ; A: R = I) as
+  constraints, Y (m×r) variables;
+
+each with the O1 row. With σ weighting (``row_weights``) M is built from the weighted rows and the O1
+row from a second factor of the unweighted information matrix (the paper's O1). Better of start and
+result by the criterion, as for O3.
 """
 
 from __future__ import annotations
@@ -29,7 +41,8 @@ import numpy as np
 
 from ..errors import OptcalError
 from ..results import Result
-from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
+from ._pool import information, logdet_threshold, o1_from_logdet, pd_factor, slogdet_pd
+from .criteria import make_criterion
 
 __all__ = ["PolishResult", "polish_design"]
 
@@ -46,6 +59,8 @@ class PolishResult(Result):
     lmin, logdet, o1, o3 : float
     improved : bool         the IPOPT result was kept (better than the start)
     ipopt_status : str      IPOPT's return status
+    criterion : str         the criterion maximised
+    value : float           its value (:meth:`optcal.doe.Criterion.value`, larger is better) of the kept design
     """
 
     Q: np.ndarray
@@ -55,6 +70,8 @@ class PolishResult(Result):
     o3: float
     improved: bool
     ipopt_status: str
+    criterion: str = "O3"
+    value: float = float("nan")
 
 
 def _lower(name, m):
@@ -84,102 +101,178 @@ def _cholesky(A):
         return np.linalg.cholesky((V * np.maximum(w, 0.0)) @ V.T + ridge * np.eye(A.shape[0]))
 
 
-def _polish_nlp(model, n, tril, diag_idx, use_o1):
+def _polish_nlp(model, n, tril, diag_idx, use_o1, criterion="O3", row_weights=None, R=None, separate_o1=False):
     """The polish NLP for n configurations and its derivative Functions (nlpsol options).
 
-    Variables ``x = (q_1 … q_n, t, L, L2)``; constraints ``g = (tril(M − tI − LLᵀ), tril(M − L2L2ᵀ)
-    [, log det])`` with ``M = Σ_i J(q_i)ᵀJ(q_i)``. Per configuration, SX Functions give the lower
-    triangle of JᵀJ, its Jacobian in q_i, and the Hessian in q_i of ``μᵀ tril(JᵀJ)``; mapped over the n
-    configurations they give M, ∂M/∂q (blocks side by side) and the q-block of the Hessian of the
-    Lagrangian, which is block diagonal (M enters g linearly, with multiplier ``μ = λ_R1 + λ_R2``;
-    t, L, L2 do not mix with q). So no expression is repeated n times and no derivative is taken
-    through the map.
+    Variables ``x = (q_1 … q_n, z)``. For O3, ``z = (t, L, L2)`` and ``g = (tril(M − tI − LLᵀ),
+    tril(M − L2L2ᵀ) [, log det])``; for D, ``z = (Lc)``, ``g = (tril(M − LcLcᵀ) [, log det])`` and
+    ``f = −2 Σ log diag Lc``; for A and V, ``z = (Lc, Y)``, ``g = (tril(M − LcLcᵀ), vec(Lc·Y − R)
+    [, log det])`` and ``f = ‖Y‖²`` (= tr(R Rᵀ M⁻¹), W = R Rᵀ; A: R = I). ``M = Σ_i J_w(q_i)ᵀJ_w(q_i)``
+    from the rows scaled by ``row_weights``; with ``separate_o1`` the log det row is of a further factor
+    ``Lu`` with ``tril(Mu − LuLuᵀ) = 0``, Mu the information matrix of the unweighted rows (the paper's
+    O1), else of L2 (O3) or Lc.
+
+    Per configuration, SX Functions give the lower triangles of J_wᵀJ_w (and JᵀJ), their Jacobian in
+    q_i, and the Hessian in q_i of ``μᵀ tril(·)``; mapped over the n configurations they give M, ∂M/∂q
+    (blocks side by side) and the q-block of the Hessian of the Lagrangian, which is block diagonal (M
+    enters g linearly, with multiplier ``μ`` = the sum of the multipliers of the rows holding M; z does
+    not mix with q). So no expression is repeated n times and no derivative is taken through the map.
     """
     from ..identification import _nlpsol_convention
 
     conv = _nlpsol_convention()
     d, m, nL = model.n_joints, model.n_params, len(tril)
     p_nom = model.nominal
+    name = criterion
+    separate_o1 = bool(separate_o1 and use_o1)
     # one configuration
     qi = ca.SX.sym("q", d)
-    mu = ca.SX.sym("mu", nL)
     Ji = model.jacobian(qi, p_nom)
-    JtJ = Ji.T @ Ji
-    jtj_expr = ca.vertcat(*[JtJ[i, j] for i, j in tril])
+    Jw = Ji if row_weights is None else ca.diag(ca.DM(np.asarray(row_weights, dtype=float))) @ Ji
+    parts = [Jw.T @ Jw] + ([Ji.T @ Ji] if separate_o1 else [])
+    k_parts = len(parts)
+    jtj_expr = ca.vertcat(*[P[i, j] for P in parts for i, j in tril])
+    mu = ca.SX.sym("mu", k_parts * nL)
     jtj = ca.Function("optcal_polish_jtj", [qi], [jtj_expr], ["q"], ["jtj"])
     djtj = ca.Function("optcal_polish_djtj", [qi], [ca.jacobian(jtj_expr, qi)], ["q"], ["djtj"])
     Hi = ca.hessian(ca.dot(mu, jtj_expr), qi)[0]
     hq = ca.Function("optcal_polish_hq", [qi, mu], [ca.triu(Hi) if conv["triu"] else ca.tril(Hi)], ["q", "mu"], ["h"])
-    # g from the lower triangle of M and z = (t, L, L2), with its z-derivatives (M enters linearly)
-    Mv = ca.SX.sym("M", nL)
-    M_s = ca.SX.zeros(m, m)
-    for k, (i, j) in enumerate(tril):
-        M_s[i, j] = Mv[k]
-        if i != j:
-            M_s[j, i] = Mv[k]
-    t_s = ca.SX.sym("t")
-    L, xL = _lower("L", m)
-    L2, xL2 = _lower("L2", m)
-    R1 = M_s - t_s * ca.SX.eye(m) - L @ L.T
-    R2 = M_s - L2 @ L2.T
-    g_s = ca.vertcat(*[R1[i, j] for i, j in tril], *[R2[i, j] for i, j in tril])
+    # g from the lower triangles of M (and Mu) and z, with its z-derivatives (M enters linearly)
+    Mv = ca.SX.sym("M", k_parts * nL)
+
+    def _full(offset):
+        M_s = ca.SX.zeros(m, m)
+        for k, (i, j) in enumerate(tril):
+            M_s[i, j] = Mv[offset + k]
+            if i != j:
+                M_s[j, i] = Mv[offset + k]
+        return M_s
+
+    M_s = _full(0)
+    Mu_s = _full(nL) if separate_o1 else M_s
+    rows, refs, zs = [], [], []   # constraint row blocks, which part of M each holds (0, 1 or None), z pieces
+
+    def _factor_rows(target, part, label):
+        Lf, xf = _lower(label, m)
+        R_ = target - Lf @ Lf.T
+        rows.append(ca.vertcat(*[R_[i, j] for i, j in tril]))
+        refs.append(part)
+        zs.append(xf)
+        return Lf, xf
+
+    if name == "O3":
+        t_s = ca.SX.sym("t")
+        zs.append(t_s)
+        _factor_rows(M_s - t_s * ca.SX.eye(m), 0, "L")
+        L2, xL2 = _factor_rows(Mu_s, 1 if separate_o1 else 0, "L2")
+        xo1 = xL2
+        f_s = -t_s
+    else:
+        Lc, xLc = _factor_rows(M_s, 0, "Lc")
+        xo1 = xLc
+        if name == "D":
+            f_s = -2 * ca.sum1(ca.vertcat(*[ca.log(xLc[k]) for k in diag_idx]))
+        else:
+            r = R.shape[1]
+            Y = ca.SX.sym("Y", m, r)
+            zs.append(ca.vec(Y))
+            rows.append(ca.vec(Lc @ Y - ca.DM(R)))
+            refs.append(None)
+            f_s = ca.sumsqr(Y)
+        if separate_o1 and use_o1:
+            _, xo1 = _factor_rows(Mu_s, 1, "Lu")
     if use_o1:
-        g_s = ca.vertcat(g_s, 2 * ca.sum1(ca.vertcat(*[ca.log(xL2[k]) for k in diag_idx])))
-    z = ca.vertcat(t_s, xL, xL2)
+        rows.append(2 * ca.sum1(ca.vertcat(*[ca.log(xo1[k]) for k in diag_idx])))
+        refs.append(None)
+    g_s = ca.vertcat(*rows)
+    z = ca.vertcat(*zs)
     n_g = g_s.numel()
     lam = ca.SX.sym("lam", n_g)
-    Hz = ca.hessian(ca.dot(lam, g_s), z)[0]
-    cons = ca.Function("optcal_polish_constraints", [Mv, z, lam],
-                       [g_s, ca.jacobian(g_s, z), ca.triu(Hz) if conv["triu"] else ca.tril(Hz)],
-                       ["M", "z", "lam"], ["g", "jac_z", "hess_z"])
+    lam_fs = ca.SX.sym("lam_f")
+    Hz = ca.hessian(lam_fs * f_s + ca.dot(lam, g_s), z)[0]
+    cons = ca.Function("optcal_polish_constraints", [Mv, z, lam, lam_fs],
+                       [g_s, ca.jacobian(g_s, z), ca.triu(Hz) if conv["triu"] else ca.tril(Hz), f_s],
+                       ["M", "z", "lam", "lam_f"], ["g", "jac_z", "hess_z", "f"])
     # all n configurations, through maps
-    x = ca.MX.sym("x", n * d + 1 + 2 * nL)
+    n_z = z.numel()
+    x = ca.MX.sym("x", n * d + n_z)
     p = ca.MX.sym("p", 0)
     Q = ca.reshape(x[:n * d], d, n)
     zx = x[n * d:]
     Msum = jtj.map("optcal_polish_jtj_sum", "serial", n, [], [0])(Q)
-    g, g_z, _ = cons(Msum, zx, ca.MX(n_g, 1))
-    extra = n_g - 2 * nL   # the log det row does not contain M
-    dM = djtj.map("optcal_polish_djtj_map", "serial", n, [], [])(Q)          # nL × (n·d)
-    jac = ca.horzcat(ca.vertcat(dM, dM, ca.MX(extra, n * d)), g_z)
+    g, g_z, _, f = cons(Msum, zx, ca.MX(n_g, 1), 0)
+    dM = djtj.map("optcal_polish_djtj_map", "serial", n, [], [])(Q)          # (k·nL) × (n·d)
+    blocks = [dM[part * nL:(part + 1) * nL, :] if part is not None else ca.MX(rw.numel(), n * d)
+              for rw, part in zip(rows, refs)]
+    jac = ca.horzcat(ca.vertcat(*blocks), g_z)
     jac_g = ca.Function("nlp_jac_g", [x, p], [g, jac] if conv["jac_g_with_g"] else [jac], ["x", "p"],
                         ["g", "jac_g_x"] if conv["jac_g_with_g"] else ["jac_g_x"])
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
-    Hq = hq.map("optcal_polish_hq_map", "serial", n, [1], [])(Q, lam_g[:nL] + lam_g[nL:2 * nL])   # d × (n·d)
-    _, _, H_rest = cons(Msum, zx, lam_g)
+    offsets = np.cumsum([0] + [rw.numel() for rw in rows])
+    mus = []
+    for part in range(k_parts):
+        held = [lam_g[int(offsets[b]):int(offsets[b + 1])] for b, ref in enumerate(refs) if ref == part]
+        mus.append(sum(held[1:], held[0]))
+    Hq = hq.map("optcal_polish_hq_map", "serial", n, [1], [])(Q, ca.vertcat(*mus))   # d × (n·d)
+    _, _, H_rest, _ = cons(Msum, zx, lam_g, lam_f)
     H = ca.diagcat(*ca.horzsplit(Hq, d), H_rest)
     hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"],
                            ["hess_gamma_x_x"])
-    return {"x": x, "p": p, "f": -x[n * d], "g": g}, {"jac_g": jac_g, "hess_lag": hess_lag}
+    return {"x": x, "p": p, "f": f, "g": g}, {"jac_g": jac_g, "hess_lag": hess_lag}
 
 
-def _indices(Q, jac, thr):
+def _indices(Q, jac, thr, crit=None, row_weights=None):
+    """λmin, log det (unweighted rows), O1 ≥ O1ˢ, and the criterion's value of the (weighted) rows."""
     J = jac(Q)
     M = information(J)
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
-    return lm, ld, ld >= thr
+    if crit is None:
+        return lm, ld, ld >= thr, lm
+    Mw = M if row_weights is None else information(J * np.asarray(row_weights, dtype=float)[:, None])
+    return lm, ld, ld >= thr, float(crit.value(Mw))
 
 
-def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None):
+def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None,
+                  criterion="O3", W=None, row_weights=None):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
     when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names
     without the ``ipopt.`` prefix). A rank-deficient start is allowed: IPOPT starts from an infeasible point.
+
+    ``criterion`` ("O3", "D", "A", "V"; any case) is maximised, for "V" with the weight ``W`` (m, m);
+    ``row_weights`` (q,) scale the Jacobian rows of the criterion's information matrix (1/σ per row for σ
+    weighting; the matrix is rescaled internally to a unit mean diagonal, which changes no criterion's
+    optimum); the O1 constraint always uses the unweighted rows.
     """
+    crit = make_criterion(criterion, W)
     model = problem.model
     Q0 = np.array(Q0, dtype=float)
     n, d = Q0.shape
     m = model.n_params
     thr = logdet_threshold(o1_min, n, m)
-    lm0, ld0, ok0 = _indices(Q0, model.jacobian_batch, thr)
+    lm0, ld0, ok0, v0 = _indices(Q0, model.jacobian_batch, thr, crit, row_weights)
 
     nL = m * (m + 1) // 2
     tril = [(i, j) for j in range(m) for i in range(j, m)]
     diag_idx = [k for k, (i, j) in enumerate(tril) if i == j]
     use_o1 = np.isfinite(thr)
-    nlp, derivatives = _polish_nlp(model, n, tril, diag_idx, use_o1)
+    J0 = model.jacobian_batch(Q0)
+    Mu0 = information(J0)
+    weights = None
+    if row_weights is not None:
+        weights = np.asarray(row_weights, dtype=float)
+        weights = weights / math.sqrt(max(float(np.trace(information(J0 * weights[:, None]))) / m, 1e-300))
+    M0 = Mu0 if weights is None else information(J0 * weights[:, None])
+    separate = weights is not None and use_o1
+    R = None
+    if crit.name in ("A", "V"):
+        R = np.eye(m) if crit.name == "A" else crit.R
+        F0 = pd_factor(M0, ridge=True)
+        f0 = float(np.sum((F0.Linv @ R) ** 2)) if F0 is not None else 1.0
+        R = R / math.sqrt(max(f0, 1e-300))   # the objective starts near 1
+    nlp, derivatives = _polish_nlp(model, n, tril, diag_idx, use_o1, crit.name, weights, R, separate)
     x = nlp["x"]
     opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
@@ -187,20 +280,38 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     opts.update(derivatives)
     solver = ca.nlpsol("optcal_polish", "ipopt", nlp, opts)
 
-    # Start: t0 a little below λmin, Cholesky factors of M0 − t0 I and M0.
-    M0 = information(model.jacobian_batch(Q0))
-    t0 = lm0 * (1 - 1e-3) if lm0 > 0 else lm0 - 1e-6
-    L0 = _cholesky(M0 - t0 * np.eye(m))
-    L20 = _cholesky(M0)
-    x0 = np.concatenate([Q0.ravel(), [t0], _lower_values(L0), _lower_values(L20)])
+    # Start: Cholesky factors of M0 − t0 I (O3, t0 a little below λmin) and M0 (and Mu0), Y0 = Lc0⁻¹R.
     lims = problem.robot.limits
     lbx = np.full(x.numel(), -np.inf)
     ubx = np.full(x.numel(), np.inf)
     lbx[:n * d] = np.tile(lims[:, 0], n)
     ubx[:n * d] = np.tile(lims[:, 1], n)
-    off = n * d + 1
-    lbx[[off + k for k in diag_idx]] = 0.0
-    lbx[[off + nL + k for k in diag_idx]] = 1e-8
+    z0 = []
+    off = n * d
+
+    def _factor_start(A, floor):
+        nonlocal off
+        L0 = _cholesky(A)
+        lbx[[off + k for k in diag_idx]] = floor
+        z0.append(_lower_values(L0))
+        off += nL
+        return L0
+
+    if crit.name == "O3":
+        lw0 = float(np.linalg.eigvalsh(M0)[0])
+        t0 = lw0 * (1 - 1e-3) if lw0 > 0 else lw0 - 1e-6
+        z0.append([t0])
+        off += 1
+        _factor_start(M0 - t0 * np.eye(m), 0.0)
+        _factor_start(Mu0 if separate else M0, 1e-8)
+    else:
+        Lc0 = _factor_start(M0, 1e-8)
+        if R is not None:
+            z0.append(np.linalg.solve(Lc0, R).ravel(order="F"))
+            off += R.size
+        if separate:
+            _factor_start(Mu0, 1e-8)
+    x0 = np.concatenate([Q0.ravel(), *[np.asarray(v, dtype=float) for v in z0]])
     n_g = nlp["g"].numel()
     lbg = np.zeros(n_g)
     ubg = np.zeros(n_g)
@@ -215,27 +326,33 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     success = bool(stats.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
     iterations = int(stats.get("iter_count", 0))
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
-    lm1, ld1, ok1 = _indices(Q1, model.jacobian_batch, thr)
+    evaluate = lambda Q: _indices(Q, model.jacobian_batch, thr, crit, row_weights)  # noqa: E731
+    lm1, ld1, ok1, v1 = evaluate(Q1)
     if not ok1 and ok0:
         # Constraint met only to IPOPT's tolerance: step back along the segment from the start.
         for alpha in (0.999, 0.99, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2):
             Qa = Q0 + alpha * (Q1 - Q0)
-            lma, lda, oka = _indices(Qa, model.jacobian_batch, thr)
-            if oka and lma > lm0:
-                Q1, lm1, ld1, ok1 = Qa, lma, lda, oka
+            lma, lda, oka, va = evaluate(Qa)
+            if oka and va > v0:
+                Q1, lm1, ld1, ok1, v1 = Qa, lma, lda, oka, va
                 break
     # Kept when it meets O1ˢ and beats the start, or when the start did not meet O1ˢ at all.
-    improved = bool(np.isfinite(lm1) and ok1 and (lm1 > lm0 or not ok0))
+    improved = bool(np.isfinite(v1) and ok1 and (v1 > v0 or not ok0))
+    label = "O3" if crit.name == "O3" and row_weights is None else f"the {crit.name} criterion"
     if improved:
-        Q, lm, ld = Q1, lm1, ld1
-        message = f"IPOPT {status} after {iterations} iterations: O3 {math.sqrt(max(lm0, 0)):.6g} -> {math.sqrt(lm1):.6g}"
+        Q, lm, ld, value = Q1, lm1, ld1, v1
+        if crit.name == "O3" and row_weights is None:
+            change = f"O3 {math.sqrt(max(lm0, 0)):.6g} -> {math.sqrt(max(lm1, 0)):.6g}"
+        else:
+            change = f"{crit.name} value {v0:.6g} -> {v1:.6g}"
+        message = f"IPOPT {status} after {iterations} iterations: {change}"
         if not ok0:
             message += " (the start did not meet O1_min)"
     else:
-        Q, lm, ld = Q0, lm0, ld0
-        why = "O1 constraint violated" if not ok1 else "no O3 gain"
+        Q, lm, ld, value = Q0, lm0, ld0, v0
+        why = "O1 constraint violated" if not ok1 else f"no gain in {label}"
         message = f"IPOPT {status} after {iterations} iterations; start kept ({why})"
     code = 0 if status == "Solve_Succeeded" else 1 if success else -1 if status == "Maximum_Iterations_Exceeded" else -2
     return PolishResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(math.sqrt(max(lm, 0.0))),
                         improved=improved, success=success, status=code, ipopt_status=status, message=message,
-                        nit=iterations)
+                        nit=iterations, criterion=crit.name, value=value)

@@ -3,8 +3,9 @@
 Every joint angle θ_ij of the design gets a window
 ``[max(θ_j^min, θ_ij − Δθ/2^k), min(θ_j^max, θ_ij + Δθ/2^k)]`` with k = k_ij + 1 (Δθ the grid step of
 joint j), rasterised in ten pieces (eleven values). Each round evaluates every angle with k_ij < K at
-every value of its window and makes the single replacement that gives the highest O3 with O1 ≥ O1ˢ;
-that angle's counter k_ij goes up by one. The rounds stop when every k_ij has reached K.
+every value of its window and makes the single replacement that gives the best value of the design's
+criterion (O3 in the paper; D, A or V, :mod:`optcal.doe.criteria`, on σ-weighted rows when asked) with
+O1 ≥ O1ˢ (the paper's O1, of the unweighted rows); that angle's counter k_ij goes up by one. The rounds stop when every k_ij has reached K.
 
 One deviation from the paper, for speed, which does not change the result of any round: when no
 angle's window holds a strict improvement, the replacements the paper would make are no-ops, so all
@@ -20,6 +21,7 @@ import numpy as np
 
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
+from .criteria import make_criterion
 
 __all__ = ["ShrinkResult", "shrink_design"]
 
@@ -27,7 +29,9 @@ __all__ = ["ShrinkResult", "shrink_design"]
 @dataclass(kw_only=True)
 class ShrinkResult(Result):
     """Outcome of :func:`shrink_design` (a :class:`~optcal.results.Result`; ``nit`` = rounds):
-    configurations Q (n, d) [rad], their λmin, log det, O1, O3, and the number of replacements made."""
+    configurations Q (n, d) [rad], their λmin, log det, O1, O3 (of the unweighted rows), the number of
+    replacements made, and the criterion's ``value`` (:meth:`optcal.doe.Criterion.value` of the
+    criterion's, possibly weighted, information matrix; larger is better)."""
 
     Q: np.ndarray
     lmin: float
@@ -35,10 +39,25 @@ class ShrinkResult(Result):
     o1: float
     o3: float
     replacements: int
+    criterion: str = "O3"
+    value: float = float("nan")
 
 
-def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
-    """Refine the configurations ``Q0`` (n, d) [rad] by set shrinking; never returns a worse design.
+def _gain_tol(crit, value, M):
+    """Least increase of the criterion that counts as an improvement (beyond round-off)."""
+    if not np.isfinite(value):
+        return 0.0
+    if crit.name == "O3":
+        return 1e-12 * max(abs(value), float(np.trace(M)) / M.shape[0])
+    if crit.name == "D":
+        return 1e-12 * max(abs(value), 1.0)
+    return 1e-12 * abs(value)
+
+
+def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, criterion="O3", W=None,
+                  row_weights=None):
+    """Refine the configurations ``Q0`` (n, d) [rad] by set shrinking; never returns a worse design
+    (by its criterion, with O1 ≥ O1ˢ kept).
 
     Parameters
     ----------
@@ -48,7 +67,13 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
     K : int                             window halvings per joint angle
     pieces : int                        each window is rasterised into this many pieces
     delta : array-like, shape (d,)      window widths Δθ [rad] (default: the grid steps)
+    criterion : str or Criterion        "O3" (default), "D", "A", "V" (any case)
+    W : ndarray, shape (m, m)           the V criterion's validation weight
+    row_weights : array-like, shape (q,), optional
+        Factors of the Jacobian rows for the criterion (1/σ per row for σ weighting); the O1 constraint
+        always uses the unweighted rows.
     """
+    crit = make_criterion(criterion, W)
     jac = problem.model.jacobian_batch
     Q = np.array(Q0, dtype=float)
     n, d = Q.shape
@@ -57,8 +82,11 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
     J = jac(Q)
     m = J.shape[2]
     thr = logdet_threshold(o1_min, n, m)
+    wr = None if row_weights is None else np.asarray(row_weights, dtype=float).reshape(-1, 1)
+    weighted = (lambda X: X) if wr is None else (lambda X: X * wr)
     M = information(J)
-    lm = float(np.linalg.eigvalsh(M)[0])
+    Mw = information(weighted(J))
+    val = float(crit.value(Mw))
     k = np.zeros((n, d), dtype=int)
     rounds = replacements = 0
     offsets = np.linspace(-1.0, 1.0, pieces + 1)
@@ -74,15 +102,13 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
         Qc = np.repeat(Q[ii], P, axis=0)
         Qc[np.arange(Qc.shape[0]), np.repeat(jj, P)] = values.ravel()
         Jc = jac(Qc)
-        Bi = np.matmul(np.swapaxes(J, 1, 2), J)  # (n, m, m), small
-        base = M[None] - np.repeat(Bi[ii], P, axis=0)
-        A = base + np.matmul(np.swapaxes(Jc, 1, 2), Jc)
-        A = 0.5 * (A + np.swapaxes(A, 1, 2))
-        lm_c = np.linalg.eigvalsh(A)[:, 0]
-        ld_c = slogdet_pd(A)
-        score = np.where(ld_c >= thr, lm_c, -np.inf)
+        Aw = _replaced(Mw, weighted(J), weighted(Jc), ii, P)
+        score = np.asarray(crit.value(Aw), dtype=float).reshape(-1)
+        if np.isfinite(thr):
+            A = Aw if wr is None else _replaced(M, J, Jc, ii, P)
+            score = np.where(slogdet_pd(A) >= thr, score, -np.inf)
         best = int(np.argmax(score))
-        if score[best] > lm + 1e-12 * max(abs(lm), 1.0):
+        if score[best] > val + _gain_tol(crit, val, Mw):
             a = best // P
             i, j = int(ii[a]), int(jj[a])
             Q[i, j] = values.ravel()[best]
@@ -90,10 +116,19 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None):
             replacements += 1
             J = jac(Q)
             M = information(J)
-            lm = float(np.linalg.eigvalsh(M)[0])
+            Mw = information(weighted(J))
+            val = float(crit.value(Mw))
         else:
             k[ii, jj] += 1
+    lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
     return ShrinkResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(np.sqrt(max(lm, 0.0))),
-                        nit=rounds, replacements=replacements,
+                        nit=rounds, replacements=replacements, criterion=crit.name, value=val,
                         message=f"{replacements} replacements in {rounds} rounds (K = {K})")
+
+
+def _replaced(M, J, Jc, ii, P):
+    """M − B_i + B_c for every candidate replacement c of configuration ii[a // P], shape (A·P, m, m)."""
+    Bi = np.matmul(np.swapaxes(J, 1, 2), J)  # (n, m, m), small
+    A = M[None] - np.repeat(Bi[ii], P, axis=0) + np.matmul(np.swapaxes(Jc, 1, 2), Jc)
+    return 0.5 * (A + np.swapaxes(A, 1, 2))
