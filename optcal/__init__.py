@@ -22,7 +22,7 @@ _EXPORTS = {
     "kinematics": ("KinematicModel",),
     "rotations": ("pose_error", "rotation_vector"),
     "indices": ("indices_from_singular_values", "information_matrix", "lambda_min", "log_det",
-                "observability_indices", "singular_values"),
+                "observability_indices", "singular_values", "weak_directions", "weakest_direction"),
     "identifiability": ("IdentifiabilityResult", "analyse_identifiability", "identifiability_report",
                         "identifiable_parameters"),
     "urdf": ("robot_from_urdf",),
@@ -35,7 +35,7 @@ _EXPORTS = {
                      "write_measurements"),
     "simulation": ("StudySettings", "simulate_study", "size_sweep"),
     "doe": ("Pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
-            "size_spread"),
+            "size_spread", "validation_configurations"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 

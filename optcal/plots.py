@@ -17,6 +17,7 @@ function                               shows (paper figure)
 :func:`plot_study_typical`             one run's δ_D per validation configuration and P_Ω per parameter (13–14)
 :func:`plot_study_distributions`       the per-run means and variances over all runs (15–16)
 :func:`plot_study`                     13–16 in one figure
+:func:`plot_accuracy_study`            mean δ_D of designs relative to a reference, per study, with errors
 =====================================  ==================================================================
 
 Lines and markers carry labels (``"O1 mean"``, ``"n"``, ``"O1_min"``, a design's name, …) so that a
@@ -29,8 +30,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
-           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "save_figure",
-           "figure_png"]
+           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_accuracy_study",
+           "save_figure", "figure_png"]
 
 class OptcalFigure(Figure):
     """A matplotlib Figure that shows itself in Jupyter (``_repr_png_``) without a pyplot backend."""
@@ -421,6 +422,60 @@ def plot_study(result, *, title=None):
         _draw_distribution(ax, result, key)
     fig.suptitle(title or f"{result.problem}: calibration study, {result.runs} runs, "
                  f"{result.q_validation.shape[0]} validation configurations")
+    return fig
+
+
+def plot_accuracy_study(results, *, reference=None, title=None):
+    """Mean position error of several designs, relative to a reference design, per study (criteria × problems
+    × noise readings).
+
+    Parameters
+    ----------
+    results : StudyResult or dict {label: StudyResult}
+        One panel per study (e.g. ``{"paper_4dof, paper noise": study, ...}``), all with the same designs
+        or not.
+    reference : str, optional
+        The design the others are divided by (default: each study's first design).
+
+    Returns
+    -------
+    Figure
+        One axes per study: horizontal bars of mean δ_D / the reference's mean (1 = as good; labels = the
+        design names), error bars ±1.96 standard errors of the paired ratio, a ``"p95"`` marker at the 95th
+        percentile of the per-run mean δ_D (relative to the reference's mean), the absolute reference
+        value in the title. :meth:`optcal.simulation.StudyResult.comparison` gives the numbers.
+    """
+    items = list(results.items()) if isinstance(results, dict) else [(None, results)]
+    if not items:
+        from .errors import OptcalError
+
+        raise OptcalError("no studies to plot")
+    cols = min(2, len(items))
+    rows = -(-len(items) // cols)
+    fig = OptcalFigure(figsize=(6.5 * cols, 0.5 + 2.6 * rows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
+    for ax, (label, study) in zip(axes, items):
+        comp = study.comparison(reference)
+        ref = next(r for r in comp if r["name"] == r["reference"])
+        names = [r["name"] for r in comp]
+        y = np.arange(len(comp))[::-1]
+        ratio = np.array([r["ratio"] for r in comp])
+        err = np.array([1.96 * r["diff_se"] / ref["delta_mean"] if np.isfinite(r["diff_se"]) else 0.0 for r in comp])
+        colors = ["tab:gray" if r["name"] == ref["name"] else ("tab:green" if r["ratio"] < 1 and r["significant"]
+                                                                  else "tab:red" if r["significant"] else "tab:blue")
+                  for r in comp]
+        for yi, ri, ei, ci, name in zip(y, ratio, err, colors, names):
+            ax.barh(yi, ri, xerr=ei, color=ci, alpha=0.8, label=name, capsize=3)
+        ax.plot([r["delta_p95"] / ref["delta_mean"] for r in comp], y, "k|", markersize=12, label="p95")
+        ax.axvline(1.0, color="k", lw=0.8)
+        ax.set_yticks(y, names, fontsize=8)
+        ax.set_xlabel(f"mean δ_D / {ref['name']}'s   (| : 95th percentile over runs)")
+        head = f"{label}: " if label else ""
+        ax.set_title(f"{head}{ref['name']} {ref['delta_mean']:.3g} mm, {ref['runs']} runs", fontsize=9)
+    for ax in axes[len(items):]:
+        ax.set_visible(False)
+    fig.suptitle(title or "position error after calibration, relative to the reference design "
+                          "(green/red: significantly better/worse, |z| > 1.96)", fontsize=10)
     return fig
 
 

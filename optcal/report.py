@@ -218,22 +218,28 @@ def design_report(problem, design, *, title=None, figures=True, size=None):
               f'(m = {idx["m"]} parameters, n = {idx["n"]} configurations)</p>',
               _table(["index", "value", "in the design file", "", "meaning"], irows, left=(0, 4))]
 
+    # --- criterion and weakest direction
+    crit = meta.get("criterion")
+    if isinstance(crit, dict) and crit:
+        rows = [[html.escape(str(k)), html.escape(_fmt(v) if not isinstance(v, dict) else
+                                                  ", ".join(f"{a}: {_fmt(b)}" for a, b in v.items()))]
+                for k, v in crit.items()]
+        parts += ["<h2>Criterion</h2>", _table(["", ""], rows, left=(0, 1))]
+    from .indices import weakest_direction
+
+    weak = weakest_direction(J, problem.parameters)
+    wrows = [[html.escape(p_["parameter"]), f"{p_['weight']:+.3f}"] for p_ in weak["parameters"]]
+    parts += ["<h2>Weakest direction</h2>",
+              f'<p class="muted">the eigenvector of the smallest eigenvalue of the column-scaled information '
+              f'matrix (σ/σmax = {_esc(weak["ratio"], 3)}): the parameter combination these configurations '
+              f'see least; its largest components</p>',
+              _table(["parameter", "weight"], wrows, left=(0,))]
+
     # --- certificate
     cert = meta.get("certificate")
     parts.append("<h2>Certificate</h2>")
     if cert:
-        crow = []
-        for key, label in (("O3_upper", "O3 upper bound"), ("O3_gap_percent", "O3 gap [%]"),
-                           ("O1_upper", "O1 upper bound"), ("O1_gap_percent", "O1 gap [%]")):
-            if key in cert:
-                crow.append([label, _esc(cert[key])])
-        for key, value in cert.items():
-            if key not in ("O3_upper", "O3_gap_percent", "O1_upper", "O1_gap_percent", "note", "pool"):
-                crow.append([html.escape(key), _esc(value)])
-        parts.append(_table(["", ""], crow, left=(0,)))
-        for key in ("pool", "note"):
-            if cert.get(key):
-                parts.append(f'<p class="muted">{html.escape(str(cert[key]))}</p>')
+        parts += _certificate_html(cert, idx)
     else:
         parts.append('<p class="muted">no certificate in the design file</p>')
 
@@ -272,6 +278,54 @@ def design_report(problem, design, *, title=None, figures=True, size=None):
     body = "\n".join(parts)
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
             f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n")
+
+
+_BOUNDS = (  # key, label, the design's value (from the indices or the entry), the gap key
+    ("O3_upper", "O3 ≤", "O3", "O3_gap_percent"),
+    ("O3_upper_constrained", "O3 ≤ (with O1 ≥ O1ˢ)", "O3", "O3_constrained_gap_percent"),
+    ("O1_upper", "O1 ≤", "O1", "O1_gap_percent"),
+)
+
+
+def _certificate_html(cert, idx):
+    """The certificate as tables: one row per bound (value, the design's value, gap, what it covers), then
+    one small table per nested entry (relaxed designs, A/V bounds), then the remaining scalars."""
+    covers = cert.get("covers") if isinstance(cert.get("covers"), dict) else {}
+    rows, used = [], {"covers", "pool", "note"}
+    for key, label, index, gap in _BOUNDS:
+        if cert.get(key) is None:
+            continue
+        rows.append([html.escape(label), _esc(cert[key]), _esc(idx.get(index)), _esc(cert.get(gap), 3),
+                     html.escape(str(covers.get(key, "")))])
+        used |= {key, gap}
+    for key, label, value_key, bound_key, gap_key in (("A", "tr(M⁻¹) ≥", "design_trace", "trace_lower",
+                                                        "design_gap_percent"),
+                                                       ("V", "tr(W M⁻¹) ≥", "design_trace", "trace_lower",
+                                                        "design_gap_percent"),
+                                                       ("O3_weighted", "λmin(M) ≤ (weighted rows)", "design_value",
+                                                        "upper", None),
+                                                       ("D_weighted", "log det M ≤ (weighted rows)", "design_value",
+                                                        "upper", None)):
+        e = cert.get(key)
+        if isinstance(e, dict) and bound_key in e:
+            rows.append([html.escape(label), _esc(e[bound_key]), _esc(e.get(value_key)),
+                         _esc(e.get(gap_key), 3) if gap_key else "–", html.escape(str(covers.get(key, "")))])
+    out = [_table(["bound", "value", "this design", "gap [%]", "covers"], rows, left=(0, 4))]
+    for key, value in cert.items():
+        if isinstance(value, dict) and key != "covers":
+            used.add(key)
+            sub = [[html.escape(str(k)), _esc(v)] for k, v in value.items() if not isinstance(v, (dict, list))]
+            if key in covers:
+                sub.append(["covers", html.escape(str(covers[key]))])
+            out += [f'<h3 class="muted">{html.escape(key)}</h3>', _table(["", ""], sub, left=(0, 1))]
+    rest = [[html.escape(k), _esc(v)] for k, v in cert.items()
+            if k not in used and not isinstance(v, (dict, list))]
+    if rest:
+        out.append(_table(["", ""], rest, left=(0,)))
+    for key in ("pool", "note"):
+        if cert.get(key):
+            out.append(f'<p class="muted">{html.escape(str(cert[key]))}</p>')
+    return out
 
 
 def write_report(path, problem, design, **kwargs):

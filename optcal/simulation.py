@@ -512,6 +512,73 @@ class StudyResult(Result):
                 "designs": [d.to_dict(per_run) for d in self.designs], "success": self.success,
                 "status": self.status, "message": self.message, "nit": self.nit}
 
+    def comparison(self, reference=None, *, z_significant=1.96):
+        """Mean δ_D with its Monte-Carlo standard error, and paired differences against a reference design.
+
+        Run r draws the same actual parameters for every design (and the same noise for designs of equal
+        size), so differences are compared run by run: the standard error of a mean difference is
+        std(δ_design,r − δ_reference,r)/√R over the runs where both succeeded, far smaller than that of
+        either mean when the designs' errors are correlated.
+
+        Parameters
+        ----------
+        reference : str, optional
+            Name of the reference design (default: the first).
+        z_significant : float
+            |difference| / standard error above which a difference is called significant (1.96: 5 %
+            two-sided).
+
+        Returns
+        -------
+        list of dict, one per design, in order: ``name``, ``n``, ``runs`` (successful), ``delta_mean``
+        (mean over runs of the per-run mean δ_D [mm]), ``delta_se``, ``delta_p95`` (95th percentile over
+        runs of the per-run mean δ_D), ``delta_rms`` (√ of the mean over runs and validation
+        configurations of δ_D² [mm]), ``p_mean`` [%], ``p_se``, and against the reference
+        ``ratio`` (delta_mean / reference's), ``diff_mean``, ``diff_se``, ``z`` and ``significant``.
+        """
+        names = [d.name for d in self.designs]
+        ref_name = names[0] if reference is None else reference
+        if ref_name not in names:
+            raise OptcalError(f"unknown reference design {ref_name!r}; the designs are {', '.join(names)}")
+        ref = self.designs[names.index(ref_name)]
+        out = []
+        for d in self.designs:
+            ok = d.run_success & np.isfinite(d.delta_mean)
+            dm, dv, pm = d.delta_mean[ok], d.delta_var[ok], d.p_mean[ok]
+            k = max(int(ok.sum()), 1)
+            row = {"name": d.name, "n": d.n, "runs": int(ok.sum()),
+                   "delta_mean": float(dm.mean()) if dm.size else math.nan,
+                   "delta_se": float(dm.std(ddof=1) / math.sqrt(k)) if dm.size > 1 else math.nan,
+                   "delta_p95": float(np.percentile(dm, 95)) if dm.size else math.nan,
+                   "delta_rms": float(math.sqrt(np.mean(dm ** 2 + dv))) if dm.size else math.nan,
+                   "p_mean": float(pm.mean()) if pm.size else math.nan,
+                   "p_se": float(pm.std(ddof=1) / math.sqrt(k)) if pm.size > 1 else math.nan}
+            both = ok & ref.run_success & np.isfinite(ref.delta_mean)
+            diff = d.delta_mean[both] - ref.delta_mean[both]
+            se = float(diff.std(ddof=1) / math.sqrt(diff.size)) if diff.size > 1 else math.nan
+            mean = float(diff.mean()) if diff.size else math.nan
+            row.update(reference=ref_name, ratio=row["delta_mean"] / float(ref.delta_mean[both].mean())
+                       if diff.size else math.nan, diff_mean=mean, diff_se=se,
+                       z=mean / se if se and math.isfinite(se) and se > 0 else (0.0 if mean == 0 else math.nan))
+            row["significant"] = bool(math.isfinite(row["z"]) and abs(row["z"]) > z_significant)
+            out.append(row)
+        return out
+
+    def comparison_table(self, reference=None):
+        """:meth:`comparison` as a text table (δ_D in mm, P_Ω in %)."""
+        rows = self.comparison(reference)
+        ref = rows[0]["reference"] if rows else ""
+        lines = [f"{'design':<26}{'n':>4}{'mean dD':>11}{'+-SE':>10}{'p95 dD':>11}{'mean P':>9}"
+                 f"{'vs ' + ref[:12]:>18}{'z':>8}"]
+        for r in rows:
+            vs = "-" if r["name"] == ref else f"{100 * (r['ratio'] - 1):+.1f} %"
+            z = "" if r["name"] == ref else f"{r['z']:.1f}" + ("*" if r["significant"] else "")
+            lines.append(f"{r['name']:<26}{r['n']:>4}{r['delta_mean']:>11.4g}{r['delta_se']:>10.2g}"
+                         f"{r['delta_p95']:>11.4g}{r['p_mean']:>9.3g}{vs:>18}{z:>8}")
+        lines.append("mean dD, p95 dD: mean and 95th percentile over runs of the per-run mean position error [mm]; "
+                     "P: mean P_Omega [%]; z: paired difference / its standard error (* |z| > 1.96)")
+        return "\n".join(lines)
+
     def table(self):
         """Text tables: one block per design, metrics × (mean, var, percentiles) over the runs."""
         blocks = []

@@ -35,8 +35,11 @@ def test_identifiability_json(capsys):
     code, out, _ = run(capsys, "identifiability", "paper_4dof", "--json")
     data = json.loads(out)
     assert code == 0
-    assert data["declared"] == {"count": 16, "rank": 16, "full_rank": True,
-                                "parameters": list(oc.load_problem("paper_4dof").parameters), "redundant": []}
+    keys = ("count", "rank", "full_rank", "parameters", "redundant")
+    assert {k: data["declared"][k] for k in keys} == {"count": 16, "rank": 16, "full_rank": True,
+                                                     "parameters": list(oc.load_problem("paper_4dof").parameters),
+                                                     "redundant": []}
+    assert data["declared"]["warnings"] == [] and len(data["declared"]["singular_values"]) == 16
     assert data["full"]["count"] == 20 and data["full"]["rank"] == len(data["full"]["identifiable"])
     code, out, _ = run(capsys, "identifiability", "paper_4dof", "--measurement", "position", "--json")
     data = json.loads(out)
@@ -58,7 +61,10 @@ def test_indices_from_csv_matches_library(capsys, tmp_path):
     design = tmp_path / "d.json"
     design.write_text(json.dumps({"configurations_deg": q_deg.tolist()}))
     code, out2, _ = run(capsys, "indices", "paper_4dof", "--configs", str(design), "--json")
-    assert code == 0 and json.loads(out2) == pytest.approx(data)
+    data2 = json.loads(out2)
+    weak, weak2 = data.pop("weakest_direction"), data2.pop("weakest_direction")
+    assert code == 0 and data2 == pytest.approx(data)
+    assert [p["parameter"] for p in weak2["parameters"]] == [p["parameter"] for p in weak["parameters"]]
 
 
 BAD_PROBLEMS = {

@@ -16,12 +16,15 @@ def register(sub):
 
 
 def run(args):
-    from ..indices import observability_indices
+    from ..indices import format_direction, observability_indices, weakest_direction
 
     problem = problem_from_args(args)
     q = read_configurations(args.configs, problem)
-    idx = observability_indices(problem.model.jacobian_batch(q))
+    J = problem.model.jacobian_batch(q)
+    idx = observability_indices(J)
+    weak = weakest_direction(J, problem.parameters)
     text = "\n".join([f"n = {idx['n']} configurations, m = {idx['m']} parameters"] +
-                     [f"{k} = {idx[k]:.6g}" for k in ("O1", "O2", "O3", "O4", "O5")])
-    emit(args, idx, text)
+                     [f"{k} = {idx[k]:.6g}" for k in ("O1", "O2", "O3", "O4", "O5")] +
+                     [f"weakest direction (column-scaled): {format_direction(weak)}"])
+    emit(args, {**idx, "weakest_direction": weak}, text)
     return 0

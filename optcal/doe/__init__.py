@@ -19,7 +19,8 @@ from .certificate import CERTIFICATE_MODES, RelaxedDesign, certify, o1_upper_bou
 from .criteria import CRITERIA, Criterion, criterion_name, make_criterion, validation_weight, weight_rows
 from .exchange import ExchangeResult, detmax, exchange_design, random_subset
 from .pareto import max_o1_at_best_o3, pareto_front
-from .pipeline import METHODS, DesignResult, DesignSettings, check_size, design, read_design
+from .pipeline import (METHODS, WEIGHTINGS, DesignResult, DesignSettings, check_size, design, read_design,
+                       validation_configurations)
 from .polish import PolishResult, polish_design
 from .shrink import ShrinkResult, shrink_design
 from .size import SizeResult, select_size, size_spread
@@ -27,6 +28,6 @@ from .size import SizeResult, select_size, size_spread
 __all__ = ["Pool", "certify", "o1_upper_bound", "o3_upper_bound", "relaxed_design", "RelaxedDesign",
            "CERTIFICATE_MODES", "CRITERIA", "Criterion", "criterion_name", "make_criterion", "validation_weight",
            "weight_rows", "ExchangeResult", "detmax", "exchange_design", "random_subset", "max_o1_at_best_o3",
-           "pareto_front", "METHODS", "DesignResult", "DesignSettings", "check_size", "design", "read_design",
+           "pareto_front", "METHODS", "WEIGHTINGS", "validation_configurations", "DesignResult", "DesignSettings", "check_size", "design", "read_design",
            "PolishResult", "polish_design", "ShrinkResult", "shrink_design", "SizeResult", "select_size",
            "size_spread"]
