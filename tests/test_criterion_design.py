@@ -1,0 +1,305 @@
+"""Design criteria through the pipeline and the CLI: wiring, values against direct formulas, stages that never
+lose by their criterion, certificates that cover grid designs, bad input, the accuracy comparison."""
+
+import itertools
+import json
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import optcal as oc
+from optcal.cli import main
+from optcal.doe import (Pool, design, exchange_design, polish_design, random_subset, shrink_design,
+                        validation_configurations)
+from optcal.doe._pool import information, logdet_threshold
+from optcal.doe.exchange import best_addition
+from optcal.doe.polish import _lower, _polish_nlp
+
+SIGMA = (1e-6, 1e-3)  # the paper preset's sigma_pos [m], sigma_rot [rad]
+ROWS = np.array([1 / SIGMA[0]] * 3 + [1 / SIGMA[1]] * 3)
+
+
+@pytest.fixture(scope="module")
+def p3():
+    return oc.load_problem("paper_3dof")
+
+
+@pytest.fixture(scope="module")
+def pool3(p3):
+    return Pool(p3)
+
+
+def _fd_position_jacobian(problem, Q, h=1e-7):
+    """∂p/∂(declared parameters) by central differences of the forward kinematics: (N, 3, m) [m per unit]."""
+    model = problem.model
+    p0 = model.nominal
+    out = np.empty((Q.shape[0], 3, problem.n_params))
+    for k, i in enumerate(problem.param_index):
+        e = np.zeros_like(p0)
+        e[i] = h
+        out[:, :, k] = (model.fk_batch(Q, p0 + e)[:, :3, 3] - model.fk_batch(Q, p0 - e)[:, :3, 3]) / (2 * h)
+    return out
+
+
+def _direct(name, M, W=None):
+    """The criterion's score of M by textbook formulas (no optcal code)."""
+    if name == "O3":
+        return float(np.linalg.eigvalsh(M)[0])
+    if name == "D":
+        return float(np.linalg.slogdet(M)[1])
+    Minv = np.linalg.inv(M)
+    return -float(np.trace(Minv if W is None else W @ Minv))
+
+
+def test_v_value_of_a_design_equals_the_trace_computed_directly(p3, pool3):
+    Qv = validation_configurations(p3, 40, rng=5)
+    r = design(p3, 6, 0, criterion="V", validation=Qv, rng=0, pool=pool3, shrink=False, polish=False,
+               certificate="none", n_tries=1)
+    G = _fd_position_jacobian(p3, Qv)
+    W = np.einsum("kri,krj->ij", G, G) / G.shape[0]
+    J = np.stack([np.array(p3.model.jacobian(q, p3.model.nominal)) for q in r.Q])  # one by one, interpreted
+    M = np.einsum("kri,krj->ij", J * ROWS[:, None], J * ROWS[:, None])
+    want = -np.trace(W @ np.linalg.inv(M))
+    assert r.criterion["name"] == "V" and r.criterion["weighting"] == "sigma"
+    assert r.criterion["value"] == pytest.approx(want, rel=1e-6)
+    assert r.criterion["predicted_rms_position_mm"] == pytest.approx(1e3 * math.sqrt(-want), rel=1e-6)
+    assert r.criterion["validation"] == {"source": "array", "configurations": 40}
+    assert (r.criterion["sigma_pos"], r.criterion["sigma_rot"]) == SIGMA
+
+
+def test_criterion_defaults_and_names_in_any_case(p3, pool3):
+    kw = dict(rng=0, pool=pool3, certificate="none", n_tries=1, shrink=False, polish=False)
+    r = design(p3, 6, 0.0, **kw)
+    assert (r.criterion["name"], r.criterion["weighting"]) == ("O3", "unweighted")
+    assert r.criterion["value"] == pytest.approx(r.indices["O3"] ** 2, rel=1e-9)
+    r = design(p3, 6, method="detmax-o1", **kw)
+    assert (r.criterion["name"], r.criterion["weighting"]) == ("D", "unweighted")
+    assert design(p3, 6, method="random", **{k: v for k, v in kw.items() if k != "n_tries"}).criterion is None
+    r = design(p3, 6, 0.0, criterion="a", **kw)
+    assert (r.criterion["name"], r.criterion["weighting"]) == ("A", "sigma")
+    r = design(p3, 6, method="detmax-o1", criterion="o1", weighting="SIGMA", **kw)
+    assert (r.criterion["name"], r.criterion["weighting"]) == ("D", "sigma")
+    M = information(p3.model.jacobian_batch(r.Q) * ROWS[:, None])
+    assert r.criterion["value"] == pytest.approx(_direct("D", M), rel=1e-12)
+    r = design(p3, 6, 0.0, criterion="V", weighting="unweighted", noise="paper-variance", **kw)
+    assert r.criterion["weighting"] == "unweighted" and "sigma_pos" not in r.criterion
+
+
+@pytest.mark.parametrize("name, weighted, o1_min", [("D", False, None), ("D", True, 0.9), ("A", True, None),
+                                                    ("V", True, 0.9), ("V", False, None), ("O3", True, None)])
+def test_shrink_and_polish_never_return_a_worse_design_by_their_criterion(p3, pool3, name, weighted, o1_min):
+    rows = ROWS if weighted else None
+    W = None
+    if name == "V":
+        G = _fd_position_jacobian(p3, validation_configurations(p3, 30, rng=2))
+        W = np.einsum("kri,krj->ij", G, G) / G.shape[0]
+    J = pool3.J * (ROWS[:, None] if weighted else 1.0)
+    ex = exchange_design(J, 6, o1_min, name, W=W, n_tries=1, rng=1, J_o1=pool3.J if weighted else None)
+    Q0 = pool3.Q[ex.indices]
+
+    def value(Q):
+        Jq = p3.model.jacobian_batch(Q)
+        return _direct(name, information(Jq * (ROWS[:, None] if weighted else 1.0)), W)
+
+    v0 = value(Q0)
+    assert v0 == pytest.approx(ex.value, rel=1e-9)
+    sh = shrink_design(p3, Q0, o1_min, K=2, criterion=name, W=W, row_weights=rows)
+    assert sh.value == pytest.approx(value(sh.Q), rel=1e-9, abs=1e-300)
+    assert value(sh.Q) >= v0 - 1e-12 * abs(v0)
+    po = polish_design(p3, sh.Q, o1_min, criterion=name, W=W, row_weights=rows)
+    assert po.value == pytest.approx(value(po.Q), rel=1e-9)
+    assert value(po.Q) >= value(sh.Q) - 1e-12 * abs(value(sh.Q))
+    lims = p3.robot.limits
+    assert np.all(po.Q >= lims[:, 0] - 1e-12) and np.all(po.Q <= lims[:, 1] + 1e-12)
+    if o1_min:
+        assert oc.observability_indices(p3.model.jacobian_batch(po.Q))["O1"] >= o1_min * (1 - 1e-9)
+    if name in ("D", "A", "V") and weighted:
+        assert po.ipopt_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def _inlined_smooth(model, n, tril, diag_idx, rows, R, use_o1):
+    """The D/A/V polish NLP written out with n inlined Jacobians and CasADi's own derivatives (criterion V)."""
+    d, m = model.n_joints, model.n_params
+    q = ca.SX.sym("q", n * d)
+    M = ca.SX.zeros(m, m)
+    Mu = ca.SX.zeros(m, m)
+    for i in range(n):
+        Ji = model.jacobian(q[i * d:(i + 1) * d], model.nominal)
+        Jw = ca.diag(ca.DM(rows)) @ Ji
+        M = M + Jw.T @ Jw
+        Mu = Mu + Ji.T @ Ji
+    Lc, xLc = _lower("Lc", m)
+    Y = ca.SX.sym("Y", m, R.shape[1])
+    Lu, xLu = _lower("Lu", m)
+    Rc = M - Lc @ Lc.T
+    Ru = Mu - Lu @ Lu.T
+    g = ca.vertcat(*[Rc[i, j] for i, j in tril], ca.vec(Lc @ Y - ca.DM(R)), *[Ru[i, j] for i, j in tril],
+                   2 * ca.sum1(ca.vertcat(*[ca.log(xLu[k]) for k in diag_idx])))
+    x = ca.vertcat(q, xLc, ca.vec(Y), xLu)
+    f = ca.sumsqr(Y)
+    lam = ca.SX.sym("lam", g.numel())
+    lf = ca.SX.sym("lf")
+    return ca.Function("ref", [x, lam, lf], [g, ca.jacobian(g, x), ca.hessian(lf * f + ca.dot(lam, g), x)[0], f])
+
+
+def test_smooth_polish_derivatives_equal_the_inlined_ones(p3):
+    model = p3.model
+    n, d, m = 4, model.n_joints, model.n_params
+    tril = [(i, j) for j in range(m) for i in range(j, m)]
+    diag_idx = [k for k, (i, j) in enumerate(tril) if i == j]
+    nL = len(tril)
+    rng = np.random.default_rng(0)
+    rows = np.array([2.0, 2.0, 2.0, 0.5, 0.5, 0.5])
+    R = rng.standard_normal((m, 3))
+    nlp, der = _polish_nlp(model, n, tril, diag_idx, True, "V", rows, R, True)
+    Q = validation_configurations(p3, n, rng=1)
+    x0 = np.concatenate([Q.ravel(), rng.uniform(0.5, 1.5, nL), rng.standard_normal(R.size), rng.uniform(0.5, 1.5, nL)])
+    lam = rng.standard_normal(nlp["g"].numel())
+    g_ref, J_ref, H_ref, f_ref = (np.array(v) for v in _inlined_smooth(model, n, tril, diag_idx, rows, R, True)(x0, lam, 0.7))
+    g, J = (np.array(v) for v in der["jac_g"](x0, np.zeros(0)))
+    H = np.array(der["hess_lag"](x0, np.zeros(0), 0.7, lam))
+    f = float(ca.Function("f", [nlp["x"]], [nlp["f"]])(x0))
+    np.testing.assert_allclose(g.ravel(), g_ref.ravel(), rtol=0, atol=1e-12 * np.abs(g_ref).max())
+    np.testing.assert_allclose(J, J_ref, rtol=0, atol=1e-12 * np.abs(J_ref).max())
+    H_full = H + H.T - np.diag(np.diag(H))
+    np.testing.assert_allclose(H_full, H_ref, rtol=0, atol=1e-11 * np.abs(H_ref).max())
+    assert f == pytest.approx(f_ref.item(), rel=1e-12)
+
+
+def test_exchange_with_separate_o1_blocks_picks_the_brute_force_addition(pool3):
+    Jw = pool3.J * ROWS[:, None]
+    S = np.sort(np.random.default_rng(4).choice(pool3.size, 5, replace=False))
+    G = np.random.default_rng(5).standard_normal((30, 3, pool3.m))
+    W = np.einsum("kri,krj->ij", G, G) / 30
+    Mu = information(pool3.J[S])
+    # a constraint that binds: the median log det of the enlarged unweighted sets
+    B = np.matmul(np.swapaxes(pool3.J, 1, 2), pool3.J)
+    ld = np.linalg.slogdet(Mu[None] + B)[1]
+    thr = float(np.median(ld)) + 1e-7
+    for name in ("V", "O3", "D"):
+        i, v = best_addition(Jw, S, information(Jw[S]), name, thr, W=W if name == "V" else None, J_o1=pool3.J)
+        Bw = np.matmul(np.swapaxes(Jw, 1, 2), Jw)
+        Mw = information(Jw[S])
+        vals = np.array([_direct(name, Mw + Bw[c], W) if c not in S and ld[c] >= thr else -np.inf
+                         for c in range(pool3.size)])
+        assert i == int(np.argmax(vals)) and v == pytest.approx(vals.max(), rel=1e-9)
+
+
+def test_certificate_of_a_v_design_covers_grid_designs(p3, pool3):
+    r = design(p3, 6, 0.9, criterion="V", rng=0, pool=pool3, certificate="quick", n_tries=2)
+    c = r.certificate
+    assert {"O3_upper", "O1_upper", "O3_upper_constrained", "V"} <= set(c["covers"])
+    assert "sigma-weighted" in c["covers"]["V"] and "O1 >= 0.9" in c["covers"]["O3_upper_constrained"]
+    assert c["V"]["design_trace"] == pytest.approx(-r.criterion["value"], rel=1e-12)
+    # the V criterion's W, rebuilt from the same seed stream as design() draws it
+    gen = np.random.default_rng(0)
+    gen.integers(2 ** 63)
+    Qv = validation_configurations(p3, 200, np.random.default_rng(gen.integers(2 ** 63)))
+    G = _fd_position_jacobian(p3, Qv)
+    W = np.einsum("kri,krj->ij", G, G) / G.shape[0]
+    Jw = pool3.J * ROWS[:, None]
+    thr = logdet_threshold(0.9, 6, pool3.m)
+    for seed in range(40):
+        S = random_subset(pool3.J, 6, rng=seed).indices
+        M = information(Jw[S])
+        if np.linalg.eigvalsh(M)[0] <= 0:
+            continue
+        assert -_direct("V", M, W) >= c["V"]["trace_lower"] * (1 - 1e-9)
+        Mu = information(pool3.J[S])
+        assert math.sqrt(max(np.linalg.eigvalsh(Mu)[0], 0)) <= c["O3_upper"] + 1e-12
+        if np.linalg.slogdet(Mu)[1] >= thr:
+            assert math.sqrt(np.linalg.eigvalsh(Mu)[0]) <= c["O3_upper_constrained"] + 1e-12
+
+
+def test_design_json_records_criterion_weighting_validation_and_covers(tmp_path, capsys):
+    out = tmp_path / "v.json"
+    assert main(["design", "paper_3dof", "--n-poses", "6", "--criterion", "v", "--tries", "1", "--no-polish",
+                 "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data == json.loads(out.read_text())
+    crit = data["criterion"]
+    assert (crit["name"], crit["weighting"], crit["validation"]["configurations"]) == ("V", "sigma", 200)
+    assert crit["sigma_pos"] == 1e-6 and "noise preset 'paper'" in crit["sigma_source"]
+    assert data["certificate"]["mode"] == "quick"
+    assert set(data["certificate"]["covers"]) >= {"O3_upper", "O1_upper", "V", "O3_upper_constrained"}
+    assert data["weakest_direction"]["parameters"]
+    assert data["stages"]["shrink"]["value"] >= data["stages"]["exchange"]["value"]
+    back = oc.read_design(out)
+    assert back.criterion == crit and back.weakest_direction == data["weakest_direction"]
+    # text output names the criterion, the certificate bounds and the weakest direction
+    assert main(["design", "paper_3dof", "--n-poses", "6", "--criterion", "A", "--tries", "1", "--no-polish",
+                 "--no-shrink", "--certificate", "none", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "criterion A (sigma, sigma_pos 1e-06 m, sigma_rot 0.001 rad)" in text
+    assert "weakest direction (column-scaled):" in text and "certificate" not in text
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--criterion", "E"], "unknown criterion 'E'; expected one of O3, D, A, V"),
+    (["--criterion", "o4"], "unknown criterion 'o4'; expected one of O3, D, A, V"),
+    (["--method", "random", "--criterion", "V"], "method 'random' has no criterion"),
+    (["--method", "random", "--criterion", "v"], "method 'random' has no criterion"),
+    (["--method", "detmax-o1", "--criterion", "V"], "method 'detmax-o1' maximises O1 (criterion D), not V"),
+    (["--criterion", "O3", "--validation", "VALID"], "validation configurations are used by criterion V only"),
+    (["--criterion", "V", "--validation", "VALID"], "validation configurations: "),
+    (["--weighting", "sigmas"], "unknown weighting 'sigmas'; expected one of sigma, unweighted"),
+    (["--certificate", "fast"], "unknown certificate mode 'fast'; expected one of full, quick, none"),
+    (["--criterion", "V", "--n-validation", "0"], "--n-validation must be at least 1"),
+    (["--criterion", "A", "--noise", "none"], "sigma weighting needs positive standard deviations"),
+])
+def test_bad_criterion_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, message):
+    bad = tmp_path / "wrong_columns.csv"
+    bad.write_text("q1_deg,q2_deg\n10,20\n30,40\n")  # paper_3dof has 3 joints
+    out = tmp_path / "d.json"
+    args = [str(bad) if a == "VALID" else a for a in args]
+    assert main(["design", "paper_3dof", "--n-poses", "6", "--out", str(out)] + args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_validation_csv_with_wrong_columns_names_the_file(tmp_path, p3):
+    bad = tmp_path / "v.csv"
+    bad.write_text("q1_deg,q2_deg,q3_deg,q4_deg\n1,2,3,4\n")
+    with pytest.raises(oc.OptcalError, match=r"validation configurations: .*v\.csv"):
+        design(p3, 6, criterion="V", validation=str(bad))
+    with pytest.raises(oc.OptcalError, match="3 joint values"):
+        design(p3, 6, criterion="V", validation=np.zeros((4, 2)))
+
+
+def test_validation_sample_is_seeded_and_inside_the_limits():
+    problem = oc.load_problem("paper_3dof", limits=[(-1.0, 1.0), (-0.5, 2.0), (0.0, 3.0)])
+    a = validation_configurations(problem, 50, rng=3)
+    assert np.array_equal(a, validation_configurations(problem, 50, rng=3))
+    assert not np.array_equal(a, validation_configurations(problem, 50, rng=4))
+    lims = problem.robot.limits
+    assert a.shape == (50, 3) and np.all(a >= lims[:, 0]) and np.all(a <= lims[:, 1])
+
+
+def test_comparison_gives_paired_standard_errors(p3):
+    designs = {"a": random_subset(Pool(p3).J, 6, rng=1).indices, "b": random_subset(Pool(p3).J, 6, rng=2).indices}
+    Q = p3.candidates()
+    study = oc.simulate_study(p3, {k: Q[v] for k, v in designs.items()}, runs=12, rng=0)
+    rows = study.comparison("a")
+    da, db = (d.delta_mean for d in study.designs)
+    diff = db - da
+    assert rows[0]["diff_mean"] == 0 and not rows[0]["significant"]
+    assert rows[1]["diff_mean"] == pytest.approx(diff.mean())
+    assert rows[1]["diff_se"] == pytest.approx(diff.std(ddof=1) / math.sqrt(12))
+    assert rows[1]["z"] == pytest.approx(diff.mean() / (diff.std(ddof=1) / math.sqrt(12)))
+    assert rows[1]["delta_se"] == pytest.approx(db.std(ddof=1) / math.sqrt(12))
+    assert rows[1]["delta_p95"] == pytest.approx(np.percentile(db, 95))
+    d = study.designs[1]
+    assert rows[1]["delta_rms"] == pytest.approx(math.sqrt(np.mean(d.delta_mean ** 2 + d.delta_var)))
+    assert "a" in study.comparison_table("a")
+    with pytest.raises(oc.OptcalError, match="unknown reference design"):
+        study.comparison("c")
+    from optcal.plots import plot_accuracy_study
+
+    fig = plot_accuracy_study({"x": study, "y": study}, reference="a")
+    from matplotlib.container import BarContainer
+
+    labels = [c.get_label() for c in fig.axes[0].containers if isinstance(c, BarContainer)]
+    assert labels == ["a", "b"] and len([ax for ax in fig.axes if ax.get_visible()]) == 2
