@@ -18,6 +18,8 @@ function                               shows (paper figure)
 :func:`plot_study_distributions`       the per-run means and variances over all runs (15–16)
 :func:`plot_study`                     13–16 in one figure
 :func:`plot_accuracy_study`            mean δ_D of designs relative to a reference, per study, with errors
+:func:`plot_plan`                      a measurement plan: joint angles along the sequence before / after
+                                       ordering, and the cumulative travel (:func:`optcal.order_plan`)
 =====================================  ==================================================================
 
 Lines and markers carry labels (``"O1 mean"``, ``"n"``, ``"O1_min"``, a design's name, …) so that a
@@ -31,7 +33,7 @@ from matplotlib.figure import Figure
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
            "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_accuracy_study",
-           "save_figure", "figure_png"]
+           "plot_plan", "save_figure", "figure_png"]
 
 class OptcalFigure(Figure):
     """A matplotlib Figure that shows itself in Jupyter (``_repr_png_``) without a pyplot backend."""
@@ -480,26 +482,92 @@ def plot_accuracy_study(results, *, reference=None, title=None):
 
 
 # ----------------------------------------------------------------------------------------------
+# measurement plans
+
+
+def plot_plan(plan, *, title=None):
+    """A measurement plan before and after ordering (:func:`optcal.order_plan`).
+
+    Parameters
+    ----------
+    plan : PlanResult
+
+    Returns
+    -------
+    Figure
+        Axes 0 and 1: every joint's value along the sequence (step 0 is the start configuration when the
+        plan has one) in the design's order and in the planned order, one line per joint labelled ``"q1"``
+        … (degrees; millimetres for prismatic joints); axes 2: the cumulative travel in the plan's metric
+        against the step, lines ``"design order"`` and ``"planned order"``, totals in the legend.
+    """
+    prismatic = np.array([kind == "prismatic" for kind in plan.joint_kinds], dtype=bool)
+    scale = np.where(prismatic, 1000.0, 180.0 / np.pi)
+    fig = OptcalFigure(figsize=(12, 7.5), layout="constrained")
+    grid = fig.add_gridspec(2, 2)
+    ax_b = fig.add_subplot(grid[0, 0])
+    ax_a = fig.add_subplot(grid[0, 1], sharey=ax_b)
+    ax_c = fig.add_subplot(grid[1, :])
+    names = plan.joint_names or tuple(f"q{j + 1}" for j in range(len(prismatic)))
+    for ax, ordered, label in ((ax_b, False, "design order"), (ax_a, True, "planned order")):
+        W = plan.waypoints(ordered)
+        steps = np.arange(len(W)) + (0 if plan.start is not None else 1)
+        for j, name in enumerate(names):
+            ax.plot(steps, W[:, j] * scale[j], ".-", lw=1, ms=3, label=name)
+        ax.set(xlabel="step (measurement number" + ("; 0 = start)" if plan.start is not None else ")"),
+               ylabel="joint value [deg" + (", mm" if prismatic.any() else "") + "]")
+        total = plan.travel_before if not ordered else plan.travel_after
+        ax.set_title(f"{label}: travel {total:.4g} {plan.unit}", fontsize=10)
+        ax.grid(alpha=0.3)
+    ax_a.legend(fontsize=7, loc="upper right", ncol=2)
+    for ordered, label, style in ((False, "design order", dict(color="tab:gray", ls="--")),
+                                  (True, "planned order", dict(color="tab:blue", ls="-"))):
+        cum = np.concatenate([[0.0], np.cumsum(plan.step_travel(ordered))])
+        ax_c.plot(np.arange(len(cum)) + (0 if plan.start is not None else 1), cum, marker=".", label=label, **style)
+    ax_c.set(xlabel="step", ylabel=f"cumulative travel [{plan.unit}]",
+             title=f"cumulative travel ({plan.metric}): {plan.travel_before:.4g} → {plan.travel_after:.4g} "
+                   f"{plan.unit} ({plan.saving_percent:.0f} % shorter)")
+    ax_c.title.set_fontsize(10)
+    ax_c.grid(alpha=0.3)
+    ax_c.legend(fontsize=8)
+    fig.suptitle(title or f"{plan.problem}: measurement plan, {plan.n} configurations ({plan.n_distinct} distinct)")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
 # output
 
 
 def figure_png(fig, dpi=120):
     """The figure as PNG bytes."""
+    return figure_bytes(fig, "png", dpi=dpi)
+
+
+def figure_bytes(fig, fmt="png", dpi=120):
+    """The figure as a file's bytes in format ``fmt`` (``png``, ``pdf``, ``svg``, …; see :func:`image_format`)."""
     import io as _io
 
     buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format=fmt, dpi=dpi)
     return buf.getvalue()
+
+
+def image_format(path):
+    """The image format named by ``path``'s suffix (png without one); an unknown suffix is an OptcalError."""
+    from pathlib import Path
+
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from .errors import OptcalError
+
+    fmt = Path(path).suffix.lstrip(".").lower() or "png"
+    supported = FigureCanvasBase.get_supported_filetypes()
+    if fmt not in supported:
+        raise OptcalError(f"{path}: unknown image format {fmt!r}; use one of {', '.join(sorted(supported))}")
+    return fmt
 
 
 def save_figure(fig, path, dpi=120):
     """Save a figure atomically (a failed save never leaves a partial image); format from the suffix."""
-    import io as _io
-
     from .io import atomic_write_bytes
 
-    from pathlib import Path
-
-    buf = _io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".").lower() or "png", dpi=dpi)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, figure_bytes(fig, image_format(path), dpi=dpi))

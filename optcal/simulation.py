@@ -48,7 +48,7 @@ import numpy as np
 
 from . import _checks
 from .errors import OptcalError, SolverError
-from .identification import identify
+from .identification import identify, min_measurements
 from .indices import observability_indices
 from .measurements import PAPER_ERRORS, noise_levels, parameter_errors, simulate_measurements
 from .problem import Problem
@@ -56,6 +56,9 @@ from .results import Result
 
 __all__ = ["StudySettings", "DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult",
            "random_configurations"]
+
+MAX_RUNS = 1_000_000
+"""Most Monte-Carlo runs per design or size."""
 
 _METRICS = ("delta_mean", "delta_var", "p_mean", "p_var")
 _LABELS = {"delta_mean": "mean δ_D [mm]", "delta_var": "var δ_D [mm²]",
@@ -317,6 +320,7 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
     """
     n_runs = len(seeds)
     rows = [[None] * n_runs for _ in jobs]
+    executor = _checks.executor(executor)
     if executor is None:
         workers = _worker_count(workers)
         if workers == 1:
@@ -333,7 +337,7 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
                 _run_here(problem, jobs, seeds, rows, progress)
                 return rows
         if chunk is None:
-            width = workers if executor is None else getattr(executor, "_max_workers", None) or _available_cpus()
+            width = workers if executor is None else _executor_width(executor)
             chunk = _chunk_size(cost, left, width)
     chunk = max(1, int(chunk))
     portable = _portable(problem)
@@ -358,6 +362,16 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
         if own:
             _stop_pool(executor, finished)
     return rows
+
+
+def _executor_width(executor):
+    """How many tasks an executor runs at once: its ``_max_workers``, a Dask cluster's threads, else our CPUs."""
+    width = getattr(executor, "_max_workers", None)
+    client = getattr(executor, "_client", None)  # distributed.cfexecutor.ClientExecutor
+    if width is None and client is not None:
+        with contextlib.suppress(Exception):
+            width = sum(client.nthreads().values()) or None
+    return int(width) if width else _available_cpus()
 
 
 def _run_here(problem, jobs, seeds, rows, progress):
@@ -653,7 +667,7 @@ class StudySettings:
     weighting: str = "sigma"
 
     def __post_init__(self):
-        object.__setattr__(self, "runs", _checks.whole(self.runs, "runs", minimum=1))
+        object.__setattr__(self, "runs", _checks.whole(self.runs, "runs", minimum=1, maximum=MAX_RUNS))
         object.__setattr__(self, "n_validation", _checks.whole(self.n_validation, "n_validation", minimum=1))
         self.resolved()  # validates noise, errors, method and weighting
 
@@ -705,9 +719,10 @@ def simulate_study(problem: Problem, designs, settings=None, *, rng=None, execut
         configurations, paper noise and errors, LLS weighted by σ); ``overrides`` (any StudySettings
         field, e.g. ``runs=50``) change single settings.
     rng : int, SeedSequence, Generator or None
-    executor : concurrent.futures.Executor, optional
-        Where runs execute (any Executor: thread or process pool, a Dask client's executor). The
-        problem and settings are pickled to it.
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Where runs execute (any Executor: thread or process pool, a Dask client's ``get_executor()``, or
+        the Dask client itself). The problem and settings are pickled to it; results are the same as
+        serial, bit for bit (every run has its own seed).
     workers : int, "auto" or None
         Without ``executor``: number of spawned worker processes (1 or None: in this process),
         capped to the CPUs available (with a warning). ``"auto"`` chooses from the work size: the
@@ -763,8 +778,10 @@ def size_sweep(problem: Problem, sizes=None, settings=None, *, rng=None, executo
     settings, q_valid, seeds = _common(problem, study, rng, workers)
     pool_size = problem.pool_size
     sizes = np.arange(problem.n_min, problem.n_max + 1) if sizes is None else np.asarray(sizes, dtype=int).ravel()
-    if sizes.size == 0 or sizes.min() < 1 or sizes.max() > pool_size:
-        raise OptcalError(f"sizes must lie between 1 and the pool size {pool_size}")
+    need = min_measurements(problem)
+    if sizes.size == 0 or sizes.min() < need or sizes.max() > pool_size:
+        raise OptcalError(f"sizes must lie between {need} (the fewest configurations with more rows than the "
+                          f"{problem.n_params} parameters) and the pool size {pool_size}")
     results = _execute(problem, [(settings, q_valid, None, int(n)) for n in sizes], seeds, executor, workers,
                        chunk, progress)
     studies = [_collect(f"random n={n}", None, int(n), rows, None) for n, rows in zip(sizes, results)]

@@ -246,7 +246,8 @@ def test_design_json_records_criterion_weighting_validation_and_covers(tmp_path,
     (["--criterion", "V", "--validation", "VALID"], "validation configurations: "),
     (["--weighting", "sigmas"], "unknown weighting 'sigmas'; expected one of sigma, unweighted"),
     (["--certificate", "fast"], "unknown certificate mode 'fast'; expected one of full, quick, none"),
-    (["--criterion", "V", "--n-validation", "0"], "--n-validation must be at least 1"),
+    (["--criterion", "V", "--n-validation", "0"], "--n-validation: value must be at least 1"),
+    (["--criterion", "A", "--sigma-pos", "-1"], "--sigma-pos"),
     (["--criterion", "A", "--noise", "none"], "sigma weighting needs positive standard deviations"),
 ])
 def test_bad_criterion_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, message):

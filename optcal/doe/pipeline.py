@@ -22,7 +22,6 @@ paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices), 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -53,6 +52,11 @@ DEFAULT_CERTIFICATE = "quick"
 """The certificate mode of :func:`design` (``quick`` keeps the paper_4dof pipeline within a few seconds)."""
 DEFAULT_N_VALIDATION = 200
 """Validation configurations sampled for criterion V when none are given."""
+
+MAX_TRIES = 1000
+"""Most initial-set tries of the exchange (each is a full exchange run)."""
+MAX_SETS = 10_000
+"""Most random sets per size in size selection."""
 
 DISTINCT_TOL = 1e-6
 """Two configurations closer than this in every joint [rad or m] count as one (see :func:`distinct_count`)."""
@@ -132,8 +136,8 @@ class DesignSettings:
         if self.o1_min is not None:
             set_("o1_min", _checks.non_negative(self.o1_min, "O1_min"))
         set_("K", _checks.whole(self.K, "K (window halvings in set shrinking)", minimum=1))
-        set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1))
-        set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1))
+        set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1, maximum=MAX_TRIES))
+        set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1, maximum=MAX_SETS))
         threshold = _checks.finite(self.threshold, "threshold")
         if not 0 < threshold < 1:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
@@ -308,17 +312,19 @@ class DesignResult(Result):
 
     @classmethod
     def from_dict(cls, data):
-        """A design back from its JSON dict (:meth:`to_dict`); malformed fields are an OptcalError."""
+        """A design back from its JSON dict (:meth:`to_dict`); malformed fields are an OptcalError.
+
+        Every field is type-checked: ``configurations_deg`` must be a table of real numbers (strings such
+        as ``"1.5"`` and booleans are refused, not converted), finite; numbers must be numbers, names
+        strings, flags booleans.
+        """
         if not isinstance(data, dict):
             raise OptcalError(f"a design JSON must be an object, got {type(data).__name__}")
         if "configurations_deg" not in data:
             raise OptcalError("design JSON: a 'configurations_deg' list is needed")
-        try:
-            q_deg = np.array(data["configurations_deg"], dtype=float)
-        except (TypeError, ValueError):
-            raise OptcalError("design JSON: 'configurations_deg' must be a list of numeric rows") from None
-        if q_deg.ndim != 2 or q_deg.shape[0] == 0 or not np.all(np.isfinite(q_deg)):
-            raise OptcalError(f"design JSON: 'configurations_deg' must be a non-empty table of finite numbers, "
+        q_deg = _checks.real_array(data["configurations_deg"], "design JSON: configurations_deg", ndim=2)
+        if q_deg.shape[0] == 0 or q_deg.shape[1] == 0:
+            raise OptcalError(f"design JSON: 'configurations_deg' must be a non-empty table of numbers, "
                               f"got shape {q_deg.shape}")
         for key in ("indices", "certificate", "stages", "size_selection", "timings", "settings", "criterion",
                     "weakest_direction"):
@@ -332,15 +338,30 @@ class DesignResult(Result):
         status = data.get("status", 0)
         if isinstance(status, bool) or not isinstance(status, int):
             raise OptcalError(f"design JSON: 'status' must be an integer, got {status!r}")
-        problem = data.get("problem")
-        if problem is not None and not isinstance(problem, str):
-            raise OptcalError(f"design JSON: 'problem' must be a name, got {problem!r}")
-        return cls(problem=problem, method=str(data.get("method", "")), seed=data.get("seed"),
-                   n=int(q_deg.shape[0]), joint_names=tuple(data.get("joint_names") or
-                                                         (f"q{i}" for i in range(1, q_deg.shape[1] + 1))),
-                   Q=np.radians(q_deg), indices=indices, o1_min=data.get("O1_min"),
-                   certificate=data.get("certificate"), success=bool(data.get("success", True)), status=status,
-                   message=str(data.get("message", "")), nit=int(data.get("nit", 0)), stages=data.get("stages") or {},
+        for key in ("problem", "method", "message"):
+            if data.get(key) is not None and not isinstance(data[key], str):
+                raise OptcalError(f"design JSON: {key!r} must be a string, got {data[key]!r}")
+        if not isinstance(data.get("success", True), bool):
+            raise OptcalError(f"design JSON: 'success' must be true or false, got {data['success']!r}")
+        seed = data.get("seed")
+        if seed is not None:
+            seed = _checks.whole(seed, "design JSON: 'seed'", minimum=0)
+        nit = _checks.whole(data.get("nit", 0), "design JSON: 'nit'", minimum=0)
+        o1_min = data.get("O1_min")
+        if o1_min is not None:
+            o1_min = _checks.non_negative(o1_min, "design JSON: 'O1_min'")
+        names = data.get("joint_names")
+        if names is None:
+            names = tuple(f"q{i}" for i in range(1, q_deg.shape[1] + 1))
+        elif (not isinstance(names, list) or len(names) != q_deg.shape[1]
+              or not all(isinstance(v, str) for v in names)):
+            raise OptcalError(f"design JSON: 'joint_names' must be a list of {q_deg.shape[1]} names (one per "
+                              f"column of configurations_deg), got {names!r}"[:200])
+        return cls(problem=data.get("problem"), method=data.get("method") or "", seed=seed,
+                   n=int(q_deg.shape[0]), joint_names=tuple(names),
+                   Q=np.radians(q_deg), indices=indices, o1_min=o1_min,
+                   certificate=data.get("certificate"), success=data.get("success", True), status=status,
+                   message=data.get("message") or "", nit=nit, stages=data.get("stages") or {},
                    timings=data.get("timings") or {}, size_selection=data.get("size_selection"),
                    settings=data.get("settings") or {}, criterion=data.get("criterion"),
                    weakest_direction=data.get("weakest_direction"))
@@ -352,15 +373,10 @@ def read_design(path, problem=None):
     With ``problem``, the design must have been made for it (same name) and its configurations must fit
     it (number of joints, joint limits).
     """
+    from ..io import read_json
+
     path = Path(path)
-    if not path.is_file():
-        raise OptcalError(f"design file not found: {path}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise OptcalError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OptcalError(f"{path}: cannot read ({exc})") from None
+    data = read_json(path, "design")
     try:
         return design_for(problem, data)
     except OptcalError as exc:
@@ -430,7 +446,8 @@ class _Stages:
             self.bar.close()
 
 
-def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, **options):
+def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, executor=None,
+           **options):
     """Design n measurement configurations for ``problem``.
 
     Parameters
@@ -446,6 +463,10 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         Seed of every random choice.
     pool : Pool, optional
         A precomputed candidate pool (default: the problem's grid).
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Run the exchange's tries in parallel there (a process pool, a Dask client or its
+        ``get_executor()``). Every try has its own seed spawned from ``rng``, so the design is the same
+        with or without an executor. (Process pools need the ``if __name__ == "__main__":`` guard.)
 
     Returns
     -------
@@ -486,7 +507,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         if crit_name == "V":
             st.run("validation", crit.validation, problem, s, given_validation,
                    np.random.default_rng(gen.integers(2 ** 63)))
-        ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, ex_rng, st, crit)
+        ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, ex_rng, st, crit, executor)
         stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.nit, "exact_evaluations": ex.evaluated,
                               "tries": ex.tries, "pool_indices": ex.indices.tolist()}
         if crit_name is not None:
@@ -689,19 +710,20 @@ def _stage_size(problem, pool, s, rng):
     return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
 
 
-def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit):
+def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit, executor=None):
     if s.method == "random":
         return random_subset(pool.J, n, rng=rng)
     bar = st.inner(s.n_tries, "exchange tries")
     try:
         ex = exchange_design(crit.J, n, o1_min, crit.criterion(), n_tries=s.n_tries, n_start=problem.n_min, rng=rng,
-                             progress=None if bar is None else lambda: bar.update(1), J_o1=crit.J_o1)
+                             progress=None if bar is None else lambda: bar.update(1), executor=executor,
+                             J_o1=crit.J_o1)
     finally:
         if bar is not None:
             bar.close()
     if s.method == "proposed" and not ex.feasible:
         ref = exchange_design(pool.J, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
-                              rng=np.random.default_rng(0))
+                              rng=np.random.default_rng(0), executor=executor)
         bound = o1_upper_bound(pool.J, n, [pool.M(ref.indices), pool.M(ex.indices)])
         certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
         raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
