@@ -79,7 +79,9 @@ def make_designs(problem, seed, tries, log):
                 + (f", {r.criterion['name']} = {r.criterion['value']:.5g}" if r.criterion else "")
                 + f" ({secs:.1f} s wall, {cpu:.1f} s CPU)")
         out[name] = (r.Q, {"O1": r.indices["O1"], "O3": r.indices["O3"], "criterion": r.criterion,
-                           "seconds": secs, "cpu_seconds": cpu, "success": r.success, "message": r.message})
+                           "seconds": secs, "cpu_seconds": cpu, "success": r.success, "message": r.message,
+                           "weakest_direction": r.weakest_direction,
+                           "configurations_deg": np.degrees(r.Q).tolist()})
     t, c = time.perf_counter(), _cpu()
     Q = encoder_aware_v(problem, n, seed, tries, "paper-variance", seed + 1)
     idx = oc.observability_indices(problem.model.jacobian_batch(Q))
@@ -87,7 +89,8 @@ def make_designs(problem, seed, tries, log):
         f"({time.perf_counter() - t:.1f} s wall, {_cpu() - c:.1f} s CPU)")
     out["V, encoder-aware (grid)"] = (Q, {"O1": idx["O1"], "O3": idx["O3"], "criterion": None,
                                          "seconds": time.perf_counter() - t, "cpu_seconds": _cpu() - c,
-                                         "success": True, "message": "exchange on GLS-whitened blocks"})
+                                         "success": True, "message": "exchange on GLS-whitened blocks",
+                                         "configurations_deg": np.degrees(Q).tolist()})
     return out, n, o1s
 
 

@@ -250,7 +250,7 @@ is fewer runs so the notebook finishes quickly.
 Noise: the paper's "N(0, 10⁻³), mm and rad" is read as standard deviations (`noise="paper"`:
 σ_pos = 10⁻⁶ m, σ_rot = 10⁻³ rad, σ_enc = 10⁻⁸ rad)."""),
     ("code", SETUP + '''
-from optcal.plots import plot_study_distributions, plot_study_typical, plot_sweep
+from optcal.plots import plot_accuracy_study, plot_study_distributions, plot_study_typical, plot_sweep
 
 RUNS = 500 if not QUICK else 20          # runs per design (the paper: 500)
 SWEEP_RUNS = 100 if not QUICK else 5     # runs per size for Figures 11-12
@@ -300,6 +300,44 @@ The paper's Table 5, which has the largest O3 of all, does about as poorly as th
 in this study a large O3 alone does not predict a small position error.
 The box plots (Figures 15–16) show the spread over runs; a single run (Figures 13–14) can rank the
 designs differently, which is the paper's own caution."""),
+    ("md", """\
+### Which design criterion gives the most accurate robot?
+The quantity a user cares about is δ_D, the position error after calibration. Its linearised expectation
+is the criterion **V** = tr(W M⁻¹): M is the information matrix of the σ-weighted rows (so M⁻¹ is the
+covariance of the identified parameters) and W = mean of G_vᵀG_v over validation configurations v (G_v
+the position rows of the identification Jacobian), the task space the robot works in. `oc.design(...,
+criterion="V")` samples 200 validation configurations inside the joint limits (a different sample from
+the study's 100 validation configurations, which come from the grid pool), and every stage (exchange, set
+shrinking, IPOPT polish) minimises V; `o1_min` adds the paper's O1 ≥ O1ˢ. **A** = tr(M⁻¹) (σ-weighted) is
+the summed parameter variance. Below: designs of the same n = 10, the study at both noise readings, and
+paired differences against DETMAX-O1 (run r draws the same actual parameters for every design, so the
+standard error of a difference is small)."""),
+    ("code", '''\
+CRIT_RUNS = 500 if not QUICK else 20
+kw = dict(n_tries=N_TRIES, rng=0, pool=pool, certificate="none", shrink=not QUICK, polish=not QUICK)
+criteria_designs = {
+    "DETMAX-O1": oc.design(problem, 10, method="detmax-o1", **kw),
+    "proposed (O3)": oc.design(problem, 10, 0.934, **kw),
+    "D": oc.design(problem, 10, 0, criterion="D", **kw),
+    "A": oc.design(problem, 10, 0, criterion="A", **kw),
+    "V": oc.design(problem, 10, 0, criterion="V", **kw),
+    "V, O1>=0.934": oc.design(problem, 10, 0.934, criterion="V", **kw),
+}
+for name, r in criteria_designs.items():
+    c = r.criterion
+    print(f"{name:<14} O1 = {r.indices['O1']:.4f}  O3 = {r.indices['O3']:.4f}  {c['name']} ({c['weighting']}) = "
+          f"{c['value']:.5g}  weakest: " + ", ".join(p["parameter"] for p in r.weakest_direction["parameters"]))
+print("V's predicted RMS position error:", f"{criteria_designs['V'].criterion['predicted_rms_position_mm']:.5f} mm")'''),
+    ("code", '''\
+criteria_studies = {}
+for noise in ("paper", "paper-variance"):
+    criteria_studies[f"paper_4dof, {noise}"] = st = oc.simulate_study(
+        problem, {k: r.Q for k, r in criteria_designs.items()}, runs=CRIT_RUNS, rng=0, noise=noise)
+    print(f"noise {noise!r}:")
+    print(st.comparison_table("DETMAX-O1"), end="\\n\\n")'''),
+    ("code", 'plot_accuracy_study(criteria_studies, reference="DETMAX-O1")'),
+    ("md", """\
+CRITERIA_CONCLUSION"""),
 ]
 
 # ------------------------------------------------------------------------------------------------
