@@ -51,8 +51,8 @@ def _cpu():
     return r.ru_utime + r.ru_stime
 
 
-def make_designs(problem, seed, tries, log):
-    """The designs of the study: {name: (Q, info)}."""
+def make_designs(problem, seed, tries, log, only=None):
+    """The designs of the study: {name: (Q, info)} (``only``: these names, plus DETMAX-O1 and the proposed one)."""
     pool = oc.Pool(problem)
     out = {}
     t, c = time.perf_counter(), _cpu()
@@ -68,7 +68,10 @@ def make_designs(problem, seed, tries, log):
              ("A, O1>=O1s", dict(criterion="A", o1_min=o1s)),
              ("V", dict(criterion="V", o1_min=0)),
              ("V, O1>=O1s", dict(criterion="V", o1_min=o1s))]
+    keep = None if not only else set(only) | {"DETMAX-O1", "proposed (O3)"}
     for name, kw in specs:
+        if keep is not None and name not in keep:
+            continue
         if kw is None:
             r, secs, cpu = prop, None, None
         else:
@@ -82,6 +85,8 @@ def make_designs(problem, seed, tries, log):
                            "seconds": secs, "cpu_seconds": cpu, "success": r.success, "message": r.message,
                            "weakest_direction": r.weakest_direction,
                            "configurations_deg": np.degrees(r.Q).tolist()})
+    if keep is not None and "V, encoder-aware (grid)" not in keep:
+        return out, n, o1s
     t, c = time.perf_counter(), _cpu()
     Q = encoder_aware_v(problem, n, seed, tries, "paper-variance", seed + 1)
     idx = oc.observability_indices(problem.model.jacobian_batch(Q))
@@ -163,6 +168,8 @@ def main(argv=None):
     ap.add_argument("--workers", default="auto")
     ap.add_argument("--out", help="write every number as JSON here")
     ap.add_argument("--plot", help="write the figure here (PNG)")
+    ap.add_argument("--only", nargs="+", metavar="NAME",
+                    help="only these designs (DETMAX-O1 and the proposed design are always made)")
     args = ap.parse_args(argv)
     workers = args.workers if args.workers == "auto" else int(args.workers)
 
@@ -176,7 +183,7 @@ def main(argv=None):
     for name in args.problems:
         problem = oc.load_problem(name)
         log(f"\n== {name}: m = {problem.n_params}, pool {problem.pool_size} configurations")
-        designs, n, o1s = make_designs(problem, args.seed, args.tries, log)
+        designs, n, o1s = make_designs(problem, args.seed, args.tries, log, args.only)
         entry = {"n": n, "O1_min": o1s, "designs": {k: v[1] for k, v in designs.items()}, "noise": {}}
         Qs = {k: v[0] for k, v in designs.items()}
         for noise in NOISES:
@@ -203,7 +210,8 @@ def main(argv=None):
                     f"{r['predicted_rms']:>10.4g}{r['predicted_rms_with_encoder']:>10.4g}{info['O1']:>8.4f}"
                     f"{info['O3']:>8.4f}")
             entry["noise"][noise] = {"seconds": secs, "cpu_seconds": cpu, "rows": rows,
-                                     "settings": study.settings}
+                                     "settings": study.settings,
+                                     "per_run": {d.name: d.to_dict(per_run=True)["per_run"] for d in study.designs}}
         results["problems"][name] = entry
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     log(f"\npeak RSS {peak:.0f} MB")

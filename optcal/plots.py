@@ -442,10 +442,11 @@ def plot_accuracy_study(results, *, reference=None, title=None):
     Returns
     -------
     Figure
-        One axes per study: horizontal bars of mean δ_D / the reference's mean (1 = as good; labels = the
-        design names), error bars ±1.96 standard errors of the paired ratio, a ``"p95"`` marker at the 95th
-        percentile of the per-run mean δ_D (relative to the reference's mean), the absolute reference
-        value in the title. :meth:`optcal.simulation.StudyResult.comparison` gives the numbers.
+        One axes per study: one point per design (label = its name) at mean δ_D / the reference's mean
+        (1 = as good) with error bars ±1.96 standard errors of the paired difference, green / red when
+        significantly better / worse; a ``"p95"`` marker at the 95th percentile of the per-run mean δ_D
+        (relative to the reference's mean); a log scale when the values spread over more than 5×; the
+        absolute reference value in the title. :meth:`optcal.simulation.StudyResult.comparison` gives the numbers.
     """
     items = list(results.items()) if isinstance(results, dict) else [(None, results)]
     if not items:
@@ -466,12 +467,17 @@ def plot_accuracy_study(results, *, reference=None, title=None):
         colors = ["tab:gray" if r["name"] == ref["name"] else ("tab:green" if r["ratio"] < 1 and r["significant"]
                                                                   else "tab:red" if r["significant"] else "tab:blue")
                   for r in comp]
+        p95 = np.array([r["delta_p95"] / ref["delta_mean"] for r in comp])
         for yi, ri, ei, ci, name in zip(y, ratio, err, colors, names):
-            ax.barh(yi, ri, xerr=ei, color=ci, alpha=0.8, label=name, capsize=3)
-        ax.plot([r["delta_p95"] / ref["delta_mean"] for r in comp], y, "k|", markersize=12, label="p95")
+            ax.errorbar(ri, yi, xerr=ei, fmt="o", color=ci, ms=6, capsize=3, label=name)
+        ax.plot(p95, y, "k|", markersize=12, label="p95")
         ax.axvline(1.0, color="k", lw=0.8)
+        finite = np.concatenate([ratio, p95])[np.isfinite(np.concatenate([ratio, p95]))]
+        if finite.size and finite.max() / max(finite.min(), 1e-300) > 5:
+            ax.set_xscale("log")
         ax.set_yticks(y, names, fontsize=8)
-        ax.set_xlabel(f"mean δ_D / {ref['name']}'s   (| : 95th percentile over runs)")
+        ax.grid(axis="x", alpha=0.3, which="both")
+        ax.set_xlabel(f"mean δ_D / {ref['name']}'s   (o ±1.96 SE; | : 95th percentile over runs)")
         head = f"{label}: " if label else ""
         ax.set_title(f"{head}{ref['name']} {ref['delta_mean']:.3g} mm, {ref['runs']} runs", fontsize=9)
     for ax in axes[len(items):]:

@@ -119,8 +119,9 @@ def test_shrink_and_polish_never_return_a_worse_design_by_their_criterion(p3, po
         assert po.ipopt_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
-def _inlined_smooth(model, n, tril, diag_idx, rows, R, use_o1):
-    """The D/A/V polish NLP written out with n inlined Jacobians and CasADi's own derivatives (criterion V)."""
+def _inlined_smooth(model, n, tril, diag_idx, rows, R, use_o1, lower=False):
+    """The D/A/V polish NLP written out with n inlined Jacobians and CasADi's own derivatives (criterion V;
+    ``lower``: R and Y lower triangular, only the lower triangle of Lc·Y − R constrained)."""
     d, m = model.n_joints, model.n_params
     q = ca.SX.sym("q", n * d)
     M = ca.SX.zeros(m, m)
@@ -131,20 +132,28 @@ def _inlined_smooth(model, n, tril, diag_idx, rows, R, use_o1):
         M = M + Jw.T @ Jw
         Mu = Mu + Ji.T @ Ji
     Lc, xLc = _lower("Lc", m)
-    Y = ca.SX.sym("Y", m, R.shape[1])
+    if lower:
+        Y, xY = _lower("Y", m)
+        D = Lc @ Y - ca.DM(R)
+        solve_rows = ca.vertcat(*[D[i, j] for i, j in tril])
+    else:
+        Y = ca.SX.sym("Y", m, R.shape[1])
+        xY = ca.vec(Y)
+        solve_rows = ca.vec(Lc @ Y - ca.DM(R))
     Lu, xLu = _lower("Lu", m)
     Rc = M - Lc @ Lc.T
     Ru = Mu - Lu @ Lu.T
-    g = ca.vertcat(*[Rc[i, j] for i, j in tril], ca.vec(Lc @ Y - ca.DM(R)), *[Ru[i, j] for i, j in tril],
+    g = ca.vertcat(*[Rc[i, j] for i, j in tril], solve_rows, *[Ru[i, j] for i, j in tril],
                    2 * ca.sum1(ca.vertcat(*[ca.log(xLu[k]) for k in diag_idx])))
-    x = ca.vertcat(q, xLc, ca.vec(Y), xLu)
-    f = ca.sumsqr(Y)
+    x = ca.vertcat(q, xLc, xY, xLu)
+    f = ca.sumsqr(xY)
     lam = ca.SX.sym("lam", g.numel())
     lf = ca.SX.sym("lf")
     return ca.Function("ref", [x, lam, lf], [g, ca.jacobian(g, x), ca.hessian(lf * f + ca.dot(lam, g), x)[0], f])
 
 
-def test_smooth_polish_derivatives_equal_the_inlined_ones(p3):
+@pytest.mark.parametrize("lower", [False, True])
+def test_smooth_polish_derivatives_equal_the_inlined_ones(p3, lower):
     model = p3.model
     n, d, m = 4, model.n_joints, model.n_params
     tril = [(i, j) for j in range(m) for i in range(j, m)]
@@ -152,12 +161,14 @@ def test_smooth_polish_derivatives_equal_the_inlined_ones(p3):
     nL = len(tril)
     rng = np.random.default_rng(0)
     rows = np.array([2.0, 2.0, 2.0, 0.5, 0.5, 0.5])
-    R = rng.standard_normal((m, 3))
+    R = np.tril(rng.standard_normal((m, m))) if lower else rng.standard_normal((m, 3))
     nlp, der = _polish_nlp(model, n, tril, diag_idx, True, "V", rows, R, True)
     Q = validation_configurations(p3, n, rng=1)
-    x0 = np.concatenate([Q.ravel(), rng.uniform(0.5, 1.5, nL), rng.standard_normal(R.size), rng.uniform(0.5, 1.5, nL)])
+    y0 = rng.standard_normal(nL if lower else R.size)
+    x0 = np.concatenate([Q.ravel(), rng.uniform(0.5, 1.5, nL), y0, rng.uniform(0.5, 1.5, nL)])
     lam = rng.standard_normal(nlp["g"].numel())
-    g_ref, J_ref, H_ref, f_ref = (np.array(v) for v in _inlined_smooth(model, n, tril, diag_idx, rows, R, True)(x0, lam, 0.7))
+    ref = _inlined_smooth(model, n, tril, diag_idx, rows, R, True, lower)
+    g_ref, J_ref, H_ref, f_ref = (np.array(v) for v in ref(x0, lam, 0.7))
     g, J = (np.array(v) for v in der["jac_g"](x0, np.zeros(0)))
     H = np.array(der["hess_lag"](x0, np.zeros(0), 0.7, lam))
     f = float(ca.Function("f", [nlp["x"]], [nlp["f"]])(x0))
@@ -300,7 +311,5 @@ def test_comparison_gives_paired_standard_errors(p3):
     from optcal.plots import plot_accuracy_study
 
     fig = plot_accuracy_study({"x": study, "y": study}, reference="a")
-    from matplotlib.container import BarContainer
-
-    labels = [c.get_label() for c in fig.axes[0].containers if isinstance(c, BarContainer)]
+    labels = [c.get_label() for c in fig.axes[0].containers]
     assert labels == ["a", "b"] and len([ax for ax in fig.axes if ax.get_visible()]) == 2

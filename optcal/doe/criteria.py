@@ -193,6 +193,17 @@ class _Trace(Criterion):
 
     def value(self, M):
         M = np.asarray(M, dtype=float)
+        try:
+            # tr(W M⁻¹) = ‖L⁻¹R‖² with M = L Lᵀ: one Cholesky factor and one triangular solve per matrix
+            L = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:  # some matrix of the stack is not positive definite
+            return self._value_eig(M)
+        R = np.eye(M.shape[-1]) if self.R is None else self.R
+        X = np.linalg.solve(L, np.broadcast_to(R, M.shape[:-2] + R.shape))
+        out = -np.sum(X * X, axis=(-2, -1))
+        return float(out) if np.ndim(out) == 0 else out
+
+    def _value_eig(self, M):
         w, U = np.linalg.eigh(M)
         # tr(W M⁻¹) = Σ_i (UᵀWU)_ii / λ_i
         h = np.ones(w.shape) if self.R is None else np.sum((np.swapaxes(U, -1, -2) @ self.R) ** 2, axis=-1)

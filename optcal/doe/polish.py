@@ -24,7 +24,8 @@ Lc of M(q) = Lc·Lcᵀ as variables (diag Lc ≥ ε):
 
 - D: maximise log det M = 2·Σ log diag Lc;
 - A and V: minimise tr(W M⁻¹) = ‖Y‖² with the linear solve Lc·Y = R (W = R·Rᵀ; A: R = I) as
-  constraints, Y (m×r) variables;
+  constraints, Y variables: R is chosen lower triangular (a semidefinite Cholesky factor of W), so Y
+  is lower triangular too and only the lower triangle of Lc·Y = R is a constraint;
 
 each with the O1 row. With σ weighting (``row_weights``) M is built from the weighted rows and the O1
 row from a second factor of the unweighted information matrix (the paper's O1). Better of start and
@@ -172,6 +173,15 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1, criterion="O3", row_weights=No
         xo1 = xLc
         if name == "D":
             f_s = -2 * ca.sum1(ca.vertcat(*[ca.log(xLc[k]) for k in diag_idx]))
+        elif _is_lower(R):
+            # Lc⁻¹R is lower triangular too: Y = L_Y (lower), and only the lower triangle of Lc·Y − R can
+            # be non-zero, which halves Y and its rows and keeps IPOPT's KKT system sparse.
+            Y, xY = _lower("Y", m)
+            zs.append(xY)
+            D_ = Lc @ Y - ca.DM(R)
+            rows.append(ca.vertcat(*[D_[i, j] for i, j in tril]))
+            refs.append(None)
+            f_s = ca.sumsqr(xY)
         else:
             r = R.shape[1]
             Y = ca.SX.sym("Y", m, r)
@@ -221,6 +231,30 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1, criterion="O3", row_weights=No
     return {"x": x, "p": p, "f": f, "g": g}, {"jac_g": jac_g, "hess_lag": hess_lag}
 
 
+def _is_lower(R):
+    return R is not None and R.shape[0] == R.shape[1] and not np.any(np.triu(R, 1))
+
+
+def _lower_sqrt(W, rtol=1e-12):
+    """A factor R with W = R·Rᵀ for a symmetric positive semidefinite W: lower triangular (a Cholesky
+    factorisation that leaves the columns of zero pivots empty) when that reproduces W to ``rtol``, else
+    U·√Λ from the eigen-decomposition (m×r)."""
+    W = 0.5 * (np.asarray(W, dtype=float) + np.asarray(W, dtype=float).T)
+    m = W.shape[0]
+    L = np.zeros((m, m))
+    tol = rtol * max(float(np.max(np.diag(W))), 1e-300)
+    for j in range(m):
+        dj = W[j, j] - L[j, :j] @ L[j, :j]
+        if dj > tol:
+            L[j, j] = math.sqrt(dj)
+            L[j + 1:, j] = (W[j + 1:, j] - L[j + 1:, :j] @ L[j, :j]) / L[j, j]
+    if np.max(np.abs(L @ L.T - W)) <= 1e3 * tol:
+        return L
+    w, U = np.linalg.eigh(W)
+    keep = w > 1e-14 * w[-1]
+    return U[:, keep] * np.sqrt(w[keep])
+
+
 def _indices(Q, jac, thr, crit=None, row_weights=None):
     """λmin, log det (unweighted rows), O1 ≥ O1ˢ, and the criterion's value of the (weighted) rows."""
     J = jac(Q)
@@ -268,7 +302,7 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     separate = weights is not None and use_o1
     R = None
     if crit.name in ("A", "V"):
-        R = np.eye(m) if crit.name == "A" else crit.R
+        R = np.eye(m) if crit.name == "A" else _lower_sqrt(crit.W)
         F0 = pd_factor(M0, ridge=True)
         f0 = float(np.sum((F0.Linv @ R) ** 2)) if F0 is not None else 1.0
         R = R / math.sqrt(max(f0, 1e-300))   # the objective starts near 1
@@ -307,8 +341,9 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     else:
         Lc0 = _factor_start(M0, 1e-8)
         if R is not None:
-            z0.append(np.linalg.solve(Lc0, R).ravel(order="F"))
-            off += R.size
+            Y0 = np.linalg.solve(Lc0, R)
+            z0.append(_lower_values(Y0) if _is_lower(R) else Y0.ravel(order="F"))
+            off += nL if _is_lower(R) else R.size
         if separate:
             _factor_start(Mu0, 1e-8)
     x0 = np.concatenate([Q0.ravel(), *[np.asarray(v, dtype=float) for v in z0]])
