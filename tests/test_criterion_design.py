@@ -313,3 +313,34 @@ def test_comparison_gives_paired_standard_errors(p3):
     fig = plot_accuracy_study({"x": study, "y": study}, reference="a")
     labels = [c.get_label() for c in fig.axes[0].containers]
     assert labels == ["a", "b"] and len([ax for ax in fig.axes if ax.get_visible()]) == 2
+
+
+def test_report_shows_criterion_weakest_direction_and_certificate_tables_without_raw_dicts(p3, pool3):
+    from optcal.report import design_report
+
+    r = design(p3, 6, 0.9, criterion="V", rng=0, pool=pool3, certificate="quick", n_tries=1, polish=False)
+    page = design_report(p3, r, figures=False)
+    assert "{&#x27;" not in page and "{'" not in page  # no nested dict printed as text
+    assert "<h2>Criterion</h2>" in page and "<h2>Weakest direction</h2>" in page
+    for key, text in r.certificate["covers"].items():
+        assert text.replace("'", "&#x27;").replace(">", "&gt;").replace("<", "&lt;") in page, key
+    assert "tr(W M⁻¹) ≥" in page and "O3 ≤ (with O1 ≥ O1ˢ)" in page
+    assert page.count("<h3 class=\"muted\">") >= 3  # one small table per nested entry (relaxed designs, V)
+
+
+def test_the_command_line_uses_one_blas_thread_unless_told_otherwise():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, optcal.cli as c; c._single_thread_blas(); "
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'), os.environ.get('OMP_NUM_THREADS'))")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["1", "1"]
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "2"}, capture_output=True,
+                         text=True, check=True).stdout
+    assert out.split() == ["2", "1"]
+    after_numpy = "import numpy, os, optcal.cli as c; c._single_thread_blas(); print(os.environ.get('OMP_NUM_THREADS'))"
+    out = subprocess.run([sys.executable, "-c", after_numpy], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "None"  # too late to matter, so left alone

@@ -105,7 +105,23 @@ def _one_line_warnings(command):
     return show
 
 
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _single_thread_blas():
+    """One BLAS thread unless the user chose otherwise, set before numpy is first imported (else no effect).
+
+    optcal's numerics are many small matrix operations (6×m blocks, m×m stacks); OpenBLAS threads only add
+    overhead there. Measured on a shared 2-core machine: ``optcal design paper_4dof`` 1.9 s with one thread
+    against 3.4–4.2 s with two, ``paper_5dof`` 15.6 s against 41.3 s.
+    """
+    if "numpy" not in sys.modules:
+        for key in _BLAS_THREADS:
+            os.environ.setdefault(key, "1")
+
+
 def main(argv=None):
+    _single_thread_blas()
     restore = _catch_sigterm()
     command = "optcal"
     try:
