@@ -250,7 +250,7 @@ is fewer runs so the notebook finishes quickly.
 Noise: the paper's "N(0, 10⁻³), mm and rad" is read as standard deviations (`noise="paper"`:
 σ_pos = 10⁻⁶ m, σ_rot = 10⁻³ rad, σ_enc = 10⁻⁸ rad)."""),
     ("code", SETUP + '''
-from optcal.plots import plot_study_distributions, plot_study_typical, plot_sweep
+from optcal.plots import plot_accuracy_study, plot_study_distributions, plot_study_typical, plot_sweep
 
 RUNS = 500 if not QUICK else 20          # runs per design (the paper: 500)
 SWEEP_RUNS = 100 if not QUICK else 5     # runs per size for Figures 11-12
@@ -300,6 +300,59 @@ The paper's Table 5, which has the largest O3 of all, does about as poorly as th
 in this study a large O3 alone does not predict a small position error.
 The box plots (Figures 15–16) show the spread over runs; a single run (Figures 13–14) can rank the
 designs differently, which is the paper's own caution."""),
+    ("md", """\
+### Which design criterion gives the most accurate robot?
+The quantity a user cares about is δ_D, the position error after calibration. Its linearised expectation
+is the criterion **V** = tr(W M⁻¹): M is the information matrix of the σ-weighted rows (so M⁻¹ is the
+covariance of the identified parameters) and W = mean of G_vᵀG_v over validation configurations v (G_v
+the position rows of the identification Jacobian), the task space the robot works in. `oc.design(...,
+criterion="V")` samples 200 validation configurations inside the joint limits (a different sample from
+the study's 100 validation configurations, which come from the grid pool), and every stage (exchange, set
+shrinking, IPOPT polish) minimises V; `o1_min` adds the paper's O1 ≥ O1ˢ. **A** = tr(M⁻¹) (σ-weighted) is
+the summed parameter variance. Below: designs of the same n = 10, the study at both noise readings, and
+paired differences against DETMAX-O1 (run r draws the same actual parameters for every design, so the
+standard error of a difference is small)."""),
+    ("code", '''\
+CRIT_RUNS = 500 if not QUICK else 20
+kw = dict(n_tries=N_TRIES, rng=0, pool=pool, certificate="none", shrink=not QUICK, polish=not QUICK)
+criteria_designs = {
+    "DETMAX-O1": oc.design(problem, 10, method="detmax-o1", **kw),
+    "proposed (O3)": oc.design(problem, 10, 0.934, **kw),
+    "D": oc.design(problem, 10, 0, criterion="D", **kw),
+    "A": oc.design(problem, 10, 0, criterion="A", **kw),
+    "V": oc.design(problem, 10, 0, criterion="V", **kw),
+    "V, O1>=0.934": oc.design(problem, 10, 0.934, criterion="V", **kw),
+}
+for name, r in criteria_designs.items():
+    c = r.criterion
+    print(f"{name:<14} O1 = {r.indices['O1']:.4f}  O3 = {r.indices['O3']:.4f}  {c['name']} ({c['weighting']}) = "
+          f"{c['value']:.5g}  weakest: " + ", ".join(p["parameter"] for p in r.weakest_direction["parameters"]))
+print("V's predicted RMS position error:", f"{criteria_designs['V'].criterion['predicted_rms_position_mm']:.5f} mm")'''),
+    ("code", '''\
+criteria_studies = {}
+for noise in ("paper", "paper-variance"):
+    criteria_studies[f"paper_4dof, {noise}"] = st = oc.simulate_study(
+        problem, {k: r.Q for k, r in criteria_designs.items()}, runs=CRIT_RUNS, rng=0, noise=noise)
+    print(f"noise {noise!r}:")
+    print(st.comparison_table("DETMAX-O1"), end="\\n\\n")'''),
+    ("code", 'plot_accuracy_study(criteria_studies, reference="DETMAX-O1")'),
+    ("md", """\
+**What the 500-run study gives** (`python benchmarks/study_accuracy.py`, seed 0; the same designs as
+here; z = paired difference / its standard error). At the `paper` noise (σ_pos = 1 µm) the V design has
+mean δ_D = 1.030 ± 0.009 µm, DETMAX-O1 1.033 ± 0.010 µm, the proposed O3 design 1.241 ± 0.014 µm: V is
+17 % better than the proposed design (z = −15) but only 0.2 % better than DETMAX-O1, which is not
+significant (z = −0.3); D (off the grid) and A are the same as DETMAX-O1 within 0.6 %. With 3000 runs
+the difference is resolved: V is 1.3 ± 0.4 % better than DETMAX-O1 (z = −3.5). The certificate
+says why no design can do much better: over the grid pool, tr(W M⁻¹) ≥ 1.2463e-12 m² (a relaxed-design
+lower bound), which the V design reaches to 0.08 % in RMS while DETMAX-O1 is 3.6 % above it: for this
+robot the D-optimal design is already nearly V-optimal, and the linearised prediction (√tr(W M⁻¹) on the
+study's validation configurations: 1.123 µm for V, 1.145 µm for DETMAX-O1) matches the simulated RMS
+error (1.120 / 1.134 µm). At the `paper-variance` reading the encoder noise (10⁻⁴ rad, not in the σ
+weights) dominates: all designs but the random one lie within 2 % (in 3000 runs the polished D design
+is the best, 2.6 % below DETMAX-O1, and V is level with it), the linear prediction without it is half
+the simulated error, and with it (the sandwich covariance of the σ-weighted least squares) it matches. On the 5-DOF robot and the UR5e the V design wins clearly (7 % and 16 % below DETMAX-O1 at the
+paper noise, see the README), and the proposed O3 design is the worst of the three paper designs: its
+unweighted O3 counts rotation rows (σ = 1 mrad) like position rows (σ = 1 µm)."""),
 ]
 
 # ------------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ function                               shows (paper figure)
 :func:`plot_study_typical`             one run's δ_D per validation configuration and P_Ω per parameter (13–14)
 :func:`plot_study_distributions`       the per-run means and variances over all runs (15–16)
 :func:`plot_study`                     13–16 in one figure
+:func:`plot_accuracy_study`            mean δ_D of designs relative to a reference, per study, with errors
 :func:`plot_plan`                      a measurement plan: joint angles along the sequence before / after
                                        ordering, and the cumulative travel (:func:`optcal.order_plan`)
 :func:`plot_validation`                position errors on validation configurations before / after
@@ -33,8 +34,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
-           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_plan", "plot_validation",
-           "save_figure", "figure_png"]
+           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_accuracy_study",
+           "plot_plan", "plot_validation", "save_figure", "figure_png"]
 
 class OptcalFigure(Figure):
     """A matplotlib Figure that shows itself in Jupyter (``_repr_png_``) without a pyplot backend."""
@@ -429,6 +430,66 @@ def plot_study(result, *, title=None):
         _draw_distribution(ax, result, key)
     fig.suptitle(title or f"{result.problem}: calibration study, {result.runs} runs, "
                  f"{result.q_validation.shape[0]} validation configurations")
+    return fig
+
+
+def plot_accuracy_study(results, *, reference=None, title=None):
+    """Mean position error of several designs, relative to a reference design, per study (criteria × problems
+    × noise readings).
+
+    Parameters
+    ----------
+    results : StudyResult or dict {label: StudyResult}
+        One panel per study (e.g. ``{"paper_4dof, paper noise": study, ...}``), all with the same designs
+        or not.
+    reference : str, optional
+        The design the others are divided by (default: each study's first design).
+
+    Returns
+    -------
+    Figure
+        One axes per study: one point per design (label = its name) at mean δ_D / the reference's mean
+        (1 = as good) with error bars ±1.96 standard errors of the paired difference, green / red when
+        significantly better / worse; a ``"p95"`` marker at the 95th percentile of the per-run mean δ_D
+        (relative to the reference's mean); a log scale when the values spread over more than 5×; the
+        absolute reference value in the title. :meth:`optcal.simulation.StudyResult.comparison` gives the numbers.
+    """
+    items = list(results.items()) if isinstance(results, dict) else [(None, results)]
+    if not items:
+        from .errors import OptcalError
+
+        raise OptcalError("no studies to plot")
+    cols = min(2, len(items))
+    rows = -(-len(items) // cols)
+    fig = OptcalFigure(figsize=(6.5 * cols, 0.5 + 2.6 * rows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
+    for ax, (label, study) in zip(axes, items):
+        comp = study.comparison(reference)
+        ref = next(r for r in comp if r["name"] == r["reference"])
+        names = [r["name"] for r in comp]
+        y = np.arange(len(comp))[::-1]
+        ratio = np.array([r["ratio"] for r in comp])
+        err = np.array([1.96 * r["diff_se"] / ref["delta_mean"] if np.isfinite(r["diff_se"]) else 0.0 for r in comp])
+        colors = ["tab:gray" if r["name"] == ref["name"] else ("tab:green" if r["ratio"] < 1 and r["significant"]
+                                                                  else "tab:red" if r["significant"] else "tab:blue")
+                  for r in comp]
+        p95 = np.array([r["delta_p95"] / ref["delta_mean"] for r in comp])
+        for yi, ri, ei, ci, name in zip(y, ratio, err, colors, names):
+            ax.errorbar(ri, yi, xerr=ei, fmt="o", color=ci, ms=6, capsize=3, label=name)
+        ax.plot(p95, y, "k|", markersize=12, label="p95")
+        ax.axvline(1.0, color="k", lw=0.8)
+        finite = np.concatenate([ratio, p95])[np.isfinite(np.concatenate([ratio, p95]))]
+        if finite.size and finite.max() / max(finite.min(), 1e-300) > 5:
+            ax.set_xscale("log")
+        ax.set_yticks(y, names, fontsize=8)
+        ax.grid(axis="x", alpha=0.3, which="both")
+        ax.set_xlabel(f"mean δ_D / {ref['name']}'s   (o ±1.96 SE; | : 95th percentile over runs)")
+        head = f"{label}: " if label else ""
+        ax.set_title(f"{head}{ref['name']} {ref['delta_mean']:.3g} mm, {ref['runs']} runs", fontsize=9)
+    for ax in axes[len(items):]:
+        ax.set_visible(False)
+    fig.suptitle(title or "position error after calibration, relative to the reference design "
+                          "(green/red: significantly better/worse, |z| > 1.96)", fontsize=10)
     return fig
 
 

@@ -169,7 +169,7 @@ def test_constrained_polish_derivatives_equal_casadi_ad():
     qs = ca.SX.sym("qs", d)
     c_expr, _, _ = cell.casadi_constraints(problem, qs)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
-    nlp, der = _polish_nlp(model, n, tril, diag_idx, True, (qs, c_expr), pairs)
+    nlp, der = _polish_nlp(model, n, tril, diag_idx, True, cell_rows=(qs, c_expr), pairs=pairs)
     # inlined reference
     q = ca.SX.sym("q", n * d)
     t = ca.SX.sym("t")

@@ -23,7 +23,7 @@ def register(sub):
 
 def run(args):
     from ..doe.pipeline import distinct_count
-    from ..indices import indices_from_singular_values, singular_values
+    from ..indices import format_direction, indices_from_singular_values, singular_values, weakest_direction
 
     problem = problem_from_args(args)
     q = read_configurations(args.configs, problem)
@@ -40,7 +40,9 @@ def run(args):
                       f"{'s' if k != 1 else ''} of {q.shape[0]}): the indices describe a singular matrix; these "
                       "configurations cannot identify all the parameters", RuntimeWarning)
     idx = indices_from_singular_values(sigma, J.shape[0])
+    weak = weakest_direction(J, problem.parameters)
     text = "\n".join([f"n = {idx['n']} configurations, m = {idx['m']} parameters"] +
-                     [f"{k} = {idx[k]:.6g}" for k in ("O1", "O2", "O3", "O4", "O5")])
-    emit(args, idx, text)
+                     [f"{k} = {idx[k]:.6g}" for k in ("O1", "O2", "O3", "O4", "O5")] +
+                     [f"weakest direction (column-scaled): {format_direction(weak)}"])
+    emit(args, {**idx, "weakest_direction": weak}, text)
     return 0
