@@ -34,7 +34,7 @@ _EXPORTS = {
     "measurements": ("Measurements", "parameter_errors", "read_measurements", "simulate_measurements",
                      "write_measurements"),
     "simulation": ("StudySettings", "simulate_study", "size_sweep"),
-    "doe": ("Pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
+    "doe": ("Pool", "candidate_pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
             "size_spread"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -406,7 +405,8 @@ class Problem:
     def candidates(self):
         """The candidate pool: every grid combination, shape (N, d), joint 1 varying slowest."""
         grids = self.joint_grids()
-        return np.array(list(itertools.product(*grids)), dtype=float).reshape(-1, self.n_joints)
+        mesh = np.meshgrid(*grids, indexing="ij")  # last joint fastest, as itertools.product
+        return np.stack([g.ravel() for g in mesh], axis=1).astype(float, copy=False).reshape(-1, self.n_joints)
 
     @functools.cached_property
     def model(self):

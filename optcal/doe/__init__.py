@@ -9,12 +9,14 @@
 Stages, one module each: :mod:`.size` (size selection, V_P), :mod:`.exchange` (initial sets, modified
 DETMAX with fast scoring), :mod:`.shrink` (set shrinking, eq. 30), :mod:`.polish` (IPOPT),
 :mod:`.criteria` (O3, D, A, V scores with rank-q updates), :mod:`.certificate` (bounds, relaxed designs),
-:mod:`.pareto` (O1–O3 trade-off), :mod:`.pipeline` (all of it).
+:mod:`.pareto` (O1–O3 trade-off), :mod:`.candidates` (grid, sampled and user pools),
+:mod:`.pipeline` (all of it).
 """
 
 from __future__ import annotations
 
 from ._pool import Pool
+from .candidates import POOL_SPECS, candidate_pool, parse_pool_spec, sample_configurations
 from .certificate import CERTIFICATE_MODES, RelaxedDesign, certify, o1_upper_bound, o3_upper_bound, relaxed_design
 from .criteria import CRITERIA, Criterion, criterion_name, make_criterion, validation_weight, weight_rows
 from .exchange import ExchangeResult, detmax, exchange_design, random_subset
@@ -24,7 +26,7 @@ from .polish import PolishResult, polish_design
 from .shrink import ShrinkResult, shrink_design
 from .size import SizeResult, select_size, size_spread
 
-__all__ = ["Pool", "certify", "o1_upper_bound", "o3_upper_bound", "relaxed_design", "RelaxedDesign",
+__all__ = ["Pool", "candidate_pool", "parse_pool_spec", "sample_configurations", "POOL_SPECS", "certify", "o1_upper_bound", "o3_upper_bound", "relaxed_design", "RelaxedDesign",
            "CERTIFICATE_MODES", "CRITERIA", "Criterion", "criterion_name", "make_criterion", "validation_weight",
            "weight_rows", "ExchangeResult", "detmax", "exchange_design", "random_subset", "max_o1_at_best_o3",
            "pareto_front", "METHODS", "DesignResult", "DesignSettings", "check_size", "design", "read_design",

@@ -52,7 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import _CHUNK, logdet_threshold, o1_from_logdet, pd_factor
+from . import _pool
+from ._pool import as_blocks, logdet_threshold, o1_from_logdet, pd_factor
 from .criteria import criterion_name, make_criterion
 
 __all__ = ["o3_upper_bound", "o1_upper_bound", "relaxed_design", "RelaxedDesign", "trace_lower_bound", "certify",
@@ -61,6 +62,7 @@ __all__ = ["o3_upper_bound", "o1_upper_bound", "relaxed_design", "RelaxedDesign"
 CERTIFICATE_MODES = ("full", "quick", "none")
 
 _PACKED_MAX = 8_000_000  # entries of the packed B_c kept in memory (the 4-DOF pool: 20 736 × 136)
+_STEP = 16384  # candidates per chunk of the array-based bounds
 
 
 def _top_sum(s, n):
@@ -76,19 +78,27 @@ def _top(s, n):
 class _Scores:
     """tr(E B_c) for every pool candidate and symmetric E, through the packed upper triangles of B_c.
 
-    When the packed matrix would be too large it is formed in chunks on the fly instead.
+    When the packed matrix would be too large it is formed in chunks on the fly instead, streaming the
+    pool's blocks (:meth:`optcal.doe._pool.Blocks.chunks`; float32 blocks are converted chunk by chunk).
+    For a pool whose stored blocks are rounded (float32), every full-pool score gets the rounding margin
+    2.1·u·‖E‖₂·‖J_c‖²_F ≥ |tr(E(B_c − B̃_c))| added, so every bound computed from them stays a bound.
     """
 
     def __init__(self, J):
-        self.J = J
-        self.N, self.q, self.m = J.shape
+        self.src = as_blocks(J)
+        self.J = self.src
+        self.N, self.q, self.m = self.src.shape
         self.iu = np.triu_indices(self.m)
         self.scale = np.where(self.iu[0] == self.iu[1], 1.0, 2.0)
         self.T = self.iu[0].size
         self.Bp = self._pack(slice(None)) if self.N * self.T <= _PACKED_MAX else None
 
+    @staticmethod
+    def _step():
+        return 4 * _pool._CHUNK
+
     def _pack(self, idx):
-        J = self.J[idx]
+        J = self.src.stored(idx).astype(float, copy=False)
         return np.concatenate([np.einsum("kr,krj->kj", J[:, :, i], J[:, :, i:]) for i in range(self.m)], axis=1)
 
     def packed_rows(self, idx):
@@ -103,19 +113,25 @@ class _Scores:
         E[self.iu] = v
         return E + np.triu(E, 1).T
 
+    def _margin(self, norm):
+        return self.src.margins(norm) if self.src.rounding else 0.0
+
     def sym(self, E):
-        """tr(E B_c) for every candidate and a symmetric E (m, m), shape (N,)."""
+        """tr(E B_c) for every candidate and a symmetric E (m, m), shape (N,) (plus the rounding margin)."""
+        E = 0.5 * (E + E.T)
         if self.Bp is not None:
-            return self.Bp @ self.vec(E)
+            out = self.Bp @ self.vec(E)
+            if self.src.rounding:
+                out = out + self._margin(float(np.max(np.abs(np.linalg.eigvalsh(E)))))
+            return out
         # tr(E B_c) = ‖J_c R₊‖² − ‖J_c R₋‖² from the eigen-decomposition of E (small eigenvalues dropped)
-        lam, U = np.linalg.eigh(0.5 * (E + E.T))
+        lam, U = np.linalg.eigh(E)
         big = np.abs(lam) > 1e-14 * max(float(np.abs(lam).max()), 1e-300)
         Rp = U[:, big & (lam > 0)] * np.sqrt(lam[big & (lam > 0)])
         Rn = U[:, big & (lam < 0)] * np.sqrt(-lam[big & (lam < 0)])
         out = np.empty(self.N)
-        step = 4 * _CHUNK
-        for s in range(0, self.N, step):
-            X = self.J[s:s + step].reshape(-1, self.m)
+        for s, e, Jc in self.src.chunks(self._step()):
+            X = Jc.astype(float, copy=False).reshape(-1, self.m)
             v = np.zeros(X.shape[0])
             if Rp.shape[1]:
                 Y = X @ Rp
@@ -123,16 +139,19 @@ class _Scores:
             if Rn.shape[1]:
                 Y = X @ Rn
                 v -= np.einsum("ij,ij->i", Y, Y)
-            out[s:s + step] = v.reshape(-1, self.q).sum(axis=1)
+            out[s:e] = v.reshape(-1, self.q).sum(axis=1)
+        if self.src.rounding:
+            out += self._margin(float(np.max(np.abs(lam))))
         return out
 
     def rank_one(self, v):
-        """‖J_c v‖² for every candidate, shape (N,)."""
+        """‖J_c v‖² for every candidate, shape (N,) (plus the rounding margin)."""
         out = np.empty(self.N)
-        step = 4 * _CHUNK
-        for s in range(0, self.N, step):
-            y = (self.J[s:s + step].reshape(-1, self.m) @ v).reshape(-1, self.q)
-            out[s:s + step] = np.einsum("kr,kr->k", y, y)
+        for s, e, Jc in self.src.chunks(self._step()):
+            y = (Jc.astype(float, copy=False).reshape(-1, self.m) @ v).reshape(-1, self.q)
+            out[s:e] = np.einsum("kr,kr->k", y, y)
+        if self.src.rounding:
+            out += self._margin(float(v @ v))
         return out
 
     def info(self, idx, w):
@@ -141,9 +160,10 @@ class _Scores:
             return self.unvec(self.packed_rows(idx).T @ w)
         idx = np.arange(self.N)[idx]
         M = np.zeros((self.m, self.m))
-        step = 4 * _CHUNK
+        step = self._step()
         for s in range(0, idx.size, step):
-            X = (self.J[idx[s:s + step]] * np.sqrt(w[s:s + step])[:, None, None]).reshape(-1, self.m)
+            J = self.src.stored(idx[s:s + step]).astype(float, copy=False)
+            X = (J * np.sqrt(w[s:s + step])[:, None, None]).reshape(-1, self.m)
             M += X.T @ X
         return 0.5 * (M + M.T)
 
@@ -151,10 +171,17 @@ class _Scores:
 def _scores_for(J, scores):
     if scores is not None:
         return scores
-    J = np.asarray(J, dtype=float)
-    if J.ndim != 3:
-        raise OptcalError(f"pool Jacobian blocks must have shape (N, q, m), got {J.shape}")
+    if isinstance(J, _Scores):
+        return J
     return _Scores(J)
+
+
+def _exact_array(J):
+    """An exact float64 array of blocks (N, q, m) for the functions that index the pool directly."""
+    src = as_blocks(J)
+    if src.rounding or not hasattr(src, "array"):
+        raise OptcalError("this bound needs the pool's exact blocks in memory (a float64 pool); use certify()")
+    return src.array.astype(float, copy=False)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -165,9 +192,9 @@ def _projected(J, V):
     N, q, m = J.shape
     p = V.shape[1]
     out = np.empty((N, p * p))
-    for s in range(0, N, 4 * _CHUNK):
-        K = (J[s:s + 4 * _CHUNK].reshape(-1, m) @ V).reshape(-1, q, p)
-        out[s:s + 4 * _CHUNK] = np.matmul(np.swapaxes(K, 1, 2), K).reshape(-1, p * p)
+    for s in range(0, N, _STEP):
+        K = (J[s:s + _STEP].reshape(-1, m) @ V).reshape(-1, q, p)
+        out[s:s + _STEP] = np.matmul(np.swapaxes(K, 1, 2), K).reshape(-1, p * p)
     return out
 
 
@@ -271,9 +298,9 @@ def _rank_one_scores(J, v):
     """s_c = ‖J_c v‖² for every candidate (E = v vᵀ, ‖v‖ = 1), shape (N,)."""
     N, q, m = J.shape
     out = np.empty(N)
-    for s in range(0, N, 4 * _CHUNK):
-        y = (J[s:s + 4 * _CHUNK].reshape(-1, m) @ v).reshape(-1, q)
-        out[s:s + 4 * _CHUNK] = np.einsum("kr,kr->k", y, y)
+    for s in range(0, N, _STEP):
+        y = (J[s:s + _STEP].reshape(-1, m) @ v).reshape(-1, q)
+        out[s:s + _STEP] = np.einsum("kr,kr->k", y, y)
     return out
 
 
@@ -323,6 +350,7 @@ def o3_upper_bound(J, n, M_ref, *, p=4, subgradient_iters=200):
     Returns a dict: ``O3_upper`` (top-n E bound, minimised over E), ``O3_upper_nmax`` (the n·max bound,
     minimised separately), ``lambda_upper`` (= O3_upper²), ``p``.
     """
+    J = _exact_array(J)
     m = J.shape[2]
     p = max(1, min(p, m))
     w, V = np.linalg.eigh(M_ref)
@@ -821,12 +849,14 @@ _SETTINGS = {
 
 
 def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion="O3", W=None, start=None,
-            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None, timings=None):
+            M_refs=(), E_refs=(), pool_label="candidate pool", off_grid=False, p=4, value=None, timings=None,
+            pool_scope=None):
     """Bounds over every n-point design of distinct pool configurations, with the design's gaps.
 
     Parameters
     ----------
-    J : ndarray (N, q, m)       pool Jacobian blocks (weighted as the design's were)
+    J : ndarray (N, q, m) or Pool   pool Jacobian blocks (weighted as the design's were); every bound is
+                                computed over this whole pool, streaming its blocks in chunks
     n : int
     M_design : ndarray (m, m)   the design's information matrix (its tangent D bound is also used)
     o3, o1 : float              the design's O3 and O1 (gaps in percent of the bounds)
@@ -849,6 +879,9 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
     p : int                     kept for compatibility
     timings : dict, optional    filled with the seconds spent on each bound (kept out of the result, so
                                 that the same inputs give the same certificate)
+    pool_label : str            what the pool is (``Pool.describe()``), quoted in ``pool`` and ``covers``
+    pool_scope : str, optional  what the pool stands for (``Pool.scope()``: e.g. that a sampled pool's
+                                bounds cover designs from that sample only), added to ``note``
 
     Returns
     -------
@@ -955,7 +988,11 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
         "covers": covers,
         "note": ("bounds hold for every n-point design of distinct configurations from the pool; "
                  + ("this design is off-grid (shrunk/polished), so it is not covered and may exceed them"
-                    if off_grid else "this design is from the pool")),
+                    if off_grid else "this design is from the pool")
+                 + (f"; {pool_scope}" if pool_scope else "")),
     })
+    if scores.src.rounding:
+        cert["note"] += ("; the pool's blocks are stored in float32 and every bound includes a rigorous margin "
+                         "for that rounding")
     timings["total"] = time.perf_counter() - t0
     return cert

@@ -41,7 +41,8 @@ import math
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import _CHUNK, add_lmin_exact, lmin, pd_factor, remove_scores, slogdet_pd, update_terms
+from . import _pool
+from ._pool import _update_terms, add_lmin_exact, lmin, pd_factor, remove_scores, slogdet_pd, update_terms
 
 __all__ = ["CRITERIA", "Criterion", "criterion_name", "make_criterion", "weight_rows", "validation_weight"]
 
@@ -111,9 +112,17 @@ def _chunked(fn, J_sub, axis=0, rows=None):
     k = J_sub.shape[0]
     if k == 0:
         return np.empty((0,) if rows is None else (rows, 0))
-    if k <= _CHUNK:
+    step = _pool._CHUNK
+    if k <= step:
         return fn(J_sub)
-    return np.concatenate([fn(J_sub[s:s + _CHUNK]) for s in range(0, k, _CHUNK)], axis=axis)
+    return np.concatenate([fn(J_sub[s:s + step]) for s in range(0, k, step)], axis=axis)
+
+
+def _margin(a, yy, value):
+    """Rounding margin of a log det (or, times tr(W M⁻¹), of a trace) of M + J̃_cᵀJ̃_c when the whitened
+    blocks are off by ‖Y_c − Ỹ_c‖_F ≤ a: a·(2‖Ỹ_c‖_F + a) (see :meth:`Criterion.add_scores_margin`),
+    with 1 % and 1e-12·|value| to spare for the float64 arithmetic."""
+    return 1.01 * a * (2.0 * np.sqrt(np.maximum(yy, 0.0)) + a) + 1e-12 * (1.0 + np.abs(value))
 
 
 class Criterion:
@@ -138,6 +147,17 @@ class Criterion:
         """Scores and log dets of M − J_cᵀJ_c for blocks J_sub (k, q, m) of members of the set: (k,), (k,).
 
         −inf where the reduced matrix is not positive definite (O3: its λmin, which may be ≤ 0).
+        """
+        raise NotImplementedError
+
+    def add_scores_margin(self, M, J_sub, a, factor=None):
+        """:meth:`add_scores` of rounded blocks J̃_c and margins: (scores, logdets, score margins, logdet
+        margins), each (k,). D, A and V only.
+
+        ``a`` (k,) bounds ‖(J_c − J̃_c) L⁻ᵀ‖_F for M = L Lᵀ. With Y = J L⁻ᵀ and E = ỸᵀỸ − YᵀY,
+        ‖E‖_* and ‖E‖₂ are at most a·(2‖Ỹ‖_F + a); log det(I + YᵀY) moves by at most ‖E‖_* (its gradient
+        (I + YᵀY)⁻¹ has norm ≤ 1), and tr(W(M + B_c)⁻¹) = tr(CᵀC) − tr(Cᵀ(I + YᵀY)⁻¹C) (C = L⁻¹R) by at
+        most ‖C‖²_F·‖E‖₂ (resolvent identity). So the exact scores lie within the margins of the rounded ones.
         """
         raise NotImplementedError
 
@@ -180,6 +200,12 @@ class _D(Criterion):
     def remove_scores(self, M, J_sub, factor=None):
         return self._scores(M, J_sub, factor, -1.0)
 
+    def add_scores_margin(self, M, J_sub, a, factor=None):
+        F = _factor(M, factor)
+        ld, _, yy = _update_terms(F, J_sub, 1.0)
+        mld = _margin(a, yy, ld)
+        return ld, ld.copy(), mld, mld.copy()
+
 
 class _Trace(Criterion):
     """−tr(W M⁻¹) for W = R Rᵀ (A: W = I)."""
@@ -211,6 +237,15 @@ class _Trace(Criterion):
 
     def remove_scores(self, M, J_sub, factor=None):
         return self._scores(M, J_sub, factor, -1.0)
+
+    def add_scores_margin(self, M, J_sub, a, factor=None):
+        F = _factor(M, factor)
+        C = self._C(F)
+        base = float(np.sum(C * C))
+        ld, dtr, yy = _update_terms(F, J_sub, 1.0, C)
+        vals = -(base + dtr)
+        mld = _margin(a, yy, ld)
+        return vals, ld, base * (mld - 1e-12 * (1.0 + np.abs(ld))) + 1e-12 * (1.0 + np.abs(vals)), mld
 
 
 class _A(_Trace):

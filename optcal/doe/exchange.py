@@ -31,6 +31,16 @@ Scoring is fast and exact:
   exact value. Ties are broken by the smallest pool index, so the choice is exactly the brute-force
   choice (``prune=False`` gives brute force). The O1 constraint is checked (determinant lemma) only for
   the candidates that reach the exact evaluation.
+
+Pools. ``J`` is an array of blocks (N, q, m) or a :class:`~optcal.doe.Pool`. A large pool may keep its
+blocks in float32 (or recompute them on every pass; see :mod:`optcal.doe._pool`): every scan of the pool
+then runs in float64 on converted chunks, the scores from rounded blocks are used with rigorous rounding
+margins only (to rank and prune candidates), and every value that can decide a choice is computed from
+exact float64 blocks recomputed through the compiled model. The choices are those of the float64 pool.
+
+Screening (``screen``, for pools of 10⁵–10⁶ candidates and more): the tries run on a seeded random
+sub-sample of ``screen`` candidates (its blocks exact float64 in memory); the best design found is then
+the start of one exchange over the whole pool.
 """
 
 from __future__ import annotations
@@ -42,8 +52,9 @@ import numpy as np
 
 from ..errors import OptcalError
 from ..results import Result
-from ._pool import (add_lmin_exact, beats, information, logdet_threshold, o1_from_logdet, pd_factor,
-                    rayleigh_ritz_upper, remove_scores, slogdet_pd, update_terms)
+from . import _pool
+from ._pool import (_update_terms, add_lmin_exact, as_blocks, beats, information, logdet_threshold, o1_from_logdet,
+                    pd_factor, rayleigh_ritz_upper, remove_scores, slogdet_pd)
 from .criteria import make_criterion
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
@@ -51,7 +62,6 @@ __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_increment
 
 INIT_METHODS = ("incremental", "decreasing", "random")
 
-_BIG = 1 << 15  # candidates per chunk for the q×q scoring over the whole pool
 _REL_TIE = 1e-12  # D/A/V removal scores within this relative distance of the best count as ties
 
 
@@ -73,6 +83,8 @@ class ExchangeResult(Result):
     tries : list of dict                   per-try summary
     criterion : str                        the criterion maximised ("O3", "D", "A", "V")
     value : float                          its score of M (λmin, log det, −tr M⁻¹ or −tr(W M⁻¹))
+    screening : dict or None               with ``screen``: the sub-sample, its best design and the final
+                                           exchange over the whole pool
     """
 
     indices: np.ndarray
@@ -87,18 +99,20 @@ class ExchangeResult(Result):
     tries: list = field(default_factory=list)
     criterion: str = "O3"
     value: float = math.nan
+    screening: dict | None = None
 
 
 def _tol(M):
     return 1e-10 * max(float(np.trace(M)) / M.shape[0], 1e-300)
 
 
-def _chunked(fn, M, J, **kw):
-    """Apply a per-candidate scoring function over the whole pool in chunks (bounded temporaries)."""
-    N = J.shape[0]
-    if N <= _BIG:
-        return fn(M, J, **kw)
-    return np.concatenate([fn(M, J[s:s + _BIG], **kw) for s in range(0, N, _BIG)])
+def _scan(src, fn, n_out=1):
+    """Apply a per-candidate scoring function ``fn(start, stop, blocks)`` over the whole pool in chunks
+    (bounded temporaries); concatenates its ``n_out`` outputs."""
+    parts = [fn(s, e, Jc) for s, e, Jc in src.chunks()]
+    if n_out == 1:
+        return np.concatenate(parts) if parts else np.empty(0)
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(n_out))
 
 
 def _factor(M):
@@ -109,9 +123,12 @@ def _factor(M):
 
 
 def _logdets(F, J):
-    """log det(M + B_c) for the blocks J (k, q, m) from a :class:`~optcal.doe._pool.Factor` of M."""
-    N = J.shape[0]
-    return np.concatenate([update_terms(F, J[s:s + _BIG], 1.0)[0] for s in range(0, N, _BIG)]) if N else np.empty(0)
+    """log det(M + B_c) for every candidate of ``J`` (array or pool) from a Factor of M (exact blocks)."""
+    src = as_blocks(J)
+    if src.rounding:
+        return np.concatenate([_update_terms(F, src.exact(np.arange(s, min(s + 8192, src.size))), 1.0)[0]
+                               for s in range(0, src.size, 8192)])
+    return _scan(src, lambda s, e, Jc: _update_terms(F, Jc, 1.0)[0])
 
 
 def _pool_logdets(M, J):
@@ -119,12 +136,58 @@ def _pool_logdets(M, J):
     return _logdets(_factor(M), J)
 
 
+def _rounding_scale(src, F):
+    """a_c / √‖J_c‖²_F: with ‖J_c − J̃_c‖_F ≤ u‖J_c‖_F, ‖Y_c − Ỹ_c‖_F ≤ u‖J_c‖_F‖L⁻¹‖ (plus float64 round-off)."""
+    return (src.rounding + 1e-13) * float(np.linalg.norm(F.Linv))
+
+
+def _best_scored(src, M, crit, mask, logdet_min, stats):
+    """D, A, V: the best addition by rank-q scores over the pool (exact candidates decide, see module)."""
+    F = _factor(M)
+    N = src.size
+    stats["scored"] = stats.get("scored", 0) + N
+    constrained = np.isfinite(logdet_min)
+    if not src.rounding:
+        vals, ld = _scan(src, lambda s, e, Jc: crit.add_scores(M, Jc, factor=F), 2)
+        ok = mask & np.isfinite(vals)
+        if constrained:
+            ok &= ld >= logdet_min
+        if not np.any(ok):
+            return None, -math.inf
+        v = np.where(ok, vals, -np.inf)
+        i = int(np.argmax(v))
+        return i, float(v[i])
+    scale = _rounding_scale(src, F)
+    vals, ld, mv, mld = _scan(
+        src, lambda s, e, Jc: crit.add_scores_margin(M, Jc, scale * np.sqrt(src.norm2[s:e]), factor=F), 4)
+    ok = mask & np.isfinite(vals)
+    if constrained:
+        ok &= ld + mld >= logdet_min
+    upper = np.where(ok, vals + mv, -np.inf)
+    order = np.flatnonzero(ok)
+    order = order[np.argsort(-upper[order], kind="stable")]
+    best_i, best_v = None, -math.inf
+    pos, batch = 0, 16
+    while pos < order.size and upper[order[pos]] >= best_v:
+        chunk = order[pos:pos + batch]
+        pos += batch
+        batch = min(2 * batch, 4096)
+        v, l = crit.add_scores(M, src.exact(chunk), factor=F)
+        v = np.where(np.isfinite(v) & (l >= logdet_min), v, -np.inf)
+        for i, x in zip(chunk.tolist(), v.tolist()):
+            if x > best_v or (x == best_v and best_i is not None and i < best_i):
+                best_i, best_v = i, x
+    if best_i is None or not np.isfinite(best_v):
+        return None, -math.inf
+    return best_i, best_v
+
+
 def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None):
     """The best candidate to add to the set ``S``.
 
     Parameters
     ----------
-    J : ndarray, shape (N, q, m)       pool Jacobian blocks
+    J : ndarray (N, q, m) or Pool      pool Jacobian blocks
     S : array of int                   current set (pool indices)
     M : ndarray, shape (m, m)          its information matrix
     criterion : str or Criterion       ``"O3"``, ``"D"`` (alias ``"O1"``), ``"A"``, ``"V"`` (any case)
@@ -141,31 +204,22 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     constraint. Ties go to the smallest pool index.
     """
     crit = make_criterion(criterion, W)
-    N = J.shape[0]
+    src = as_blocks(J)
+    N = src.size
     mask = np.ones(N, dtype=bool)
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
     constrained = np.isfinite(logdet_min)
     if crit.name != "O3":
-        F = _factor(M)
-        vals, ld = crit.add_scores(M, J, factor=F)
-        stats["scored"] = stats.get("scored", 0) + N
-        ok = mask & np.isfinite(vals)
-        if constrained:
-            ok &= ld >= logdet_min
-        if not np.any(ok):
-            return None, -math.inf
-        v = np.where(ok, vals, -np.inf)
-        i = int(np.argmax(v))
-        return i, float(v[i])
+        return _best_scored(src, M, crit, mask, logdet_min, stats)
     if constrained and not prune:
-        mask &= _pool_logdets(M, J) >= logdet_min
+        mask &= _pool_logdets(M, src) >= logdet_min
         stats["scored"] = stats.get("scored", 0) + N
     cand = np.flatnonzero(mask)
     if cand.size == 0:
         return None, -math.inf
     if not prune:
-        vals = add_lmin_exact(M, J[cand])
+        vals = np.concatenate([add_lmin_exact(M, src.exact(cand[s:s + 8192])) for s in range(0, cand.size, 8192)])
         stats["evaluated"] = stats.get("evaluated", 0) + cand.size
         k = int(np.argmax(vals))  # first maximum = smallest index (cand is sorted)
         return int(cand[k]), float(vals[k])
@@ -173,17 +227,20 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     # that reach the exact evaluation; infeasible ones are skipped, so the result is the brute-force one.
     if constrained:
         F = _factor(M)
-        feasible_of = lambda idx: update_terms(F, J[idx], 1.0)[0] >= logdet_min  # noqa: E731
+        feasible_of = lambda idx: _update_terms(F, src.exact(idx), 1.0)[0] >= logdet_min  # noqa: E731
     else:
         feasible_of = None
-    ub = _chunked(rayleigh_ritz_upper, M, J, p=p)
+    eig = np.linalg.eigh(M)
+    ub = _scan(src, lambda s, e, Jc: rayleigh_ritz_upper(M, Jc, p=p, eig=eig))
+    if src.rounding:  # |λ(M + B_c) − λ(M + B̃_c)| ≤ ‖B_c − B̃_c‖₂: the bounds stay bounds
+        ub += src.margins()
     stats["scored"] = stats.get("scored", 0) + N
     order = cand[np.argsort(-ub[cand], kind="stable")]
     tol = _tol(M)
     best_i, best_v = None, -math.inf
     pos, batch = 0, 16
-    eig = np.linalg.eigh(M)
     filtered_at = None
+    step = _pool._CHUNK
     while pos < order.size and ub[order[pos]] >= best_v - tol:
         rest = order[pos:]
         if best_i is not None and rest.size > 2048 and filtered_at != best_v:
@@ -192,8 +249,11 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
             # test, q×q), so ties with best_v are still evaluated exactly below.
             rest = rest[ub[rest] >= best_v - tol]
             beta = best_v - max(1e-7 * abs(best_v), tol)
+            if src.rounding:  # rounded blocks: λ̃ > β − margin whenever λ > β
+                beta -= float(np.max(src.margins()[rest]))
             if not np.any(np.isclose(eig[0], beta, rtol=1e-9, atol=0)):
-                keep = np.concatenate([beats(M, J[rest[s:s + _BIG]], beta, eig) for s in range(0, rest.size, _BIG)])
+                keep = np.concatenate([beats(M, src.stored(rest[s:s + step]), beta, eig)
+                                       for s in range(0, rest.size, step)])
                 stats["scored"] = stats.get("scored", 0) + rest.size
                 order = np.concatenate([order[:pos], rest[keep]])
                 continue
@@ -204,7 +264,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
             chunk = chunk[feasible_of(chunk)]
             if chunk.size == 0:
                 continue
-        vals = add_lmin_exact(M, J[chunk])
+        vals = add_lmin_exact(M, src.exact(chunk))
         stats["evaluated"] = stats.get("evaluated", 0) + chunk.size
         for i, v in zip(chunk.tolist(), vals.tolist()):
             if v > best_v or (v == best_v and i < best_i):
@@ -213,12 +273,14 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
 
 
 def _removal(J, S1, M1, crit, logdet_min, prefer):
+    src = as_blocks(J)
     S1 = np.asarray(S1, dtype=int)
+    JS = src.exact(S1)
     if crit.name == "O3":
-        lm, ld = remove_scores(M1, J[S1])
+        lm, ld = remove_scores(M1, JS)
         score = lm.copy()
     else:
-        score, ld = crit.remove_scores(M1, J[S1], factor=_factor(M1))
+        score, ld = crit.remove_scores(M1, JS, factor=_factor(M1))
         score = score.copy()
         lm = None
     score[~np.isfinite(score)] = -np.inf
@@ -233,7 +295,7 @@ def _removal(J, S1, M1, crit, logdet_min, prefer):
     i = int(prefer) if prefer is not None and prefer in ties else int(ties.min())
     k = int(np.flatnonzero(S1 == i)[0])
     if lm is None:
-        A = M1 - J[i].T @ J[i]
+        A = M1 - JS[k].T @ JS[k]
         lm_k = float(np.linalg.eigvalsh(0.5 * (A + A.T))[0])
     else:
         lm_k = float(lm[k])
@@ -255,25 +317,28 @@ def best_removal(J, S1, M1, criterion="O3", logdet_min=-math.inf, prefer=None, *
 
 def initial_incremental(J, n, rng, n_start):
     """The incremental method: ``n_start`` random candidates, then greedily the one maximising O1, up to n."""
-    N = J.shape[0]
+    src = as_blocks(J)
+    N = src.size
     S = list(rng.choice(N, size=min(n_start, n), replace=False))
-    M = information(J[S])
+    M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
     while len(S) < n:
-        i, _ = best_addition(J, S, M, crit)
+        i, _ = best_addition(src, S, M, crit)
         S.append(i)
-        M = M + J[i].T @ J[i]
+        Ji = src.exact([i])[0]
+        M = M + Ji.T @ Ji
     return np.sort(np.array(S, dtype=int))
 
 
 def initial_decreasing(J, n, rng, n_start):
     """The decreasing method: ``n_start`` random candidates, then remove the one costing least O1, down to n."""
-    N = J.shape[0]
+    src = as_blocks(J)
+    N = src.size
     S = np.sort(rng.choice(N, size=min(max(n_start, n), N), replace=False))
     crit = make_criterion("D")
     while S.size > n:
-        M = information(J[S])
-        i, _, _ = best_removal(J, S, M, crit)
+        M = information(src.exact(S))
+        i, _, _ = best_removal(src, S, M, crit)
         if i is None:  # singular big set: drop the last one
             i = int(S[-1])
         S = S[S != i]
@@ -281,10 +346,11 @@ def initial_decreasing(J, n, rng, n_start):
 
 
 def _summary(J, S, logdet_n, crit=None):
-    M = information(J[S])
+    src = as_blocks(J)
+    M = information(src.exact(np.asarray(S, dtype=int)))
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
-    n, m = len(S), J.shape[2]
+    n, m = len(S), src.m
     value = math.nan if crit is None else float(crit.value(M))
     return M, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), ld >= logdet_n, value
 
@@ -300,32 +366,35 @@ def _feasible(M, thr, crit):
 def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000):
     """Run the exchange from the initial set ``S0`` (pool indices) to convergence.
 
-    ``criterion`` and ``W`` as in :func:`best_addition`; ``o1_min`` (O1ˢ, None or 0 for none) constrains
-    every criterion. Returns an :class:`ExchangeResult`. See the module docstring for the rules.
+    ``J`` is an array of blocks (N, q, m) or a Pool; ``criterion`` and ``W`` as in :func:`best_addition`;
+    ``o1_min`` (O1ˢ, None or 0 for none) constrains every criterion. Returns an :class:`ExchangeResult`.
+    See the module docstring for the rules.
     """
     crit = make_criterion(criterion, W)
     d_crit = make_criterion("D")
+    src = as_blocks(J)
     S = np.sort(np.asarray(S0, dtype=int))
-    n, m = S.size, J.shape[2]
+    n, m = S.size, src.m
     thr_n, thr_n1 = logdet_threshold(o1_min, n, m), logdet_threshold(o1_min, n + 1, m)
     stats = {"evaluated": 0, "scored": 0}
     iterations = 0
-    M = information(J[S])
+    M = information(src.exact(S))
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit)
         phase = crit if feasible else d_crit
-        a, _ = best_addition(J, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats)
+        a, _ = best_addition(src, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats)
         if a is None:
             break
         S1 = np.sort(np.append(S, a))
-        M1 = M + J[a].T @ J[a]
-        r, _, _, _, _ = _removal(J, S1, M1, phase, thr_n if feasible else -math.inf, a)
+        Ja = src.exact([a])[0]
+        M1 = M + Ja.T @ Ja
+        r, _, _, _, _ = _removal(src, S1, M1, phase, thr_n if feasible else -math.inf, a)
         if r is None or r == a:
             break  # converged (or, in the feasibility phase, O1ˢ not reached from this start)
         S = S1[S1 != r]
-        M = information(J[S])
+        M = information(src.exact(S))
         iterations += 1
-    _, lm, ld, o1, o3, ok, value = _summary(J, S, thr_n, crit)
+    _, lm, ld, o1, o3, ok, value = _summary(src, S, thr_n, crit)
     return _result(S, lm, ld, o1, o3, ok, nit=iterations, evaluated=stats["evaluated"], scored=stats["scored"],
                    criterion=crit.name, value=value)
 
@@ -376,12 +445,12 @@ def check_o1_min(o1_min):
 
 
 def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
-                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None):
+                    n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None, screen=None):
     """Several tries of initial set + exchange; the best result is kept.
 
     Parameters
     ----------
-    J : ndarray, shape (N, q, m)        pool Jacobian blocks (weighted by σ if the design is to be)
+    J : ndarray (N, q, m) or Pool       pool Jacobian blocks (weighted by σ if the design is to be)
     n : int                             design size
     o1_min : float or None              O1ˢ: the constraint O1 ≥ O1ˢ (None or 0: none), with any criterion
     criterion : str                     ``"O3"`` (default), ``"D"`` (alias ``"O1"``), ``"A"``, ``"V"``; any case
@@ -392,18 +461,19 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     n_start_decreasing : int            random start of the decreasing method (default max(3n, 50))
     rng : int, Generator or None
     progress : callable, optional       called once per try
+    screen : int, optional              pools larger than this: the tries run on a seeded random sub-sample
+                                        of ``screen`` candidates, then one exchange over the whole pool
+                                        starts from the best design found (``result.screening`` says so)
 
     Raises
     ------
     OptcalError
         Unknown criterion (the message lists the valid names), ``"V"`` without ``W``, a bad n, n_tries,
-        O1ˢ or initial-set method.
+        O1ˢ, ``screen`` or initial-set method.
     """
     crit = make_criterion(criterion, W)
-    J = np.asarray(J, dtype=float)
-    if J.ndim != 3:
-        raise OptcalError(f"pool Jacobian blocks must have shape (N, q, m), got {J.shape}")
-    N, q, m = J.shape
+    src = as_blocks(J)
+    N, q, m = src.shape
     if crit.name == "V" and crit.W.shape != (m, m):
         raise OptcalError(f"the V criterion's weight W must have shape ({m}, {m}), got {crit.W.shape}")
     n = _whole(n, "n (the number of configurations)")
@@ -417,19 +487,29 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     for method in init:
         if method not in INIT_METHODS:
             raise OptcalError(f"unknown initial-set method {method!r}; expected one of {', '.join(INIT_METHODS)}")
+    if screen is not None:
+        screen = _whole(screen, "screen (the sub-sample size)")
+        if screen < max(n, 2 * m):
+            raise OptcalError(f"screen = {screen} is too small a sub-sample for n = {n} and m = {m}")
     rng = np.random.default_rng(rng)
     n_start = n_start or max(1, math.ceil(m / q))
     n_start_decreasing = n_start_decreasing or max(3 * n, 50)
+    screening = None
+    if screen is not None and screen < N:
+        sub = np.sort(rng.choice(N, size=screen, replace=False))
+        work = src.subset(sub)
+    else:
+        sub, work = None, src
     best, tries, total = None, [], {"nit": 0, "evaluated": 0, "scored": 0}
     for t in range(n_tries):
         method = init[t % len(init)]
         if method == "incremental":
-            S0 = initial_incremental(J, n, rng, n_start)
+            S0 = initial_incremental(work, n, rng, n_start)
         elif method == "decreasing":
-            S0 = initial_decreasing(J, n, rng, n_start_decreasing)
+            S0 = initial_decreasing(work, n, rng, n_start_decreasing)
         else:
-            S0 = np.sort(rng.choice(N, size=n, replace=False))
-        res = detmax(J, S0, o1_min, crit, prune=prune, p=p)
+            S0 = np.sort(rng.choice(work.size, size=n, replace=False))
+        res = detmax(work, S0, o1_min, crit, prune=prune, p=p)
         res.init = method
         for k in total:
             total[k] += getattr(res, k)
@@ -439,15 +519,30 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
             best = res
         if progress is not None:
             progress()
+    if sub is not None:
+        start = sub[best.indices]
+        final = detmax(src, start, o1_min, crit, prune=prune, p=p)
+        final.init = best.init
+        screening = {"pool": N, "subsample": int(screen), "tries_on_subsample": n_tries,
+                     "subsample_best": {"O1": best.o1, "O3": best.o3, "value": best.value,
+                                        "feasible": best.feasible, "pool_indices": start.tolist()},
+                     "full_pool_exchanges": final.nit,
+                     "rule": (f"{n_tries} tries on a seeded random sub-sample of {screen} of the {N} candidates, "
+                              "then one exchange over the whole pool from the best design found")}
+        for k in total:
+            total[k] += getattr(final, k)
+        best = final  # the exchange only improves its start
     best.tries = tries
     best.nit, best.evaluated, best.scored = total["nit"], total["evaluated"], total["scored"]
+    best.screening = screening
     return best
 
 
 def random_subset(J, n, o1_min=None, rng=None):
     """A random n-point design from the pool (the paper's random control group)."""
-    N, _, m = J.shape
+    src = as_blocks(J)
+    N, _, m = src.shape
     rng = np.random.default_rng(rng)
     S = np.sort(rng.choice(N, size=n, replace=False))
-    _, lm, ld, o1, o3, ok, _ = _summary(J, S, logdet_threshold(o1_min, n, m))
+    _, lm, ld, o1, o3, ok, _ = _summary(src, S, logdet_threshold(o1_min, n, m))
     return _result(S, lm, ld, o1, o3, ok, init="random")

@@ -72,6 +72,11 @@ class DesignSettings:
     ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; the
                                   ``ipopt.`` prefix is added)
     progress : bool               progress bars on stderr (the CLI sets it on a terminal only)
+    screen_above : int or None    pools of more candidates than this are screened (default 300 000;
+                                  None: never): the exchange tries run on a seeded random sub-sample of
+                                  ``screen_size`` candidates, then one exchange over the whole pool starts
+                                  from the best design found (``stages.exchange.screening`` reports it)
+    screen_size : int             the sub-sample size of screening (default 100 000)
     """
 
     n_poses: int | None = None
@@ -86,6 +91,8 @@ class DesignSettings:
     certificate: str = "full"
     ipopt_options: dict = field(default_factory=dict)
     progress: bool = False
+    screen_above: int | None = 300_000
+    screen_size: int = 100_000
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -97,6 +104,9 @@ class DesignSettings:
         set_("K", _checks.whole(self.K, "K (window halvings in set shrinking)", minimum=1))
         set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1))
         set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1))
+        if self.screen_above is not None:
+            set_("screen_above", _checks.whole(self.screen_above, "screen_above (pool size)", minimum=1))
+        set_("screen_size", _checks.whole(self.screen_size, "screen_size (screening sub-sample)", minimum=100))
         threshold = _checks.finite(self.threshold, "threshold")
         if not 0 < threshold < 1:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
@@ -330,8 +340,9 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         (any other :class:`DesignSettings` field, e.g. ``shrink=False``, ``n_tries=2``) override it.
     rng : int, Generator or None
         Seed of every random choice.
-    pool : Pool, optional
-        A precomputed candidate pool (default: the problem's grid).
+    pool : Pool or str, optional
+        A candidate pool (:func:`optcal.candidate_pool`), or its source (``"grid"``, ``"sample:N"``,
+        ``"sobol:N"``, a CSV path; sampled with ``rng``'s seed). Default: the problem's grid.
 
     Returns
     -------
@@ -356,7 +367,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     st = _Stages(names, s.progress)
     stages = {}
     try:
-        pool = st.run("pool", _stage_pool, problem, pool)
+        pool = st.run("pool", _stage_pool, problem, pool, rng)
         n, o1_min, size_info = s.n_poses, s.o1_min, None
         if need_size:
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
@@ -368,6 +379,9 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
                     st)
         stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.nit, "exact_evaluations": ex.evaluated,
                               "tries": ex.tries, "pool_indices": ex.indices.tolist()}
+        stages["pool"] = {"size": pool.size, "description": pool.describe(), "storage": pool.storage}
+        if getattr(ex, "screening", None):
+            stages["exchange"]["screening"] = ex.screening
         Q, lm, off_grid = pool.Q[ex.indices], ex.lmin, False
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
         if "shrink" in names:
@@ -414,8 +428,16 @@ def _settings(settings, **overrides):
     return base.replace(**changes) if changes else base
 
 
-def _stage_pool(problem, pool):
-    pool = Pool(problem) if pool is None else pool
+def _stage_pool(problem, pool, rng=0):
+    if pool is None:
+        pool = Pool(problem)
+    elif not isinstance(pool, Pool):
+        from .candidates import candidate_pool
+
+        pool = candidate_pool(problem, pool, rng=rng)
+    if pool.problem is not problem and (pool.problem.name, pool.problem.parameters, pool.problem.measurement) != (
+            problem.name, problem.parameters, problem.measurement):
+        raise OptcalError(f"the candidate pool was made for problem {pool.problem.name!r}, not {problem.name!r}")
     _check_identifiable(problem, pool)
     return pool
 
@@ -428,7 +450,7 @@ def _check_identifiable(problem, pool, sample=400):
     """
     N = pool.size
     idx = np.random.default_rng(0).choice(N, size=min(sample, N), replace=False)
-    X = pool.J[np.sort(idx)].reshape(-1, pool.m)
+    X = pool.blocks(np.sort(idx)).reshape(-1, pool.m)
     norms = np.linalg.norm(X, axis=0)
     if np.all(norms > 0):
         s = np.linalg.svd(X / norms, compute_uv=False)
@@ -443,7 +465,7 @@ def _check_identifiable(problem, pool, sample=400):
 
 
 def _stage_size(problem, pool, s, rng):
-    size = select_size(pool.J, n_min=problem.n_min, n_max=problem.n_max, n_sets=s.n_sets, threshold=s.threshold,
+    size = select_size(pool, n_min=problem.n_min, n_max=problem.n_max, n_sets=s.n_sets, threshold=s.threshold,
                        rng=rng)
     n = check_size(problem, size.n, pool.size) if s.n_poses is None else s.n_poses
     o1_min = o1_min_for(size, n) if s.o1_min is None else s.o1_min
@@ -452,18 +474,20 @@ def _stage_size(problem, pool, s, rng):
 
 def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
     if s.method == "random":
-        return random_subset(pool.J, n, rng=rng)
+        return random_subset(pool, n, rng=rng)
     bar = st.inner(s.n_tries, "exchange tries")
+    screen = s.screen_size if s.screen_above is not None and pool.size > s.screen_above else None
     try:
-        ex = exchange_design(pool.J, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
-                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1))
+        ex = exchange_design(pool, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
+                             n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1),
+                             screen=screen)
     finally:
         if bar is not None:
             bar.close()
     if s.method == "proposed" and not ex.feasible:
-        ref = exchange_design(pool.J, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
-                              rng=np.random.default_rng(0))
-        bound = o1_upper_bound(pool.J, n, [pool.M(ref.indices), pool.M(ex.indices)])
+        ref = exchange_design(pool, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
+                              rng=np.random.default_rng(0), screen=screen)
+        bound = o1_upper_bound(pool, n, [pool.M(ref.indices), pool.M(ex.indices)])
         certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
         raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
                           f"O1 = {ref.o1:.4f}; no design from the pool exceeds O1 = {bound:.4f}{certain}")
@@ -471,12 +495,7 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
 
 
 def _stage_certificate(problem, pool, s, n, o1_min, ex, Q, idx, off_grid):
-    # E from the design itself and from a quick unconstrained-O3 grid design (every choice gives a valid
-    # bound; the smallest is kept); D from the design and its grid exchange result.
-    e_refs = []
-    if s.method != "proposed" or (o1_min or 0) > 0:
-        quick = exchange_design(pool.J, n, None, "O3", n_tries=1 if pool.size > 50000 else 2, n_start=problem.n_min,
-                                rng=np.random.default_rng(12345))
-        e_refs.append(pool.M(quick.indices))
-    return _certify(pool.J, n, information(problem.model.jacobian_batch(Q)), idx["O3"], idx["O1"],
-                    M_refs=[pool.M(ex.indices)], E_refs=e_refs, pool_label=pool.describe(), off_grid=off_grid)
+    # Over the whole pool (its blocks streamed in chunks); D also from the design's grid exchange result.
+    return _certify(pool, n, information(problem.model.jacobian_batch(Q)), idx["O3"], idx["O1"],
+                    M_refs=[pool.M(ex.indices)], pool_label=pool.describe(), off_grid=off_grid,
+                    pool_scope=pool.scope())

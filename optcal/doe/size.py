@@ -87,29 +87,30 @@ def random_set_indices(N, h, rng):
     return rng.choice(N, size=h, replace=False)
 
 
-def _indices_of(J, S):
-    s = np.linalg.svd(J[S].reshape(-1, J.shape[2]), compute_uv=False)
+def _indices_of(src, S):
+    s = np.linalg.svd(src.exact(S).reshape(-1, src.m), compute_uv=False)
     idx = indices_from_singular_values(s, len(S))
     return idx["O1"], idx["O3"]
 
 
 def _source(source, n_min=None, n_max=None):
-    """Jacobian blocks and size range of a Problem, a Pool or an array of blocks (N, q, m)."""
-    from ._pool import Pool
+    """Block source (exact blocks through ``exact``) and size range of a Problem, a Pool or blocks (N, q, m)."""
+    from ._pool import ArrayBlocks, Pool
     from ..problem import Problem
 
     if isinstance(source, Problem):
         source = Pool(source)
     if isinstance(source, Pool):
         problem = source.problem
-        J = source.J
+        src = source.source
         n_min = problem.n_min if n_min is None else n_min
         n_max = problem.n_max if n_max is None else n_max
     else:
         J = np.asarray(source, dtype=float)
         if J.ndim != 3:
             raise OptcalError(f"expected a Problem, a Pool or Jacobian blocks (N, q, m), got shape {J.shape}")
-    return J, n_min, n_max
+        src = ArrayBlocks(J)
+    return src, n_min, n_max
 
 
 def select_size(source, *, n_min=None, n_max=None, n_sets=DEFAULT_SETS, threshold=DEFAULT_THRESHOLD, rng=0):
@@ -124,12 +125,12 @@ def select_size(source, *, n_min=None, n_max=None, n_sets=DEFAULT_SETS, threshol
     threshold : float                 relative tolerance of the convergence rule (0 < threshold < 1)
     rng : int, Generator or None
     """
-    J, n_min, n_max = _source(source, n_min, n_max)
+    src, n_min, n_max = _source(source, n_min, n_max)
     if n_min is None or n_max is None:
         raise OptcalError("select_size on Jacobian blocks needs n_min and n_max")
     n_sets = DEFAULT_SETS if n_sets is None else n_sets
     threshold = DEFAULT_THRESHOLD if threshold is None else threshold
-    N = J.shape[0]
+    N = src.size
     if isinstance(n_sets, bool) or not isinstance(n_sets, (int, np.integer)) or n_sets < 1:
         raise OptcalError(f"n_sets must be a positive integer, got {n_sets!r}")
     if not 0 < threshold < 1:
@@ -143,7 +144,7 @@ def select_size(source, *, n_min=None, n_max=None, n_sets=DEFAULT_SETS, threshol
     o3 = np.empty((sizes.size, n_sets))
     for a, h in enumerate(sizes):
         for b in range(n_sets):
-            o1[a, b], o3[a, b] = _indices_of(J, random_set_indices(N, int(h), rng))
+            o1[a, b], o3[a, b] = _indices_of(src, random_set_indices(N, int(h), rng))
     o1_mean, o3_mean = o1.mean(axis=1), o3.mean(axis=1)
     upper = sizes >= (sizes[0] + sizes[-1]) / 2.0
     plateau = float(o1_mean[upper].mean())
@@ -178,12 +179,12 @@ def size_spread(source, sizes=(5, 10, 20), *, n_sets=50, rng=0):
     V_P = (max − min) / min · 100 %. Returns ``{h: {"V_P_O1": ..., "V_P_O3": ..., "O1": [...],
     "O3": [...]}}`` with the samples sorted by O1 (as in Figures 7–9).
     """
-    J, _, _ = _source(source)
+    src, _, _ = _source(source)
     rng = np.random.default_rng(rng)
     out = {}
     for h in sizes:
         h = int(h)
-        vals = np.array([_indices_of(J, random_set_indices(J.shape[0], h, rng)) for _ in range(n_sets)])
+        vals = np.array([_indices_of(src, random_set_indices(src.size, h, rng)) for _ in range(n_sets)])
         order = np.argsort(vals[:, 0], kind="stable")
         vals = vals[order]
         v_p = lambda x: float((x.max() - x.min()) / x.min() * 100.0) if x.min() > 0 else float("inf")
