@@ -399,11 +399,13 @@ def rayleigh_ritz_upper(M, J_sub, p=3, eig=None):
     """
     w, V = np.linalg.eigh(M) if eig is None else eig
     p = max(1, min(p, M.shape[0]))
-    Vp = V[:, :p]
     k, q, m = J_sub.shape
-    K = (_f64(J_sub).reshape(k * q, m) @ Vp).reshape(k, q, p)
     if p == 1:
-        return w[0] + np.einsum("kr,kr->k", K[:, :, 0], K[:, :, 0])
+        y = _f64(J_sub).reshape(k * q, m) @ np.ascontiguousarray(V[:, 0])
+        y *= y
+        return w[0] + y.reshape(k, q).sum(axis=1)
+    Vp = np.ascontiguousarray(V[:, :p])
+    K = (_f64(J_sub).reshape(k * q, m) @ Vp).reshape(k, q, p)
     P = np.matmul(np.swapaxes(K, 1, 2), K)
     P[:, np.arange(p), np.arange(p)] += w[:p]
     return lmin(P)

@@ -163,14 +163,18 @@ def _best_scored(src, M, crit, mask, logdet_min, stats):
     ok = mask & np.isfinite(vals)
     if constrained:
         ok &= ld + mld >= logdet_min
-    upper = np.where(ok, vals + mv, -np.inf)
-    order = np.flatnonzero(ok)
-    order = order[np.argsort(-upper[order], kind="stable")]
+    upper = vals + mv
+    rest = np.flatnonzero(ok)
     best_i, best_v = None, -math.inf
-    pos, batch = 0, 16
-    while pos < order.size and upper[order[pos]] >= best_v:
-        chunk = order[pos:pos + batch]
-        pos += batch
+    batch = 16
+    while rest.size:
+        if best_i is not None:
+            rest = rest[upper[rest] >= best_v]
+        if rest.size > batch:
+            part = np.argpartition(-upper[rest], batch - 1)
+            chunk, rest = rest[part[:batch]], rest[part[batch:]]
+        else:
+            chunk, rest = rest, rest[:0]
         batch = min(2 * batch, 4096)
         v, l = crit.add_scores(M, src.exact(chunk), factor=F)
         v = np.where(np.isfinite(v) & (l >= logdet_min), v, -np.inf)
@@ -235,30 +239,37 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     if src.rounding:  # |λ(M + B_c) − λ(M + B̃_c)| ≤ ‖B_c − B̃_c‖₂: the bounds stay bounds
         ub += src.margins()
     stats["scored"] = stats.get("scored", 0) + N
-    order = cand[np.argsort(-ub[cand], kind="stable")]
+    # Candidates are evaluated exactly in batches of the largest bounds (16, 32, ... 4096); after each
+    # batch those whose bound is below the best exact value (less a tolerance) are dropped, and, when many
+    # remain, those that the inertia test shows cannot reach it. The order of evaluation does not change
+    # the result: every candidate that could beat or tie the best is evaluated.
     tol = _tol(M)
     best_i, best_v = None, -math.inf
-    pos, batch = 0, 16
+    batch = 16
     filtered_at = None
     step = _pool._CHUNK
-    while pos < order.size and ub[order[pos]] >= best_v - tol:
-        rest = order[pos:]
-        if best_i is not None and rest.size > 2048 and filtered_at != best_v:
-            filtered_at = best_v
-            # Many survivors of the bound: keep only those that provably reach best_v − δ (inertia
-            # test, q×q), so ties with best_v are still evaluated exactly below.
+    rest = cand
+    while rest.size:
+        if best_i is not None:
             rest = rest[ub[rest] >= best_v - tol]
-            beta = best_v - max(1e-7 * abs(best_v), tol)
-            if src.rounding:  # rounded blocks: λ̃ > β − margin whenever λ > β
-                beta -= float(np.max(src.margins()[rest]))
-            if not np.any(np.isclose(eig[0], beta, rtol=1e-9, atol=0)):
-                keep = np.concatenate([beats(M, src.stored(rest[s:s + step]), beta, eig)
-                                       for s in range(0, rest.size, step)])
-                stats["scored"] = stats.get("scored", 0) + rest.size
-                order = np.concatenate([order[:pos], rest[keep]])
-                continue
-        chunk = order[pos:pos + batch]
-        pos += batch
+            if rest.size > 256 and filtered_at != best_v:
+                filtered_at = best_v
+                # Many survivors of the bound: keep only those that provably reach best_v − δ (inertia
+                # test, q×q), so ties with best_v are still evaluated exactly below.
+                beta = best_v - max(1e-7 * abs(best_v), tol)
+                if src.rounding:  # rounded blocks: λ̃ > β − margin whenever λ > β
+                    beta -= float(np.max(src.margins()[rest]))
+                if not np.any(np.isclose(eig[0], beta, rtol=1e-9, atol=0)):
+                    keep = np.concatenate([beats(M, src.stored(rest[s:s + step]), beta, eig)
+                                           for s in range(0, rest.size, step)])
+                    stats["scored"] = stats.get("scored", 0) + rest.size
+                    rest = rest[keep]
+                    continue
+        if rest.size > batch:
+            part = np.argpartition(-ub[rest], batch - 1)
+            chunk, rest = rest[part[:batch]], rest[part[batch:]]
+        else:
+            chunk, rest = rest, rest[:0]
         batch = min(2 * batch, 4096)
         if feasible_of is not None:
             chunk = chunk[feasible_of(chunk)]
