@@ -37,15 +37,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .._checks import MEMORY_SHARE, available_memory
 from ..errors import OptcalError
 
 _CHUNK = 4096  # candidates per chunk in the batched kernels (a 6×30 float64 chunk is 5.9 MB)
 
 FLOAT64_MAX_BYTES = 256 * 2 ** 20
 """Pools whose float64 Jacobian blocks take at most this many bytes store them in float64 (``storage="auto"``)."""
-
-MEMORY_SHARE = 0.5
-"""Default memory budget of a pool: this share of the memory available (``MemAvailable``)."""
 
 MEMORY_ENV = "OPTCAL_POOL_MEMORY"
 """Environment variable overriding the pool memory budget: bytes, or a number with K, M, G or T (``2G``)."""
@@ -458,39 +456,10 @@ def _parse_bytes(text):
     return int(value)
 
 
-def available_memory():
-    """Bytes of memory available to this process: ``MemAvailable`` of /proc/meminfo (lowered by a cgroup
-    limit), else ``os.sysconf``; None when unknown."""
-    avail = None
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except (OSError, ValueError, IndexError):
-        pass
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            avail = None
-    try:
-        with open("/sys/fs/cgroup/memory.max") as fh:
-            limit = fh.read().strip()
-        if limit != "max":
-            with open("/sys/fs/cgroup/memory.current") as fh:
-                used = int(fh.read().strip())
-            room = max(0, int(limit) - used)
-            avail = room if avail is None else min(avail, room)
-    except (OSError, ValueError):
-        pass
-    return avail
-
-
 def memory_budget():
     """Bytes a candidate pool may use: ``$OPTCAL_POOL_MEMORY`` if set (``2G``, ``512M``, bytes), else
-    :data:`MEMORY_SHARE` of :func:`available_memory` (8 GiB when that is unknown)."""
+    ``optcal._checks.MEMORY_SHARE`` (half) of the memory available (``MemAvailable`` of /proc/meminfo,
+    lowered by a cgroup limit; 8 GiB when that is unknown)."""
     env = os.environ.get(MEMORY_ENV)
     if env:
         return _parse_bytes(env)
