@@ -319,7 +319,7 @@ CASES = [
     ("design-rank-deficient", "design {i[rankdef.py]} --out {old_json}", "redundant: alpha4, theta4, beta4"),
     ("design-zero-links", "design {i[zero.py]} --n-poses 10 --o1-min 0.5 --out {old_json}", "redundant: theta3, theta4"),
     ("design-overflow", "design {i[big.py]} --out {old_json}", "identification Jacobian is not finite"),
-    ("design-memory", "design {i[huge.py]} --out {old_json}", "Jacobian stack of the candidate pool of 'huge'"),
+    ("design-memory", "design {i[huge.py]} --out {old_json}", "the candidate pool of 'huge' (grid step 2°)"),
     ("design-sys-exit", "design {i[exit0.py]} --out {old_json}", "failed to load: SystemExit"),
     # ---------------------------------------------------------------- codegen
     ("codegen-out-file", "codegen " + P4 + " --out {old_json}", "not a directory"),
@@ -576,19 +576,26 @@ def test_zero_length_links_are_refused_in_seconds(inputs, capsys):
 
 
 def test_memory_refusal_says_how_large(monkeypatch):
-    """A pool whose Jacobian stack exceeds half the available memory is refused with its size and advice."""
+    """A pool that does not fit half the available memory even without stored Jacobian blocks is refused with
+    its size and advice; one that fits only with float32 blocks is stored so (optcal.doe._pool.plan_storage)."""
     from optcal import _checks
 
     p4 = oc.load_problem("paper_4dof")
-    need = 20736 * (6 * 16 + 4) * 8  # configurations x (rows x parameters + joints) x 8 bytes = 16.6 MB
-    monkeypatch.setattr(_checks, "available_memory", lambda: int(1.9 * need))
+    N = 20736
+    base = N * (4 * 8 + 96)  # configurations (4 joints) and per-candidate work arrays, bytes
+    monkeypatch.setattr(_checks, "available_memory", lambda: int(1.9 * base))
     with pytest.raises(oc.OptcalError) as exc:
         oc.Pool(p4)
     msg = str(exc.value)
-    assert "20736 configurations x 6 rows x 16 parameters x 8 bytes" in msg and "would take 15.8 MB" in msg
-    assert "more than 50% of the 30.1 MB of memory available; use a coarser grid_step or a sampled pool" in msg
-    monkeypatch.setattr(_checks, "available_memory", lambda: int(2.1 * need))
-    assert oc.Pool(p4).J.shape == (20736, 6, 16)
+    assert "the candidate pool of 'paper_4dof' (grid step 30°) (20 736 configurations x 6 rows x 16 parameters)" in msg
+    assert "would take 2.65 MB even with the Jacobian blocks recomputed on every pass" in msg
+    assert "more than 50% of the 5.04 MB of memory available; use a coarser grid_step or a sampled pool" in msg
+    assert "\n" not in msg
+    monkeypatch.setattr(_checks, "available_memory", lambda: int(2.1 * (base + N * 6 * 16 * 4)))
+    pool = oc.Pool(p4)
+    assert pool.storage == "float32" and pool.J.dtype == np.float32 and pool.J.shape == (20736, 6, 16)
+    monkeypatch.setattr(_checks, "available_memory", lambda: int(2.1 * (base + N * 6 * 16 * 8)))
+    assert oc.Pool(p4).J.dtype == np.float64
     assert _checks.available_memory.__call__() > 0
 
 

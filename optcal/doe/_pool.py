@@ -37,7 +37,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._checks import MEMORY_SHARE, available_memory
+from .. import _checks
+from .._checks import MEMORY_SHARE
 from ..errors import OptcalError
 
 _CHUNK = 4096  # candidates per chunk in the batched kernels (a 6×30 float64 chunk is 5.9 MB)
@@ -463,8 +464,12 @@ def memory_budget():
     env = os.environ.get(MEMORY_ENV)
     if env:
         return _parse_bytes(env)
-    avail = available_memory()
+    avail = _checks.available_memory()
     return int(MEMORY_SHARE * (avail if avail is not None else 16 * 2 ** 30))
+
+
+def _group(n):
+    return f"{int(n):,}".replace(",", " ")
 
 
 def _size_text(nbytes):
@@ -501,12 +506,19 @@ def plan_storage(N, q, m, d, storage="auto", budget=None, what="the candidate po
                 return choice
         storage = "recompute"
     if need[storage] > budget:
+        how = {"float64": "with float64 Jacobian blocks", "float32": "with float32 Jacobian blocks",
+               "recompute": "even with the Jacobian blocks recomputed on every pass"}[storage]
+        fits = max(1, int(budget // (need[storage] / N)))
+        if os.environ.get(MEMORY_ENV):
+            room = f"more than the memory budget of {_size_text(budget)} (${MEMORY_ENV})"
+        else:
+            avail = _checks.available_memory()
+            room = (f"more than {MEMORY_SHARE:.0%} of the {_size_text(avail)} of memory available"
+                    if avail is not None else f"more than the memory budget of {_size_text(budget)}")
         raise OptcalError(
-            f"{what} ({N:,} configurations x {q} rows x {m} parameters) needs {_size_text(need[storage])} "
-            f"({storage} Jacobian storage), more than the memory budget of {_size_text(budget)} "
-            f"({MEMORY_SHARE:.0%} of the available memory, or ${MEMORY_ENV}); use a coarser grid_step or a "
-            f"smaller sampled pool (--pool sample:N), at most about {max(1, int(budget // (need[storage] / N))):,} "
-            "configurations")
+            f"{what} ({_group(N)} configurations x {q} rows x {m} parameters) would take "
+            f"{_size_text(need[storage])} {how}, {room}; use a coarser grid_step or a sampled pool "
+            f"(--pool sample:N with N up to about {_group(fits)}; ${MEMORY_ENV} sets the budget)")
     return storage
 
 
@@ -696,7 +708,7 @@ class Pool:
         if Q is None:
             N = problem.pool_size
             grid = ", ".join(dict.fromkeys(_steps(problem)))
-            what = f"the grid pool of {problem.name!r} (grid step {grid})"
+            what = f"the candidate pool of {problem.name!r} (grid step {grid})"
             chosen = plan_storage(N, q, m, d, storage, what=what) if J is None else "given"
             Q = problem.candidates()
         else:

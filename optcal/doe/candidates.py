@@ -162,7 +162,7 @@ def candidate_pool(problem, source="grid", *, rng=0, storage="auto"):
                     label=f"user pool from {value} ({_group(Q.shape[0])} configurations)")
     n = value if kind == "sample" else 1 << max(0, (value - 1).bit_length())
     plan_storage(n, problem.n_rows, problem.n_params, problem.n_joints, storage,
-                 what=f"the sampled pool of {problem.name!r}")  # refuse before sampling
+                 what=f"the sampled candidate pool of {problem.name!r}")  # refuse before sampling
     if kind == "sample":
         Q = sample_configurations(problem, value, "uniform", rng)
         label = (f"random sample of {_group(value)} configurations (uniform within the joint limits, "
