@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 
 from .errors import OptcalError
 
 __all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "real_array",
-           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE"]
+           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE", "pool_spec", "POOL_SPECS",
+           "SAMPLE_MAX"]
 
 
 def finite(value, what):
@@ -192,3 +194,56 @@ def memory_fits(nbytes, what, advice):
         raise OptcalError(f"{what} would take {_bytes(nbytes)}, more than {MEMORY_SHARE:.0%} of the "
                           f"{_bytes(avail)} of memory available; {advice}")
     return nbytes
+
+
+POOL_SPECS = "grid, sample:N, sobol:N or FILE.csv"
+"""The candidate-pool sources, as the command line's ``--pool`` spells them (:func:`optcal.candidate_pool`)."""
+
+SAMPLE_MAX = 10 ** 9
+"""The largest sample size accepted (the pool must still fit the memory budget)."""
+
+
+def _pool_count(text, spec):
+    text = text.strip().replace("_", "")
+    try:
+        value = int(text)
+    except ValueError:
+        try:
+            value = float(text)  # 1e6
+        except ValueError:
+            raise OptcalError(f"pool {spec!r}: N must be a whole number of configurations, got {text!r}") from None
+        if not math.isfinite(value) or not value.is_integer():
+            raise OptcalError(f"pool {spec!r}: N must be a whole number of configurations, got {text!r}")
+        value = int(value)
+    if not 1 <= value <= SAMPLE_MAX:
+        raise OptcalError(f"pool {spec!r}: N must be between 1 and {SAMPLE_MAX:.0e} configurations, got {value}")
+    return value
+
+
+def pool_spec(spec):
+    """``(kind, value)`` of a candidate-pool source: ``("grid", None)``, ``("sample", N)``, ``("sobol", N)``
+    or ``("csv", Path)`` (the file must exist).
+
+    Raises
+    ------
+    OptcalError
+        One line for anything else: an unknown source, a bad N (``sample:0``, ``sample:abc``), a CSV file
+        that does not exist.
+    """
+    if isinstance(spec, Path):
+        spec = str(spec)
+    if not isinstance(spec, str) or not spec.strip():
+        raise OptcalError(f"a candidate pool is {POOL_SPECS}; got {spec!r}")
+    text = spec.strip()
+    head, sep, tail = text.partition(":")
+    kind = head.strip().lower()
+    if not sep and kind == "grid":
+        return "grid", None
+    if sep and kind in ("sample", "random", "sobol"):
+        return ("sobol" if kind == "sobol" else "sample"), _pool_count(tail, spec)
+    if text.lower().endswith(".csv"):
+        path = Path(text)
+        if not path.is_file():
+            raise OptcalError(f"pool file not found: {path}" if not path.exists() else f"pool {path} is not a file")
+        return "csv", path
+    raise OptcalError(f"unknown candidate pool {spec!r}; expected {POOL_SPECS}")

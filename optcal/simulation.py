@@ -119,9 +119,12 @@ def _seed_sequence(rng):
     raise OptcalError(f"seed must be a non-negative integer, a Generator or None, got {rng!r}")
 
 
-def random_configurations(problem: Problem, n, rng=None):
-    """``n`` distinct configurations drawn uniformly from the candidate pool, shape (n, d) [rad]."""
-    pool = problem.candidates()
+def random_configurations(problem: Problem, n, rng=None, pool=None):
+    """``n`` distinct configurations drawn uniformly from the candidate pool, shape (n, d) [rad].
+
+    ``pool`` (N, d): the candidate configurations to draw from (default: the problem's grid).
+    """
+    pool = problem.candidates() if pool is None else np.asarray(pool, dtype=float)
     if not (isinstance(n, (int, np.integer)) and 1 <= n <= len(pool)):
         raise OptcalError(f"a random design needs 1 <= n <= {len(pool)} configurations, got {n!r}")
     rng = np.random.default_rng(rng)

@@ -23,6 +23,31 @@ def problem_from_args(args, **overrides):
     return load_problem(args.problem, **overrides)
 
 
+def add_pool_argument(parser, what="the candidate pool"):
+    """``--pool grid|sample:N|sobol:N|FILE.csv`` (checked at parse time: a bad spec is one line, exit 2)."""
+    parser.add_argument("--pool", type=pool_spec, default="grid", metavar="SPEC",
+                        help=f"{what}: grid (the problem's grid, default), sample:N (N uniform random "
+                             "configurations within the joint limits, seeded by --seed), sobol:N (a scrambled "
+                             "Sobol sample, N rounded up to a power of two) or FILE.csv (configurations, "
+                             "columns q1_deg ... by name)")
+
+
+def pool_spec(text):
+    """An argparse ``type`` for ``--pool``: the spec string, validated by :func:`optcal._checks.pool_spec`."""
+    try:
+        _checks.pool_spec(text)
+    except OptcalError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def pool_from_args(args, problem, **kwargs):
+    """The candidate pool of ``--pool`` (sampled with ``--seed``), an :class:`optcal.doe.Pool`."""
+    from ..doe import candidate_pool
+
+    return candidate_pool(problem, getattr(args, "pool", "grid") or "grid", rng=getattr(args, "seed", 0), **kwargs)
+
+
 def integer(minimum=None, maximum=None):
     """An argparse ``type``: a whole number checked by :func:`optcal._checks.whole` (one-line error, exit 2)."""
     def whole_number(text):

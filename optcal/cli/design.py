@@ -9,7 +9,8 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import configurations_csv, to_json, write_outputs
-from ._common import SEED, add_json_argument, add_problem_argument, integer, outputs, problem_from_args, table
+from ._common import (SEED, add_json_argument, add_pool_argument, add_problem_argument, integer, outputs,
+                      pool_from_args, problem_from_args, table)
 
 
 def _count(text):
@@ -47,6 +48,7 @@ def register(sub):
                    help="instead of one design: the (O1, O3) Pareto front of grid designs, sweeping O1s over "
                         "K values (default 6), and the max-O1 design among the best-O3 ones")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_pool_argument(p, "the candidate pool designs are chosen from")
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -59,6 +61,13 @@ def summary(result):
              + (f", O1_min = {d['O1_min']:.4f}" if d["O1_min"] is not None else ""),
              table(rows, ["#"] + [f"{n}_deg" for n in d["joint_names"]]), "",
              "  ".join(f"{k} = {v:.6g}" for k, v in d["indices"].items())]
+    pool = d["stages"].get("pool")
+    if pool:
+        lines.append(f"pool: {pool['description']}")
+    screening = d["stages"].get("exchange", {}).get("screening")
+    if screening:
+        lines.append(f"screening: {screening['rule']} ({screening['full_pool_exchanges']} exchanges over the whole "
+                     "pool)")
     if c:
         lines.append(f"certificate ({c['pool']}): O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %), "
                      f"O1 <= {c['O1_upper']:.6g}")
@@ -83,8 +92,9 @@ def run(args):
     if args.pareto is not None:
         return run_pareto(args, problem, n)
     progress = not args.quiet and sys.stderr.isatty()
+    pool = pool_from_args(args, problem)
     result = design(problem, n, o1_min, method, shrink=not args.no_shrink, polish=not args.no_polish,
-                    n_tries=args.tries, rng=args.seed, progress=progress)
+                    n_tries=args.tries, rng=args.seed, progress=progress, pool=pool)
     data = result.to_dict()
     text = to_json(data)  # validated (serialisable) before anything is written
     files = {args.out: text} if args.out else {}
@@ -100,10 +110,10 @@ def run_pareto(args, problem, n):
 
     if args.pareto < 1:
         raise OptcalError(f"--pareto needs a positive number of O1s values, got {args.pareto}")
-    pool = Pool(problem)
+    pool = pool_from_args(args, problem)
     n = select_size(pool, rng=args.seed).n if n is None else check_size(problem, n, pool.size)
-    front = pareto_front(pool.J, n, n_points=args.pareto, rng=args.seed, n_tries=args.tries)
-    best, _ = max_o1_at_best_o3(pool.J, n, rng=args.seed, n_tries=args.tries)
+    front = pareto_front(pool, n, n_points=args.pareto, rng=args.seed, n_tries=args.tries)
+    best, _ = max_o1_at_best_o3(pool, n, rng=args.seed, n_tries=args.tries)
     for pt in front:
         pt["configurations_deg"] = [[float(v) for v in row] for row in
                                     np.degrees(pool.Q[pt.pop("indices")])]
@@ -114,7 +124,7 @@ def run_pareto(args, problem, n):
     write_outputs({args.out: text} if args.out else {})
     rows = [[f"{pt['O1_min']:.4f}" if pt["O1_min"] is not None else "-", f"{pt['O1']:.4f}", f"{pt['O3']:.5f}"]
             for pt in front]
-    summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of grid designs ({pool.describe()})\n"
+    summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of designs from the pool ({pool.describe()})\n"
                     + table(rows, ["O1_min", "O1", "O3"])
                     + f"\nmax O1 among designs with the best O3 found: O1 = {best.o1:.4f}, O3 = {best.o3:.5f}")
     sys.stdout.write(text if args.json else summary_text + "\n")

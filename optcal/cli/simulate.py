@@ -11,7 +11,8 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json, write_outputs
 from ..problem import deg
-from ._common import SEED, add_json_argument, add_problem_argument, integer, plot_output, problem_from_args
+from ._common import (SEED, add_json_argument, add_pool_argument, add_problem_argument, integer, plot_output,
+                      pool_from_args, problem_from_args)
 from .measure import add_error_arguments, add_noise_arguments
 
 
@@ -39,6 +40,8 @@ def register(sub):
     p.add_argument("--weighting", choices=("sigma", "unweighted"), default="sigma",
                    help="identification weights: the noise sigmas (default) or 1 m / 1 rad")
     p.add_argument("--plot", metavar="FILE.png", help="write Figures 13-16 style plots (sweep: FILE_sweep.png)")
+    add_pool_argument(p, "the candidate pool the --random designs are drawn from (validation configurations and "
+                         "the sweep still come from the grid)")
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -85,11 +88,12 @@ def run(args):
             name += "'"
         seen.add(name)
         designs.append((name, q))
+    pool_Q = None if args.pool == "grid" or not args.random else pool_from_args(args, problem, storage="recompute").Q
     for k, n in enumerate(args.random):
         rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(1000 + k,)))
         name = f"random-{n}" + ("'" * sum(1 for x in seen if x.startswith(f"random-{n}")))
         seen.add(name)
-        designs.append((name, random_configurations(problem, n, rng)))
+        designs.append((name, random_configurations(problem, n, rng, pool=pool_Q)))
     sizes = _sizes(args.sizes, problem) if args.sweep else None
     common = dict(runs=args.runs, n_validation=args.validation, rng=args.seed, workers=args.workers,
                   noise=args.noise, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot, sigma_enc=args.sigma_enc,

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from ..errors import OptcalError
-from ._common import SEED, add_json_argument, add_problem_argument, emit, integer, number, plot_output, problem_from_args, table
+from ._common import (SEED, add_json_argument, add_pool_argument, add_problem_argument, emit, integer, number,
+                      plot_output, pool_from_args, problem_from_args, table)
 
 
 def register(sub):
@@ -17,6 +18,7 @@ def register(sub):
     p.add_argument("--plot", metavar="FILE.png", help="save the O1/O3 curves as a PNG")
     p.add_argument("--vp-sizes", default="5,10,20", metavar="H,H,...",
                    help="sizes for the V_P spread of 50 random sets (paper eq. 33; default 5,10,20; '' for none)")
+    add_pool_argument(p, "the candidate pool the random sets are drawn from")
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -41,17 +43,20 @@ def run(args):
         raise OptcalError(f"--vp-sizes must be comma-separated whole numbers, got {args.vp_sizes!r}") from None
     plot_path = plot_output(args.plot)  # before any work: a bad target fails now
     problem = problem_from_args(args)
+    # Only random sets are evaluated: their blocks are computed when drawn, the same numbers a stored pool holds.
+    pool = pool_from_args(args, problem, storage="recompute")
     for h in vp_sizes:
-        if not problem.n_min <= h <= problem.pool_size:
-            raise OptcalError(f"--vp-sizes: {h} is outside n_L = {problem.n_min} ... pool size {problem.pool_size}")
-    r = select_size(problem, n_sets=args.sets, threshold=args.threshold, rng=args.seed)
+        if not problem.n_min <= h <= pool.size:
+            raise OptcalError(f"--vp-sizes: {h} is outside n_L = {problem.n_min} ... pool size {pool.size}")
+    r = select_size(pool, n_sets=args.sets, threshold=args.threshold, rng=args.seed)
     if plot_path is not None:
         plot(r, plot_path, problem.name)
-    vp = size_spread(problem, vp_sizes, n_sets=50, rng=args.seed) if vp_sizes else {}
-    data = {"problem": problem.name, **r.to_dict(),
+    vp = size_spread(pool, vp_sizes, n_sets=50, rng=args.seed) if vp_sizes else {}
+    data = {"problem": problem.name, "pool": pool.describe(), **r.to_dict(),
             "V_P": {str(h): {"O1_percent": v["V_P_O1"], "O3_percent": v["V_P_O3"]} for h, v in vp.items()}}
     rows = [[int(h), f"{a:.4f}", f"{b:.4f}"] for h, a, b in zip(r.sizes, r.o1_mean, r.o3_mean)]
     text = (f"problem {problem.name}: n = {r.n}, O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
+            f"pool: {pool.describe()}\n"
             f"rule: {r.rule}\n\n" + table(rows, ["h", "O1 mean", "O3 mean"]))
     if vp:
         text += "\n\nV_P (eq. 33) over 50 random sets:\n" + table(

@@ -767,9 +767,8 @@ class Pool:
             text = f"grid pool of {self.size} candidate configurations (grid step {', '.join(dict.fromkeys(_steps(self.problem)))})"
         else:
             text = f"user pool of {self.size} candidate configurations"
-        if self.storage in ("float32", "recompute"):
-            text += ("; Jacobian blocks stored in float32" if self.storage == "float32"
-                     else "; Jacobian blocks recomputed on every pass")
+        if self.storage == "float32":
+            text += "; Jacobian blocks stored in float32"
         return text
 
     def _is_grid(self):

@@ -25,68 +25,15 @@ sample only, not every configuration within the joint limits (``Pool.scope``).
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
 from .. import _checks
+from .._checks import POOL_SPECS, SAMPLE_MAX, pool_spec as parse_pool_spec
 from ..errors import OptcalError
 from ._pool import Pool, plan_storage
 
 __all__ = ["candidate_pool", "parse_pool_spec", "sample_configurations", "POOL_SPECS", "SAMPLE_MAX"]
-
-POOL_SPECS = "grid, sample:N, sobol:N or FILE.csv"
-"""The pool sources, as the command line's ``--pool`` spells them."""
-
-SAMPLE_MAX = 10 ** 9
-"""The largest sample size accepted (a pool must still fit the memory budget)."""
-
-
-def _count(text, spec):
-    text = text.strip().replace("_", "")
-    try:
-        value = int(text)
-    except ValueError:
-        try:
-            value = float(text)  # 1e6
-        except ValueError:
-            raise OptcalError(f"pool {spec!r}: N must be a whole number of configurations, got {text!r}") from None
-        if not math.isfinite(value) or not value.is_integer():
-            raise OptcalError(f"pool {spec!r}: N must be a whole number of configurations, got {text!r}")
-        value = int(value)
-    if not 1 <= value <= SAMPLE_MAX:
-        raise OptcalError(f"pool {spec!r}: N must be between 1 and {SAMPLE_MAX:.0e} configurations, got {value}")
-    return value
-
-
-def parse_pool_spec(spec):
-    """``(kind, value)`` of a pool source: ``("grid", None)``, ``("sample", N)``, ``("sobol", N)`` or
-    ``("csv", Path)``.
-
-    Raises
-    ------
-    OptcalError
-        One line for anything else: an unknown source, a bad N (``sample:0``, ``sample:abc``), a CSV file
-        that does not exist.
-    """
-    if isinstance(spec, Path):
-        spec = str(spec)
-    if not isinstance(spec, str) or not spec.strip():
-        raise OptcalError(f"a candidate pool is {POOL_SPECS}; got {spec!r}")
-    text = spec.strip()
-    head, sep, tail = text.partition(":")
-    kind = head.strip().lower()
-    if not sep and kind == "grid":
-        return "grid", None
-    if sep and kind in ("sample", "random", "sobol"):
-        return ("sobol" if kind == "sobol" else "sample"), _count(tail, spec)
-    if text.lower().endswith(".csv"):
-        path = Path(text)
-        if not path.is_file():
-            raise OptcalError(f"pool file not found: {path}" if not path.exists() else f"pool {path} is not a file")
-        return "csv", path
-    raise OptcalError(f"unknown candidate pool {spec!r}; expected {POOL_SPECS}")
-
 
 def _seed_text(rng):
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):

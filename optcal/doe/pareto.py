@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from ..errors import OptcalError
-from ._pool import information, o1_from_logdet, remove_scores, slogdet_pd
+from ._pool import as_blocks, information, o1_from_logdet, remove_scores, slogdet_pd
 from .exchange import ExchangeResult, _pool_logdets, exchange_design
 from .shrink import shrink_design
 
@@ -39,21 +39,23 @@ def max_o1_at_best_o3(J, n, *, rtol=1e-9, rng=0, n_tries=6, start=None, max_iter
     add the candidate maximising log det (additions never lower λmin), remove the member whose removal
     keeps the largest log det with λmin ≥ (1 − rtol)·λmin*. Returns (ExchangeResult, λmin*).
     """
+    src = as_blocks(J)
     if start is None:
-        start = exchange_design(J, n, None, "O3", n_tries=n_tries, rng=rng).indices
+        start = exchange_design(src, n, None, "O3", n_tries=n_tries, rng=rng).indices
     S = np.sort(np.asarray(start, dtype=int))
-    m = J.shape[2]
-    M = information(J[S])
+    m = src.m
+    M = information(src.exact(S))
     lmin_star = float(np.linalg.eigvalsh(M)[0])
     floor = lmin_star * (1 - rtol)
     iterations = 0
     for _ in range(max_iter):
-        ld_all = _pool_logdets(M, J)
+        ld_all = _pool_logdets(M, src)
         ld_all[S] = -np.inf
         a = int(np.argmax(ld_all))
         S1 = np.sort(np.append(S, a))
-        M1 = M + J[a].T @ J[a]
-        lm, ld = remove_scores(M1, J[S1])
+        Ja = src.exact([a])[0]
+        M1 = M + Ja.T @ Ja
+        lm, ld = remove_scores(M1, src.exact(S1))
         score = np.where(lm >= floor, ld, -np.inf)
         best = score.max()
         ties = S1[score == best]
@@ -61,7 +63,7 @@ def max_o1_at_best_o3(J, n, *, rtol=1e-9, rng=0, n_tries=6, start=None, max_iter
         if r == a:
             break
         S = S1[S1 != r]
-        M = information(J[S])
+        M = information(src.exact(S))
         iterations += 1
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
@@ -97,7 +99,7 @@ def pareto_front(source, n, *, n_points=8, rng=0, n_tries=4, shrink=False, K=3):
     n_tries = _checks.whole(n_tries, "n_tries (initial-set tries)", minimum=1, maximum=1000)
     pool = Pool(source) if isinstance(source, Problem) else source
     if isinstance(pool, Pool):
-        J = pool.J
+        J = pool
     else:
         J = np.asarray(source, dtype=float)
         if shrink:
