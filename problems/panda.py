@@ -14,8 +14,8 @@ axis), a tracker-to-base frame and the reflector as the tool frame's translation
 ``parameters="auto"`` declares a maximal identifiable subset (34 parameters with pose, 31 with
 position-only measurement).
 
-Candidate grid: 60 deg on every joint: 6 * 4 * 6 * 3 * 6 * 4 * 6 = 62 208 configurations (kept under
-100 000 until sampled pools exist).
+Candidate grid: 60 deg on every joint: 6 * 4 * 6 * 3 * 6 * 4 * 6 = 62 208 configurations (larger pools are
+sampled: ``--pool sample:N``).
 
 Units: metres and radians (``deg`` converts).
 """

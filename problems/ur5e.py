@@ -16,7 +16,8 @@ and the wrists get one turn (-180, 180] deg; the shoulder [-180, 0] deg keeps th
 table the arm stands on; the elbow [-160, 160] deg stops short of the forearm folding onto the upper arm.
 
 Candidate grid: 60 deg on base and wrists (6 values each), 45 deg on the shoulder (5), 80 deg on the
-elbow (5): 6 * 5 * 5 * 6**3 = 32 400 configurations (kept under 100 000 until sampled pools exist).
+elbow (5): 6 * 5 * 5 * 6**3 = 32 400 configurations (larger pools are sampled:
+``optcal design ur5e --pool sample:1000000``).
 
 Units: metres and radians (``deg`` converts).
 """
