@@ -15,8 +15,8 @@ import numpy as np
 from .errors import OptcalError
 
 __all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "real_array",
-           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE", "pool_spec", "POOL_SPECS",
-           "SAMPLE_MAX"]
+           "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE", "executor", "pool_spec",
+           "POOL_SPECS", "SAMPLE_MAX"]
 
 
 def finite(value, what):
@@ -194,6 +194,19 @@ def memory_fits(nbytes, what, advice):
         raise OptcalError(f"{what} would take {_bytes(nbytes)}, more than {MEMORY_SHARE:.0%} of the "
                           f"{_bytes(avail)} of memory available; {advice}")
     return nbytes
+
+
+def executor(value):
+    """A ``concurrent.futures.Executor``: one as given, a Dask ``distributed.Client``'s ``get_executor()``, or None."""
+    import concurrent.futures
+
+    if value is None or isinstance(value, concurrent.futures.Executor):
+        return value
+    get = getattr(value, "get_executor", None)
+    if callable(get):
+        return get()
+    raise OptcalError(f"executor must be a concurrent.futures.Executor or a Dask distributed.Client, "
+                      f"got {type(value).__name__}")
 
 
 POOL_SPECS = "grid, sample:N, sobol:N or FILE.csv"

@@ -343,7 +343,8 @@ class _Stages:
             self.bar.close()
 
 
-def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, **options):
+def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rng=0, pool=None, executor=None,
+           **options):
     """Design n measurement configurations for ``problem``.
 
     Parameters
@@ -359,6 +360,10 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     pool : Pool or str, optional
         A candidate pool (:func:`optcal.candidate_pool`), or its source (``"grid"``, ``"sample:N"``,
         ``"sobol:N"``, a CSV path; sampled with ``rng``'s seed). Default: the problem's grid.
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Run the exchange's tries in parallel there (a process pool, a Dask client or its
+        ``get_executor()``). Every try has its own seed spawned from ``rng``, so the design is the same
+        with or without an executor. (Process pools need the ``if __name__ == "__main__":`` guard.)
 
     Returns
     -------
@@ -393,7 +398,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         n = check_size(problem, n, pool.size)
         o1_min = o1_min if proposed else None
         ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
-                    st)
+                    st, executor)
         stages["exchange"] = {"O1": ex.o1, "O3": ex.o3, "iterations": ex.nit, "exact_evaluations": ex.evaluated,
                               "tries": ex.tries, "pool_indices": ex.indices.tolist()}
         if getattr(ex, "screening", None):
@@ -488,7 +493,7 @@ def _stage_size(problem, pool, s, rng):
     return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
 
 
-def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
+def _stage_exchange(problem, pool, s, n, o1_min, rng, st, executor=None):
     if s.method == "random":
         return random_subset(pool, n, rng=rng)
     bar = st.inner(s.n_tries, "exchange tries")
@@ -496,13 +501,13 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st):
     try:
         ex = exchange_design(pool, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
                              n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1),
-                             screen=screen)
+                             executor=executor, screen=screen)
     finally:
         if bar is not None:
             bar.close()
     if s.method == "proposed" and not ex.feasible:
         ref = exchange_design(pool, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
-                              rng=np.random.default_rng(0), screen=screen)
+                              rng=np.random.default_rng(0), executor=executor, screen=screen)
         bound = o1_upper_bound(pool, n, [pool.M(ref.indices), pool.M(ex.indices)])
         certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
         raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
