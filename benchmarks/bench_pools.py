@@ -7,7 +7,8 @@ of that child, i.e. ``RUSAGE_CHILDREN`` of one child):
 - ``panda`` (7 axes, m = 34) with 10⁶ candidates;
 
 each the full ``oc.design`` pipeline with default settings (size selection, 6 exchange tries, set
-shrinking, IPOPT polish, full certificate over the whole pool). Above ``DesignSettings.screen_above``
+shrinking, IPOPT polish, the certificate over the whole pool: ``certify``'s quick mode, started from the
+exchange's design); the full certificate mode with the O1 constraint is timed afterwards over the same pool. Above ``DesignSettings.screen_above``
 (300 000) candidates the exchange is screened: its tries run on a seeded random sub-sample of 100 000
 candidates, then one exchange runs over the whole pool from the best design found.
 
@@ -69,16 +70,19 @@ def run_case(name, N, compare):
     wall = time.perf_counter() - t0
     timings = {"sample+Jacobians": t_pool, **r.timings}
     c = r.certificate or {}
-    # the quick certificate mode over the same pool (the pipeline ran the full one), for its cost
+    # the pipeline's certificate is certify's default mode (quick); the full mode with the O1 constraint over
+    # the same pool, timed afterwards, for its cost
     t = time.perf_counter()
-    quick = certify(pool, r.n, information(problem.model.jacobian_batch(r.Q)), r.indices["O3"], r.indices["O1"],
-                    mode="quick", o1_min=r.o1_min, M_refs=[pool.M(r.stages["exchange"]["pool_indices"])],
-                    pool_label=pool.describe(), off_grid=True, pool_scope=pool.scope())
-    t_quick = time.perf_counter() - t
+    S = r.stages["exchange"]["pool_indices"]
+    full = certify(pool, r.n, information(problem.model.jacobian_batch(r.Q)), r.indices["O3"], r.indices["O1"],
+                   mode="full", o1_min=r.o1_min, M_refs=[pool.M(S)], start=S, pool_label=pool.describe(),
+                   off_grid=True, pool_scope=pool.scope())
+    t_full = time.perf_counter() - t
     out = {"problem": name, "N": N, "wall_design": wall, "timings": timings, "n": r.n, "O1_min": r.o1_min,
-           "quick_certificate": {"seconds": t_quick, "O3_upper": quick["O3_upper"],
-                                 "O3_gap_percent": quick["O3_gap_percent"],
-                                 "O3_upper_constrained": quick.get("O3_upper_constrained")},
+           "full_certificate": {"seconds": t_full, "O3_upper": full["O3_upper"],
+                                "O3_gap_percent": full["O3_gap_percent"],
+                                "O3_upper_constrained": full.get("O3_upper_constrained"),
+                                "O3_constrained_gap_percent": full.get("O3_constrained_gap_percent")},
            "O3_upper_constrained": c.get("O3_upper_constrained"),
            "O1": r.indices["O1"], "O3": r.indices["O3"], "exchange_O3": r.stages["exchange"]["O3"],
            "O3_upper": c.get("O3_upper"), "O3_gap_percent": c.get("O3_gap_percent"),
@@ -268,13 +272,16 @@ def main():
             print("  kernel (µs per candidate, 6x30 blocks): batched / per-matrix LAPACK")
             for label, v in r["kernels"].items():
                 print(f"    {label}: {v['batched']:.2f} / {v['reference']:.2f} ({v['reference'] / v['batched']:.1f}x)")
-    print("\ncertificates (full mode in the pipeline; quick mode timed afterwards over the same pool):")
+    print("\ncertificates over the whole pool (the pipeline's: certify's quick mode; full mode with the O1 constraint "
+          "timed afterwards):")
     for r in results:
-        if "quick_certificate" in r:
-            q = r["quick_certificate"]
-            print(f"  {r['problem']} {r['N']:,} (BLAS {r['blas_threads']}): full {r['timings'].get('certificate', 0):.1f} s, "
-                  f"O3 <= {r['O3_upper']:.4f} ({r['O3_gap_percent']:.1f} %); quick {q['seconds']:.1f} s, "
-                  f"O3 <= {q['O3_upper']:.4f} ({q['O3_gap_percent']:.1f} %)")
+        if "full_certificate" in r:
+            q = r["full_certificate"]
+            con = (f", O3 under O1 >= O1s <= {q['O3_upper_constrained']:.4f} ({q['O3_constrained_gap_percent']:.1f} %)"
+                   if q.get("O3_constrained_gap_percent") is not None else "")
+            print(f"  {r['problem']} {r['N']:,} (BLAS {r['blas_threads']}): quick {r['timings'].get('certificate', 0):.1f} s, "
+                  f"O3 <= {r['O3_upper']:.4f} (gap {r['O3_gap_percent']:.1f} %); full {q['seconds']:.1f} s, "
+                  f"O3 <= {q['O3_upper']:.4f} ({q['O3_gap_percent']:.1f} %){con}")
     for r in results:
         if "covers" in r and r.get("covers"):
             print(f"\ncertificate of {r['problem']} {r['N']:,} covers: {r['covers']}\n  note: {r['note']}")

@@ -516,7 +516,9 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st, executor=None):
 
 
 def _stage_certificate(problem, pool, s, n, o1_min, ex, Q, idx, off_grid):
-    # Over the whole pool (its blocks streamed in chunks); D also from the design's grid exchange result.
+    # Over the whole pool (its blocks streamed in chunks); the relaxed designs start from the pool design
+    # the exchange found (a good, nonsingular start: the bounds after a fixed number of iterations are
+    # then tight); D also from that design.
     return _certify(pool, n, information(problem.model.jacobian_batch(Q)), idx["O3"], idx["O1"],
                     M_refs=[pool.M(ex.indices)], pool_label=pool.describe(), off_grid=off_grid,
-                    pool_scope=pool.scope())
+                    pool_scope=pool.scope(), start=ex.indices)
