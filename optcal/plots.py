@@ -19,6 +19,8 @@ function                               shows (paper figure)
 :func:`plot_study`                     13–16 in one figure
 :func:`plot_plan`                      a measurement plan: joint angles along the sequence before / after
                                        ordering, and the cumulative travel (:func:`optcal.order_plan`)
+:func:`plot_validation`                position errors on validation configurations before / after
+                                       calibration, mean and max marked (:func:`optcal.validate`)
 =====================================  ==================================================================
 
 Lines and markers carry labels (``"O1 mean"``, ``"n"``, ``"O1_min"``, a design's name, …) so that a
@@ -31,8 +33,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
-           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_plan", "save_figure",
-           "figure_png"]
+           "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_plan", "plot_validation",
+           "save_figure", "figure_png"]
 
 class OptcalFigure(Figure):
     """A matplotlib Figure that shows itself in Jupyter (``_repr_png_``) without a pyplot backend."""
@@ -277,7 +279,11 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
     model = problem.model
     p = model.nominal if p is None else np.asarray(p, dtype=float)
     origins = [np.array(model.origins(qi, p)) for qi in q]
-    reach = max(float(np.abs(np.concatenate([o.ravel() for o in origins])).max()), 1e-3)
+    # axes centred on the drawn points (a robot far from the measurement frame's origin, e.g. seen from a
+    # tracker 2.5 m away, would otherwise be a speck), the same cube for every configuration
+    points = np.concatenate([o.reshape(3, -1) for o in origins], axis=1)
+    centre = 0.5 * (points.max(axis=1) + points.min(axis=1))
+    reach = max(0.55 * float((points.max(axis=1) - points.min(axis=1)).max()), 1e-3)
     n = len(q)
     cols = min(columns, n)
     rows = -(-n // cols)
@@ -290,9 +296,9 @@ def plot_design_robot(problem, q, p=None, *, columns=5, title=None):
         for axis, colour in zip(range(3), ("r", "g", "b")):  # the end-effector frame
             end = T[:3, 3] + 0.25 * reach * T[:3, axis]
             ax.plot([T[0, 3], end[0]], [T[1, 3], end[1]], [T[2, 3], end[2]], color=colour, lw=1)
-        ax.set_xlim(-reach, reach)
-        ax.set_ylim(-reach, reach)
-        ax.set_zlim(-reach, reach)
+        ax.set_xlim(centre[0] - reach, centre[0] + reach)
+        ax.set_ylim(centre[1] - reach, centre[1] + reach)
+        ax.set_zlim(centre[2] - reach, centre[2] + reach)
         ax.set_box_aspect((1, 1, 1))
         ax.tick_params(labelsize=5)
         unit = "°" if all(j.kind == "revolute" for j in problem.robot.joints) else ""
@@ -475,6 +481,61 @@ def plot_plan(plan, *, title=None):
     ax_c.grid(alpha=0.3)
     ax_c.legend(fontsize=8)
     fig.suptitle(title or f"{plan.problem}: measurement plan, {plan.n} configurations ({plan.n_distinct} distinct)")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# validation
+
+
+def plot_validation(result, *, title=None):
+    """Position errors on validation configurations before and after calibration (:func:`optcal.validate`).
+
+    Parameters
+    ----------
+    result : ValidationResult
+
+    Returns
+    -------
+    Figure
+        Axes 0: histograms of the errors before (label ``"before"``) and after (``"after"``) calibration on
+        log-spaced bins (log error axis [mm]), with vertical lines at each one's mean (``"before mean"``,
+        ``"after mean"``, dashed) and max (``"before max"``, ``"after max"``, dotted). Axes 1: the errors
+        sorted, against the share of configurations with a smaller error (%), log error axis, the mean and
+        max marked as horizontal lines with the same labels.
+    """
+    before = np.asarray(result.error_before_mm, dtype=float)
+    after = np.asarray(result.error_after_mm, dtype=float)
+    positive = np.concatenate([before[before > 0], after[after > 0]])
+    lo = float(positive.min()) if positive.size else 1e-6
+    hi = float(positive.max()) if positive.size else 1.0
+    lo, hi = lo / 1.5, max(hi * 1.5, lo * 10)
+    bins = np.geomspace(lo, hi, 50)
+    fig = OptcalFigure(figsize=(12, 4.6), layout="constrained")
+    ax_h, ax_s = fig.subplots(1, 2)
+    share = (np.arange(1, before.size + 1) - 0.5) / before.size * 100
+    for errors, label, color in ((before, "before", "tab:red"), (after, "after", "tab:blue")):
+        summary = result.before if label == "before" else result.after
+        ax_h.hist(np.clip(errors, lo, hi), bins=bins, color=color, alpha=0.55, label=label)
+        ax_h.axvline(summary["mean"], color=color, ls="--", lw=1.5, label=f"{label} mean")
+        ax_h.axvline(summary["max"], color=color, ls=":", lw=1.5, label=f"{label} max")
+        ax_s.plot(share[:errors.size], np.sort(errors), color=color, lw=1.5, label=label)
+        ax_s.axhline(summary["mean"], color=color, ls="--", lw=1, label=f"{label} mean")
+        ax_s.axhline(summary["max"], color=color, ls=":", lw=1, label=f"{label} max")
+    ax_h.set_xscale("log")
+    ax_h.set(xlabel="position error [mm]", ylabel="configurations")
+    ax_h.set_title(f"mean {result.before['mean']:.3g} → {result.after['mean']:.3g} mm, "
+                   f"max {result.before['max']:.3g} → {result.after['max']:.3g} mm", fontsize=10)
+    ax_h.legend(fontsize=7)
+    ax_h.grid(alpha=0.3, which="both")
+    ax_s.set_yscale("log")
+    ax_s.set(xlabel="configurations with a smaller error [%]", ylabel="position error [mm] (sorted)",
+             xlim=(0, 100))
+    ax_s.legend(fontsize=7, loc="upper left")
+    ax_s.grid(alpha=0.3, which="both")
+    against = "measured" if result.source == "measurements" else "true"
+    fig.suptitle(title or f"{result.problem}: position error on {result.n} validation configurations "
+                          f"(predicted vs {against}), before and after calibration")
     return fig
 
 

@@ -25,16 +25,6 @@ _JOINT_PARAMS, _TABLE_PARAMS, _FRAME_PARAMS, _UNITS = JOINT_PARAMS, TABLE_PARAMS
 _finite = _checks.finite
 
 
-def _vector3(value, what):
-    try:
-        values = tuple(value)
-    except TypeError:
-        raise OptcalError(f"{what} must be three numbers, got {value!r}") from None
-    if len(values) != 3:
-        raise OptcalError(f"{what} must be three numbers, got {len(values)}")
-    return tuple(_finite(v, what) for v in values)
-
-
 MAX_GRID_VALUES = 1_000_000
 """Most candidate values one joint's grid may have (:meth:`Joint.grid`)."""
 
@@ -92,7 +82,7 @@ class Joint:
         for name in _TABLE_PARAMS:
             object.__setattr__(self, name, _finite(getattr(self, name), f"joint parameter {name}"))
         for name in ("xyz", "rpy", "axis"):
-            object.__setattr__(self, name, _vector3(getattr(self, name), f"joint {name}"))
+            object.__setattr__(self, name, _checks.vector3(getattr(self, name), f"joint {name}"))
         if self.convention == "urdf":
             if any(getattr(self, name) != 0.0 for name in _TABLE_PARAMS):
                 raise OptcalError("urdf joints have no alpha, a, theta, d, beta: give xyz, rpy and axis")
@@ -178,7 +168,7 @@ class Frame:
         for name in _FRAME_PARAMS:
             object.__setattr__(self, name, _finite(getattr(self, name), f"frame parameter {name}"))
         for name in ("xyz", "rpy"):
-            object.__setattr__(self, name, _vector3(getattr(self, name), f"frame origin {name}"))
+            object.__setattr__(self, name, _checks.vector3(getattr(self, name), f"frame origin {name}"))
 
     @property
     def has_origin(self):
@@ -321,6 +311,10 @@ class Problem:
         Smallest and largest configuration-set sizes studied (the paper's n_L and n_M).
     source : str
         Where the numbers come from.
+    cell : optcal.Cell, optional
+        The measurement cell (tracker range, floor, acceptance cone, cell joint limits, configuration
+        separation, collision geometry; see :mod:`optcal.cell`): the candidate pool and every design stage
+        respect it. None: only the joint limits.
     """
 
     name: str
@@ -331,6 +325,7 @@ class Problem:
     n_min: int | None = None
     n_max: int = 50
     source: str = ""
+    cell: object = None
 
     def __post_init__(self):
         if not isinstance(self.robot, Robot):
@@ -366,6 +361,12 @@ class Problem:
             raise OptcalError(f"n_max = {self.n_max} is below n_min = {n_min}")
         object.__setattr__(self, "n_min", int(n_min))
         object.__setattr__(self, "n_max", int(self.n_max))
+        if self.cell is not None:
+            from .cell import Cell
+
+            if not isinstance(self.cell, Cell):
+                raise OptcalError(f"problem cell must be an optcal.Cell or None, got {type(self.cell).__name__}")
+            self.cell.validate(self)
 
     def replace(self, **changes):
         """A copy with some fields changed (validated again)."""

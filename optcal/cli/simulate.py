@@ -11,14 +11,15 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json, write_outputs
 from ..problem import deg
-from ._common import (SEED, add_json_argument, add_pool_argument, add_problem_argument, integer, plot_output,
-                      pool_from_args, problem_from_args)
+from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
+                      integer, plot_output, pool_from_args, problem_from_args)
 from .measure import add_error_arguments, add_noise_arguments
 
 
 def register(sub):
     p = sub.add_parser("simulate", help="Monte-Carlo calibration study of designs (paper Figures 10-16)")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--designs", nargs="+", default=[], metavar="FILE",
                    help="design JSON files (configurations_deg) or CSVs of joint angles in degrees")
     p.add_argument("--random", nargs="+", type=integer(minimum=1), default=[], metavar="N",
@@ -97,6 +98,7 @@ def run(args):
     sizes = _sizes(args.sizes, problem) if args.sweep else None
     common = dict(runs=args.runs, n_validation=args.validation, rng=args.seed, workers=args.workers,
                   noise=args.noise, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot, sigma_enc=args.sigma_enc,
+                  sigma_pos_ppm=args.sigma_ppm,
                   angle_error=args.angle_error * deg, length_error=args.length_error,
                   error_distribution=args.error_distribution, method=args.method, weighting=args.weighting,
                   progress=sys.stderr.isatty() and not args.json)
@@ -124,7 +126,8 @@ def run(args):
     if study is not None:
         s = study.settings
         out.append(f"{problem.name}: {args.runs} runs, {args.validation} validation configurations, noise "
-                   f"sigma_pos {s['sigma_pos']:g} m, sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
+                   f"sigma_pos {s['sigma_pos']:g} m" + (f" + {s['sigma_pos_ppm']:g} ppm" if s['sigma_pos_ppm'] else "")
+                   + f", sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
                    f"errors {args.angle_error:g} deg / {args.length_error:g} m ({args.error_distribution}), "
                    f"{args.method}, weighting {args.weighting}, seed {args.seed}")
         out.append(study.table())

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from ..errors import OptcalError
-from ._common import (SEED, add_json_argument, add_pool_argument, add_problem_argument, emit, integer, number,
-                      plot_output, pool_from_args, problem_from_args, table)
+from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument, emit,
+                      integer, number, plot_output, pool_from_args, problem_from_args, table)
 
 
 def register(sub):
     p = sub.add_parser("size", help="choose the number of configurations (O1 convergence of random sets)")
     add_problem_argument(p)
+    add_measurement_argument(p)
     p.add_argument("--sets", type=integer(minimum=1), default=None, metavar="K",
                    help="random sets per size (default 30; 1 = the paper's single draw)")
     p.add_argument("--threshold", type=number(), default=None, metavar="T",
@@ -52,10 +53,12 @@ def run(args):
     if plot_path is not None:
         plot(r, plot_path, problem.name)
     vp = size_spread(pool, vp_sizes, n_sets=50, rng=args.seed) if vp_sizes else {}
-    data = {"problem": problem.name, "pool": pool.describe(), **r.to_dict(),
+    data = {"problem": problem.name, "measurement": problem.measurement, "m": problem.n_params,
+            "pool": pool.describe(), **r.to_dict(),
             "V_P": {str(h): {"O1_percent": v["V_P_O1"], "O3_percent": v["V_P_O3"]} for h, v in vp.items()}}
     rows = [[int(h), f"{a:.4f}", f"{b:.4f}"] for h, a, b in zip(r.sizes, r.o1_mean, r.o3_mean)]
-    text = (f"problem {problem.name}: n = {r.n}, O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
+    text = (f"problem {problem.name} ({problem.measurement} measurement, m = {problem.n_params}): n = {r.n}, "
+            f"O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
             f"pool: {pool.describe()}\n"
             f"rule: {r.rule}\n\n" + table(rows, ["h", "O1 mean", "O3 mean"]))
     if vp:

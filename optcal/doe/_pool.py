@@ -686,21 +686,26 @@ class Pool:
         What the pool is, for :meth:`describe` (default: the grid, or "user pool" for a given Q).
     kind : {"grid", "sample", "sobol", "user"}, optional
         Where the configurations come from (default: "grid" without Q, else "user"); :meth:`scope`.
+    constrained : bool
+        Keep only the candidates that meet the problem's cell and are free of self-collision
+        (:func:`optcal.cell.filter_pool`; ``filtering`` records what each constraint removed). Default True.
 
     Attributes
     ----------
-    Q : ndarray (N, d)      configurations [rad]
+    Q : ndarray (N, d)      configurations [rad] (those the cell kept)
     size, n_rows, m : int   N, q, m
     storage : str           "float64", "float32", "recompute" (or "given" for J passed in)
     source : Blocks         read access for the design kernels (exact float64 blocks: :meth:`blocks`)
+    filtering : dict        what the cell and the self-collision check removed (None: not filtered)
 
     Raises
     ------
     OptcalError
-        When the pool does not fit the memory budget (the message gives its size and what to do).
+        When the pool does not fit the memory budget (the message gives its size and what to do), or the
+        cell leaves no candidate.
     """
 
-    def __init__(self, problem, Q=None, J=None, *, storage="auto", label=None, kind=None):
+    def __init__(self, problem, Q=None, J=None, *, storage="auto", label=None, kind=None, constrained=True):
         self.problem = problem
         self.kind = kind or ("grid" if Q is None else "user")
         q, m, d = problem.n_rows, problem.n_params, problem.n_joints
@@ -709,24 +714,35 @@ class Pool:
             N = problem.pool_size
             grid = ", ".join(dict.fromkeys(_steps(problem)))
             what = f"the candidate pool of {problem.name!r} (grid step {grid})"
-            chosen = plan_storage(N, q, m, d, storage, what=what) if J is None else "given"
+            if J is None:  # refuse before the grid is built when even its configurations do not fit
+                plan_storage(N, q, m, d, "recompute" if storage == "auto" else storage, what=what)
             Q = problem.candidates()
         else:
             Q = np.asarray(Q, dtype=float)
             if Q.ndim != 2 or Q.shape[1] != d:
                 raise OptcalError(f"pool configurations must have shape (N, {d}), got {Q.shape}")
             what = f"the candidate pool of {problem.name!r}"
-            chosen = plan_storage(Q.shape[0], q, m, d, storage, what=what) if J is None else "given"
+        if J is not None:
+            J = np.asarray(J, dtype=float)
+            if J.shape[0] != Q.shape[0]:
+                raise OptcalError(f"{J.shape[0]} Jacobian blocks for {Q.shape[0]} configurations")
+        self.filtering = None
+        if constrained:
+            from ..cell import filter_pool
+
+            keep, self.filtering = filter_pool(problem, Q)
+            if not keep.all():
+                Q = Q[keep]
+                J = None if J is None else J[keep]
         self.Q = np.ascontiguousarray(Q, dtype=float)
         self._label = label
         N = self.Q.shape[0]
         if N == 0:
             raise OptcalError("the candidate pool is empty")
+        chosen = plan_storage(N, q, m, d, storage, what=what) if J is None else "given"
         self.storage = chosen
         if J is not None:
             self.source = ArrayBlocks(np.ascontiguousarray(J, dtype=float))
-            if self.source.shape[0] != N:
-                raise OptcalError(f"{self.source.shape[0]} Jacobian blocks for {N} configurations")
         elif chosen == "recompute":
             self.source = _RecomputedBlocks(self.Q, problem.model, q, m)
         else:
@@ -760,13 +776,19 @@ class Pool:
         return information(self.blocks(np.sort(np.asarray(idx, dtype=int))))
 
     def describe(self):
-        """What the pool is, in words (its source, size and, for compact storage, how blocks are kept)."""
+        """What the pool is, in words (its source, size, what the cell removed and, for compact storage, how
+        the blocks are kept)."""
         if self._label is not None:
             text = self._label
         elif self._is_grid():
             text = f"grid pool of {self.size} candidate configurations (grid step {', '.join(dict.fromkeys(_steps(self.problem)))})"
         else:
             text = f"user pool of {self.size} candidate configurations"
+        f = self.filtering
+        if f is not None and f["kept"] < f["candidates"]:
+            by = " and ".join(w for w, on in (("the cell", any(k != "self-collision" and v for k, v in f["removed"].items())),
+                                              ("the self-collision check", f["removed"].get("self-collision"))) if on)
+            text += f"; {f['kept']} of {f['candidates']} left by {by}"
         if self.storage == "float32":
             text += "; Jacobian blocks stored in float32"
         return text

@@ -59,7 +59,7 @@ from ._pool import (ArrayBlocks, _update_terms, add_lmin_exact, as_blocks, beats
 from .criteria import make_criterion
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
-           "detmax", "exchange_design", "random_subset", "INIT_METHODS"]
+           "detmax", "exchange_design", "random_subset", "separated", "INIT_METHODS"]
 
 INIT_METHODS = ("incremental", "decreasing", "random")
 
@@ -187,7 +187,8 @@ def _best_scored(src, M, crit, mask, logdet_min, stats):
     return best_i, best_v
 
 
-def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None):
+def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None,
+                  allowed=None):
     """The best candidate to add to the set ``S``.
 
     Parameters
@@ -201,6 +202,8 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     prune : bool                       O3 only: Rayleigh–Ritz bounds (False: exact λmin of every candidate)
     p : int                            Rayleigh–Ritz subspace dimension
     stats : dict, optional             counters ``evaluated`` and ``scored`` are added to it
+    allowed : ndarray of bool (N,)     candidates that may be added (default all; e.g. those at least the
+                                       minimum separation away from every member, :func:`separated`)
 
     Returns
     -------
@@ -211,7 +214,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     crit = make_criterion(criterion, W)
     src = as_blocks(J)
     N = src.size
-    mask = np.ones(N, dtype=bool)
+    mask = np.ones(N, dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
     constrained = np.isfinite(logdet_min)
@@ -336,13 +339,46 @@ def _random_start(method, N, n, rng, n_start, n_start_decreasing):
     return np.sort(rng.choice(N, size=n, replace=False))
 
 
-def _complete_incremental(J, n, start):
+def separated(Q, S, delta):
+    """Candidates (rows of Q, (N, d)) at least ``delta`` [rad, m] from every member of ``S``: bool (N,)."""
+    ok = np.ones(Q.shape[0], dtype=bool)
+    for i in np.asarray(S, dtype=int):
+        ok &= np.einsum("kj,kj->k", Q - Q[i], Q - Q[i]) >= delta * delta * (1 - 1e-9)
+    return ok
+
+
+def _spread(J, S, n, separation):
+    """The set S with members closer than the minimum separation replaced (greedy O1 additions), n kept.
+
+    ``separation = (Q, delta)`` (pool configurations (N, d), minimum separation [rad, m]) or None (S as it is).
+    """
+    if separation is None:
+        return S
+    Q, delta = separation
+    kept = []
+    for i in np.asarray(S, dtype=int):   # keep the members that are far enough from those kept before them
+        if all(np.sum((Q[i] - Q[k]) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
+            kept.append(int(i))
+    crit = make_criterion("D")
+    while len(kept) < n:
+        i, _ = best_addition(J, kept, information(as_blocks(J).exact(np.array(kept, dtype=int))), crit,
+                             allowed=separated(Q, kept, delta))
+        if i is None:
+            raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
+        kept.append(i)
+    return np.sort(np.array(kept, dtype=int))
+
+
+def _complete_incremental(J, n, start, separation=None):
     src = as_blocks(J)
-    S = list(start)
+    S = list(_spread(src, start, len(start), separation))
     M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
     while len(S) < n:
-        i, _ = best_addition(src, S, M, crit)
+        allowed = None if separation is None else separated(separation[0], S, separation[1])
+        i, _ = best_addition(src, S, M, crit, allowed=allowed)
+        if i is None:
+            raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
         S.append(i)
         Ji = src.exact([i])[0]
         M = M + Ji.T @ Ji
@@ -389,12 +425,13 @@ def _feasible(M, thr, crit):
     return F is not None and F.logdet >= thr
 
 
-def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000):
+def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_iter=1000, separation=None):
     """Run the exchange from the initial set ``S0`` (pool indices) to convergence.
 
     ``J`` is an array of blocks (N, q, m) or a Pool; ``criterion`` and ``W`` as in :func:`best_addition`;
-    ``o1_min`` (O1ˢ, None or 0 for none) constrains every criterion. Returns an :class:`ExchangeResult`.
-    See the module docstring for the rules.
+    ``o1_min`` (O1ˢ, None or 0 for none) constrains every criterion; ``separation = (Q, delta)`` (pool
+    configurations (N, d), minimum separation [rad, m]): a candidate closer than delta to a member is never
+    added. Returns an :class:`ExchangeResult`. See the module docstring for the rules.
     """
     crit = make_criterion(criterion, W)
     d_crit = make_criterion("D")
@@ -408,7 +445,9 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit)
         phase = crit if feasible else d_crit
-        a, _ = best_addition(src, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats)
+        allowed = None if separation is None else separated(separation[0], S, separation[1])
+        a, _ = best_addition(src, S, M, phase, thr_n1 if feasible else -math.inf, prune=prune, p=p, stats=stats,
+                             allowed=allowed)
         if a is None:
             break
         S1 = np.sort(np.append(S, a))
@@ -470,16 +509,17 @@ def check_o1_min(o1_min):
     return value
 
 
-def _one_try(J, n, o1_min, criterion, W, method, start, prune, p):
+def _one_try(J, n, o1_min, criterion, W, method, start, prune, p, separation=None):
     """One try (the unit sent to an executor): the initial set completed from its random ``start`` by
-    ``method``, then the exchange. Deterministic: the try's random draw happened before (in try order)."""
+    ``method``, then the exchange. Deterministic: the try's random draw happened before (in try order).
+    ``separation = (Q, delta)``: the initial set is spread and the exchange keeps members delta apart."""
     if method == "incremental":
-        S0 = _complete_incremental(J, n, start)
+        S0 = _complete_incremental(J, n, start, separation)
     elif method == "decreasing":
-        S0 = _complete_decreasing(J, n, start)
+        S0 = _spread(J, _complete_decreasing(J, n, start), n, separation)
     else:
-        S0 = start
-    res = detmax(J, S0, o1_min, criterion, W=W, prune=prune, p=p)
+        S0 = _spread(J, start, n, separation)
+    res = detmax(J, S0, o1_min, criterion, W=W, prune=prune, p=p, separation=separation)
     res.init = method
     return res
 
@@ -496,7 +536,7 @@ def _share(executor, J):
 
 def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
                     n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None,
-                    executor=None, screen=None):
+                    executor=None, separation=None, screen=None):
     """Several tries of initial set + exchange; the best result is kept.
 
     A try's only random choice is the random start of its initial set; these are drawn here, in try
@@ -521,6 +561,8 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
         serial. With Dask, ``J`` is scattered to every worker once; with other executors it is pickled
         with every try. The tries' blocks must be an array in memory (a float64 pool, or a screening
         sub-sample).
+    separation : (Q, delta), optional   pool configurations (N, d) and the minimum separation [rad, m] of the
+                                        design's configurations (None: distinct pool indices only)
     screen : int, optional              pools larger than this: the tries run on a seeded random sub-sample
                                         of ``screen`` candidates, then one exchange over the whole pool
                                         starts from the best design found (``result.screening`` says so)
@@ -558,15 +600,16 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     if screen is not None and screen < N:
         sub = np.sort(rng.choice(N, size=screen, replace=False))
         work = src.subset(sub)
+        work_separation = None if separation is None else (np.asarray(separation[0])[sub], separation[1])
     else:
-        sub, work = None, src
+        sub, work, work_separation = None, src, separation
     methods = [init[t % len(init)] for t in range(n_tries)]
     starts = [_random_start(method, work.size, n, rng, n_start, n_start_decreasing) for method in methods]
     executor = _checks.executor(executor)
     if executor is None:
         results = []
         for method, start in zip(methods, starts):
-            results.append(_one_try(work, n, o1_min, crit, None, method, start, prune, p))
+            results.append(_one_try(work, n, o1_min, crit, None, method, start, prune, p, work_separation))
             if progress is not None:
                 progress()
     else:
@@ -578,7 +621,8 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
                               "without an executor, or screen it (screen=...) so that the tries run on a sub-sample")
         shared, handle = _share(executor, work.array)
         W_arg = crit.W if crit.name == "V" else None
-        futures = [executor.submit(_one_try, shared, n, o1_min, crit.name, W_arg, method, start, prune, p)
+        futures = [executor.submit(_one_try, shared, n, o1_min, crit.name, W_arg, method, start, prune, p,
+                                   work_separation)
                    for method, start in zip(methods, starts)]
         try:
             for _ in concurrent.futures.as_completed(futures):
@@ -600,7 +644,7 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
             best = res
     if sub is not None:
         start = sub[best.indices]
-        final = detmax(src, start, o1_min, crit, prune=prune, p=p)
+        final = detmax(src, start, o1_min, crit, prune=prune, p=p, separation=separation)
         final.init = best.init
         screening = {"pool": N, "subsample": int(screen), "tries_on_subsample": n_tries,
                      "subsample_best": {"O1": best.o1, "O3": best.o3, "value": best.value,
@@ -617,11 +661,24 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     return best
 
 
-def random_subset(J, n, o1_min=None, rng=None):
-    """A random n-point design from the pool (the paper's random control group)."""
+def random_subset(J, n, o1_min=None, rng=None, separation=None):
+    """A random n-point design from the pool (the paper's random control group); with ``separation = (Q, delta)``
+    the candidates are drawn in random order and kept when at least delta from those kept."""
     src = as_blocks(J)
     N, _, m = src.shape
     rng = np.random.default_rng(rng)
-    S = np.sort(rng.choice(N, size=n, replace=False))
+    if separation is None:
+        S = np.sort(rng.choice(N, size=n, replace=False))
+    else:
+        Q, delta = separation
+        kept = []
+        for i in rng.permutation(N):
+            if all(np.sum((Q[i] - Q[k]) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
+                kept.append(int(i))
+                if len(kept) == n:
+                    break
+        if len(kept) < n:
+            raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
+        S = np.sort(np.array(kept, dtype=int))
     _, lm, ld, o1, o3, ok, _ = _summary(src, S, logdet_threshold(o1_min, n, m))
     return _result(S, lm, ld, o1, o3, ok, init="random")

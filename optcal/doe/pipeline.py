@@ -76,6 +76,10 @@ class DesignSettings:
     ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; the
                                   ``ipopt.`` prefix is added)
     progress : bool               progress bars on stderr (the CLI sets it on a terminal only)
+    min_separation : float or None  smallest Euclidean joint-space distance between two configurations
+                                  [rad, m] kept by every stage; None: the problem cell's
+                                  ``min_separation``, else :data:`optcal.cell.DEFAULT_MIN_SEPARATION` (5°)
+    replicates : bool             allow repeated configurations (min_separation 0)
     screen_above : int or None    pools of more candidates than this are screened (default 300 000;
                                   None: never): the exchange tries run on a seeded random sub-sample of
                                   ``screen_size`` candidates, then one exchange over the whole pool starts
@@ -95,6 +99,8 @@ class DesignSettings:
     certificate: str = "full"
     ipopt_options: dict = field(default_factory=dict)
     progress: bool = False
+    min_separation: float | None = None
+    replicates: bool = False
     screen_above: int | None = 300_000
     screen_size: int = 100_000
 
@@ -116,7 +122,9 @@ class DesignSettings:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
         set_("threshold", threshold)
         set_("certificate", _checks.choice(self.certificate, CERTIFICATE_MODES, "certificate mode"))
-        for flag in ("shrink", "polish", "progress"):
+        if self.min_separation is not None:
+            set_("min_separation", _checks.non_negative(self.min_separation, "min_separation [rad, m]"))
+        for flag in ("shrink", "polish", "progress", "replicates"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise OptcalError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
         if not isinstance(self.ipopt_options, dict) or not all(isinstance(k, str) for k in self.ipopt_options):
@@ -129,6 +137,19 @@ class DesignSettings:
 
     def to_dict(self):
         return dataclasses.asdict(self)
+
+    def separation(self, problem):
+        """The minimum separation [rad, m] this design keeps for ``problem`` (0 with ``replicates``)."""
+        from ..cell import DEFAULT_MIN_SEPARATION
+
+        if self.replicates:
+            return 0.0
+        if self.min_separation is not None:
+            return self.min_separation
+        cell = getattr(problem, "cell", None)
+        if cell is not None and cell.min_separation is not None:
+            return cell.min_separation
+        return DEFAULT_MIN_SEPARATION
 
 
 @dataclass(kw_only=True)
@@ -155,6 +176,9 @@ class DesignResult(Result):
     timings : dict                 seconds per stage
     size_selection : dict or None  n / O1ˢ selection summary when it ran
     settings : dict                the :class:`DesignSettings` used
+    measurement : str or None      the problem's measurement model
+    min_separation : float or None the minimum joint-space separation kept [rad, m]
+    collision : dict or None       whether self-collision was checked (:func:`optcal.collision.collision_status`)
     """
 
     problem: str | None
@@ -171,6 +195,9 @@ class DesignResult(Result):
     timings: dict = field(default_factory=dict)
     size_selection: dict | None = None
     settings: dict = field(default_factory=dict)
+    measurement: str | None = None
+    min_separation: float | None = None
+    collision: dict | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -189,10 +216,13 @@ class DesignResult(Result):
 
         return {
             "problem": self.problem,
+            "measurement": self.measurement,
             "method": self.method,
             "seed": self.seed,
             "n": self.n,
             "n_distinct": int(self.n_distinct),
+            "min_separation": self.min_separation,
+            "self_collision": self.collision,
             "joint_names": list(self.joint_names),
             "configurations_deg": [[float(v) for v in row] for row in self.q_deg],
             "indices": {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5") if k in self.indices},
@@ -261,7 +291,9 @@ class DesignResult(Result):
                    certificate=data.get("certificate"), success=data.get("success", True), status=status,
                    message=data.get("message") or "", nit=nit, stages=data.get("stages") or {},
                    timings=data.get("timings") or {}, size_selection=data.get("size_selection"),
-                   settings=data.get("settings") or {})
+                   settings=data.get("settings") or {}, measurement=data.get("measurement"),
+                   min_separation=data.get("min_separation"),
+                   collision=data.get("self_collision") if isinstance(data.get("self_collision"), dict) else None)
 
 
 def read_design(path, problem=None):
@@ -387,14 +419,16 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
              + (["certificate"] if s.certificate != "none" else []))
     st = _Stages(names, s.progress)
     stages = {}
+    delta = s.separation(problem)
     try:
-        pool = st.run("pool", _stage_pool, problem, pool, rng)
-        stages["pool"] = {"size": pool.size, "description": pool.describe(), "storage": pool.storage}
+        pool = st.run("pool", _stage_pool, problem, pool, s.n_poses, rng)
+        stages["pool"] = _pool_summary(problem, pool)
         n, o1_min, size_info = s.n_poses, s.o1_min, None
         if need_size:
             # Same seed as ``optcal size --seed S``, so both commands select the same n and O1ˢ.
             size_rng = seed if seed is not None else np.random.default_rng(gen.integers(2 ** 63))
             n, o1_min, size_info = st.run("size", _stage_size, problem, pool, s, size_rng)
+        _check_pool_size(problem, pool, n)
         n = check_size(problem, n, pool.size)
         o1_min = o1_min if proposed else None
         ex = st.run("exchange", _stage_exchange, problem, pool, s, n, o1_min, np.random.default_rng(gen.integers(2 ** 63)),
@@ -406,12 +440,15 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         Q, lm, off_grid = pool.Q[ex.indices], ex.lmin, False
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
         if "shrink" in names:
-            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K)
-            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.nit, "replacements": sh.replacements}
-            if sh.lmin > lm:
+            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K, min_separation=delta)
+            broken = _fits(problem, sh.Q, delta)
+            stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "rounds": sh.nit, "replacements": sh.replacements,
+                                **({"rejected": broken} if broken else {})}
+            if sh.lmin > lm and not broken:
                 Q, lm, off_grid = sh.Q, sh.lmin, True
         if "polish" in names:
-            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options)
+            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options,
+                        min_separation=delta)
             stages["polish"] = {"O1": po.o1, "O3": po.o3, "improved": po.improved, "ipopt_status": po.ipopt_status,
                                 "ipopt_success": po.success, "iterations": po.nit, "message": po.message}
             if po.improved:
@@ -431,10 +468,14 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     if o1_min is not None and idx["O1"] < o1_min * (1 - 1e-9):
         success, status = False, -3
         messages.append(f"O1 = {idx['O1']:.6g} is below O1_min = {o1_min:.6g}")
+    broken = _fits(problem, Q, delta)
+    if broken:  # cannot happen: every stage result is checked; never return such a design silently
+        raise OptcalError(f"internal error: the design breaks its constraints ({'; '.join(broken)})")
     return DesignResult(problem=problem.name, method=s.method, seed=seed, n=n, joint_names=problem.joint_names,
                         Q=Q, indices=idx, o1_min=o1_min, certificate=cert, success=success, status=status,
                         message="; ".join(messages), nit=ex.nit, stages=stages, timings=st.timings,
-                        size_selection=size_info, settings=s.to_dict())
+                        size_selection=size_info, settings=s.to_dict(), measurement=problem.measurement,
+                        min_separation=delta, collision=stages["pool"]["collision"])
 
 
 def _settings(settings, **overrides):
@@ -449,7 +490,7 @@ def _settings(settings, **overrides):
     return base.replace(**changes) if changes else base
 
 
-def _stage_pool(problem, pool, rng=0):
+def _stage_pool(problem, pool, n=None, rng=0):
     if pool is None:
         pool = Pool(problem)
     elif not isinstance(pool, Pool):
@@ -459,8 +500,51 @@ def _stage_pool(problem, pool, rng=0):
     if pool.problem is not problem and (pool.problem.name, pool.problem.parameters, pool.problem.measurement) != (
             problem.name, problem.parameters, problem.measurement):
         raise OptcalError(f"the candidate pool was made for problem {pool.problem.name!r}, not {problem.name!r}")
-    _check_identifiable(problem, pool)
+    if n is not None:
+        _check_pool_size(problem, pool, n)
+    try:
+        _check_identifiable(problem, pool)
+    except OptcalError as exc:
+        f = pool.filtering
+        if f is None or f["kept"] == f["candidates"]:
+            raise
+        from ..cell import infeasible_message
+
+        raise OptcalError(f"{exc}; the pool is what the cell left: {infeasible_message(f)}") from None
     return pool
+
+
+def _check_pool_size(problem, pool, n):
+    """An n larger than what the cell (and self-collision) left of the pool: say which constraint removed most."""
+    f = pool.filtering
+    if f is not None and f["kept"] < f["candidates"] and isinstance(n, (int, np.integer)) and n > pool.size:
+        from ..cell import infeasible_message
+
+        raise OptcalError(f"problem {problem.name!r}: {infeasible_message(f, n)}")
+
+
+def _pool_summary(problem, pool):
+    """``stages.pool``: the pool's size and what the cell and the self-collision check removed from it."""
+    from ..collision import collision_status
+
+    f = pool.filtering
+    out = {"size": pool.size, "description": pool.describe(), "storage": pool.storage}
+    if f is not None:
+        out.update(candidates=f["candidates"], removed=f["removed"], worst_violation=f["worst"],
+                   collision=f["collision"])
+    else:
+        out["collision"] = collision_status(problem)
+        out["collision"]["note"] = "the pool was given unfiltered (Pool(constrained=False))"
+    if getattr(problem, "cell", None) is not None:
+        out["cell"] = problem.cell.to_dict(problem)
+    return out
+
+
+def _fits(problem, Q, delta):
+    """The reasons why Q breaks the cell, the separation or self-collision ([] when it fits)."""
+    from ..cell import admissible
+
+    return admissible(problem, Q, delta)
 
 
 def _check_identifiable(problem, pool, sample=400):
@@ -493,15 +577,44 @@ def _stage_size(problem, pool, s, rng):
     return n, o1_min, {"n": size.n, "O1_min": o1_min_for(size, n), "rule": size.rule, "plateau": size.plateau}
 
 
+def _separation(problem, pool, delta):
+    """``(Q, delta)`` for the exchange when the pool has two candidates closer than delta, else None.
+
+    Two points of a grid differ by at least one grid step in some joint, so a grid pool needs nothing when its
+    smallest step is at least delta; other pools are checked by nearest neighbours.
+    """
+    if delta <= 0 or pool.size < 2:
+        return None
+    steps = [s for s, g in zip(problem.steps, problem.joint_grids()) if len(g) > 1]
+    if steps and min(steps) >= delta and _on_grid(pool.Q, problem):
+        return None
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(pool.Q).query(pool.Q, k=2)
+    return (pool.Q, delta) if dist[:, 1].min() < delta * (1 - 1e-9) else None
+
+
+def _on_grid(Q, problem):
+    """Every row of Q is a point of the problem's grid (to 1e-9)."""
+    grids = problem.joint_grids()
+    for j, g in enumerate(grids):
+        k = np.clip(np.searchsorted(g, Q[:, j]), 1, max(len(g) - 1, 1)) if len(g) > 1 else np.zeros(len(Q), int)
+        near = np.minimum(np.abs(Q[:, j] - g[k]), np.abs(Q[:, j] - g[k - 1]) if len(g) > 1 else np.inf)
+        if not np.all(near <= 1e-9):
+            return False
+    return True
+
+
 def _stage_exchange(problem, pool, s, n, o1_min, rng, st, executor=None):
+    separation = _separation(problem, pool, s.separation(problem))
     if s.method == "random":
-        return random_subset(pool, n, rng=rng)
+        return random_subset(pool, n, rng=rng, separation=separation)
     bar = st.inner(s.n_tries, "exchange tries")
     screen = s.screen_size if s.screen_above is not None and pool.size > s.screen_above else None
     try:
         ex = exchange_design(pool, n, o1_min, "O3" if s.method == "proposed" else "O1", n_tries=s.n_tries,
                              n_start=problem.n_min, rng=rng, progress=None if bar is None else lambda: bar.update(1),
-                             executor=executor, screen=screen)
+                             executor=executor, separation=separation, screen=screen)
     finally:
         if bar is not None:
             bar.close()
