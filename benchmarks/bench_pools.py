@@ -1,7 +1,8 @@
 """Benchmark of designs on large sampled candidate pools (run by hand: ``python benchmarks/bench_pools.py``).
 
-Cases, each in a fresh subprocess (its wall time, CPU time and peak RSS from ``os.wait4``'s resource usage
-of that child, i.e. ``RUSAGE_CHILDREN`` of one child):
+Cases, each in a fresh subprocess. The table gives the design's wall and CPU time (``time.process_time`` plus
+its compiler children) and the peak RSS when the design is done (``ru_maxrss``); the progress lines give the
+whole child's usage from ``os.wait4`` (``RUSAGE_CHILDREN`` of that one child), extra measurements included:
 
 - ``ur5e`` (6 axes, m = 30) with 10⁵ and 10⁶ uniform random candidates (``sample:N``, seed 0);
 - ``panda`` (7 axes, m = 34) with 10⁶ candidates;
@@ -62,12 +63,20 @@ def run_case(name, N, compare):
     from optcal.doe import certify
     from optcal.doe._pool import information
 
+    import resource
+
     problem = oc.load_problem(name)
+    problem.model.jacobian_batch(np.zeros((1, problem.n_joints)))  # compile (or load) the model first
+    usage = lambda: resource.getrusage(resource.RUSAGE_CHILDREN)  # noqa: E731  (compiler runs, if any)
+    c0, k0 = time.process_time(), usage()
     t0 = time.perf_counter()
     pool = oc.candidate_pool(problem, f"sample:{N}", rng=0)
     t_pool = time.perf_counter() - t0
     r = oc.design(problem, pool=pool, rng=0)
     wall = time.perf_counter() - t0
+    k1 = usage()
+    cpu = time.process_time() - c0 + (k1.ru_utime + k1.ru_stime) - (k0.ru_utime + k0.ru_stime)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     timings = {"sample+Jacobians": t_pool, **r.timings}
     c = r.certificate or {}
     # the pipeline's certificate is certify's default mode (quick); the full mode with the O1 constraint over
@@ -78,7 +87,8 @@ def run_case(name, N, compare):
                    mode="full", o1_min=r.o1_min, M_refs=[pool.M(S)], start=S, pool_label=pool.describe(),
                    off_grid=True, pool_scope=pool.scope())
     t_full = time.perf_counter() - t
-    out = {"problem": name, "N": N, "wall_design": wall, "timings": timings, "n": r.n, "O1_min": r.o1_min,
+    out = {"problem": name, "N": N, "wall_design": wall, "cpu_design": cpu, "peak_mb_design": rss, "timings": timings,
+           "n": r.n, "O1_min": r.o1_min,
            "full_certificate": {"seconds": t_full, "O3_upper": full["O3_upper"],
                                 "O3_gap_percent": full["O3_gap_percent"],
                                 "O3_upper_constrained": full.get("O3_upper_constrained"),
@@ -216,8 +226,8 @@ def spawn(name, N, compare, threads):
 
 
 def table(results):
-    head = ["case", "BLAS", "wall s", "CPU s", "peak MB", "n", "O1", "O3", "O3 bound (gap)", "storage", "strategy",
-            "stages (s)"]
+    head = ["case", "BLAS", "design wall s", "design CPU s", "peak MB", "n", "O1", "O3", "O3 bound (gap)", "storage",
+            "strategy", "stages (s)"]
     rows = []
     for r in results:
         if "error" in r:
@@ -226,8 +236,8 @@ def table(results):
         sc = r["screening"]
         strategy = (f"screened: 6 tries on {sc['subsample']:,}, then {sc['full_pool_exchanges']} exchanges on all"
                     if sc else "6 tries on the whole pool")
-        rows.append([f"{r['problem']} {r['N']:,}", str(r["blas_threads"]), f"{r['wall']:.0f}", f"{r['cpu']:.0f}",
-                     f"{r['peak_mb']:.0f}", str(r["n"]), f"{r['O1']:.4f}", f"{r['O3']:.4f}",
+        rows.append([f"{r['problem']} {r['N']:,}", str(r["blas_threads"]), f"{r['wall_design']:.0f}",
+                     f"{r['cpu_design']:.0f}", f"{r['peak_mb_design']:.0f}", str(r["n"]), f"{r['O1']:.4f}", f"{r['O3']:.4f}",
                      f"{r['O3_upper']:.4f} ({r['O3_gap_percent']:.1f} %)", r["pool"]["storage"], strategy,
                      ", ".join(f"{k} {v:.0f}" for k, v in r["timings"].items())])
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
@@ -257,9 +267,9 @@ def main():
             N = max(1000, int(N * args.scale))
             r = spawn(name, N, compare, threads)
             results.append(r)
-            print(f"  {name} {N:,} (BLAS threads {threads or 'default'}): {r.get('wall', 0):.0f} s wall, "
-                  f"{r.get('cpu', 0):.0f} s CPU, {r.get('peak_mb', 0):.0f} MB, load now {' '.join(_load())}",
-                  flush=True)
+            print(f"  {name} {N:,} (BLAS threads {threads or 'default'}): the whole child process (design, then the "
+                  f"extra measurements) {r.get('wall', 0):.0f} s wall, {r.get('cpu', 0):.0f} s CPU, peak "
+                  f"{r.get('peak_mb', 0):.0f} MB (os.wait4); load now {' '.join(_load())}", flush=True)
     print()
     print(table(results))
     for r in results:

@@ -590,8 +590,12 @@ def _separation(problem, pool, delta):
         return None
     from scipy.spatial import cKDTree
 
-    dist, _ = cKDTree(pool.Q).query(pool.Q, k=2)
-    return (pool.Q, delta) if dist[:, 1].min() < delta * (1 - 1e-9) else None
+    tree = cKDTree(pool.Q)
+    for start in range(0, pool.size, 65536):  # stop at the first close pair (a large sample has one early)
+        dist, _ = tree.query(pool.Q[start:start + 65536], k=2, distance_upper_bound=delta)
+        if dist[:, 1].min() < delta * (1 - 1e-9):
+            return pool.Q, delta
+    return None
 
 
 def _on_grid(Q, problem):
