@@ -38,8 +38,8 @@ _EXPORTS = {
     "validation": ("ValidationResult", "validate"),
     "plan": ("PlanResult", "home_configuration", "order_plan"),
     "export": ("EXPORTERS", "export_plan", "register_exporter"),
-    "doe": ("Pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front", "read_design", "select_size",
-            "size_spread", "validation_configurations"),
+    "doe": ("Pool", "candidate_pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front",
+            "read_design", "select_size", "size_spread", "validation_configurations"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 

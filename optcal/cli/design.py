@@ -9,8 +9,8 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import configurations_csv, to_json, write_outputs
-from ._common import (SEED, add_json_argument, add_measurement_argument, add_problem_argument, integer, number,
-                      outputs, problem_from_args, table)
+from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
+                      integer, number, outputs, pool_from_args, problem_from_args, table)
 
 
 def _count(text):
@@ -83,6 +83,7 @@ def register(sub):
                    help="instead of one design: the (O1, O3) Pareto front of grid designs, sweeping O1s over "
                         "K values (default 6), and the max-O1 design among the best-O3 ones")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_pool_argument(p, "the candidate pool designs are chosen from")
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -110,6 +111,13 @@ def summary(result):
         lines.append(line)
     if d.get("weakest_direction"):
         lines.append(f"weakest direction (column-scaled): {format_direction(d['weakest_direction'])}")
+    pool = d["stages"].get("pool")
+    if pool:
+        lines.append(f"pool: {pool['description']}")
+    screening = d["stages"].get("exchange", {}).get("screening")
+    if screening:
+        lines.append(f"screening: {screening['rule']} ({screening['full_pool_exchanges']} exchanges over the whole "
+                     "pool)")
     if c:
         lines.append(f"certificate ({c.get('mode', 'full')}, {c['pool']}):")
         lines += ["  " + ln for ln in certificate_lines(c)]
@@ -175,8 +183,9 @@ def run(args):
         extra["certificate"] = args.certificate
     if args.min_separation is not None:
         extra["min_separation"] = np.radians(_degrees(args.min_separation))
+    pool = pool_from_args(args, problem)
     result = design(problem, n, o1_min, method, shrink=not args.no_shrink, polish=not args.no_polish,
-                    n_tries=args.tries, rng=args.seed, progress=progress, criterion=args.criterion,
+                    n_tries=args.tries, rng=args.seed, progress=progress, pool=pool, criterion=args.criterion,
                     weighting=args.weighting, noise=args.noise, validation=args.validation, **extra)
     data = result.to_dict()
     text = to_json(data)  # validated (serialisable) before anything is written
@@ -193,10 +202,10 @@ def run_pareto(args, problem, n):
 
     if args.pareto < 1:
         raise OptcalError(f"--pareto needs a positive number of O1s values, got {args.pareto}")
-    pool = Pool(problem)
+    pool = pool_from_args(args, problem)
     n = select_size(pool, rng=args.seed).n if n is None else check_size(problem, n, pool.size)
-    front = pareto_front(pool.J, n, n_points=args.pareto, rng=args.seed, n_tries=args.tries)
-    best, _ = max_o1_at_best_o3(pool.J, n, rng=args.seed, n_tries=args.tries)
+    front = pareto_front(pool, n, n_points=args.pareto, rng=args.seed, n_tries=args.tries)
+    best, _ = max_o1_at_best_o3(pool, n, rng=args.seed, n_tries=args.tries)
     for pt in front:
         pt["configurations_deg"] = [[float(v) for v in row] for row in
                                     np.degrees(pool.Q[pt.pop("indices")])]
@@ -207,7 +216,7 @@ def run_pareto(args, problem, n):
     write_outputs({args.out: text} if args.out else {})
     rows = [[f"{pt['O1_min']:.4f}" if pt["O1_min"] is not None else "-", f"{pt['O1']:.4f}", f"{pt['O3']:.5f}"]
             for pt in front]
-    summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of grid designs ({pool.describe()})\n"
+    summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of designs from the pool ({pool.describe()})\n"
                     + table(rows, ["O1_min", "O1", "O3"])
                     + f"\nmax O1 among designs with the best O3 found: O1 = {best.o1:.4f}, O3 = {best.o3:.5f}")
     sys.stdout.write(text if args.json else summary_text + "\n")

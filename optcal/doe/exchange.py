@@ -32,6 +32,16 @@ Scoring is fast and exact:
   choice (``prune=False`` gives brute force). The O1 constraint is checked (determinant lemma) only for
   the candidates that reach the exact evaluation.
 
+Pools. ``J`` is an array of blocks (N, q, m) or a :class:`~optcal.doe.Pool`. A large pool may keep its
+blocks in float32 (or recompute them on every pass; see :mod:`optcal.doe._pool`): every scan of the pool
+then runs in float64 on converted chunks, the scores from rounded blocks are used with rigorous rounding
+margins only (to rank and prune candidates), and every value that can decide a choice is computed from
+exact float64 blocks recomputed through the compiled model. The choices are those of the float64 pool.
+
+Screening (``screen``, for pools of 10⁵–10⁶ candidates and more): the tries run on a seeded random
+sub-sample of ``screen`` candidates (its blocks exact float64 in memory); the best design found is then
+the start of one exchange over the whole pool.
+
 Separate constraint blocks. With ``J_o1`` the O1 ≥ O1ˢ constraint (and the feasibility phase) is evaluated
 on those blocks instead of ``J``: a criterion on σ-weighted blocks (:func:`optcal.doe.weight_rows`) with
 the paper's O1 of the unweighted ones. Without it both are the same blocks.
@@ -47,8 +57,9 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..results import Result
-from ._pool import (add_lmin_exact, beats, information, logdet_threshold, o1_from_logdet, pd_factor,
-                    rayleigh_ritz_upper, remove_scores, slogdet_pd, update_terms)
+from . import _pool
+from ._pool import (ArrayBlocks, _update_terms, add_lmin_exact, as_blocks, beats, information, logdet_threshold, o1_from_logdet,
+                    pd_factor, rayleigh_ritz_upper, remove_scores, slogdet_pd)
 from .criteria import make_criterion
 
 __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_incremental", "initial_decreasing",
@@ -56,7 +67,6 @@ __all__ = ["ExchangeResult", "best_addition", "best_removal", "initial_increment
 
 INIT_METHODS = ("incremental", "decreasing", "random")
 
-_BIG = 1 << 15  # candidates per chunk for the q×q scoring over the whole pool
 _REL_TIE = 1e-12  # D/A/V removal scores within this relative distance of the best count as ties (D: at least 1e-12)
 
 
@@ -78,6 +88,8 @@ class ExchangeResult(Result):
     tries : list of dict                   per-try summary
     criterion : str                        the criterion maximised ("O3", "D", "A", "V")
     value : float                          its score of M (λmin, log det, −tr M⁻¹ or −tr(W M⁻¹))
+    screening : dict or None               with ``screen``: the sub-sample, its best design and the final
+                                           exchange over the whole pool
     """
 
     indices: np.ndarray
@@ -92,18 +104,20 @@ class ExchangeResult(Result):
     tries: list = field(default_factory=list)
     criterion: str = "O3"
     value: float = math.nan
+    screening: dict | None = None
 
 
 def _tol(M):
     return 1e-10 * max(float(np.trace(M)) / M.shape[0], 1e-300)
 
 
-def _chunked(fn, M, J, **kw):
-    """Apply a per-candidate scoring function over the whole pool in chunks (bounded temporaries)."""
-    N = J.shape[0]
-    if N <= _BIG:
-        return fn(M, J, **kw)
-    return np.concatenate([fn(M, J[s:s + _BIG], **kw) for s in range(0, N, _BIG)])
+def _scan(src, fn, n_out=1):
+    """Apply a per-candidate scoring function ``fn(start, stop, blocks)`` over the whole pool in chunks
+    (bounded temporaries); concatenates its ``n_out`` outputs."""
+    parts = [fn(s, e, Jc) for s, e, Jc in src.chunks()]
+    if n_out == 1:
+        return np.concatenate(parts) if parts else np.empty(0)
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(n_out))
 
 
 def _factor(M):
@@ -114,14 +128,67 @@ def _factor(M):
 
 
 def _logdets(F, J):
-    """log det(M + B_c) for the blocks J (k, q, m) from a :class:`~optcal.doe._pool.Factor` of M."""
-    N = J.shape[0]
-    return np.concatenate([update_terms(F, J[s:s + _BIG], 1.0)[0] for s in range(0, N, _BIG)]) if N else np.empty(0)
+    """log det(M + B_c) for every candidate of ``J`` (array or pool) from a Factor of M (exact blocks)."""
+    src = as_blocks(J)
+    if src.rounding:
+        return np.concatenate([_update_terms(F, src.exact(np.arange(s, min(s + 8192, src.size))), 1.0)[0]
+                               for s in range(0, src.size, 8192)])
+    return _scan(src, lambda s, e, Jc: _update_terms(F, Jc, 1.0)[0])
 
 
 def _pool_logdets(M, J):
     """log det(M + B_c) for every candidate (determinant lemma; against M + εI when M is singular)."""
     return _logdets(_factor(M), J)
+
+
+def _rounding_scale(src, F):
+    """a_c / √‖J_c‖²_F: with ‖J_c − J̃_c‖_F ≤ u‖J_c‖_F, ‖Y_c − Ỹ_c‖_F ≤ u‖J_c‖_F‖L⁻¹‖ (plus float64 round-off)."""
+    return (src.rounding + 1e-13) * float(np.linalg.norm(F.Linv))
+
+
+def _best_scored(src, M, crit, mask, logdet_min, stats):
+    """D, A, V: the best addition by rank-q scores over the pool (exact candidates decide, see module)."""
+    F = _factor(M)
+    N = src.size
+    stats["scored"] = stats.get("scored", 0) + N
+    constrained = np.isfinite(logdet_min)
+    if not src.rounding:
+        vals, ld = _scan(src, lambda s, e, Jc: crit.add_scores(M, Jc, factor=F), 2)
+        ok = mask & np.isfinite(vals)
+        if constrained:
+            ok &= ld >= logdet_min
+        if not np.any(ok):
+            return None, -math.inf
+        v = np.where(ok, vals, -np.inf)
+        i = int(np.argmax(v))
+        return i, float(v[i])
+    scale = _rounding_scale(src, F)
+    vals, ld, mv, mld = _scan(
+        src, lambda s, e, Jc: crit.add_scores_margin(M, Jc, scale * np.sqrt(src.norm2[s:e]), factor=F), 4)
+    ok = mask & np.isfinite(vals)
+    if constrained:
+        ok &= ld + mld >= logdet_min
+    upper = vals + mv
+    rest = np.flatnonzero(ok)
+    best_i, best_v = None, -math.inf
+    batch = 16
+    while rest.size:
+        if best_i is not None:
+            rest = rest[upper[rest] >= best_v]
+        if rest.size > batch:
+            part = np.argpartition(-upper[rest], batch - 1)
+            chunk, rest = rest[part[:batch]], rest[part[batch:]]
+        else:
+            chunk, rest = rest, rest[:0]
+        batch = min(2 * batch, 4096)
+        v, l = crit.add_scores(M, src.exact(chunk), factor=F)
+        v = np.where(np.isfinite(v) & (l >= logdet_min), v, -np.inf)
+        for i, x in zip(chunk.tolist(), v.tolist()):
+            if x > best_v or (x == best_v and best_i is not None and i < best_i):
+                best_i, best_v = i, x
+    if best_i is None or not np.isfinite(best_v):
+        return None, -math.inf
+    return best_i, best_v
 
 
 def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prune=True, p=1, stats=None,
@@ -130,7 +197,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
 
     Parameters
     ----------
-    J : ndarray, shape (N, q, m)       pool Jacobian blocks
+    J : ndarray (N, q, m) or Pool      pool Jacobian blocks
     S : array of int                   current set (pool indices)
     M : ndarray, shape (m, m)          its information matrix
     criterion : str or Criterion       ``"O3"``, ``"D"`` (alias ``"O1"``), ``"A"``, ``"V"`` (any case)
@@ -141,8 +208,8 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     stats : dict, optional             counters ``evaluated`` and ``scored`` are added to it
     allowed : ndarray of bool (N,)     candidates that may be added (default all; e.g. those at least the
                                        minimum separation away from every member, :func:`separated`)
-    J_o1, M_o1 : ndarray, optional     blocks (N, q, m) and information matrix of ``S`` on which the O1
-                                       constraint is evaluated (default: ``J`` and ``M``)
+    J_o1, M_o1 : optional              blocks (N, q, m) (array or pool) and information matrix of ``S`` on
+                                       which the O1 constraint is evaluated (default: ``J`` and ``M``)
 
     Returns
     -------
@@ -151,38 +218,32 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     constraint. Ties go to the smallest pool index.
     """
     crit = make_criterion(criterion, W)
-    N = J.shape[0]
+    src = as_blocks(J)
+    N = src.size
     mask = np.ones(N, dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
     mask[np.asarray(S, dtype=int)] = False
     stats = {} if stats is None else stats
     constrained = np.isfinite(logdet_min)
     if J_o1 is None:
-        J_o1, M_o1 = J, M
-    elif M_o1 is None:
-        M_o1 = information(J_o1[np.asarray(S, dtype=int)])
-    separate = J_o1 is not J
+        csrc, M_o1 = src, M
+    else:
+        csrc = as_blocks(J_o1)
+        if M_o1 is None:
+            M_o1 = information(csrc.exact(np.asarray(S, dtype=int)))
+    separate = csrc is not src
     if crit.name != "O3":
-        F = _factor(M)
-        vals, ld = crit.add_scores(M, J, factor=F)
-        stats["scored"] = stats.get("scored", 0) + N
-        ok = mask & np.isfinite(vals)
-        if constrained:
-            if separate:
-                ld = _pool_logdets(M_o1, J_o1)
-            ok &= ld >= logdet_min
-        if not np.any(ok):
-            return None, -math.inf
-        v = np.where(ok, vals, -np.inf)
-        i = int(np.argmax(v))
-        return i, float(v[i])
+        if separate and constrained:
+            mask &= _pool_logdets(M_o1, csrc) >= logdet_min
+            return _best_scored(src, M, crit, mask, -math.inf, stats)
+        return _best_scored(src, M, crit, mask, logdet_min, stats)
     if constrained and not prune:
-        mask &= _pool_logdets(M_o1, J_o1) >= logdet_min
+        mask &= _pool_logdets(M_o1, csrc) >= logdet_min
         stats["scored"] = stats.get("scored", 0) + N
     cand = np.flatnonzero(mask)
     if cand.size == 0:
         return None, -math.inf
     if not prune:
-        vals = add_lmin_exact(M, J[cand])
+        vals = np.concatenate([add_lmin_exact(M, src.exact(cand[s:s + 8192])) for s in range(0, cand.size, 8192)])
         stats["evaluated"] = stats.get("evaluated", 0) + cand.size
         k = int(np.argmax(vals))  # first maximum = smallest index (cand is sorted)
         return int(cand[k]), float(vals[k])
@@ -190,38 +251,51 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     # that reach the exact evaluation; infeasible ones are skipped, so the result is the brute-force one.
     if constrained:
         F = _factor(M_o1)
-        feasible_of = lambda idx: update_terms(F, J_o1[idx], 1.0)[0] >= logdet_min  # noqa: E731
+        feasible_of = lambda idx: _update_terms(F, csrc.exact(idx), 1.0)[0] >= logdet_min  # noqa: E731
     else:
         feasible_of = None
-    ub = _chunked(rayleigh_ritz_upper, M, J, p=p)
+    eig = np.linalg.eigh(M)
+    ub = _scan(src, lambda s, e, Jc: rayleigh_ritz_upper(M, Jc, p=p, eig=eig))
+    if src.rounding:  # |λ(M + B_c) − λ(M + B̃_c)| ≤ ‖B_c − B̃_c‖₂: the bounds stay bounds
+        ub += src.margins()
     stats["scored"] = stats.get("scored", 0) + N
-    order = cand[np.argsort(-ub[cand], kind="stable")]
+    # Candidates are evaluated exactly in batches of the largest bounds (16, 32, ... 4096); after each
+    # batch those whose bound is below the best exact value (less a tolerance) are dropped, and, when many
+    # remain, those that the inertia test shows cannot reach it. The order of evaluation does not change
+    # the result: every candidate that could beat or tie the best is evaluated.
     tol = _tol(M)
     best_i, best_v = None, -math.inf
-    pos, batch = 0, 16
-    eig = np.linalg.eigh(M)
+    batch = 16
     filtered_at = None
-    while pos < order.size and ub[order[pos]] >= best_v - tol:
-        rest = order[pos:]
-        if best_i is not None and rest.size > 2048 and filtered_at != best_v:
-            filtered_at = best_v
-            # Many survivors of the bound: keep only those that provably reach best_v − δ (inertia
-            # test, q×q), so ties with best_v are still evaluated exactly below.
+    step = _pool._CHUNK
+    rest = cand
+    while rest.size:
+        if best_i is not None:
             rest = rest[ub[rest] >= best_v - tol]
-            beta = best_v - max(1e-7 * abs(best_v), tol)
-            if not np.any(np.isclose(eig[0], beta, rtol=1e-9, atol=0)):
-                keep = np.concatenate([beats(M, J[rest[s:s + _BIG]], beta, eig) for s in range(0, rest.size, _BIG)])
-                stats["scored"] = stats.get("scored", 0) + rest.size
-                order = np.concatenate([order[:pos], rest[keep]])
-                continue
-        chunk = order[pos:pos + batch]
-        pos += batch
+            if rest.size > 256 and filtered_at != best_v:
+                filtered_at = best_v
+                # Many survivors of the bound: keep only those that provably reach best_v − δ (inertia
+                # test, q×q), so ties with best_v are still evaluated exactly below.
+                beta = best_v - max(1e-7 * abs(best_v), tol)
+                if src.rounding:  # rounded blocks: λ̃ > β − margin whenever λ > β
+                    beta -= float(np.max(src.margins()[rest]))
+                if not np.any(np.isclose(eig[0], beta, rtol=1e-9, atol=0)):
+                    keep = np.concatenate([beats(M, src.stored(rest[s:s + step]), beta, eig)
+                                           for s in range(0, rest.size, step)])
+                    stats["scored"] = stats.get("scored", 0) + rest.size
+                    rest = rest[keep]
+                    continue
+        if rest.size > batch:
+            part = np.argpartition(-ub[rest], batch - 1)
+            chunk, rest = rest[part[:batch]], rest[part[batch:]]
+        else:
+            chunk, rest = rest, rest[:0]
         batch = min(2 * batch, 4096)
         if feasible_of is not None:
             chunk = chunk[feasible_of(chunk)]
             if chunk.size == 0:
                 continue
-        vals = add_lmin_exact(M, J[chunk])
+        vals = add_lmin_exact(M, src.exact(chunk))
         stats["evaluated"] = stats.get("evaluated", 0) + chunk.size
         for i, v in zip(chunk.tolist(), vals.tolist()):
             if v > best_v or (v == best_v and i < best_i):
@@ -230,17 +304,20 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
 
 
 def _removal(J, S1, M1, crit, logdet_min, prefer, J_o1=None, M1_o1=None):
+    src = as_blocks(J)
     S1 = np.asarray(S1, dtype=int)
+    JS = src.exact(S1)
     if crit.name == "O3":
-        lm, ld = remove_scores(M1, J[S1])
+        lm, ld = remove_scores(M1, JS)
         score = lm.copy()
     else:
-        score, ld = crit.remove_scores(M1, J[S1], factor=_factor(M1))
+        score, ld = crit.remove_scores(M1, JS, factor=_factor(M1))
         score = score.copy()
         lm = None
-    if J_o1 is not None and J_o1 is not J and np.isfinite(logdet_min):
-        M1_o1 = information(J_o1[S1]) if M1_o1 is None else M1_o1
-        ld = remove_scores(M1_o1, J_o1[S1])[1]
+    if J_o1 is not None and as_blocks(J_o1) is not src and np.isfinite(logdet_min):
+        JS_o1 = as_blocks(J_o1).exact(S1)
+        M1_o1 = information(JS_o1) if M1_o1 is None else M1_o1
+        ld = remove_scores(M1_o1, JS_o1)[1]
     score[~np.isfinite(score)] = -np.inf
     score[ld < logdet_min] = -np.inf
     best = score.max()
@@ -255,7 +332,7 @@ def _removal(J, S1, M1, crit, logdet_min, prefer, J_o1=None, M1_o1=None):
     i = int(prefer) if prefer is not None and prefer in ties else int(ties.min())
     k = int(np.flatnonzero(S1 == i)[0])
     if lm is None:
-        A = M1 - J[i].T @ J[i]
+        A = M1 - JS[k].T @ JS[k]
         lm_k = float(np.linalg.eigvalsh(0.5 * (A + A.T))[0])
     else:
         lm_k = float(lm[k])
@@ -307,7 +384,8 @@ def _spread(J, S, n, separation):
             kept.append(int(i))
     crit = make_criterion("D")
     while len(kept) < n:
-        i, _ = best_addition(J, kept, information(J[kept]), crit, allowed=separated(Q, kept, delta))
+        i, _ = best_addition(J, kept, information(as_blocks(J).exact(np.array(kept, dtype=int))), crit,
+                             allowed=separated(Q, kept, delta))
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
         kept.append(i)
@@ -315,34 +393,37 @@ def _spread(J, S, n, separation):
 
 
 def _complete_incremental(J, n, start, separation=None):
-    S = list(_spread(J, start, len(start), separation))
-    M = information(J[S])
+    src = as_blocks(J)
+    S = list(_spread(src, start, len(start), separation))
+    M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
     while len(S) < n:
         allowed = None if separation is None else separated(separation[0], S, separation[1])
-        i, _ = best_addition(J, S, M, crit, allowed=allowed)
+        i, _ = best_addition(src, S, M, crit, allowed=allowed)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
         S.append(i)
-        M = M + J[i].T @ J[i]
+        Ji = src.exact([i])[0]
+        M = M + Ji.T @ Ji
     return np.sort(np.array(S, dtype=int))
 
 
 def initial_incremental(J, n, rng, n_start):
     """The incremental method: ``n_start`` random candidates, then greedily the one maximising O1, up to n."""
-    return _complete_incremental(J, n, _random_start("incremental", J.shape[0], n, rng, n_start, None))
+    return _complete_incremental(J, n, _random_start("incremental", as_blocks(J).size, n, rng, n_start, None))
 
 
 def initial_decreasing(J, n, rng, n_start):
     """The decreasing method: ``n_start`` random candidates, then remove the one costing least O1, down to n."""
-    return _complete_decreasing(J, n, _random_start("decreasing", J.shape[0], n, rng, None, n_start))
+    return _complete_decreasing(J, n, _random_start("decreasing", as_blocks(J).size, n, rng, None, n_start))
 
 
 def _complete_decreasing(J, n, S):
+    src = as_blocks(J)
     crit = make_criterion("D")
     while S.size > n:
-        M = information(J[S])
-        i, _, _ = best_removal(J, S, M, crit)
+        M = information(src.exact(S))
+        i, _, _ = best_removal(src, S, M, crit)
         if i is None:  # singular big set: drop the last one
             i = int(S[-1])
         S = S[S != i]
@@ -351,13 +432,15 @@ def _complete_decreasing(J, n, S):
 
 def _summary(J, S, logdet_n, crit=None, J_o1=None):
     """(M, λmin, log det, O1, O3, feasible, criterion value); the indices from ``J_o1`` when given."""
-    M = information(J[S])
+    src = as_blocks(J)
+    S = np.asarray(S, dtype=int)
+    M = information(src.exact(S))
     value = math.nan if crit is None else float(crit.value(M))
-    if J_o1 is not None and J_o1 is not J:
-        M = information(J_o1[S])
+    if J_o1 is not None and as_blocks(J_o1) is not src:
+        M = information(as_blocks(J_o1).exact(S))
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
-    n, m = len(S), J.shape[2]
+    n, m = len(S), src.m
     return M, lm, ld, o1_from_logdet(ld, n, m), math.sqrt(max(lm, 0.0)), ld >= logdet_n, value
 
 
@@ -378,47 +461,54 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
            separation=None):
     """Run the exchange from the initial set ``S0`` (pool indices) to convergence.
 
-    ``criterion`` and ``W`` as in :func:`best_addition`; ``o1_min`` (O1ˢ, None or 0 for none) constrains
-    every criterion, evaluated on ``J_o1`` (N, q, m) when given (else on ``J``), as is the feasibility
-    phase; ``separation = (Q, delta)`` (pool configurations (N, d), minimum separation [rad, m]): a
-    candidate closer than delta to a member is never added. Returns an :class:`ExchangeResult` (its O1,
-    O3, λmin and log det from ``J_o1`` when given). See the module docstring for the rules.
+    ``J`` is an array of blocks (N, q, m) or a Pool; ``criterion`` and ``W`` as in :func:`best_addition`;
+    ``o1_min`` (O1ˢ, None or 0 for none) constrains every criterion, evaluated on ``J_o1`` (same kinds as
+    ``J``) when given (else on ``J``), as is the feasibility phase; ``separation = (Q, delta)`` (pool
+    configurations (N, d), minimum separation [rad, m]): a candidate closer than delta to a member is never
+    added. Returns an :class:`ExchangeResult` (its O1, O3, λmin and log det from ``J_o1`` when given). See
+    the module docstring for the rules.
     """
     crit = make_criterion(criterion, W)
     d_crit = make_criterion("D")
+    src = as_blocks(J)
     S = np.sort(np.asarray(S0, dtype=int))
-    n, m = S.size, J.shape[2]
+    n, m = S.size, src.m
     thr_n, thr_n1 = logdet_threshold(o1_min, n, m), logdet_threshold(o1_min, n + 1, m)
-    sep = J_o1 is not None and J_o1 is not J
-    Jc = J_o1 if sep else J
+    csrc = src if J_o1 is None else as_blocks(J_o1)
+    sep = csrc is not src
     stats = {"evaluated": 0, "scored": 0}
     iterations = 0
-    M = information(J[S])
-    Mc = information(Jc[S]) if sep else M
+    M = information(src.exact(S))
+    Mc = information(csrc.exact(S)) if sep else M
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit, Mc)
         allowed = None if separation is None else separated(separation[0], S, separation[1])
         if feasible:
-            a, _ = best_addition(J, S, M, crit, thr_n1, prune=prune, p=p, stats=stats, allowed=allowed,
-                                 J_o1=Jc if sep else None, M_o1=Mc if sep else None)
+            a, _ = best_addition(src, S, M, crit, thr_n1, prune=prune, p=p, stats=stats, allowed=allowed,
+                                 J_o1=csrc if sep else None, M_o1=Mc if sep else None)
         else:  # feasibility phase: maximise log det of the constraint's blocks
-            a, _ = best_addition(Jc, S, Mc, d_crit, -math.inf, prune=prune, p=p, stats=stats, allowed=allowed)
+            a, _ = best_addition(csrc, S, Mc, d_crit, -math.inf, prune=prune, p=p, stats=stats, allowed=allowed)
         if a is None:
             break
         S1 = np.sort(np.append(S, a))
-        M1 = M + J[a].T @ J[a]
-        Mc1 = Mc + Jc[a].T @ Jc[a] if sep else M1
-        if feasible:
-            r, _, _, _, _ = _removal(J, S1, M1, crit, thr_n, a, Jc if sep else None, Mc1 if sep else None)
+        Ja = src.exact([a])[0]
+        M1 = M + Ja.T @ Ja
+        if sep:
+            Jca = csrc.exact([a])[0]
+            Mc1 = Mc + Jca.T @ Jca
         else:
-            r, _, _, _, _ = _removal(Jc, S1, Mc1, d_crit, -math.inf, a)
+            Mc1 = M1
+        if feasible:
+            r, _, _, _, _ = _removal(src, S1, M1, crit, thr_n, a, csrc if sep else None, Mc1 if sep else None)
+        else:
+            r, _, _, _, _ = _removal(csrc, S1, Mc1, d_crit, -math.inf, a)
         if r is None or r == a:
             break  # converged (or, in the feasibility phase, O1ˢ not reached from this start)
         S = S1[S1 != r]
-        M = information(J[S])
-        Mc = information(Jc[S]) if sep else M
+        M = information(src.exact(S))
+        Mc = information(csrc.exact(S)) if sep else M
         iterations += 1
-    _, lm, ld, o1, o3, ok, value = _summary(J, S, thr_n, crit, Jc if sep else None)
+    _, lm, ld, o1, o3, ok, value = _summary(src, S, thr_n, crit, csrc if sep else None)
     return _result(S, lm, ld, o1, o3, ok, nit=iterations, evaluated=stats["evaluated"], scored=stats["scored"],
                    criterion=crit.name, value=value)
 
@@ -495,7 +585,7 @@ def _share(executor, J):
 
 def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, init=("incremental", "decreasing"),
                     n_start=None, n_start_decreasing=None, rng=None, prune=True, p=1, progress=None,
-                    executor=None, J_o1=None, separation=None):
+                    executor=None, J_o1=None, separation=None, screen=None):
     """Several tries of initial set + exchange; the best result is kept.
 
     A try's only random choice is the random start of its initial set; these are drawn here, in try
@@ -504,7 +594,7 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
 
     Parameters
     ----------
-    J : ndarray, shape (N, q, m)        pool Jacobian blocks (weighted by σ if the design is to be)
+    J : ndarray (N, q, m) or Pool       pool Jacobian blocks (weighted by σ if the design is to be)
     n : int                             design size
     o1_min : float or None              O1ˢ: the constraint O1 ≥ O1ˢ (None or 0: none), with any criterion
     criterion : str                     ``"O3"`` (default), ``"D"`` (alias ``"O1"``), ``"A"``, ``"V"``; any case
@@ -518,29 +608,31 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     executor : concurrent.futures.Executor or distributed.Client, optional
         Run the tries there (a process pool, a Dask client or its ``get_executor()``); same result as
         serial. With Dask, ``J`` is scattered to every worker once; with other executors it is pickled
-        with every try.
-    J_o1 : ndarray, shape (N, q, m)     blocks on which O1 ≥ O1ˢ is evaluated (and the initial sets are
+        with every try. The tries' blocks must be an array in memory (a float64 pool, or a screening
+        sub-sample).
+    J_o1 : like ``J``, optional         blocks on which O1 ≥ O1ˢ is evaluated (and the initial sets are
                                         built), e.g. the unweighted blocks of a σ-weighted criterion;
                                         default ``J``
     separation : (Q, delta), optional   pool configurations (N, d) and the minimum separation [rad, m] of the
                                         design's configurations (None: distinct pool indices only)
+    screen : int, optional              pools larger than this: the tries run on a seeded random sub-sample
+                                        of ``screen`` candidates, then one exchange over the whole pool
+                                        starts from the best design found (``result.screening`` says so)
 
     Raises
     ------
     OptcalError
         Unknown criterion (the message lists the valid names), ``"V"`` without ``W``, a bad n, n_tries,
-        O1ˢ or initial-set method.
+        O1ˢ, ``screen`` or initial-set method.
     """
     crit = make_criterion(criterion, W)
-    J = np.asarray(J, dtype=float)
-    if J.ndim != 3:
-        raise OptcalError(f"pool Jacobian blocks must have shape (N, q, m), got {J.shape}")
-    N, q, m = J.shape
+    src = as_blocks(J)
+    N, q, m = src.shape
+    csrc = None
     if J_o1 is not None:
-        J_o1 = np.asarray(J_o1, dtype=float)
-        if J_o1.shape != J.shape:
-            raise OptcalError(f"the O1 constraint's blocks must have the shape of J {J.shape}, got {J_o1.shape}")
-    Jc = J if J_o1 is None else J_o1
+        csrc = as_blocks(J_o1)
+        if csrc.shape != src.shape:
+            raise OptcalError(f"the O1 constraint's blocks must have the shape of J {src.shape}, got {csrc.shape}")
     if crit.name == "V" and crit.W.shape != (m, m):
         raise OptcalError(f"the V criterion's weight W must have shape ({m}, {m}), got {crit.W.shape}")
     n = _whole(n, "n (the number of configurations)")
@@ -554,26 +646,42 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     for method in init:
         if method not in INIT_METHODS:
             raise OptcalError(f"unknown initial-set method {method!r}; expected one of {', '.join(INIT_METHODS)}")
+    if screen is not None:
+        screen = _whole(screen, "screen (the sub-sample size)")
+        if screen < max(n, 2 * m):
+            raise OptcalError(f"screen = {screen} is too small a sub-sample for n = {n} and m = {m}")
     rng = np.random.default_rng(rng)
     n_start = n_start or max(1, math.ceil(m / q))
     n_start_decreasing = n_start_decreasing or max(3 * n, 50)
+    screening = None
+    if screen is not None and screen < N:
+        sub = np.sort(rng.choice(N, size=screen, replace=False))
+        work = src.subset(sub)
+        work_o1 = None if csrc is None else csrc.subset(sub)
+        work_separation = None if separation is None else (np.asarray(separation[0])[sub], separation[1])
+    else:
+        sub, work, work_o1, work_separation = None, src, csrc, separation
     methods = [init[t % len(init)] for t in range(n_tries)]
-    starts = [_random_start(method, N, n, rng, n_start, n_start_decreasing) for method in methods]
+    starts = [_random_start(method, work.size, n, rng, n_start, n_start_decreasing) for method in methods]
     executor = _checks.executor(executor)
     if executor is None:
         results = []
         for method, start in zip(methods, starts):
-            results.append(_one_try(J, n, o1_min, crit, None, method, start, prune, p, J_o1, separation))
+            results.append(_one_try(work, n, o1_min, crit, None, method, start, prune, p, work_o1, work_separation))
             if progress is not None:
                 progress()
     else:
         import concurrent.futures
 
-        shared, handle = _share(executor, J)
-        shared_o1, handle_o1 = (None, None) if J_o1 is None else _share(executor, J_o1)
+        if not isinstance(work, ArrayBlocks) or (work_o1 is not None and not isinstance(work_o1, ArrayBlocks)):
+            raise OptcalError("parallel tries (executor) need the pool's Jacobian blocks in memory in float64; this "
+                              f"pool of {N} candidates keeps them in {getattr(J, 'storage', 'another form')}: run "
+                              "without an executor, or screen it (screen=...) so that the tries run on a sub-sample")
+        shared, handle = _share(executor, work.array)
+        shared_o1, handle_o1 = (None, None) if work_o1 is None else _share(executor, work_o1.array)
         W_arg = crit.W if crit.name == "V" else None
         futures = [executor.submit(_one_try, shared, n, o1_min, crit.name, W_arg, method, start, prune, p,
-                                   shared_o1, separation)
+                                   shared_o1, work_separation)
                    for method, start in zip(methods, starts)]
         try:
             for _ in concurrent.futures.as_completed(futures):
@@ -594,15 +702,30 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
                       "iterations": res.nit, "value": res.value})
         if _better(res, best):
             best = res
+    if sub is not None:
+        start = sub[best.indices]
+        final = detmax(src, start, o1_min, crit, prune=prune, p=p, J_o1=csrc, separation=separation)
+        final.init = best.init
+        screening = {"pool": N, "subsample": int(screen), "tries_on_subsample": n_tries,
+                     "subsample_best": {"O1": best.o1, "O3": best.o3, "value": best.value,
+                                        "feasible": best.feasible, "pool_indices": start.tolist()},
+                     "full_pool_exchanges": final.nit,
+                     "rule": (f"{n_tries} tries on a seeded random sub-sample of {screen} of the {N} candidates, "
+                              "then one exchange over the whole pool from the best design found")}
+        for k in total:
+            total[k] += getattr(final, k)
+        best = final  # the exchange only improves its start
     best.tries = tries
     best.nit, best.evaluated, best.scored = total["nit"], total["evaluated"], total["scored"]
+    best.screening = screening
     return best
 
 
 def random_subset(J, n, o1_min=None, rng=None, separation=None):
     """A random n-point design from the pool (the paper's random control group); with ``separation = (Q, delta)``
     the candidates are drawn in random order and kept when at least delta from those kept."""
-    N, _, m = J.shape
+    src = as_blocks(J)
+    N, _, m = src.shape
     rng = np.random.default_rng(rng)
     if separation is None:
         S = np.sort(rng.choice(N, size=n, replace=False))
@@ -617,5 +740,5 @@ def random_subset(J, n, o1_min=None, rng=None, separation=None):
         if len(kept) < n:
             raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
         S = np.sort(np.array(kept, dtype=int))
-    _, lm, ld, o1, o3, ok, _ = _summary(J, S, logdet_threshold(o1_min, n, m))
+    _, lm, ld, o1, o3, ok, _ = _summary(src, S, logdet_threshold(o1_min, n, m))
     return _result(S, lm, ld, o1, o3, ok, init="random")

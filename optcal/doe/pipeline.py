@@ -110,6 +110,11 @@ class DesignSettings:
                                   [rad, m] kept by every stage; None: the problem cell's
                                   ``min_separation``, else :data:`optcal.cell.DEFAULT_MIN_SEPARATION` (5°)
     replicates : bool             allow repeated configurations (min_separation 0)
+    screen_above : int or None    pools of more candidates than this are screened (default 300 000;
+                                  None: never): the exchange tries run on a seeded random sub-sample of
+                                  ``screen_size`` candidates, then one exchange over the whole pool starts
+                                  from the best design found (``stages.exchange.screening`` reports it)
+    screen_size : int             the sub-sample size of screening (default 100 000)
     """
 
     n_poses: int | None = None
@@ -133,6 +138,8 @@ class DesignSettings:
     progress: bool = False
     min_separation: float | None = None
     replicates: bool = False
+    screen_above: int | None = 300_000
+    screen_size: int = 100_000
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -144,6 +151,9 @@ class DesignSettings:
         set_("K", _checks.whole(self.K, "K (window halvings in set shrinking)", minimum=1))
         set_("n_tries", _checks.whole(self.n_tries, "n_tries (initial-set tries)", minimum=1, maximum=MAX_TRIES))
         set_("n_sets", _checks.whole(self.n_sets, "n_sets (random sets per size)", minimum=1, maximum=MAX_SETS))
+        if self.screen_above is not None:
+            set_("screen_above", _checks.whole(self.screen_above, "screen_above (pool size)", minimum=1))
+        set_("screen_size", _checks.whole(self.screen_size, "screen_size (screening sub-sample)", minimum=100))
         threshold = _checks.finite(self.threshold, "threshold")
         if not 0 < threshold < 1:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
@@ -493,8 +503,9 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         ``criterion="V"``) override it.
     rng : int, Generator or None
         Seed of every random choice.
-    pool : Pool, optional
-        A precomputed candidate pool (default: the problem's grid).
+    pool : Pool or str, optional
+        A candidate pool (:func:`optcal.candidate_pool`), or its source (``"grid"``, ``"sample:N"``,
+        ``"sobol:N"``, a CSV path; sampled with ``rng``'s seed). Default: the problem's grid.
     executor : concurrent.futures.Executor or distributed.Client, optional
         Run the exchange's tries in parallel there (a process pool, a Dask client or its
         ``get_executor()``). Every try has its own seed spawned from ``rng``, so the design is the same
@@ -527,7 +538,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
     delta = s.separation(problem)
     cert_timings = {}
     try:
-        pool = st.run("pool", _stage_pool, problem, pool, s.n_poses)
+        pool = st.run("pool", _stage_pool, problem, pool, s.n_poses, rng)
         stages["pool"] = _pool_summary(problem, pool)
         n, o1_min, size_info = s.n_poses, s.o1_min, None
         if need_size:
@@ -547,6 +558,8 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
                               "tries": ex.tries, "pool_indices": ex.indices.tolist()}
         if crit_name is not None:
             stages["exchange"]["value"] = ex.value
+        if getattr(ex, "screening", None):
+            stages["exchange"]["screening"] = ex.screening
         Q, value, off_grid = pool.Q[ex.indices], ex.value, False
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
         kw = dict(criterion=crit_name, W=crit.W, row_weights=crit.row_weights) if crit_name else {}
@@ -653,8 +666,11 @@ class _Setup:
             self.sigma = s.sigma()
             sp, sr = self.sigma
             self.row_weights = np.array([1.0 / sp] * 3 + ([1.0 / sr] * 3 if problem.n_rows == 6 else []))
-        self.J = pool.J if self.row_weights is None else pool.J * self.row_weights[:, None]
-        self.J_o1 = None if self.row_weights is None else pool.J
+        from ._pool import as_blocks, weighted_blocks
+
+        # the pool's blocks as the exchange reads them (any storage); weighted ones scale the rows as read
+        self.J = as_blocks(pool) if self.row_weights is None else weighted_blocks(pool, self.row_weights)
+        self.J_o1 = None if self.row_weights is None else as_blocks(pool)
         self.noise = s.noise
 
     def validation(self, problem, s, given, rng):
@@ -715,8 +731,16 @@ def _settings(settings, **overrides):
     return base.replace(**changes) if changes else base
 
 
-def _stage_pool(problem, pool, n=None):
-    pool = Pool(problem) if pool is None else pool
+def _stage_pool(problem, pool, n=None, rng=0):
+    if pool is None:
+        pool = Pool(problem)
+    elif not isinstance(pool, Pool):
+        from .candidates import candidate_pool
+
+        pool = candidate_pool(problem, pool, rng=rng)
+    if pool.problem is not problem and (pool.problem.name, pool.problem.parameters, pool.problem.measurement) != (
+            problem.name, problem.parameters, problem.measurement):
+        raise OptcalError(f"the candidate pool was made for problem {pool.problem.name!r}, not {problem.name!r}")
     if n is not None:
         _check_pool_size(problem, pool, n)
     try:
@@ -745,7 +769,7 @@ def _pool_summary(problem, pool):
     from ..collision import collision_status
 
     f = pool.filtering
-    out = {"size": pool.size, "description": pool.describe()}
+    out = {"size": pool.size, "description": pool.describe(), "storage": pool.storage}
     if f is not None:
         out.update(candidates=f["candidates"], removed=f["removed"], worst_violation=f["worst"],
                    collision=f["collision"])
@@ -772,7 +796,7 @@ def _check_identifiable(problem, pool, sample=400):
     """
     N = pool.size
     idx = np.random.default_rng(0).choice(N, size=min(sample, N), replace=False)
-    X = pool.J[np.sort(idx)].reshape(-1, pool.m)
+    X = pool.blocks(np.sort(idx)).reshape(-1, pool.m)
     norms = np.linalg.norm(X, axis=0)
     if np.all(norms > 0):
         s = np.linalg.svd(X / norms, compute_uv=False)
@@ -787,7 +811,7 @@ def _check_identifiable(problem, pool, sample=400):
 
 
 def _stage_size(problem, pool, s, rng):
-    size = select_size(pool.J, n_min=problem.n_min, n_max=problem.n_max, n_sets=s.n_sets, threshold=s.threshold,
+    size = select_size(pool, n_min=problem.n_min, n_max=problem.n_max, n_sets=s.n_sets, threshold=s.threshold,
                        rng=rng)
     n = check_size(problem, size.n, pool.size) if s.n_poses is None else s.n_poses
     o1_min = o1_min_for(size, n) if s.o1_min is None else s.o1_min
@@ -807,8 +831,12 @@ def _separation(problem, pool, delta):
         return None
     from scipy.spatial import cKDTree
 
-    dist, _ = cKDTree(pool.Q).query(pool.Q, k=2)
-    return (pool.Q, delta) if dist[:, 1].min() < delta * (1 - 1e-9) else None
+    tree = cKDTree(pool.Q)
+    for start in range(0, pool.size, 65536):  # stop at the first close pair (a large sample has one early)
+        dist, _ = tree.query(pool.Q[start:start + 65536], k=2, distance_upper_bound=delta)
+        if dist[:, 1].min() < delta * (1 - 1e-9):
+            return pool.Q, delta
+    return None
 
 
 def _on_grid(Q, problem):
@@ -825,19 +853,20 @@ def _on_grid(Q, problem):
 def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit, executor=None):
     separation = _separation(problem, pool, s.separation(problem))
     if s.method == "random":
-        return random_subset(pool.J, n, rng=rng, separation=separation)
+        return random_subset(pool, n, rng=rng, separation=separation)
     bar = st.inner(s.n_tries, "exchange tries")
+    screen = s.screen_size if s.screen_above is not None and pool.size > s.screen_above else None
     try:
         ex = exchange_design(crit.J, n, o1_min, crit.criterion(), n_tries=s.n_tries, n_start=problem.n_min, rng=rng,
                              progress=None if bar is None else lambda: bar.update(1), executor=executor,
-                             J_o1=crit.J_o1, separation=separation)
+                             J_o1=crit.J_o1, separation=separation, screen=screen)
     finally:
         if bar is not None:
             bar.close()
     if s.method == "proposed" and not ex.feasible:
-        ref = exchange_design(pool.J, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
-                              rng=np.random.default_rng(0), executor=executor)
-        bound = o1_upper_bound(pool.J, n, [pool.M(ref.indices), pool.M(ex.indices)])
+        ref = exchange_design(pool, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
+                              rng=np.random.default_rng(0), executor=executor, screen=screen)
+        bound = o1_upper_bound(pool, n, [pool.M(ref.indices), pool.M(ex.indices)])
         certain = " (so no n-point design from the pool can meet it)" if o1_min > bound else ""
         raise OptcalError(f"O1_min = {o1_min:g} cannot be met with n = {n}: the best design found reaches "
                           f"O1 = {ref.o1:.4f}; no design from the pool exceeds O1 = {bound:.4f}{certain}")
@@ -845,7 +874,9 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit, executor=None):
 
 
 def _stage_certificate(problem, pool, s, n, o1_min, ex, J_design, idx, off_grid, crit, timings):
-    """The certificate, started from the grid exchange design, with the O3 bound under O1 ≥ O1ˢ.
+    """The certificate over the whole pool (its blocks streamed in chunks), started from the pool design the
+    exchange found (a good, nonsingular start: the bounds after a fixed number of iterations are then
+    tight), with the O3 bound under O1 ≥ O1ˢ.
 
     The O3, O1 and constrained O3 bounds are of the unweighted rows (comparable with the indices); the
     design's criterion's own bound (A, V; O3 or D when weighted) of its rows.
@@ -858,8 +889,8 @@ def _stage_certificate(problem, pool, s, n, o1_min, ex, J_design, idx, off_grid,
     label = "sigma-weighted rows"
     if crit.sigma is not None:
         label = f"sigma-weighted rows (sigma_pos {crit.sigma[0]:g} m, sigma_rot {crit.sigma[1]:g} rad)"
-    return _certify(pool.J, n, information(J_design), idx["O3"], idx["O1"], mode=s.certificate,
+    return _certify(pool, n, information(J_design), idx["O3"], idx["O1"], mode=s.certificate,
                     o1_min=o1_min if o1_min else None, criterion=name, W=crit.W, start=ex.indices,
-                    pool_label=pool.describe(), off_grid=off_grid, value=value,
+                    M_refs=[pool.M(ex.indices)], pool_label=pool.describe(), off_grid=off_grid, value=value,
                     J_weighted=crit.J if crit.row_weights is not None else None, weighting_label=label,
-                    timings=timings)
+                    timings=timings, pool_scope=pool.scope())
