@@ -72,6 +72,17 @@ def test_shrink_respects_joint_limits_and_never_loses():
     assert po.lmin >= sh.lmin - 1e-12
 
 
+def test_shrink_progress_counts_every_window_once_and_changes_nothing(problem3, pool3):
+    r = design(problem3, 5, None, "detmax-o1", rng=0, pool=pool3, certificate="none")
+    counts = []
+    with_bar = shrink_design(problem3, r.Q, None, K=3, progress=counts.append)
+    plain = shrink_design(problem3, r.Q, None, K=3)
+    assert sum(counts) == r.Q.size * 3            # n·d·K window counters in all
+    assert len(counts) == with_bar.nit                      # one call per round
+    assert 0 < with_bar.replacements <= counts.count(1)     # a replacement raises one counter
+    assert np.array_equal(with_bar.Q, plain.Q)
+
+
 def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
     r = design(problem3, 5, 0.9, rng=0, pool=pool3, certificate="none")  # already polished
     again = polish_design(problem3, r.Q, 0.9)

@@ -564,7 +564,13 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
         kw = dict(criterion=crit_name, W=crit.W, row_weights=crit.row_weights) if crit_name else {}
         if "shrink" in names:
-            sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K, min_separation=delta, **kw)
+            bar = st.inner(Q.size * s.K, "shrink windows")
+            try:
+                sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K, min_separation=delta,
+                            progress=None if bar is None else bar.update, **kw)
+            finally:
+                if bar is not None:
+                    bar.close()
             broken = _fits(problem, sh.Q, delta)
             stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "value": sh.value, "rounds": sh.nit,
                                 "replacements": sh.replacements, **({"rejected": broken} if broken else {})}

@@ -62,7 +62,7 @@ def _gain_tol(crit, value, M):
 
 
 def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, criterion="O3", W=None,
-                  row_weights=None, min_separation=0.0):
+                  row_weights=None, min_separation=0.0, progress=None):
     """Refine the configurations ``Q0`` (n, d) [rad] by set shrinking; never returns a worse design
     (by its criterion, with O1 ≥ O1ˢ kept).
 
@@ -80,6 +80,8 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
         Factors of the Jacobian rows for the criterion (1/σ per row for σ weighting); the O1 constraint
         always uses the unweighted rows.
     min_separation : float              smallest joint-space distance between two configurations [rad, m]
+    progress : callable, optional       called after every round with the number of window counters k_ij
+                                        raised in it (n·d·K in all), e.g. a tqdm bar's ``update``
     """
     from ..cell import TOL
     from ..collision import collision_free
@@ -141,12 +143,16 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
             Q[i, j] = values.ravel()[best]
             k[i, j] += 1
             replacements += 1
+            raised = 1
             J = jac(Q)
             M = information(J)
             Mw = information(weighted(J))
             val = float(crit.value(Mw))
         else:
             k[ii, jj] += 1
+            raised = ii.size
+        if progress is not None:
+            progress(raised)
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
     return ShrinkResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(np.sqrt(max(lm, 0.0))),
