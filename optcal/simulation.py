@@ -232,8 +232,9 @@ def _single_thread_blas():
 
 # Worker choice (``workers="auto"``). Measured on the 2-core development machine: a spawned worker
 # needs 0.5-1.1 s before its first result (interpreter start, importing numpy/casadi/optcal, building
-# and loading the compiled model), while one LLS run of the paper problems costs 3-8 ms.
-_WORKER_START = 1.0       # s, start-up of one worker process
+# and loading the compiled model; 0.6-0.7 s when the machine is otherwise idle, the case in which a
+# second worker is used at all, see _calibrate), while one LLS run of the paper problems costs 2-8 ms.
+_WORKER_START = 0.7       # s, start-up of one worker process
 _TASK_SECONDS = 0.2       # s, least work per task sent to a worker (amortises the pickling round trip)
 _CALIBRATION_SECONDS = 0.1   # s, timed runs in this process before choosing
 
