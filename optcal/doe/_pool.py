@@ -598,6 +598,15 @@ class ArrayBlocks(Blocks):
         return self.array[idx]
 
 
+def _recompute(model, Q, q, m):
+    """Exact float64 blocks (k, q, m) of the configurations Q (k, d) or (d,), through the compiled model."""
+    if Q.ndim == 1:
+        Q = Q[None]
+    if Q.shape[0] == 0:
+        return np.empty((0, q, m))
+    return model.jacobian_batch(Q)
+
+
 class _CompactBlocks(Blocks):
     """float32 blocks with the configurations: exact blocks recomputed through the compiled model."""
 
@@ -607,12 +616,7 @@ class _CompactBlocks(Blocks):
         self.rounding = _UNIT_F32
 
     def exact(self, idx):
-        Q = self.Q[idx]
-        if Q.ndim == 1:
-            Q = Q[None]
-        if Q.shape[0] == 0:
-            return np.empty((0, self.n_rows, self.m))
-        return self.model.jacobian_batch(Q)
+        return _recompute(self.model, self.Q[idx], self.n_rows, self.m)
 
     def stored(self, idx):
         return self.array[idx]
@@ -626,12 +630,7 @@ class _RecomputedBlocks(Blocks):
         self.size, self.n_rows, self.m = Q.shape[0], q, m
 
     def exact(self, idx):
-        Q = self.Q[idx]
-        if Q.ndim == 1:
-            Q = Q[None]
-        if Q.shape[0] == 0:
-            return np.empty((0, self.n_rows, self.m))
-        return self.model.jacobian_batch(Q)
+        return _recompute(self.model, self.Q[idx], self.n_rows, self.m)
 
     stored = exact
 

@@ -181,7 +181,20 @@ class _O3(Criterion):
         return remove_scores(M, J_sub)
 
 
-class _D(Criterion):
+class _RankQ(Criterion):
+    """A criterion whose additions and removals are scored by rank-q updates, ``_scores(M, J_sub, factor, ±1)``."""
+
+    def _scores(self, M, J_sub, factor, sign):
+        raise NotImplementedError
+
+    def add_scores(self, M, J_sub, factor=None):
+        return self._scores(M, J_sub, factor, 1.0)
+
+    def remove_scores(self, M, J_sub, factor=None):
+        return self._scores(M, J_sub, factor, -1.0)
+
+
+class _D(_RankQ):
     name = "D"
     description = "maximise log det M (O1 = det(M)^(1/2m)/sqrt(n))"
 
@@ -194,12 +207,6 @@ class _D(Criterion):
         ld = _chunked(lambda Jc: update_terms(F, Jc, sign)[0], J_sub)
         return ld, ld.copy()
 
-    def add_scores(self, M, J_sub, factor=None):
-        return self._scores(M, J_sub, factor, 1.0)
-
-    def remove_scores(self, M, J_sub, factor=None):
-        return self._scores(M, J_sub, factor, -1.0)
-
     def add_scores_margin(self, M, J_sub, a, factor=None):
         F = _factor(M, factor)
         ld, _, yy = _update_terms(F, J_sub, 1.0)
@@ -207,7 +214,7 @@ class _D(Criterion):
         return ld, ld.copy(), mld, mld.copy()
 
 
-class _Trace(Criterion):
+class _Trace(_RankQ):
     """−tr(W M⁻¹) for W = R Rᵀ (A: W = I)."""
 
     def __init__(self, W=None):
@@ -242,12 +249,6 @@ class _Trace(Criterion):
         base = float(np.sum(C * C))  # tr(W M⁻¹) = ‖L⁻¹R‖²
         out = _chunked(lambda Jc: np.stack(update_terms(F, Jc, sign, C)), J_sub, axis=1, rows=2)
         return -(base + out[1]), out[0]
-
-    def add_scores(self, M, J_sub, factor=None):
-        return self._scores(M, J_sub, factor, 1.0)
-
-    def remove_scores(self, M, J_sub, factor=None):
-        return self._scores(M, J_sub, factor, -1.0)
 
     def add_scores_margin(self, M, J_sub, a, factor=None):
         F = _factor(M, factor)
