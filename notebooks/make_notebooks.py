@@ -339,19 +339,21 @@ for noise in ("paper", "paper-variance"):
     ("md", """\
 **What the 500-run study gives** (`python benchmarks/study_accuracy.py`, seed 0; the same designs as
 here; z = paired difference / its standard error). At the `paper` noise (σ_pos = 1 µm) the V design has
-mean δ_D = 1.030 ± 0.009 µm, DETMAX-O1 1.033 ± 0.010 µm, the proposed O3 design 1.241 ± 0.014 µm: V is
-17 % better than the proposed design (z = −15) but only 0.2 % better than DETMAX-O1, which is not
-significant (z = −0.3); D (off the grid) and A are the same as DETMAX-O1 within 0.6 %. With 3000 runs
-the difference is resolved: V is 1.3 ± 0.4 % better than DETMAX-O1 (z = −3.5). The certificate
+mean δ_D = 1.024 ± 0.009 µm, DETMAX-O1 1.033 ± 0.010 µm, the proposed O3 design 1.275 ± 0.014 µm: V is
+20 % better than the proposed design (z = −18) but only 0.8 % better than DETMAX-O1, which is not
+significant in 500 runs (z = −0.9); D (off the grid) and A are the same as DETMAX-O1 within 1.2 %. With
+3000 runs the difference is resolved: V is 1.5 ± 0.4 % better than DETMAX-O1 (z = −4.1). The certificate
 says why no design can do much better: over the grid pool, tr(W M⁻¹) ≥ 1.2463e-12 m² (a relaxed-design
-lower bound), which the V design reaches to 0.08 % in RMS while DETMAX-O1 is 3.6 % above it: for this
-robot the D-optimal design is already nearly V-optimal, and the linearised prediction (√tr(W M⁻¹) on the
-study's validation configurations: 1.123 µm for V, 1.145 µm for DETMAX-O1) matches the simulated RMS
-error (1.120 / 1.134 µm). At the `paper-variance` reading the encoder noise (10⁻⁴ rad, not in the σ
-weights) dominates: all designs but the random one lie within 2 % (in 3000 runs the polished D design
-is the best, 2.6 % below DETMAX-O1, and V is level with it), the linear prediction without it is half
-the simulated error, and with it (the sandwich covariance of the σ-weighted least squares) it matches. On the 5-DOF robot and the UR5e the V design wins clearly (7 % and 16 % below DETMAX-O1 at the
-paper noise, see the README), and the proposed O3 design is the worst of the three paper designs: its
+lower bound), which the V design (1.2487e-12) reaches to 0.1 % in RMS while DETMAX-O1 is 3.6 % above it:
+for this robot the D-optimal design is already nearly V-optimal, and the linearised prediction
+(√tr(W M⁻¹) on the study's validation configurations: 1.123 µm for V, 1.145 µm for DETMAX-O1) matches
+the simulated RMS error (1.117 / 1.134 µm). At the `paper-variance` reading the encoder noise (10⁻⁴ rad,
+not in the σ weights) dominates: all designs but the random one lie within 2 % (in 3000 runs the
+polished D design is the best, 1.3 % below DETMAX-O1, and V is level with it), the linear prediction
+without it is half the simulated error, and with it (the sandwich covariance of the σ-weighted least
+squares) it matches. On the 5-DOF robot and the UR5e the V design beats every paper design (7 % and 17 %
+below DETMAX-O1 at the paper noise, see the README; the polished D design is as good on the 5-DOF
+robot), and the proposed O3 design is the worst of the three paper designs there: its
 unweighted O3 counts rotation rows (σ = 1 mrad) like position rows (σ = 1 µm)."""),
 ]
 
