@@ -111,9 +111,11 @@ def summary(result):
         lines.append(line)
     if d.get("weakest_direction"):
         lines.append(f"weakest direction (column-scaled): {format_direction(d['weakest_direction'])}")
-    pool = d["stages"].get("pool")
+    pool = d["stages"].get("pool") or {}
     if pool:
-        lines.append(f"pool: {pool['description']}")
+        removed = pool.get("removed") or {}
+        lines.append(f"pool: {pool['description']}"
+                     + ("; removed: " + ", ".join(f"{k} {v}" for k, v in removed.items()) if removed else ""))
     screening = d["stages"].get("exchange", {}).get("screening")
     if screening:
         lines.append(f"screening: {screening['rule']} ({screening['full_pool_exchanges']} exchanges over the whole "
@@ -122,10 +124,6 @@ def summary(result):
         lines.append(f"certificate ({c.get('mode', 'full')}, {c['pool']}):")
         lines += ["  " + ln for ln in certificate_lines(c)]
         lines.append(f"  {c['note']}")
-    pool = d["stages"].get("pool") or {}
-    if pool.get("removed"):
-        lines.append(f"pool: {pool['size']} of {pool['candidates']} candidates left; removed: "
-                     + ", ".join(f"{k} {v}" for k, v in pool["removed"].items()))
     sep = d.get("min_separation")
     lines.append(f"distinct configurations: {d['n_distinct']} of {d['n']}"
                  + (f" (kept >= {np.degrees(sep):.3g}° apart)" if sep else " (replicates allowed)"))
