@@ -83,6 +83,15 @@ def test_shrink_progress_counts_every_window_once_and_changes_nothing(problem3, 
     assert np.array_equal(with_bar.Q, plain.Q)
 
 
+def test_polish_progress_is_called_once_per_ipopt_iteration_and_changes_nothing(problem3, pool3):
+    r = design(problem3, 5, None, "detmax-o1", rng=0, pool=pool3, certificate="none")
+    calls = []
+    with_bar = polish_design(problem3, r.Q, None, progress=calls.append)
+    plain = polish_design(problem3, r.Q, None)
+    assert calls == [1] * (with_bar.nit + 1)      # IPOPT reports iteration 0 (the start) too
+    assert with_bar.nit > 0 and np.array_equal(with_bar.Q, plain.Q)
+
+
 def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
     r = design(problem3, 5, 0.9, rng=0, pool=pool3, certificate="none")  # already polished
     again = polish_design(problem3, r.Q, 0.9)

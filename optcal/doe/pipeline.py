@@ -577,8 +577,14 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
             if sh.value > value and not broken:
                 Q, value, off_grid = sh.Q, sh.value, True
         if "polish" in names:
-            po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options,
-                        min_separation=delta, **kw)
+            io = s.ipopt_options or {}
+            bar = st.inner(io.get("max_iter", io.get("ipopt.max_iter", 200)), "polish: IPOPT iterations")
+            try:
+                po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options,
+                            min_separation=delta, progress=None if bar is None else bar.update, **kw)
+            finally:
+                if bar is not None:
+                    bar.close()
             stages["polish"] = {"O1": po.o1, "O3": po.o3, "value": po.value, "improved": po.improved,
                                 "ipopt_status": po.ipopt_status, "ipopt_success": po.success, "iterations": po.nit,
                                 "message": po.message}

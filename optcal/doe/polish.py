@@ -359,12 +359,48 @@ def _repair(problem, Q0, Q1, min_separation):
     return Q
 
 
+class _Iterations(ca.Callback):
+    """IPOPT's iteration callback (nlpsol ``iteration_callback``): calls ``progress(1)`` once per iteration."""
+
+    def __init__(self, nx, ng, progress):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.progress = nx, ng, progress
+        self.construct("optcal_polish_iterations", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.progress(1)
+        return [0]
+
+
 def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None,
-                  criterion="O3", W=None, row_weights=None, min_separation=0.0):
+                  criterion="O3", W=None, row_weights=None, min_separation=0.0, progress=None):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
 
     ``min_separation`` [rad, m] is the smallest joint-space distance kept between two configurations (0:
-    none); the problem's cell (``problem.cell``) adds its rows and tighter joint limits.
+    none); the problem's cell (``problem.cell``) adds its rows and tighter joint limits. ``progress``
+    (callable, e.g. a tqdm bar's ``update``) is called with 1 at every IPOPT iteration.
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
     when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names
@@ -416,6 +452,10 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
     opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
     opts.update(derivatives)
+    callback = None
+    if progress is not None:
+        callback = _Iterations(x.numel(), nlp["g"].numel(), progress)
+        opts["iteration_callback"] = callback
     solver = ca.nlpsol("optcal_polish", "ipopt", nlp, opts)
 
     # Start: Cholesky factors of M0 − t0 I (O3, t0 a little below λmin) and M0 (and Mu0), Y0 = Lc0⁻¹R.
