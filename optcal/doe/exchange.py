@@ -146,8 +146,21 @@ def _rounding_scale(src, F):
     return (src.rounding + 1e-13) * float(np.linalg.norm(F.Linv))
 
 
-def _best_scored(src, M, crit, mask, logdet_min, stats):
-    """D, A, V: the best addition by rank-q scores over the pool (exact candidates decide, see module)."""
+def _logdet_upper(M, src):
+    """Upper bounds on log det(M + B_c) for every candidate of a rounded source (rigorous margins)."""
+    F = _factor(M)
+    scale = _rounding_scale(src, F)
+    d_crit = make_criterion("D")
+    ld, _, mld, _ = _scan(src, lambda s, e, Jc: d_crit.add_scores_margin(M, Jc, scale * np.sqrt(src.norm2[s:e]),
+                                                                         factor=F), 4)
+    return ld + mld
+
+
+def _best_scored(src, M, crit, mask, logdet_min, stats, feasible=None):
+    """D, A, V: the best addition by rank-q scores over the pool (exact candidates decide, see module).
+
+    ``feasible(idx)``, for rounded sources: a further exact test of the candidates evaluated exactly (the
+    O1 constraint on separate blocks, whose rounded bounds already pruned ``mask``)."""
     F = _factor(M)
     N = src.size
     stats["scored"] = stats.get("scored", 0) + N
@@ -183,6 +196,8 @@ def _best_scored(src, M, crit, mask, logdet_min, stats):
         batch = min(2 * batch, 4096)
         v, l = crit.add_scores(M, src.exact(chunk), factor=F)
         v = np.where(np.isfinite(v) & (l >= logdet_min), v, -np.inf)
+        if feasible is not None:
+            v = np.where(feasible(chunk), v, -np.inf)
         for i, x in zip(chunk.tolist(), v.tolist()):
             if x > best_v or (x == best_v and best_i is not None and i < best_i):
                 best_i, best_v = i, x
@@ -233,6 +248,13 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
     separate = csrc is not src
     if crit.name != "O3":
         if separate and constrained:
+            if src.rounding and csrc.rounding:
+                # rounded O1 log dets with rigorous margins prune; the exactly evaluated candidates are
+                # checked exactly (a float64 pool's choice, without recomputing every block)
+                mask &= _logdet_upper(M_o1, csrc) >= logdet_min
+                F_o1 = _factor(M_o1)
+                exact_ok = lambda idx: _update_terms(F_o1, csrc.exact(idx), 1.0)[0] >= logdet_min  # noqa: E731
+                return _best_scored(src, M, crit, mask, -math.inf, stats, feasible=exact_ok)
             mask &= _pool_logdets(M_o1, csrc) >= logdet_min
             return _best_scored(src, M, crit, mask, -math.inf, stats)
         return _best_scored(src, M, crit, mask, logdet_min, stats)
