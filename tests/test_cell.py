@@ -443,3 +443,41 @@ def test_polish_repair_moves_back_only_the_offending_configurations():
     Qs = _repair(problem, Q0, Q2, np.radians(5.0))
     assert pairwise_min(Qs) >= np.radians(5.0) * (1 - 1e-9)
     assert all(not v for v in violations(problem, Qs)[0])
+
+
+def test_polish_keeps_fixed_configurations_exactly():
+    from optcal.doe import design, polish_design
+
+    problem = oc.load_problem("paper_3dof")
+    Q0 = design(problem, 5, None, "detmax-o1", rng=0, certificate="none").Q
+    r = polish_design(problem, Q0, None, fixed=[0, 3])
+    assert np.array_equal(r.Q[[0, 3]], Q0[[0, 3]]) and r.improved
+    assert not np.allclose(r.Q[[1, 2, 4]], Q0[[1, 2, 4]])
+    with pytest.raises(oc.OptcalError, match="row indices 0..4"):
+        polish_design(problem, Q0, None, fixed=[5])
+
+
+def test_polish_repolishes_with_colliding_configurations_fixed(monkeypatch):
+    """Self-collision is checked after IPOPT: when the result collides and neither the per-row repair nor the
+    walk-back helps, the colliding configurations are fixed at their starts and the rest polished again."""
+    import optcal.collision as collision
+    import optcal.doe.polish as polish
+    from optcal.doe import design
+
+    problem = oc.load_problem("paper_3dof")
+    Q0 = design(problem, 5, None, "detmax-o1", rng=0, certificate="none").Q
+
+    def fake_free(p, Q):   # a "collision" region that row 0's unconstrained polish runs into (start outside)
+        q = np.degrees(np.atleast_2d(Q))
+        return ~((q[:, 0] > -140) & (q[:, 0] < -70) & (q[:, 1] > 95) & (q[:, 1] < 150))
+
+    assert fake_free(problem, Q0).all()
+    first = polish.polish_design(problem, Q0, None)                  # without the fake: row 0 ends inside
+    assert not fake_free(problem, first.Q)[0] and fake_free(problem, first.Q)[1:].all()
+    monkeypatch.setattr(collision, "collision_free", fake_free)
+    monkeypatch.setattr(polish, "_repair", lambda p, Qs, Q1, d: Q1)   # the per-row repair cannot help here
+    r = polish.polish_design(problem, Q0, None)
+    assert "1 configuration(s) of the IPOPT result" in r.message and "fixed at their starts" in r.message
+    assert r.improved and r.o3 > oc.observability_indices(problem.model.jacobian_batch(Q0))["O3"]
+    assert np.array_equal(r.Q[0], Q0[0]) and fake_free(problem, r.Q).all()
+    assert r.nit > first.nit                                          # both IPOPT runs counted

@@ -395,12 +395,19 @@ class _Iterations(ca.Callback):
 
 
 def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None,
-                  criterion="O3", W=None, row_weights=None, min_separation=0.0, progress=None):
+                  criterion="O3", W=None, row_weights=None, min_separation=0.0, progress=None, fixed=None,
+                  _retries=2):
     """Polish the configurations ``Q0`` (n, d) [rad] with IPOPT (see the module docstring).
 
     ``min_separation`` [rad, m] is the smallest joint-space distance kept between two configurations (0:
     none); the problem's cell (``problem.cell``) adds its rows and tighter joint limits. ``progress``
-    (callable, e.g. a tqdm bar's ``update``) is called with 1 at every IPOPT iteration.
+    (callable, e.g. a tqdm bar's ``update``) is called with 1 at every IPOPT iteration. ``fixed``: indices
+    of configurations kept exactly as in ``Q0`` (the others move).
+
+    Self-collision is not an IPOPT constraint: when the result has configurations in self-collision and
+    neither moving those back towards their starts nor stepping back along the whole segment helps, the
+    polish is run again with those configurations fixed at their starts (at most twice more; the message
+    says so).
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
     when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names
@@ -464,6 +471,12 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     ubx = np.full(x.numel(), np.inf)
     lbx[:n * d] = np.tile(lims[:, 0], n)
     ubx[:n * d] = np.tile(lims[:, 1], n)
+    fixed = np.unique(np.asarray([] if fixed is None else fixed, dtype=int))
+    if fixed.size and (fixed.min() < 0 or fixed.max() >= n):
+        raise OptcalError(f"fixed configurations must be row indices 0..{n - 1}, got {fixed.tolist()}")
+    for i in fixed:
+        row = np.clip(Q0[i], lims[:, 0], lims[:, 1])
+        lbx[i * d:(i + 1) * d] = ubx[i * d:(i + 1) * d] = row
     z0 = []
     off = n * d
 
@@ -510,6 +523,8 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     success = bool(stats.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
     iterations = int(stats.get("iter_count", 0))
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
+    Q1[fixed] = Q0[fixed]
+    Q_ipopt = Q1.copy()
     evaluate = lambda Q: _indices(Q, model.jacobian_batch, thr, crit, row_weights)  # noqa: E731
     lm1, ld1, ok1, v1 = evaluate(Q1)
     fits1 = _admissible(problem, Q1, delta)
@@ -531,6 +546,21 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     # Kept when it meets O1ˢ and beats the start, or when the start did not meet O1ˢ at all; and always
     # only when it meets the cell, the separation and is free of self-collision.
     improved = bool(np.isfinite(v1) and ok1 and fits1 and (v1 > v0 or not ok0))
+    if not improved and _retries > 0 and ok0 and ok1:
+        from ..collision import collision_free
+
+        free = collision_free(problem, Q_ipopt)
+        hit = np.setdiff1d(np.flatnonzero(~free) if free is not None else [], fixed)
+        if hit.size:  # polish again with the colliding configurations kept at their (free) starts
+            again = polish_design(problem, Q0, o1_min, max_iter=max_iter, tol=tol, margin=margin,
+                                  ipopt_options=ipopt_options, criterion=criterion, W=W, row_weights=row_weights,
+                                  min_separation=min_separation, progress=progress,
+                                  fixed=np.union1d(fixed, hit), _retries=_retries - 1)
+            again.nit += iterations
+            note = (f"{hit.size} configuration(s) of the IPOPT result ({status}, {iterations} iterations) in "
+                    "self-collision, polished again with them fixed at their starts; ")
+            again.message = note + again.message
+            return again
     label = "O3" if crit.name == "O3" and row_weights is None else f"the {crit.name} criterion"
     if improved:
         Q, lm, ld, value = Q1, lm1, ld1, v1
