@@ -234,6 +234,37 @@ def test_certificate_of_a_float32_pool_bounds_every_design(tmp_path):
     assert "rigorous margin" not in c64["note"] and "grid only" in c32["note"]
 
 
+
+@pytest.mark.parametrize("name", ["A", "V"])
+def test_weighted_trace_bounds_of_a_float32_pool_are_below_every_design(name):
+    """σ-weighted A and V bounds from float32 blocks read through the weighting source: below the exhaustive
+    minimum of tr(W M_w⁻¹) over every 3-configuration design of the 64 candidates."""
+    from optcal.doe._pool import weighted_blocks
+
+    problem = oc.load_problem("paper_3dof", grid_step=90 * oc.deg)
+    p64 = oc.Pool(problem)
+    p32 = oc.Pool(problem, storage="float32")
+    n = 3
+    w = np.array([1e6] * 3 + [1e3] * 3)
+    W = oc.doe.validation_weight(p64.J[::7]) if name == "V" else np.eye(p64.m)
+    Jw = p64.J * w[:, None]
+    combos = np.array(list(itertools.combinations(range(p64.size), n)))
+    Ms = np.matmul(np.swapaxes(Jw, 1, 2), Jw)[combos].sum(axis=1)
+    lam = np.linalg.eigvalsh(Ms)
+    ok = lam[:, 0] > 1e-9 * lam[:, -1]
+    traces = np.einsum("ij,kji->k", W, np.linalg.inv(Ms[ok]))
+    best = float(traces.min())
+    k = np.flatnonzero(ok)[int(np.argmin(traces))]
+    M = information(p64.J[combos[k]])
+    o3 = math.sqrt(max(np.linalg.eigvalsh(M)[0], 0.0))
+    kw = dict(mode="quick", criterion=name, W=W if name == "V" else None, value=best)
+    cert = certify(p32, n, M, o3, J_weighted=weighted_blocks(p32, w), **kw)[name]
+    ref = certify(p64, n, M, o3, J_weighted=weighted_blocks(p64, w), **kw)[name]
+    assert cert["trace_lower"] <= best * (1 + 1e-12) and cert["design_gap_percent"] >= -1e-9
+    assert ref["trace_lower"] <= best * (1 + 1e-12)
+    assert 0 < cert["trace_lower"] <= cert["relaxed_trace"] * (1 + 1e-12)   # below the relaxed optimum reached
+
+
 # ----------------------------------------------------------------------------------------------------------
 # Batched q×q kernels against LAPACK, matrix by matrix
 

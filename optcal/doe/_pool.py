@@ -657,15 +657,22 @@ class _SubBlocks(Blocks):
 class _WeightedBlocks(Blocks):
     """Another source with every block's rows scaled by ``w`` (q,): the σ-weighted blocks of a criterion.
 
-    Rounding is relative per entry, so the weighted stored blocks have the parent's relative rounding;
-    ``norm2`` bounds ‖w·J_c‖²_F by max(w)²·‖J_c‖²_F (a margin, so an upper bound is what is needed).
+    Rounding is relative per entry, so the weighted stored blocks have the parent's relative rounding u;
+    ``norm2`` (for the rounding margins, where an upper bound is what is needed) bounds ‖w·J_c‖²_F by
+    ‖w·J̃_c‖²_F/(1 − u)² from one pass over the stored blocks J̃_c.
     """
 
     def __init__(self, parent, w):
         self.parent, self.w = parent, np.asarray(w, dtype=float).reshape(-1, 1)
         self.size, self.n_rows, self.m = parent.shape
         self.rounding = parent.rounding
-        self.norm2 = None if parent.norm2 is None else parent.norm2 * float(np.max(self.w)) ** 2
+        self.norm2 = None
+        if parent.norm2 is not None:
+            w2 = self.w[:, 0] ** 2
+            norm2 = np.empty(self.size)
+            for s, e, Jc in parent.chunks():
+                norm2[s:e] = np.einsum("kqm,q->k", np.square(Jc, dtype=float), w2)
+            self.norm2 = norm2 / (1.0 - 2.0 * self.rounding) ** 2 * (1 + 1e-12)
 
     def exact(self, idx):
         return self.parent.exact(idx) * self.w
