@@ -23,3 +23,13 @@ def paper_problem(request):
 @pytest.fixture(scope="module")
 def p4():
     return oc.load_problem("paper_4dof")
+
+
+@pytest.fixture(scope="module")
+def p3():
+    return oc.load_problem("paper_3dof")
+
+
+@pytest.fixture(scope="module")
+def pool3(p3):
+    return oc.Pool(p3)  # the 30° grid: 1728 candidates, m = 12

@@ -1,7 +1,6 @@
 """Design criteria through the pipeline and the CLI: wiring, values against direct formulas, stages that never
 lose by their criterion, certificates that cover grid designs, bad input, the accuracy comparison."""
 
-import itertools
 import json
 import math
 
@@ -19,16 +18,6 @@ from optcal.doe.polish import _lower, _polish_nlp
 
 SIGMA = (1e-6, 1e-3)  # the paper preset's sigma_pos [m], sigma_rot [rad]
 ROWS = np.array([1 / SIGMA[0]] * 3 + [1 / SIGMA[1]] * 3)
-
-
-@pytest.fixture(scope="module")
-def p3():
-    return oc.load_problem("paper_3dof")
-
-
-@pytest.fixture(scope="module")
-def pool3(p3):
-    return Pool(p3)
 
 
 def _fd_position_jacobian(problem, Q, h=1e-7):

@@ -15,11 +15,6 @@ from optcal.doe.exchange import best_addition, best_removal, detmax, exchange_de
 
 
 @pytest.fixture(scope="module")
-def pool3():
-    return Pool(oc.load_problem("paper_3dof"))  # 1728 candidates, m = 12
-
-
-@pytest.fixture(scope="module")
 def pool4():
     return Pool(oc.load_problem("paper_4dof", grid_step=60 * oc.deg))  # 1296 candidates, m = 16
 

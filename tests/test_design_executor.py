@@ -7,17 +7,7 @@ import numpy as np
 import pytest
 
 import optcal as oc
-from optcal.doe import Pool, exchange_design
-
-
-@pytest.fixture(scope="module")
-def p3():
-    return oc.load_problem("paper_3dof")
-
-
-@pytest.fixture(scope="module")
-def pool3(p3):
-    return Pool(p3)
+from optcal.doe import exchange_design
 
 
 def _same(a, b):

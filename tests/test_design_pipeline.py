@@ -10,16 +10,6 @@ from optcal.doe._pool import information
 from optcal.doe.pareto import non_dominated
 
 
-@pytest.fixture(scope="module")
-def problem3():
-    return oc.load_problem("paper_3dof")
-
-
-@pytest.fixture(scope="module")
-def pool3(problem3):
-    return Pool(problem3)
-
-
 def _check_certificate(result, pool):
     """The certificate bounds every on-grid design we know of: the exchange result and random sets."""
     c = result.certificate
@@ -33,10 +23,10 @@ def _check_certificate(result, pool):
     assert c["O3_gap_percent"] == pytest.approx(gap)
 
 
-def test_proposed_design_meets_o1_and_stages_never_lose(problem3, pool3):
-    r = design(problem3, 6, 0.9, rng=0, pool=pool3)
+def test_proposed_design_meets_o1_and_stages_never_lose(p3, pool3):
+    r = design(p3, 6, 0.9, rng=0, pool=pool3)
     assert r.success
-    idx = oc.observability_indices(problem3.model.jacobian_batch(r.Q))
+    idx = oc.observability_indices(p3.model.jacobian_batch(r.Q))
     assert idx["O1"] >= 0.9
     np.testing.assert_allclose(idx["O3"], r.indices["O3"], rtol=1e-12)
     s = r.stages
@@ -45,13 +35,13 @@ def test_proposed_design_meets_o1_and_stages_never_lose(problem3, pool3):
     assert s["polish"]["ipopt_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
     assert r.status == (0 if s["polish"]["ipopt_success"] else 1)
     assert r.indices["O3"] == pytest.approx(s["polish"]["O3"])
-    problem3.check_configurations(r.Q)
+    p3.check_configurations(r.Q)
     _check_certificate(r, pool3)
 
 
-def test_baselines_and_certificates_on_small_problem(problem3, pool3):
+def test_baselines_and_certificates_on_small_problem(p3, pool3):
     for method in ("detmax-o1", "random"):
-        r = design(problem3, 6, method=method, rng=1, pool=pool3)
+        r = design(p3, 6, method=method, rng=1, pool=pool3)
         assert r.o1_min is None and r.method == method
         _check_certificate(r, pool3)
 
@@ -72,29 +62,29 @@ def test_shrink_respects_joint_limits_and_never_loses():
     assert po.lmin >= sh.lmin - 1e-12
 
 
-def test_shrink_progress_counts_every_window_once_and_changes_nothing(problem3, pool3):
-    r = design(problem3, 5, None, "detmax-o1", rng=0, pool=pool3, certificate="none")
+def test_shrink_progress_counts_every_window_once_and_changes_nothing(p3, pool3):
+    r = design(p3, 5, None, "detmax-o1", rng=0, pool=pool3, certificate="none")
     counts = []
-    with_bar = shrink_design(problem3, r.Q, None, K=3, progress=counts.append)
-    plain = shrink_design(problem3, r.Q, None, K=3)
+    with_bar = shrink_design(p3, r.Q, None, K=3, progress=counts.append)
+    plain = shrink_design(p3, r.Q, None, K=3)
     assert sum(counts) == r.Q.size * 3            # n·d·K window counters in all
     assert len(counts) == with_bar.nit                      # one call per round
     assert 0 < with_bar.replacements <= counts.count(1)     # a replacement raises one counter
     assert np.array_equal(with_bar.Q, plain.Q)
 
 
-def test_polish_progress_is_called_once_per_ipopt_iteration_and_changes_nothing(problem3, pool3):
-    r = design(problem3, 5, None, "detmax-o1", rng=0, pool=pool3, certificate="none")
+def test_polish_progress_is_called_once_per_ipopt_iteration_and_changes_nothing(p3, pool3):
+    r = design(p3, 5, None, "detmax-o1", rng=0, pool=pool3, certificate="none")
     calls = []
-    with_bar = polish_design(problem3, r.Q, None, progress=calls.append)
-    plain = polish_design(problem3, r.Q, None)
+    with_bar = polish_design(p3, r.Q, None, progress=calls.append)
+    plain = polish_design(p3, r.Q, None)
     assert calls == [1] * (with_bar.nit + 1)      # IPOPT reports iteration 0 (the start) too
     assert with_bar.nit > 0 and np.array_equal(with_bar.Q, plain.Q)
 
 
-def test_polish_keeps_the_start_when_it_cannot_improve(problem3, pool3):
-    r = design(problem3, 5, 0.9, rng=0, pool=pool3, certificate="none")  # already polished
-    again = polish_design(problem3, r.Q, 0.9)
+def test_polish_keeps_the_start_when_it_cannot_improve(p3, pool3):
+    r = design(p3, 5, 0.9, rng=0, pool=pool3, certificate="none")  # already polished
+    again = polish_design(p3, r.Q, 0.9)
     assert again.o3 >= r.indices["O3"] - 1e-12 and again.o1 >= 0.9
 
 
@@ -119,9 +109,9 @@ def test_paper_5dof_pipeline_meets_o1_and_certificate():
     assert r.certificate["O1_upper"] >= r.stages["exchange"]["O1"]
 
 
-def test_infeasible_o1_min_names_the_best_reachable(problem3, pool3):
+def test_infeasible_o1_min_names_the_best_reachable(p3, pool3):
     with pytest.raises(oc.OptcalError, match=r"cannot be met with n = 5.*best design found reaches O1 = "):
-        design(problem3, 5, 3.0, rng=0, pool=pool3)
+        design(p3, 5, 3.0, rng=0, pool=pool3)
 
 
 @pytest.mark.parametrize("n, message", [(1, r"n = 1 is below n_L = 2"), (0, r"n_poses .* must be at least 1, got 0"),
@@ -129,14 +119,14 @@ def test_infeasible_o1_min_names_the_best_reachable(problem3, pool3):
                                         (2.5, r"n_poses .* must be a whole number, got 2.5"),
                                         ("4", r"n_poses .* must be a whole number, got '4'"),
                                         (10 ** 6, r"n = 1000000 exceeds the candidate pool \(1728")])
-def test_bad_sizes_are_rejected(problem3, pool3, n, message):
+def test_bad_sizes_are_rejected(p3, pool3, n, message):
     with pytest.raises(oc.OptcalError, match=message):
-        design(problem3, n, 0.9, pool=pool3)
+        design(p3, n, 0.9, pool=pool3)
 
 
-def test_unknown_method(problem3):
+def test_unknown_method(p3):
     with pytest.raises(oc.OptcalError, match="unknown method 'greedy'"):
-        design(problem3, 5, method="greedy")
+        design(p3, 5, method="greedy")
 
 
 def test_paper_4dof_ordering_proposed_detmax_o1_random():
@@ -150,9 +140,9 @@ def test_paper_4dof_ordering_proposed_detmax_o1_random():
     assert np.mean(o1) > np.mean(rnd)
 
 
-def test_size_selection_rule_and_o1_min(problem3, pool3):
+def test_size_selection_rule_and_o1_min(p3, pool3):
     s = select_size(pool3, n_sets=5, rng=0)
-    assert s.sizes[0] == problem3.n_min and s.sizes[-1] == problem3.n_max
+    assert s.sizes[0] == p3.n_min and s.sizes[-1] == p3.n_max
     k = int(np.flatnonzero(s.sizes == s.n)[0])
     limit = (1 - s.threshold) * s.plateau
     assert np.all(s.o1_mean[k:] >= limit)

@@ -45,11 +45,6 @@ def _is_png(fig):
 
 
 @pytest.fixture(scope="module")
-def p3():
-    return oc.load_problem("paper_3dof")
-
-
-@pytest.fixture(scope="module")
 def size3(p3):
     return select_size(p3, n_sets=3, rng=1)
 

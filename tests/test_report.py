@@ -10,7 +10,6 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-import optcal as oc
 from optcal.cli import main
 from optcal.doe import design, select_size
 from optcal.report import design_report, load_design
@@ -61,11 +60,6 @@ def _parse(text):
     page = _Page()
     page.feed(text)
     return page
-
-
-@pytest.fixture(scope="module")
-def p3():
-    return oc.load_problem("paper_3dof")
 
 
 @pytest.fixture(scope="module")

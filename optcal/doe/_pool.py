@@ -677,13 +677,16 @@ class _WeightedBlocks(Blocks):
     def exact(self, idx):
         return self.parent.exact(idx) * self.w
 
+    def _scaled(self, J):
+        """Stored blocks times the weights, in their own precision (float32 stays float32)."""
+        return J * self.w.astype(J.dtype)
+
     def stored(self, idx):
-        out = self.parent.stored(idx)
-        return (out * self.w.astype(out.dtype)) if out.dtype == np.float32 else out * self.w
+        return self._scaled(self.parent.stored(idx))
 
     def chunks(self, step=None):
         for s, e, Jc in self.parent.chunks(step):
-            yield s, e, (Jc * self.w.astype(Jc.dtype)) if Jc.dtype == np.float32 else Jc * self.w
+            yield s, e, self._scaled(Jc)
 
 
 def weighted_blocks(J, w):

@@ -146,6 +146,14 @@ def _rounding_scale(src, F):
     return (src.rounding + 1e-13) * float(np.linalg.norm(F.Linv))
 
 
+def _largest(rest, bound, k):
+    """Split the candidates ``rest`` into the ``k`` with the largest ``bound`` (any order) and the others."""
+    if rest.size <= k:
+        return rest, rest[:0]
+    part = np.argpartition(-bound[rest], k - 1)
+    return rest[part[:k]], rest[part[k:]]
+
+
 def _logdet_upper(M, src):
     """Upper bounds on log det(M + B_c) for every candidate of a rounded source (rigorous margins)."""
     F = _factor(M)
@@ -188,11 +196,7 @@ def _best_scored(src, M, crit, mask, logdet_min, stats, feasible=None):
     while rest.size:
         if best_i is not None:
             rest = rest[upper[rest] >= best_v]
-        if rest.size > batch:
-            part = np.argpartition(-upper[rest], batch - 1)
-            chunk, rest = rest[part[:batch]], rest[part[batch:]]
-        else:
-            chunk, rest = rest, rest[:0]
+        chunk, rest = _largest(rest, upper, batch)
         batch = min(2 * batch, 4096)
         v, l = crit.add_scores(M, src.exact(chunk), factor=F)
         v = np.where(np.isfinite(v) & (l >= logdet_min), v, -np.inf)
@@ -307,11 +311,7 @@ def best_addition(J, S, M, criterion="O3", logdet_min=-math.inf, *, W=None, prun
                     stats["scored"] = stats.get("scored", 0) + rest.size
                     rest = rest[keep]
                     continue
-        if rest.size > batch:
-            part = np.argpartition(-ub[rest], batch - 1)
-            chunk, rest = rest[part[:batch]], rest[part[batch:]]
-        else:
-            chunk, rest = rest, rest[:0]
+        chunk, rest = _largest(rest, ub, batch)
         batch = min(2 * batch, 4096)
         if feasible_of is not None:
             chunk = chunk[feasible_of(chunk)]

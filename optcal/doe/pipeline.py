@@ -21,6 +21,7 @@ paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices), 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import sys
@@ -475,13 +476,20 @@ class _Stages:
             self.bar.update(1)
         return out
 
+    @contextlib.contextmanager
     def inner(self, total, desc):
-        """A second-line bar for the iterations within a stage (None without progress)."""
+        """A second-line bar for the iterations within a stage: yields its ``update(k=1)``, or None without
+        progress; the bar is closed on exit."""
         if not self.progress:
-            return None
+            yield None
+            return
         from tqdm import tqdm
 
-        return tqdm(total=total, file=sys.stderr, leave=False, desc=desc, position=1)
+        bar = tqdm(total=total, file=sys.stderr, leave=False, desc=desc, position=1)
+        try:
+            yield lambda k=1: bar.update(k)
+        finally:
+            bar.close()
 
     def close(self):
         if self.bar is not None:
@@ -564,13 +572,9 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         status, messages = 0, [f"exchange converged after {ex.nit} exchanges"]
         kw = dict(criterion=crit_name, W=crit.W, row_weights=crit.row_weights) if crit_name else {}
         if "shrink" in names:
-            bar = st.inner(Q.size * s.K, "shrink windows")
-            try:
+            with st.inner(Q.size * s.K, "shrink windows") as update:
                 sh = st.run("shrink", shrink_design, problem, Q, o1_min, K=s.K, min_separation=delta,
-                            progress=None if bar is None else bar.update, **kw)
-            finally:
-                if bar is not None:
-                    bar.close()
+                            progress=update, **kw)
             broken = _fits(problem, sh.Q, delta)
             stages["shrink"] = {"O1": sh.o1, "O3": sh.o3, "value": sh.value, "rounds": sh.nit,
                                 "replacements": sh.replacements, **({"rejected": broken} if broken else {})}
@@ -578,13 +582,10 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
                 Q, value, off_grid = sh.Q, sh.value, True
         if "polish" in names:
             io = s.ipopt_options or {}
-            bar = st.inner(io.get("max_iter", io.get("ipopt.max_iter", 200)), "polish: IPOPT iterations")
-            try:
+            most = io.get("max_iter", io.get("ipopt.max_iter", 200))
+            with st.inner(most, "polish: IPOPT iterations") as update:
                 po = st.run("polish", polish_design, problem, Q, o1_min, ipopt_options=s.ipopt_options,
-                            min_separation=delta, progress=None if bar is None else bar.update, **kw)
-            finally:
-                if bar is not None:
-                    bar.close()
+                            min_separation=delta, progress=update, **kw)
             stages["polish"] = {"O1": po.o1, "O3": po.o3, "value": po.value, "improved": po.improved,
                                 "ipopt_status": po.ipopt_status, "ipopt_success": po.success, "iterations": po.nit,
                                 "message": po.message}
@@ -866,15 +867,11 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit, executor=None):
     separation = _separation(problem, pool, s.separation(problem))
     if s.method == "random":
         return random_subset(pool, n, rng=rng, separation=separation)
-    bar = st.inner(s.n_tries, "exchange tries")
     screen = s.screen_size if s.screen_above is not None and pool.size > s.screen_above else None
-    try:
+    with st.inner(s.n_tries, "exchange tries") as update:
         ex = exchange_design(crit.J, n, o1_min, crit.criterion(), n_tries=s.n_tries, n_start=problem.n_min, rng=rng,
-                             progress=None if bar is None else lambda: bar.update(1), executor=executor,
-                             J_o1=crit.J_o1, separation=separation, screen=screen)
-    finally:
-        if bar is not None:
-            bar.close()
+                             progress=update, executor=executor, J_o1=crit.J_o1, separation=separation,
+                             screen=screen)
     if s.method == "proposed" and not ex.feasible:
         ref = exchange_design(pool, n, None, "O1", n_tries=s.n_tries, n_start=problem.n_min,
                               rng=np.random.default_rng(0), executor=executor, screen=screen)
