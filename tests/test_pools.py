@@ -431,6 +431,20 @@ def test_screening_runs_the_tries_on_a_subsample_then_the_whole_pool(p4):
         oc.DesignSettings(screen_size=10)
 
 
+def test_cli_screening_options_reach_the_settings(tmp_path, capsys):
+    out = tmp_path / "d.json"
+    base = ["design", "paper_3dof", "--pool", "sample:3000", "--n-poses", "6", "--o1-min", "0", "--tries", "2",
+            "--no-shrink", "--no-polish", "--certificate", "none", "--quiet", "--out", str(out)]
+    assert main(base + ["--screen-above", "1000", "--screen-size", "500"]) == 0
+    assert "screening: 2 tries on a seeded random sub-sample of 500 of the 3000" in capsys.readouterr().out
+    d = oc.read_design(out)
+    assert d.stages["exchange"]["screening"]["subsample"] == 500 and d.settings["screen_above"] == 1000
+    out.unlink()
+    assert main(base + ["--screen-size", "99"]) == 2
+    err = capsys.readouterr().err
+    assert "--screen-size: value must be at least 100" in err and err.count("\n") == 1 and not out.exists()
+
+
 def test_design_takes_a_pool_spec_and_refuses_another_problems_pool(p4):
     r = oc.design(p4, 8, 0.8, pool="sample:800", rng=4, shrink=False, polish=False, n_tries=1, certificate="none")
     assert r.stages["pool"]["description"].startswith("random sample of 800 configurations") and "seed 4" in \

@@ -73,6 +73,11 @@ def register(sub):
     p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
     p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")
     p.add_argument("--tries", type=integer(minimum=1), default=6, metavar="T", help="initial-set tries (default 6)")
+    p.add_argument("--screen-above", type=integer(minimum=1), metavar="N",
+                   help="screen pools of more than N candidates: the tries run on a sub-sample, then one exchange "
+                        "over the whole pool (default 300000)")
+    p.add_argument("--screen-size", type=integer(minimum=100), metavar="N",
+                   help="the screening sub-sample size (default 100000)")
     p.add_argument("--min-separation", metavar="DEG",
                    help="smallest joint-space distance between two configurations, degrees (default: the cell's, "
                         "else 5; 0 allows repeated configurations)")
@@ -176,7 +181,8 @@ def run(args):
     if args.pareto is not None:
         return run_pareto(args, problem, n)
     progress = not args.quiet and sys.stderr.isatty()
-    extra = {k: getattr(args, k) for k in ("sigma_pos", "sigma_rot", "n_validation") if getattr(args, k) is not None}
+    extra = {k: getattr(args, k) for k in ("sigma_pos", "sigma_rot", "n_validation", "screen_above", "screen_size")
+             if getattr(args, k) is not None}
     if args.certificate is not None:
         extra["certificate"] = args.certificate
     if args.min_separation is not None:
