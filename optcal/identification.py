@@ -63,6 +63,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
+from . import _ipopt
 from ._compile import compile_function
 from .conventions import HESSIANS, IDENTIFICATION_METHODS, LOSSES
 from .errors import OptcalError, SolverError
@@ -436,26 +437,6 @@ _local = threading.local()
 _CACHE_SIZE = 8
 _TERMS = weakref.WeakKeyDictionary()   # model -> {(loss, hessian): (cost, cost_grad, hess) Functions}
 _TERMS_LOCK = threading.Lock()
-_CONVENTION = {}
-
-
-def _nlpsol_convention():
-    """How this CasADi wants custom derivative Functions for nlpsol (found once from a tiny probe solver).
-
-    Returns a dict: ``grad_f_with_f`` (``grad_f`` returns ``(f, grad)``, else only the gradient),
-    ``jac_g_with_g`` (likewise for ``jac_g``), ``triu`` (``hess_lag`` returns the upper triangle, else
-    the lower one).
-    """
-    if not _CONVENTION:
-        x = ca.MX.sym("x", 2)
-        probe = ca.nlpsol("optcal_probe", "ipopt", {"x": x, "f": x[0] * x[1] + x[0] ** 2, "g": x[0] + x[1] ** 2},
-                          {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False})
-        _CONVENTION.update(grad_f_with_f=probe.get_function("nlp_grad_f").n_out() == 2,
-                           jac_g_with_g=probe.get_function("nlp_jac_g").n_out() == 2,
-                           triu=probe.get_function("nlp_hess_l").sparsity_out(0).is_triu())
-    return dict(_CONVENTION)
-
-
 def _measurement_terms(model, loss, hessian):
     """One measurement's share of the IPOPT objective, its gradient and its Hessian block.
 
@@ -474,7 +455,7 @@ def _measurement_terms(model, loss, hessian):
         per_model = _TERMS.setdefault(model, {})
         if key in per_model:
             return per_model[key]
-        triu = _nlpsol_convention()["triu"]
+        triu = _ipopt.nlpsol_convention()["triu"]
         d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
         q = ca.SX.sym("q", d)
         y = ca.SX.sym("y", 12 if rows == 6 else 3)
@@ -542,84 +523,147 @@ def _mapped_sum(f, n):
     return inner.map(f"{f.name()}_map{n}", "serial", n // _BLOCK, shared, outs)
 
 
-def _ipopt_solver(model, n_pad, loss, max_iter, hessian):
-    """An IPOPT solver for ``n_pad`` (padded) measurements, cached per thread (nlpsol objects are not
-    thread-safe).
+def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
+    """An IPOPT solver (:class:`optcal._ipopt.Solver`) for ``n_pad`` (padded) measurements, cached per
+    thread (nlpsol objects are not thread-safe) and per nlpsol ``options`` (the tolerances, the user's).
 
     The objective is one measurement's cost mapped over the measurements (``Function.map`` with the
     sums taken inside the map), so the expression graph has a fixed small size whatever their number
     is; the gradient and the Hessian of the Lagrangian (exact, or Gauss–Newton) are given to IPOPT as
-    mapped Functions too. Parameter vector: ``vec(Q), vec(Y), a, vec(W), base, f_scale, 1/n`` (W: the row
-    weights, rows × n).
+    mapped Functions too. IPOPT's variables are the parameters in standard errors:
+    ``x = x_0 + T u`` with ``T`` whitening the weighted identification matrix at the start
+    (:func:`_whitening`), and the objective is the cost itself, ``½ Σ (weighted residual)²`` (robust:
+    ``½ f² Σ ρ``), so its gradient in ``u`` is the Gauss–Newton step in standard errors
+    (:func:`_solve_ipopt`). Parameter vector: ``vec(Q), vec(Y), a, vec(W), base, f_scale, x_0, vec(T)``
+    (W: the row weights, rows × n).
     """
     cache = getattr(_local, "solvers", None)
     if cache is None:
         cache = _local.solvers = collections.OrderedDict()
-    key = (id(model), n_pad, loss, int(max_iter), hessian)
+    key = (id(model), n_pad, loss, int(max_iter), hessian, tuple(sorted((options or {}).items())))
     entry = cache.get(key)
     if entry is not None and entry[0] is model:
         cache.move_to_end(key)
         return entry[1]
-    grad_with_f = _nlpsol_convention()["grad_f_with_f"]
+    conv = _ipopt.nlpsol_convention()
     cost, cost_grad, hess = _measurement_terms(model, loss, hessian)
     d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
     ny = 12 if rows == 6 else 3
     n = n_pad
-    x = ca.MX.sym("x", m)
-    par = ca.MX.sym("p", (d + ny + 1 + rows) * n + n_all + 2)
+    u = ca.MX.sym("u", m)
+    par = ca.MX.sym("p", (d + ny + 1 + rows) * n + n_all + 1 + m + m * m)
     Q = ca.reshape(par[:d * n], d, n)
     Y = ca.reshape(par[d * n:(d + ny) * n], ny, n)
     A = ca.reshape(par[(d + ny) * n:(d + ny + 1) * n], 1, n)
     o = (d + ny + 1) * n
     W = ca.reshape(par[o:o + rows * n], rows, n)
     o += rows * n
-    base, fs, inv_n = par[o:o + n_all], par[o + n_all], par[-1]
-    args = [Q, Y, A, x, base, W, fs]
-    f = _mapped_sum(cost, n)(*args) * inv_n
+    base, fs = par[o:o + n_all], par[o + n_all]
+    o += n_all + 1
+    x0, T = par[o:o + m], ca.reshape(par[o + m:], m, m)
+    args = [Q, Y, A, x0 + T @ u, base, W, fs]
+    f = _mapped_sum(cost, n)(*args)
     c, g = _mapped_sum(cost_grad, n)(*args)
-    grad_f = ca.Function("nlp_grad_f", [x, par], [c * inv_n, g * inv_n] if grad_with_f else [g * inv_n],
-                         ["x", "p"], ["f", "grad_f_x"] if grad_with_f else ["grad_f_x"])
+    grad_f = ca.Function("nlp_grad_f", [u, par], [c, T.T @ g] if conv["grad_f_with_f"] else [T.T @ g],
+                         ["x", "p"], ["f", "grad_f_x"] if conv["grad_f_with_f"] else ["grad_f_x"])
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
-    hess_lag = ca.Function("nlp_hess_l", [x, par, lam_f, lam_g], [(lam_f * inv_n) * _mapped_sum(hess, n)(*args)],
+    H = _mapped_sum(hess, n)(*args)   # one triangle of the Hessian in x
+    H = H + H.T - ca.diag(ca.diag(H))
+    Hu = T.T @ H @ T
+    Hu = ca.triu(Hu) if conv["triu"] else ca.tril(Hu)
+    hess_lag = ca.Function("nlp_hess_l", [u, par, lam_f, lam_g], [lam_f * Hu],
                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     # The derivatives come from the Functions above; CasADi must not differentiate the (compiled) cost.
-    opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
-            "ipopt.tol": 1e-11, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 5,
+    opts = {"ipopt.max_iter": int(max_iter), "ipopt.nlp_scaling_method": "none",
             "grad_f": grad_f, "hess_lag": hess_lag, "no_nlp_grad": True, "calc_lam_p": False,
             "calc_lam_x": False, "calc_f": False, "calc_g": False}
-    solver = ca.nlpsol("optcal_identify", "ipopt", {"x": x, "p": par, "f": f}, opts)
+    solver = _ipopt.Solver("optcal_identify", {"x": u, "p": par, "f": f}, opts, options)
     cache[key] = (model, solver)
     while len(cache) > _CACHE_SIZE:
         cache.popitem(last=False)
     return solver
 
 
-def _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, hessian):
+def _whitening(H):
+    """``S`` (m, m) with ``Sᵀ H S = I`` for a symmetric positive semi-definite ``H``: with ``x = x_0 + S v`` the
+    Hessian ``H`` in x becomes the identity in v. From the eigen-decomposition of the diagonally scaled H;
+    eigenvalues below 1e-14 of the largest are raised to it (the Newton step stays exact: IPOPT is given
+    the Hessian in the new variables, only the meaning of its tolerance degrades)."""
+    H = 0.5 * (H + H.T)
+    s = np.sqrt(np.maximum(np.abs(np.diag(H)), 1e-300))
+    w, V = np.linalg.eigh(H / np.outer(s, s))
+    w = np.maximum(w, 1e-14 * max(float(w[-1]), 1e-300))
+    return (V / np.sqrt(w)) / s[:, None]
+
+
+_IPOPT_TOL = 1e-5         # IPOPT's tol: the Gauss–Newton step left at Solve_Succeeded, in standard errors
+_IPOPT_ACCEPTABLE = 1e-3  # IPOPT's acceptable_tol: ... at Solved_To_Acceptable_Level (status 1)
+
+
+def _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, hessian, options=None):
+    """IPOPT from ``p_start``: ``(p, nit, status, message)``.
+
+    IPOPT's variables are the parameters in standard errors, ``x = x_0 + T u`` with ``Tᵀ H T = I`` for the
+    Hessian H of the cost (Gauss–Newton: ``Σ ρ' J_wᵀJ_w``, the inverse covariance for the assumed σ), and
+    its objective is the cost, so the gradient ``g`` in u is the Gauss–Newton step to the optimum, in
+    standard errors along the principal directions of the covariance. IPOPT stops when ``‖g‖_∞ ≤ tol``:
+    ``tol = 1e-5`` (:data:`_IPOPT_TOL`) leaves no direction more than 1e-5 standard errors from the optimum
+    (status 0), whatever the noise level, the number of measurements, the parameters' units or the size
+    of the cost (exact data included); ``acceptable_tol = 1e-3`` for 3 iterations is status 1. Smaller
+    tolerances are not reliably reachable: the cost's rounding noise (``√(N·rows)`` weighted residuals each
+    off by about ``1e-14 m / σ``) hides the decrease of steps below about 1e-3 standard errors from IPOPT's
+    line search, so the last verifiable step must land within tol, and one Gauss–Newton step contracts the
+    error by a factor that grows with σ_rot and the nonlinearity (1e-5 .. 1e-4 for the paper's noise).
+    T is found from H at the start; H changes on the way to the optimum (much, for badly conditioned
+    problems), so when IPOPT stops short of ``tol`` it is run once more from where it ended, with T found
+    there: its first convergence test is then the Gauss–Newton step at that point. ``options``: the user's
+    IPOPT options (checked), over these defaults.
+    """
     n = q.shape[0]
+    m = model.n_params
     n_pad = _padded_size(n)
-    solver = _ipopt_solver(model, n_pad, loss, max_iter, hessian)
+    options = {"ipopt.tol": _IPOPT_TOL, "ipopt.acceptable_tol": _IPOPT_ACCEPTABLE,
+               "ipopt.acceptable_iter": 3, **(options or {})}
+    solver = _ipopt_solver(model, n_pad, loss, max_iter, hessian, options)
+    hess = solver.function.get_function("nlp_hess_l")
     Y = pos.T if rot is None else np.vstack([pos.T, rot.transpose(0, 2, 1).reshape(n, 9).T])
     pad = n_pad - n   # padding repeats the first measurement with a = 0
     Qp = np.hstack([q.T, np.repeat(q[:1].T, pad, axis=1)])
     Yp = np.hstack([Y, np.repeat(Y[:, :1], pad, axis=1)])
     active = np.r_[np.ones(n), np.zeros(pad)]
     Wp = np.hstack([W.T, np.repeat(W[:1].T, pad, axis=1)])
-    par = np.concatenate([Qp.ravel(order="F"), Yp.ravel(order="F"), active, Wp.ravel(order="F"), p_start,
-                          [f_scale, 1.0 / n]])
-    sol = solver(x0=p_start[model.param_index], p=par)
-    stats = solver.stats()
+    data = np.concatenate([Qp.ravel(order="F"), Yp.ravel(order="F"), active, Wp.ravel(order="F"), p_start,
+                           [f_scale]])
+
+    def par(x0, T):
+        return np.concatenate([data, x0, T.ravel(order="F")])
+
+    def whitened(x0, T):   # T' with T'ᵀ H(x0) T' = I, from the Hessian in the current variables
+        Hu = np.array(hess(np.zeros(m), par(x0, T), 1.0, np.zeros(0)))
+        Hu = Hu + Hu.T - np.diag(np.diag(Hu))
+        return T @ _whitening(Hu)
+
+    x0 = p_start[model.param_index]
+    T = whitened(x0, np.eye(m))
+    nit, runs = 0, 0
+    while True:
+        sol, stats = solver.solve(x0=np.zeros(m), p=par(x0, T))
+        x1 = x0 + T @ np.asarray(sol["x"]).ravel()
+        ret = str(stats.get("return_status", "unknown"))
+        nit += int(stats.get("iter_count", 0))
+        status = _ipopt.status_code(ret)
+        runs += 1
+        if status in (0, -1) or runs == 2 or not np.all(np.isfinite(x1)) or nit >= max_iter:
+            break
+        x0, T = x1, whitened(x1, T)
     p = p_start.copy()
-    p[model.param_index] = np.asarray(sol["x"]).ravel()
-    ret = stats.get("return_status", "unknown")
-    nit = int(stats.get("iter_count", 0))
-    if ret == "Solve_Succeeded":
-        status, message = 0, "converged: IPOPT Solve_Succeeded"
-    elif ret in ("Solved_To_Acceptable_Level", "Search_Direction_Becomes_Too_Small"):
-        status, message = 1, f"IPOPT {ret}"
-    elif ret == "Maximum_Iterations_Exceeded":
-        status, message = -1, f"IPOPT {ret} ({max_iter})"
+    p[model.param_index] = x1
+    if status == 0:
+        message = f"converged: IPOPT {ret}"
+    elif status == -1:
+        message = f"IPOPT {ret} ({max_iter})"
     else:
-        status, message = -2, f"IPOPT {ret}"
+        message = f"IPOPT {ret}"
     return p, nit, status, message
 
 
@@ -644,7 +688,7 @@ def _noise_sigmas(noise, sigma_pos, sigma_rot, sigma_pos_ppm=None):
 def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=None, sigma_rot=None, noise="paper",
              sigma_pos_ppm=None, loss="linear", f_scale=3.0, p0=None, max_iter=None, xtol=1e-10, check_limits=True,
              raise_on_failure=False, hessian="gauss-newton", chi2_factor=3.0, outlier_threshold=5.0,
-             rho_threshold=0.95):
+             rho_threshold=0.95, ipopt_options=None):
     """Identify the problem's declared kinematic parameters from measurements.
 
     Parameters
@@ -695,6 +739,10 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         outlier (default 5: for a correct σ a 3-dof χ exceeds 5 with probability 1.4e-5).
     rho_threshold : float
         Parameter pairs whose correlation exceeds this in magnitude are reported (default 0.95).
+    ipopt_options : dict, optional
+        IPOPT only: extra IPOPT options (``{"max_iter": 500}``, names with or without the ``ipopt.``
+        prefix), over optcal's defaults (the tolerances of :func:`_ipopt_tolerances`); ignored by LLS.
+        An option IPOPT does not know or refuses is an OptcalError.
 
     Returns
     -------
@@ -713,6 +761,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         raise OptcalError(f"unknown loss {loss!r}; expected one of {LOSSES}")
     if hessian not in HESSIANS:
         raise OptcalError(f"unknown hessian {hessian!r}; expected one of {HESSIANS}")
+    ipopt_options = _ipopt.user_options(ipopt_options)
     sigma_pos, sigma_rot, sigma_pos_ppm = _noise_sigmas(noise, sigma_pos, sigma_rot, sigma_pos_ppm)
     f_scale = _positive(f_scale, "f_scale")
     if f_scale > 1e6:
@@ -782,7 +831,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
                                              50 if max_iter is None else int(max_iter), xtol)
     else:
         p, nit, status, message = _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale,
-                                               200 if max_iter is None else int(max_iter), hessian)
+                                               200 if max_iter is None else int(max_iter), hessian, ipopt_options)
 
     result = _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot)
     result.sigma_pos_ppm, result.sigma_position = float(sigma_pos_ppm), sigma_i

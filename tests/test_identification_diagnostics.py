@@ -290,9 +290,9 @@ def test_ipopt_solver_is_reused_and_has_a_fixed_size(p4):
     oc.identify(p4, q, meas)
     oc.identify(p4, q[:100], Measurements(q=q[:100], position=meas.position[:100], rotation=meas.rotation[:100]))
     assert len(ident._local.solvers) == 1          # 100 and 120 measurements share the 128-slot solver
-    s1 = ident._ipopt_solver(p4.model, ident._padded_size(120), "linear", 200, "gauss-newton")
-    assert s1 is ident._ipopt_solver(p4.model, ident._padded_size(100), "linear", 200, "gauss-newton")
-    big = ident._ipopt_solver(p4.model, ident._padded_size(20000), "linear", 200, "gauss-newton")
+    s1 = ident._ipopt_solver(p4.model, ident._padded_size(120), "linear", 200, "gauss-newton").function
+    assert s1 is ident._ipopt_solver(p4.model, ident._padded_size(100), "linear", 200, "gauss-newton").function
+    big = ident._ipopt_solver(p4.model, ident._padded_size(20000), "linear", 200, "gauss-newton").function
     for name in ("nlp_f", "nlp_grad_f", "nlp_hess_l"):
         assert big.get_function(name).n_nodes() == s1.get_function(name).n_nodes()   # graph size independent of N
 

@@ -168,6 +168,9 @@ class DesignSettings:
                 raise OptcalError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
         if not isinstance(self.ipopt_options, dict) or not all(isinstance(k, str) for k in self.ipopt_options):
             raise OptcalError(f"ipopt_options must be a dict of IPOPT option names to values, got {self.ipopt_options!r}")
+        from .. import _ipopt
+
+        _ipopt.user_options(self.ipopt_options)   # each option tried on IPOPT now, not after the exchange
         set_("ipopt_options", dict(self.ipopt_options))
 
     def _check_criterion(self, set_):

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .. import _ipopt
 from ..errors import OptcalError
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, pd_factor, slogdet_pd
@@ -131,9 +132,7 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1, criterion="O3", row_weights=No
     configuration (rows ``c(q_1), …, c(q_n)``); ``pairs``: (i, j) index pairs whose ``‖q_i − q_j‖²`` rows
     follow.
     """
-    from ..identification import _nlpsol_convention
-
-    conv = _nlpsol_convention()
+    conv = _ipopt.nlpsol_convention()
     d, m, nL = model.n_joints, model.n_params, len(tril)
     p_nom = model.nominal
     name = criterion
@@ -359,41 +358,6 @@ def _repair(problem, Q0, Q1, min_separation):
     return Q
 
 
-class _Iterations(ca.Callback):
-    """IPOPT's iteration callback (nlpsol ``iteration_callback``): calls ``progress(1)`` once per iteration."""
-
-    def __init__(self, nx, ng, progress):
-        ca.Callback.__init__(self)
-        self.nx, self.ng, self.progress = nx, ng, progress
-        self.construct("optcal_polish_iterations", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        name = ca.nlpsol_out(i)
-        if name == "f":
-            return ca.Sparsity.scalar()
-        if name in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.nx)
-        if name in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.ng)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        self.progress(1)
-        return [0]
-
-
 def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e-6, ipopt_options=None,
                   criterion="O3", W=None, row_weights=None, min_separation=0.0, progress=None, fixed=None,
                   _retries=2):
@@ -455,15 +419,9 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     nlp, derivatives = _polish_nlp(model, n, tril, diag_idx, use_o1, crit.name, weights, R, separate,
                                    cell_rows, pairs)
     x = nlp["x"]
-    opts = {"ipopt.sb": "yes", "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
-            "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False}
-    opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
-    opts.update(derivatives)
-    callback = None
-    if progress is not None:
-        callback = _Iterations(x.numel(), nlp["g"].numel(), progress)
-        opts["iteration_callback"] = callback
-    solver = ca.nlpsol("optcal_polish", "ipopt", nlp, opts)
+    opts = {"ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "error_on_fail": False,
+            **derivatives}
+    solver = _ipopt.Solver("optcal_polish", nlp, opts, _ipopt.user_options(ipopt_options))
 
     # Start: Cholesky factors of M0 − t0 I (O3, t0 a little below λmin) and M0 (and Mu0), Y0 = Lc0⁻¹R.
     lims = problem.robot.limits if cell is None else cell.joint_limits(problem)
@@ -515,12 +473,10 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
         lbg = np.concatenate([lbg, np.full(len(pairs), (delta + _CELL_MARGIN) ** 2)])
         ubg = np.concatenate([ubg, np.full(len(pairs), np.inf)])
     x0 = np.clip(x0, lbx, ubx)
-    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    stats = solver.stats()
+    sol, stats = solver.solve(progress, x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     status = str(stats.get("return_status", "unknown"))
-    if status == "Invalid_Option":
-        raise OptcalError(f"IPOPT refused an option among {sorted(ipopt_options or {})} (Invalid_Option)")
-    success = bool(stats.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
+    code = _ipopt.status_code(status)
+    success = code >= 0
     iterations = int(stats.get("iter_count", 0))
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
     Q1[fixed] = Q0[fixed]
@@ -576,7 +532,6 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
         why = ("O1 constraint violated" if not ok1 else
                "cell, separation or self-collision violated" if not fits1 else f"no gain in {label}")
         message = f"IPOPT {status} after {iterations} iterations; start kept ({why})"
-    code = 0 if status == "Solve_Succeeded" else 1 if success else -1 if status == "Maximum_Iterations_Exceeded" else -2
     return PolishResult(Q=Q, lmin=lm, logdet=ld, o1=o1_from_logdet(ld, n, m), o3=float(math.sqrt(max(lm, 0.0))),
                         improved=improved, success=success, status=code, ipopt_status=status, message=message,
                         nit=iterations, criterion=crit.name, value=value)
