@@ -15,11 +15,13 @@
   the acceptable level) did *not* hold, so it is no statement of convergence at any accuracy. Callers
   that set tolerances at the precision the problem allows (identification scales them to the noise)
   reach status 0 or 1 at a solution; a tiny step is then a failure worth reporting.
-- **Interrupts**: while a solver runs in the main thread, SIGINT and SIGTERM only set a flag, and the
+- **Interrupts**: while a solver runs in the main thread, SIGINT and SIGTERM (those with a Python handler:
+  Python's KeyboardInterrupt, the command line's SIGTERM handler) only set a flag, and the
   iteration callback every solver carries asks IPOPT to stop at the end of the current iteration
   (``User_Requested_Stop``). After the solve the previous handlers are restored and the signal is
   delivered again to them (``signal.raise_signal``): a KeyboardInterrupt, or the command line's
-  ``Terminated`` (exit 130 / 143), or the default action. Without this, CasADi turns the Python
+  ``Terminated`` (exit 130 / 143); a handler that returns gets the solve back, ended with
+  ``User_Requested_Stop`` (status -2). Without this, CasADi turns the Python
   KeyboardInterrupt raised inside IPOPT into a C++ exception, prints a raw warning line, IPOPT returns
   ``NonIpopt_Exception_Thrown`` and the interrupt is lost.
 """
@@ -78,11 +80,11 @@ def _build(name, nlp, opts):
             return ca.nlpsol(name, "ipopt", nlp, opts), None
     except RuntimeError as exc:
         said = [line.strip() for line in out.getvalue().splitlines() if line.strip()]
-        return None, (said[0] if said else str(exc).strip().splitlines()[-1])
+        return None, "\n".join(said[:1] + [str(exc).strip()])
 
 
 def _reason(text):
-    """A short reason from CasADi's or IPOPT's words about a refused option."""
+    """A short reason, on one line, from IPOPT's printed words and CasADi's error about a refused option."""
     if "No such IPOPT option" in text:
         return "no such IPOPT option"
     if "is_int()" in text:
@@ -93,7 +95,38 @@ def _reason(text):
         return "IPOPT expects a string"
     if text.startswith("Setting:"):   # 'Setting: "x" is not a valid setting for Option: y. Check ...'
         return text.split(" for Option:")[0].replace("Setting: ", "").replace('"', "'") + " (IPOPT)"
-    return text
+    return text.strip().splitlines()[-1] if text.strip() else "refused"
+
+
+def _hsl_loads():
+    """Whether the HSL library that IPOPT loads for the ma27 .. ma97 linear solvers is on this machine."""
+    import ctypes
+
+    for name in ("libhsl.so", "libcoinhsl.so", "libhsl.dylib", "libcoinhsl.dylib"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def _probe(key, value):
+    """"" when IPOPT takes the option ``key = value`` (on a tiny problem), else its words.
+
+    IPOPT loads its linear solver only when it starts, so ``linear_solver`` is also tried in a solve; an
+    HSL solver without the HSL library is refused without that try (with ma97 IPOPT then crashes when the
+    solver is freed)."""
+    probe, said = _build("optcal_option_probe", _probe_nlp(), {**QUIET, key: value})
+    if probe is None:
+        return said
+    if key == "ipopt.linear_solver":
+        if str(value).startswith("ma") and not _hsl_loads():
+            return f"the HSL library that linear solver {value!r} needs is not installed (use 'mumps')"
+        probe(x0=[0.5, 0.5], lbg=0, ubg=0)
+        if probe.stats().get("return_status") == "Invalid_Option":
+            return f"IPOPT cannot load linear solver {value!r} (use 'mumps')"
+    return ""
 
 
 def user_options(options, what="ipopt_options"):
@@ -130,8 +163,7 @@ def user_options(options, what="ipopt_options"):
         with _CHECKED_LOCK:
             known = _CHECKED.get(tag)
         if known is None:
-            _, said = _build("optcal_option_probe", _probe_nlp(), {**QUIET, key: value})
-            known = said or ""
+            known = _probe(key, value)
             with _CHECKED_LOCK:
                 _CHECKED[tag] = known
         if known:
@@ -201,8 +233,8 @@ def _signals_deferred(caught):
     try:
         for sig in _SIGNALS:
             old = signal.getsignal(sig)
-            if old is signal.SIG_IGN or old is None:   # ignored stays ignored; a handler set outside Python stays
-                continue
+            if not callable(old):   # ignored stays ignored, the default action (no Python handler for CasADi to
+                continue            # swallow: it ends the process at once) and a handler set outside Python stay
             previous[sig] = signal.signal(sig, record)
         yield
     finally:
@@ -211,9 +243,8 @@ def _signals_deferred(caught):
 
 
 def _redeliver(signum):
-    """Deliver ``signum`` again, now to the restored handler: it raises KeyboardInterrupt (SIGINT), the
-    command line's Terminated (SIGTERM), or the default action ends the process. Returns only when the
-    handler returns."""
+    """Deliver ``signum`` again, now to the restored handler: it raises KeyboardInterrupt (SIGINT) or the
+    command line's Terminated (SIGTERM). Returns only when the handler returns."""
     signal.raise_signal(signum)
 
 
@@ -256,7 +287,10 @@ class Solver:
             cb.progress, cb.caught = None, ()
             if caught:
                 _redeliver(caught[0])
-        return sol, self.function.stats()
+        stats = self.function.stats()
+        if stats.get("return_status") == "Invalid_Option":
+            raise OptcalError("IPOPT refused its options when it started (Invalid_Option)")
+        return sol, stats
 
 
 # ----------------------------------------------------------------------------------------------
