@@ -13,7 +13,9 @@ Two solvers share one residual, one weighting and one covariance computation:
   taken inside the map: the expression graph has the same small size for 10 or 100 000 measurements
   and memory grows only with the data. IPOPT gets the exact gradient and, by default, the
   Gauss–Newton Hessian ``Σ ρ'(z) JᵀJ`` (``hessian="gauss-newton"``; ``"exact"`` gives the exact
-  second derivatives; both reach the same optimum, Gauss–Newton is cheaper per iteration). One solver
+  second derivatives; both reach the same optimum, Gauss–Newton is cheaper per iteration). IPOPT's
+  variables are the parameters in standard errors and its tolerances are in standard errors too
+  (:func:`_solve_ipopt`), so a fit at the noise floor ends ``Solve_Succeeded``. One solver
   object per thread, problem and padded size (sizes within one block of 64 share a solver; padding
   slots carry zero weight), cached and reused.
 
@@ -87,7 +89,8 @@ class IdentificationResult(Result):
         True only when the solver converged (LLS: negligible step; IPOPT: an accepted status and a
         verified stationary point).
     status : int
-        0 converged; 1 IPOPT converged to an acceptable level; -1 iteration limit; -2 solver failure.
+        0 converged; 1 IPOPT converged to an acceptable level (within 1e-3 standard errors); -1 iteration
+        limit; -2 solver failure (IPOPT's statuses map as everywhere, :data:`optcal._ipopt.STATUS_OF`).
     message : str
     method, loss : str
     nit : int
@@ -741,7 +744,8 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         Parameter pairs whose correlation exceeds this in magnitude are reported (default 0.95).
     ipopt_options : dict, optional
         IPOPT only: extra IPOPT options (``{"max_iter": 500}``, names with or without the ``ipopt.``
-        prefix), over optcal's defaults (the tolerances of :func:`_ipopt_tolerances`); ignored by LLS.
+        prefix), over optcal's defaults (``tol`` 1e-5, ``acceptable_tol`` 1e-3, both in standard errors of
+        the estimate: :func:`_solve_ipopt`); ignored by LLS.
         An option IPOPT does not know or refuses is an OptcalError.
 
     Returns

@@ -104,8 +104,9 @@ class DesignSettings:
     certificate : {"full", "quick", "none"}
                                   the optimality certificate (:func:`optcal.doe.certify`): short or long
                                   relaxed-design runs, or none
-    ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; the
-                                  ``ipopt.`` prefix is added)
+    ipopt_options : dict          extra IPOPT options for the polish (e.g. ``{"max_iter": 500}``; names
+                                  with or without the ``ipopt.`` prefix; each is tried on IPOPT when the
+                                  settings are made, a refused one is an OptcalError)
     progress : bool               progress bars on stderr (the CLI sets it on a terminal only)
     min_separation : float or None  smallest Euclidean joint-space distance between two configurations
                                   [rad, m] kept by every stage; None: the problem cell's

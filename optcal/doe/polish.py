@@ -59,8 +59,8 @@ __all__ = ["PolishResult", "polish_design"]
 @dataclass(kw_only=True)
 class PolishResult(Result):
     """Outcome of :func:`polish_design` (a :class:`~optcal.results.Result`: ``success``/``status`` say how
-    IPOPT ended, 0 solved, 1 solved to an acceptable level, -1 iteration limit, -2 other failure;
-    ``nit`` = IPOPT iterations).
+    IPOPT ended, 0 solved, 1 solved to an acceptable level, -1 iteration limit, -3 infeasible, -2 other
+    failure, as everywhere (:data:`optcal._ipopt.STATUS_OF`); ``nit`` = IPOPT iterations).
 
     Attributes
     ----------
@@ -374,8 +374,10 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     says so).
 
     ``margin`` tightens the O1 constraint in log det, so that the returned design meets O1 ≥ O1ˢ
-    when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names
-    without the ``ipopt.`` prefix). A rank-deficient start is allowed: IPOPT starts from an infeasible point.
+    when evaluated afresh. ``ipopt_options`` (dict) are passed to IPOPT (``{"max_iter": 500}``; names with
+    or without the ``ipopt.`` prefix; an option IPOPT refuses is an OptcalError, :func:`optcal._ipopt.user_options`).
+    A rank-deficient start is allowed: IPOPT starts from an infeasible point. A SIGINT or SIGTERM stops
+    IPOPT at the end of its iteration and is raised again (:class:`optcal._ipopt.Solver`).
 
     ``criterion`` ("O3", "D", "A", "V"; any case) is maximised, for "V" with the weight ``W`` (m, m);
     ``row_weights`` (q,) scale the Jacobian rows of the criterion's information matrix (1/σ per row for σ
