@@ -268,8 +268,12 @@ class Solver:
         self.callback = _Iterations(f"{name}_iterations", nlp["x"].numel(), ng)
         opts = {**QUIET, **(options or {}), **(user or {}), "iteration_callback": self.callback}
         solver, said = _build(name, nlp, opts)
-        if solver is None:   # the user's options were checked one by one: together they conflict
-            raise OptcalError(f"IPOPT refused the options {sorted(user or {})}: {_reason(said)}")
+        if solver is None:
+            if not user:   # optcal's own problem or options: a bug
+                raise RuntimeError(f"building IPOPT solver {name!r} failed: {_reason(said)}")
+            # each of the user's options was checked alone: together (or with optcal's) they conflict
+            raise OptcalError(f"IPOPT refused the options {sorted(k.removeprefix('ipopt.') for k in user)}: "
+                              f"{_reason(said)}")
         self.function = solver
 
     def solve(self, progress=None, **args):
