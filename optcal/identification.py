@@ -534,8 +534,8 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
     sums taken inside the map), so the expression graph has a fixed small size whatever their number
     is; the gradient and the Hessian of the Lagrangian (exact, or Gauss–Newton) are given to IPOPT as
     mapped Functions too. IPOPT's variables are the parameters in standard errors:
-    ``x = x_0 + T u`` with ``T`` whitening the weighted identification matrix at the start
-    (:func:`_whitening`), and the objective is the cost itself, ``½ Σ (weighted residual)²`` (robust:
+    ``x = x_0 + T u`` with ``T`` whitening the cost's Hessian at ``x_0`` (:func:`_whitening`; Gauss–Newton:
+    ``J_w T`` has orthonormal columns), and the objective is the cost itself, ``½ Σ (weighted residual)²`` (robust:
     ``½ f² Σ ρ``), so its gradient in ``u`` is the Gauss–Newton step in standard errors
     (:func:`_solve_ipopt`). Parameter vector: ``vec(Q), vec(Y), a, vec(W), base, f_scale, x_0, vec(T)``
     (W: the row weights, rows × n).

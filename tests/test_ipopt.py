@@ -257,6 +257,12 @@ def test_identifications_at_the_noise_floor_end_solve_succeeded(noise):
         status.append((res.status, res.message))
         lls = oc.identify(problem, q, meas, noise=noise, method="lls")
         assert np.all(np.abs(res.x - lls.x) < 1e-3 * lls.x_std)
+        # what status 0 promises, checked in numpy: the Gauss-Newton step left at the result, in standard
+        # errors (its Mahalanobis length ‖U_wᵀ r_w‖), is below √m · 1e-5
+        r_w = (res.residuals / np.c_[np.repeat(res.sigma_position[:, None], 3, 1),
+                                     np.full((30, 3), res.sigma_rot)]).ravel()
+        U = np.linalg.svd(res.jac, full_matrices=False)[0]
+        assert np.linalg.norm(U.T @ r_w) < math.sqrt(m) * 1e-5
         err = res.x - p_true[problem.param_index]
         chi2.append(float(err @ np.linalg.solve(res.cov_sigma, err)))
     assert status == [(0, "converged: IPOPT Solve_Succeeded")] * 20
