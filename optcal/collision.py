@@ -20,6 +20,8 @@ from __future__ import annotations
 import functools
 import importlib.metadata
 import os
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +85,72 @@ def _package_dirs(urdf):
     return out
 
 
+_NATIVE_MAX = 400  # characters of the C++ libraries' messages kept in the one-line error
+
+
+def _native(fn, *args, **kwargs):
+    """Call ``fn`` with what C++ code (urdfdom, pinocchio, coal, assimp) writes on file descriptor 2 captured.
+
+    Returns ``(result, exception, text)``: the result (None when it raised), the exception it raised (or
+    None) and the captured text. The descriptor is redirected to a temporary file and restored afterwards,
+    so those multi-line messages never reach the terminal raw; :func:`_reason` puts them into one line.
+    """
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no descriptor 2 (an embedding without one)
+        saved = None
+    result = error = None
+    with tempfile.TemporaryFile() as tmp:
+        if saved is not None:
+            os.dup2(tmp.fileno(), 2)
+        try:
+            result = fn(*args, **kwargs)
+        except Exception as exc:  # returned, for the caller to turn into one line
+            error = exc
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+        tmp.seek(0)
+        text = tmp.read(64 * 1024).decode("utf-8", "replace")
+    return result, error, text
+
+
+def _errors(said):
+    """True when the captured C++ output reports an error (urdfdom goes on after some, dropping an element)."""
+    return any(line.lstrip().startswith("Error:") for line in said.splitlines())
+
+
+def _reason(exc, said):
+    """One line: the exception's message and what the C++ libraries wrote on stderr, without source locations."""
+    lines = []
+    for text in (said, "" if exc is None else str(exc) or type(exc).__name__):
+        for line in text.splitlines():
+            line = " ".join(line.split())
+            if not line or line.startswith(("at line ", "From file:", "in function:", "at line:")):
+                continue
+            line = line[len("Error: "):] if line.startswith("Error: ") else line
+            if line not in lines:
+                lines.append(line)
+    text = "; ".join(lines)
+    return text if len(text) <= _NATIVE_MAX else text[:_NATIVE_MAX - 3] + "..."
+
+
+def _check_geometry(geom, urdf):
+    """Refuse geometry with a non-finite vertex, scale or placement: coal would report it collision-free."""
+    for obj in geom.geometryObjects:
+        where = f"{urdf}: collision geometry {obj.name!r}" + (f" ({obj.meshPath})" if obj.meshPath else "")
+        values = [np.asarray(obj.meshScale, dtype=float), np.asarray(obj.placement.homogeneous, dtype=float)]
+        vertices = getattr(obj.geometry, "vertices", None)
+        if callable(vertices):
+            values.append(np.asarray(vertices(), dtype=float))
+        for v in values:
+            if not np.all(np.isfinite(v)):
+                raise OptcalError(f"{where} has a vertex, scale or placement that is not a finite number (NaN "
+                                  f"or inf): it would never be found in collision")
+
+
 class _Checker:
     """pinocchio model, geometry model and data for one URDF, with the joint map of one robot."""
 
@@ -91,13 +159,17 @@ class _Checker:
         urdf = Path(urdf)
         if not urdf.is_file():
             raise OptcalError(f"collision URDF not found: {urdf}")
-        try:
-            self.model = pin.buildModelFromUrdf(str(urdf))
-            self.geom = pin.buildGeomFromUrdf(self.model, str(urdf), pin.GeometryType.COLLISION,
-                                              package_dirs=_package_dirs(urdf))
-        except Exception as exc:  # pinocchio raises ValueError/RuntimeError for a missing mesh or bad XML
-            raise _Unavailable(f"cannot load the collision geometry of {urdf.name}: "
-                               f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        self.model, exc, said = _native(pin.buildModelFromUrdf, str(urdf))
+        if exc is not None or _errors(said):  # urdfdom refused the file, or dropped part of it: do not use it
+            raise OptcalError(f"{urdf}: pinocchio cannot read this URDF ({_reason(exc, said)}); optcal does not use "
+                              f"a file its collision checker refuses")
+        self.geom, exc, said = _native(pin.buildGeomFromUrdf, self.model, str(urdf), pin.GeometryType.COLLISION,
+                                       package_dirs=_package_dirs(urdf))
+        if exc is not None or _errors(said):  # a mesh not found: not checked (as without pinocchio); else bad input
+            if exc is not None and "could not be found" in str(exc):
+                raise _Unavailable(f"cannot load the collision geometry of {urdf.name}: {_reason(exc, said)}")
+            raise OptcalError(f"{urdf}: cannot load its collision geometry: {_reason(exc, said)}")
+        _check_geometry(self.geom, urdf)
         if len(self.geom.geometryObjects) < 2:
             raise _Unavailable(f"{urdf.name} has fewer than two collision geometries")
         self.geom.addAllCollisionPairs()
@@ -110,7 +182,9 @@ class _Checker:
         srdf = urdf.with_suffix(".srdf")
         self.srdf = None
         if srdf.is_file():
-            pin.removeCollisionPairs(self.model, self.geom, str(srdf))
+            _, exc, said = _native(pin.removeCollisionPairs, self.model, self.geom, str(srdf))
+            if exc is not None or _errors(said):  # malformed XML
+                raise OptcalError(f"{srdf}: cannot read this SRDF (next to {urdf.name}): {_reason(exc, said)}")
             self.srdf = str(srdf)
         self.pairs = [(self.geom.geometryObjects[cp.first].name, self.geom.geometryObjects[cp.second].name)
                       for cp in self.geom.collisionPairs]

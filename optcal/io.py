@@ -46,7 +46,11 @@ _REPO_PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
 
 def problem_dirs():
-    """Where problem names are looked up: ``$OPTCAL_PROBLEMS`` (path list), ./problems, the repository's."""
+    """Where problem names are looked up: ``$OPTCAL_PROBLEMS`` (path list), ./problems, the repository's.
+
+    A name of a packaged problem (the repository's ``problems/``) found in another of these directories too is
+    refused (:func:`load_problem`): a file there would otherwise replace it and run unnoticed.
+    """
     dirs = [Path(p) for p in os.environ.get("OPTCAL_PROBLEMS", "").split(os.pathsep) if p]
     dirs += [Path.cwd() / "problems", _REPO_PROBLEMS]
     seen, out = set(), []
@@ -100,10 +104,15 @@ def _problem_path(spec):
         if path.suffix != ".py":
             raise OptcalError(f"{spec} is not a problem file (a Python file defining make_problem(**overrides))")
         return path
-    for d in problem_dirs():
-        candidate = d / f"{spec}.py"
-        if candidate.is_file():
-            return candidate
+    found = [d / f"{spec}.py" for d in problem_dirs() if (d / f"{spec}.py").is_file()]
+    packaged = _REPO_PROBLEMS / f"{spec}.py"
+    if packaged.is_file() and any(c.resolve() != packaged.resolve() for c in found):
+        other = next(c for c in found if c.resolve() != packaged.resolve())
+        raise OptcalError(f"problem {spec!r}: {other} would shadow the packaged problem {packaged}; a problem file "
+                          f"is Python code that runs with your rights, so a packaged name is never replaced "
+                          f"(rename {other.name}, or give its path)")
+    if found:
+        return found[0]
     known = ", ".join(list_problems()) or "none"
     raise OptcalError(f"unknown problem {spec!r} (known: {known}; or give a path to a problem file)")
 

@@ -22,12 +22,19 @@ whose parent or child link does not exist, a link with two parent joints or join
 several root links, an unknown joint type, a floating or planar joint or a mimic joint on the chain, a
 base or tip link not in the tree, a base link that is not an ancestor of the tip link, an ambiguous
 default tip link, a chain without moving joint, and numbers that are missing, malformed or not finite.
+Numbers are read as urdfdom (pinocchio's reader) reads them: ASCII decimal (``0.1``, ``-1.5e-3``), so
+``0.1_0``, non-ASCII digits, ``inf`` and hexadecimal are refused; so are a ``<!DOCTYPE>`` (DTD, internal
+entities), a file over :data:`MAX_URDF_BYTES`, more than :data:`MAX_URDF_ELEMENTS` links or joints, and
+nesting deeper than :data:`MAX_URDF_DEPTH`. Reading is linear in the file's size.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import re
 import xml.etree.ElementTree as ET
+import xml.parsers.expat as expat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +45,7 @@ from .io import read_text
 from .problem import Frame, Joint, Robot
 from .rotations import origin_from_matrix, origin_matrix
 
-__all__ = ["robot_from_urdf"]
+__all__ = ["robot_from_urdf", "MAX_URDF_BYTES", "MAX_URDF_ELEMENTS", "MAX_URDF_DEPTH"]
 
 _MOVING = ("revolute", "continuous", "prismatic")
 _KNOWN = _MOVING + ("fixed", "floating", "planar")
@@ -69,24 +76,42 @@ class _UrdfTree:
     root: str
 
 
+MAX_URDF_BYTES = 16 * 2**20
+"""The largest URDF file read (16 MiB; a robot's URDF with inline geometry is well under 1 MiB)."""
+
+MAX_URDF_ELEMENTS = 10_000
+"""The most ``<link>`` and the most ``<joint>`` elements a URDF may have (each count on its own)."""
+
+MAX_URDF_DEPTH = 100
+"""The deepest element nesting accepted (URDF itself needs 5; urdfdom's XML parser stops near 500)."""
+
+# A URDF number as urdfdom reads it: ASCII decimal, optional sign and exponent (no "_", no other digits,
+# no hexadecimal, inf or nan); vectors are separated by ASCII blanks.
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_BLANKS = " \t\n\r"
+
+
+def _decimal(text):
+    """The float of an ASCII decimal number ``text``, or None."""
+    if not isinstance(text, str) or not _NUMBER.fullmatch(text):
+        return None
+    value = float(text)
+    return value if math.isfinite(value) else None
+
+
 def _numbers(text, count, what, where):
-    fields = (text or "").split()
-    try:
-        values = tuple(float(v) for v in fields)
-    except ValueError:
-        values = ()
-    if len(values) != count or len(fields) != count or not all(math.isfinite(v) for v in values):
-        raise OptcalError(f"{where}: {what}={text!r} must be {count} finite numbers")
+    fields = re.split(r"[ \t\n\r]+", (text or "").strip(_BLANKS)) if (text or "").strip(_BLANKS) else []
+    values = tuple(_decimal(v) for v in fields)
+    if len(values) != count or any(v is None for v in values):
+        raise OptcalError(f"{where}: {what}={text!r} must be {count} finite numbers (ASCII decimal, "
+                          f"e.g. 0.1 or -1.5e-3)")
     return values
 
 
 def _number(text, what, where):
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        raise OptcalError(f"{where}: {what}={text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise OptcalError(f"{where}: {what}={text!r} is not finite")
+    value = _decimal((text or "").strip(_BLANKS))
+    if value is None:
+        raise OptcalError(f"{where}: {what}={text!r} is not a number (a finite ASCII decimal, e.g. 0.1 or -1.5e-3)")
     return value
 
 
@@ -133,29 +158,91 @@ def _parse_joint(element, where_file):
                       element.find("mimic") is not None)
 
 
+def _names(names, shown=10):
+    """Names for a message: the first ``shown``, then how many more."""
+    names = list(names)
+    more = f", ... ({len(names) - shown} more)" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
+class _Doctype(Exception):
+    pass
+
+
+class _Prolog(Exception):
+    pass
+
+
+def _no_doctype(text, where):
+    """Refuse a document type declaration (URDF has none; its internal entities are not URDF): read the prolog
+    only, up to the root element."""
+    parser = expat.ParserCreate()
+
+    def doctype(*_):
+        raise _Doctype()
+
+    def start(*_):
+        raise _Prolog()
+
+    parser.StartDoctypeDeclHandler = doctype
+    parser.StartElementHandler = start
+    try:
+        parser.Parse(text, True)
+    except _Doctype:
+        raise OptcalError(f"{where}: a <!DOCTYPE> declaration (DTD, entities) is not part of URDF; remove it "
+                          f"and write the values out") from None
+    except (_Prolog, expat.ExpatError):  # the root element reached; malformed XML is reported by the parse
+        pass
+
+
+def _check_size(root, where):
+    """Refuse more than :data:`MAX_URDF_ELEMENTS` links or joints and nesting deeper than :data:`MAX_URDF_DEPTH`."""
+    for tag in ("link", "joint"):
+        count = sum(1 for _ in root.iterfind(tag))
+        if count > MAX_URDF_ELEMENTS:
+            raise OptcalError(f"{where}: {count} <{tag}> elements, more than the {MAX_URDF_ELEMENTS} a URDF may have")
+    stack = [(root, 1)]
+    while stack:
+        element, depth = stack.pop()
+        if depth > MAX_URDF_DEPTH:
+            raise OptcalError(f"{where}: <{element.tag}> is nested {depth} elements deep, deeper than the "
+                              f"{MAX_URDF_DEPTH} a URDF may be")
+        stack.extend((child, depth + 1) for child in element)
+
+
 def _read(path) -> _UrdfTree:
     path = Path(path)
     where = str(path)
+    try:
+        size = os.stat(path).st_size
+    except (OSError, ValueError):
+        size = 0  # read_text says what is wrong
+    if size > MAX_URDF_BYTES:
+        raise OptcalError(f"{where} is {size / 2**20:.1f} MiB, larger than the {MAX_URDF_BYTES // 2**20} MiB a URDF "
+                          f"file may have")
     text = read_text(path, "URDF")  # UTF-8 text (a directory, binary or unreadable file is one line)
+    _no_doctype(text, where)
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
         raise OptcalError(f"{where}: malformed XML: {exc}") from None
     if root.tag != "robot":
         raise OptcalError(f"{where}: no <robot> element (the root element is <{root.tag}>)")
-    links, collision = [], set()
+    _check_size(root, where)
+    links, seen, collision = [], set(), set()
     for element in root.findall("link"):
         name = element.get("name")
         if not name:
             raise OptcalError(f"{where}: a <link> has no name")
-        if name in links:
+        if name in seen:
             raise OptcalError(f"{where}: link {name!r} is defined twice")
         links.append(name)
-        if element.find("collision") is not None:
+        seen.add(name)
+        if element.find("collision/geometry") is not None:  # an empty <collision/> holds nothing to check
             collision.add(name)
     if not links:
         raise OptcalError(f"{where}: the <robot> has no <link>")
-    known = set(links)
+    known = seen
     joints, parent_joint, children = {}, {}, {name: [] for name in links}
     for element in root.findall("joint"):
         joint = _parse_joint(element, where)
@@ -174,7 +261,7 @@ def _read(path) -> _UrdfTree:
     if not roots:
         raise OptcalError(f"{where}: no root link: the joints form a loop")
     if len(roots) > 1:
-        raise OptcalError(f"{where}: several root links ({', '.join(roots)}): a URDF is one tree")
+        raise OptcalError(f"{where}: several root links ({_names(roots)}): a URDF is one tree")
     reached, stack = {roots[0]}, [roots[0]]
     while stack:
         for jname in children[stack.pop()]:
@@ -183,7 +270,7 @@ def _read(path) -> _UrdfTree:
             stack.append(child)
     if len(reached) != len(links):
         loop = [name for name in links if name not in reached]
-        raise OptcalError(f"{where}: links {', '.join(loop)} are not connected to the root {roots[0]!r}: "
+        raise OptcalError(f"{where}: links {_names(loop)} are not connected to the root {roots[0]!r}: "
                           f"their joints form a loop")
     return _UrdfTree(where, root.get("name") or path.stem, tuple(links), frozenset(collision), joints,
                      parent_joint, {k: tuple(v) for k, v in children.items()}, roots[0])
