@@ -185,6 +185,19 @@ BAD = {
     "no_parent_tag": ('<robot name="r"><link name="a"/><link name="b"/>'
                       '<joint name="j1" type="revolute"><child link="b"/></joint></robot>',
                       r"joint 'j1': no <parent link=...>"),
+    # what urdfdom (pinocchio) refuses is refused here too: numbers are ASCII decimal, no DTD, bounded nesting
+    "underscore": (_urdf([("j1", "revolute", "a", "b", '<origin xyz="0.1_0 0 0"/>' + LIM)]),
+                   r"joint 'j1': <origin xyz='0.1_0 0 0' must be 3 finite numbers \(ASCII decimal"),
+    "arabic_digits": (_urdf([("j1", "revolute", "a", "b", '<origin xyz="\u0660.\u0661 0 0"/>' + LIM)]),
+                      r"must be 3 finite numbers \(ASCII decimal"),
+    "inf_limit": (_urdf([("j1", "revolute", "a", "b", '<limit lower="-1" upper="inf"/>')]),
+                  r"<limit upper='inf' is not a number \(a finite ASCII decimal"),
+    "hex_limit": (_urdf([("j1", "revolute", "a", "b", '<limit lower="-1" upper="0x1p0"/>')]), r"is not a number"),
+    "entity": ('<?xml version="1.0"?>\n<!DOCTYPE robot [<!ENTITY L "0.1">]>\n'
+               + _urdf([("j1", "revolute", "a", "b", '<origin xyz="&L; 0 0"/>' + LIM)]).split("\n", 1)[1],
+               r"a <!DOCTYPE> declaration \(DTD, entities\) is not part of URDF"),
+    "deep": (_urdf([("j1", "revolute", "a", "b", LIM + "<x>" * 120 + "</x>" * 120)]),
+             r"<x> is nested 101 elements deep, deeper than the 100 a URDF may be"),
     "ambiguous_tip": (_urdf([("j1", "revolute", "a", "b", LIM), ("j2", "revolute", "a", "c", LIM)]),
                       r"several leaf links below 'a' \(b, c\): choose the tip link"),
 }
@@ -258,3 +271,65 @@ def test_urdf_problem_defaults(tmp_path):
                                                                          "position").full_rank
     with pytest.raises(oc.OptcalError, match="unexpected keyword argument 'colour'"):
         oc.load_problem(str(path), colour="red")
+
+
+def test_urdf_numbers_are_read_as_urdfdom_reads_them(tmp_path):
+    """Each number accepted here is accepted by urdfdom (pinocchio's URDF reader) and each refused is refused
+    there: the two readers never disagree on a file's kinematics (checked against pinocchio when installed)."""
+    pin = pytest.importorskip("pinocchio")
+    from optcal.collision import _native
+
+    tokens = ["0.1", "+.5e1", "5.", ".5", "1e3", "-1.5E-3", "00.5", "1E+05", "0.1_0", "\u0660.\u0661", "\u0661",
+              "1.0abc", "0x1p-3", "inf", "nan", "1e", "1e400", "0.1\u00a0", "1,5", "-", "+-1"]
+    for k, token in enumerate(tokens):
+        path = tmp_path / f"n{k}.urdf"
+        text = _urdf([("j1", "revolute", "a", "b", f'<origin xyz="{token} 0 0"/>' + LIM)]).replace("<collision/>", "")
+        path.write_text(text, encoding="utf-8")
+        _, exc, said = _native(pin.buildModelFromUrdf, str(path))
+        theirs = exc is None and "Error" not in said
+        try:
+            oc.robot_from_urdf(path)
+            ours = True
+        except oc.OptcalError:
+            ours = False
+        assert ours == theirs == (k < 8), (token, ours, theirs, said)  # the first eight are URDF numbers
+
+
+def _chain_text(n):
+    links = "".join(f'<link name="l{i}"/>' for i in range(n + 1))
+    joints = "".join(f'<joint name="j{i}" type="revolute"><parent link="l{i}"/><child link="l{i + 1}"/>{LIM}</joint>'
+                     for i in range(n))
+    return f'<robot name="r">{links}{joints}</robot>'
+
+
+def test_urdf_reading_is_linear(tmp_path, monkeypatch):
+    """30 000 links: read in well under 5 s CPU (the list look-up of old took 17 s for 40 000 links)."""
+    import time
+
+    from optcal import urdf
+
+    monkeypatch.setattr(urdf, "MAX_URDF_ELEMENTS", 10**6, raising=False)
+    path = tmp_path / "long.urdf"
+    path.write_text(_chain_text(30_000))
+    t = time.process_time()
+    tree = urdf._read(path)
+    assert time.process_time() - t < 5.0
+    assert len(tree.links) == 30_001 and tree.root == "l0"
+
+
+def test_urdf_size_limits_are_refused_up_front(tmp_path):
+    """More links or joints than MAX_URDF_ELEMENTS, or a file over MAX_URDF_BYTES: one line, before any parse."""
+    from optcal import urdf
+
+    assert urdf.MAX_URDF_ELEMENTS == 10_000 and urdf.MAX_URDF_BYTES == 16 * 2**20
+    path = tmp_path / "many.urdf"
+    path.write_text(_chain_text(10_000))  # 10 001 links, 10 000 joints
+    with pytest.raises(oc.OptcalError, match=r"many.urdf: 10001 <link> elements, more than the 10000 a URDF may have"):
+        oc.robot_from_urdf(path)
+    path.write_text(_chain_text(9_999))  # 10 000 links: accepted
+    assert len(urdf._read(path).links) == 10_000
+    big = tmp_path / "big.urdf"
+    with open(big, "wb") as fh:  # 17 MiB, sparse: refused from its size, never read
+        fh.truncate(17 * 2**20)
+    with pytest.raises(oc.OptcalError, match=r"big.urdf is 17.0 MiB, larger than the 16 MiB a URDF file may have"):
+        oc.robot_from_urdf(big)
