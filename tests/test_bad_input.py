@@ -727,3 +727,51 @@ def test_embedded_nul_is_one_line(capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, err
+
+
+# ------------------------------------------------------------------------------------ files and names from outside
+
+def _one_line_refusal(argv, expect, work, capsys):
+    """The test_bad_input checks for one command run in ``work``: exit 2, one stderr line, nothing changed."""
+    before = _snapshot(work)
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2, (code, err)
+    assert out == "" and err.endswith("\n") and err.count("\n") == 1, err
+    assert err.startswith(f"optcal {argv[0]}: error: ") and "Traceback" not in err, err
+    assert expect in err, err
+    assert _snapshot(work) == before
+    return err
+
+
+def test_a_local_problem_never_replaces_a_packaged_one(tmp_path, capsys, monkeypatch):
+    """./problems/paper_4dof.py (or one on $OPTCAL_PROBLEMS) is refused naming both files, never executed;
+    a local name the package does not have still loads."""
+    work = tmp_path / "work"
+    (work / "problems").mkdir(parents=True)
+    (work / "old.json").write_bytes(SENTINEL)
+    marker = tmp_path / "ran"
+    (work / "problems" / "paper_4dof.py").write_text(f"open({str(marker)!r}, 'w').write('x')\n"
+                                                     f"from optcal import load_problem\n"
+                                                     f"make_problem = lambda **kw: load_problem('paper_3dof')\n")
+    (work / "problems" / "mine.py").write_text(PROBLEMS["zero.py"].replace('"zero"', '"mine"'))
+    monkeypatch.chdir(work)
+    import optcal.io as oio
+
+    packaged = oio._REPO_PROBLEMS / "paper_4dof.py"
+    err = _one_line_refusal(["info", "paper_4dof"], "problem 'paper_4dof': ", work, capsys)
+    assert f"{work / 'problems' / 'paper_4dof.py'} would shadow the packaged problem {packaged}" in err
+    assert not marker.exists()
+    with pytest.raises(oc.OptcalError, match="would shadow the packaged problem"):
+        oc.load_problem("paper_4dof")
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "paper_3dof.py").write_text((work / "problems" / "paper_4dof.py").read_text())
+    monkeypatch.setenv("OPTCAL_PROBLEMS", str(other))
+    _one_line_refusal(["info", "paper_3dof"], f"{other / 'paper_3dof.py'} would shadow the packaged problem", work,
+                      capsys)
+    assert not marker.exists()
+    monkeypatch.delenv("OPTCAL_PROBLEMS")
+    assert oc.load_problem("mine").name == "mine"  # a name of its own: loaded from ./problems
+    assert oc.load_problem(str(work / "problems" / "paper_4dof.py")).name == "paper_3dof"  # a path: the user's choice
+    assert marker.exists()

@@ -172,3 +172,88 @@ def test_problems_without_geometry_say_why():
         assert status["checked"] is False and words in status["reason"]
     off = oc.load_problem("ur5_urdf", cell=oc.Cell(check_collisions=False))
     assert "switched off" in oc_collision.collision_status(off)["reason"]
+
+
+# ------------------------------------------------------------------------ geometry files from outside
+
+def _stl(path, bad=None):
+    """A binary STL tetrahedron (10 cm), one vertex replaced by ``bad`` (NaN, inf) when given."""
+    import struct
+
+    tris = [((0, 0, 0), (0.1, 0, 0), (0, 0.1, 0)), ((0, 0, 0), (0, 0.1, 0), (0, 0, 0.1)),
+            ((0, 0, 0), (0, 0, 0.1), (0.1, 0, 0)), ((0.1, 0, 0), (0, 0.1, 0), (0, 0, 0.1))]
+    if bad is not None:
+        tris[1] = ((0, 0, 0), (bad, 0.1, 0), (0, 0, 0.1))
+    with open(path, "wb") as fh:
+        fh.write(b"\0" * 80 + struct.pack("<I", len(tris)))
+        for t in tris:
+            fh.write(struct.pack("<3f", 0, 0, 0) + b"".join(struct.pack("<3f", *v) for v in t) + b"\0\0")
+
+
+def _arm(tmp_path, geometry='<sphere radius="0.02"/>', limit='effort="1" velocity="1"', origin=""):
+    """A three-link arm (two revolute joints), each link with ``geometry`` as its collision element."""
+    coll = f"<collision>{origin}<geometry>{geometry}</geometry></collision>"
+    text = (f'<?xml version="1.0"?>\n<robot name="arm"><link name="a">{coll}</link><link name="b">{coll}</link>'
+            f'<link name="c">{coll}</link>')
+    for j, (p, c) in enumerate((("a", "b"), ("b", "c")), 1):
+        text += (f'<joint name="j{j}" type="revolute"><parent link="{p}"/><child link="{c}"/><origin xyz="0.3 0 0"/>'
+                 f'<axis xyz="0 0 1"/><limit lower="-1" upper="1" {limit}/></joint>')
+    path = tmp_path / "arm.urdf"
+    path.write_text(text + "</robot>\n")
+    return path
+
+
+def _refused(capfd, argv, words, tmp_path):
+    """The command exits 2 with exactly one stderr line holding ``words`` (C++ output included: capfd reads
+    file descriptor 2), nothing on stdout, nothing written."""
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(argv) == 2
+    out, err = capfd.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith(f"optcal {argv[0]}: error: "), err
+    assert words in err and "Traceback" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+@needs_pin
+def test_a_good_small_arm_is_checked(tmp_path, capfd):
+    """The reference case of the refusals below: spheres on three links, one non-adjacent pair checked."""
+    _stl(tmp_path / "tet.stl")
+    for geometry in ('<sphere radius="0.02"/>', '<mesh filename="tet.stl"/>'):
+        path = _arm(tmp_path, geometry)
+        status = oc_collision.collision_status(oc.load_problem(str(path)))
+        assert status["checked"] is True and status["pairs"] == 1, status
+    assert capfd.readouterr().err == ""
+
+
+@needs_pin
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")], ids=["nan", "inf"])
+def test_a_mesh_with_a_non_finite_vertex_is_refused(tmp_path, capfd, bad):
+    """coal would find such a mesh in collision with nothing: refused, one line, not "checked"."""
+    _stl(tmp_path / "tet.stl", bad=bad)
+    path = _arm(tmp_path, '<mesh filename="tet.stl"/>')
+    with pytest.raises(oc.OptcalError, match=r"collision geometry 'a_0' \(.*tet.stl\) has a vertex, scale or "
+                                             r"placement that is not a finite number"):
+        oc_collision.collision_status(oc.load_problem(str(path)))
+    capfd.readouterr()
+    _refused(capfd, ["info", str(path)], "is not a finite number (NaN or inf)", tmp_path)
+
+
+@needs_pin
+def test_a_malformed_srdf_is_bad_input(tmp_path, capfd):
+    """An SRDF next to the URDF that is not XML: exit 2 with one line naming it (was exit 3)."""
+    path = _arm(tmp_path)
+    (tmp_path / "arm.srdf").write_text('<robot name="arm"><disable_collisions link1="a" ')
+    _refused(capfd, ["info", str(path)], f"{tmp_path / 'arm.srdf'}: cannot read this SRDF (next to arm.urdf)", tmp_path)
+
+
+@needs_pin
+@pytest.mark.parametrize("kw, words", [
+    ({"limit": ""}, "limit has no effort"),
+    ({"origin": '<origin xyz="0.1_0 0 0"/>'}, "Unable to parse component [0.1_0] to a double"),
+], ids=["limit-without-effort", "collision-origin"])
+def test_a_urdf_pinocchio_refuses_is_refused_with_its_message_on_one_line(tmp_path, capfd, kw, words):
+    """optcal reads the kinematics, urdfdom refuses (or drops a collision element of) the file: never kinematics
+    from it with self-collision quietly off; urdfdom's multi-line C++ message lands in the one line."""
+    path = _arm(tmp_path, **kw)
+    _refused(capfd, ["info", str(path)], words, tmp_path)
+    _refused(capfd, ["info", str(path)], "pinocchio cannot read this URDF", tmp_path)
