@@ -14,9 +14,21 @@ import numpy as np
 
 from .errors import OptcalError
 
-__all__ = ["finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "vector3", "real_array",
+__all__ = ["printable", "finite", "positive", "non_negative", "whole", "choice", "seed", "generator", "vector3", "real_array",
            "finite_values", "available_memory", "memory_fits", "MEMORY_SHARE", "executor", "pool_spec",
            "POOL_SPECS", "SAMPLE_MAX"]
+
+
+def printable(text, limit=None):
+    """``text`` (a name from a URDF or problem file) safe to print on one line: newlines, tabs, escape sequences
+    and other control or invisible characters written as ``\\n``, ``\\x1b``, ``\\u200b``; at most ``limit``
+    characters when given. Every name optcal prints goes through here, so a name cannot forge a line."""
+    text = str(text)
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+    if limit is not None and len(text) > limit:
+        text = text[:max(limit - 3, 0)] + "..."
+    return text
 
 
 def finite(value, what):

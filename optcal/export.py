@@ -207,7 +207,7 @@ def urscript(problem, plan, *, speed=None, acceleration=None, dwell=None, name="
 
 def _comment(text):
     """Text safe inside a one-line program comment (no line breaks or control characters)."""
-    return "".join(c if c.isprintable() else "?" for c in str(text))[:200]
+    return _checks.printable(text, limit=200)
 
 
 EXPORTERS = {"csv": plan_csv, "json": plan_json, "urscript": urscript}

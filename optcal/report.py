@@ -193,8 +193,8 @@ def design_report(problem, design, *, title=None, figures=True, size=None):
     # --- summary
     robot = problem.robot
     conv = ", ".join(sorted({j.convention for j in robot.joints}))
-    rows = [["problem", html.escape(problem.name)],
-            ["robot", html.escape(f"{robot.name}: {d} joints ({conv}), "
+    rows = [["problem", html.escape(_checks.printable(problem.name))],
+            ["robot", html.escape(f"{_checks.printable(robot.name)}: {d} joints ({conv}), "
                                   + ", ".join(j.kind for j in robot.joints))],
             ["measurement", html.escape(f"{problem.measurement} ({problem.n_rows} rows per configuration)")],
             ["declared parameters", html.escape(f"{problem.n_params}: " + ", ".join(problem.parameters))],

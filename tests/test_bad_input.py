@@ -775,3 +775,26 @@ def test_a_local_problem_never_replaces_a_packaged_one(tmp_path, capsys, monkeyp
     assert oc.load_problem("mine").name == "mine"  # a name of its own: loaded from ./problems
     assert oc.load_problem(str(work / "problems" / "paper_4dof.py")).name == "paper_3dof"  # a path: the user's choice
     assert marker.exists()
+
+
+def test_names_from_a_urdf_cannot_forge_lines(tmp_path, capsys):
+    """Joint, link and robot names with a newline, a tab or another control character are printed escaped: `optcal
+    info` prints exactly its own lines (a joint named "j1\\nfixed at nominal: everything" forged one)."""
+    lim = '<limit lower="-1.5" upper="2.0" effort="1" velocity="1"/>'
+    text = ('<robot name="evil&#10;robot"><link name="a"/><link name="b&#10;URDF forged"/><link name="c"/>'
+            f'<joint name="j1&#10;fixed at nominal: everything" type="revolute"><parent link="a"/>'
+            f'<child link="b&#10;URDF forged"/><origin xyz="0.1 0 0"/>{lim}</joint>'
+            f'<joint name="j2&#9;tab&#x85;&#x2028;" type="revolute"><parent link="b&#10;URDF forged"/><child link="c"/>'
+            f'<origin xyz="0.1 0 0"/>{lim}</joint></robot>')
+    path = tmp_path / "evil.urdf"
+    path.write_text(text)
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert [l for l in lines if l.startswith("fixed at nominal:")] == [lines[-1]]
+    assert not any(l.startswith(("URDF forged", "robot\\n")) for l in lines)
+    assert "j1\\nfixed at nominal: everything" in out and "b\\nURDF forged" in out and "j2\\ttab\\x85\\u2028" in out
+    assert "\t" not in out and "\x85" not in out and "\u2028" not in out
+    from optcal import _checks
+
+    assert _checks.printable("a\nb\x1b\u200bc") == "a\\nb\\x1b\\u200bc" and _checks.printable("x" * 10, limit=6) == "xxx..."

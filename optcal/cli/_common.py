@@ -127,7 +127,8 @@ def emit(args, data, text):
 
 def table(rows, header):
     """A plain aligned text table."""
-    rows = [[str(c) for c in r] for r in rows]
+    rows = [[_checks.printable(c) for c in r] for r in rows]  # names from files cannot forge a line
+    header = [_checks.printable(h) for h in header]
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip()]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]

@@ -220,7 +220,7 @@ def run_pareto(args, problem, n):
     write_outputs({args.out: text} if args.out else {})
     rows = [[f"{pt['O1_min']:.4f}" if pt["O1_min"] is not None else "-", f"{pt['O1']:.4f}", f"{pt['O3']:.5f}"]
             for pt in front]
-    summary_text = (f"problem {problem.name}, n = {n}: (O1, O3) Pareto front of designs from the pool ({pool.describe()})\n"
+    summary_text = (f"problem {_checks.printable(problem.name)}, n = {n}: (O1, O3) Pareto front of designs from the pool ({pool.describe()})\n"
                     + table(rows, ["O1_min", "O1", "O3"])
                     + f"\nmax O1 among designs with the best O3 found: O1 = {best.o1:.4f}, O3 = {best.o3:.5f}")
     sys.stdout.write(text if args.json else summary_text + "\n")

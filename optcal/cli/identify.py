@@ -9,6 +9,7 @@ from . import _say
 from ..conventions import HESSIANS, LOSSES
 from ..io import write_json
 from ..measurements import MAX_PPM, NOISE_PRESETS, read_measurements
+from .. import _checks
 from ._common import (add_json_argument, add_measurement_argument, add_problem_argument, emit, number, outputs,
                       problem_from_args, table)
 
@@ -93,7 +94,7 @@ def run(args):
         _say(f"optcal identify: warning: {message}")
     rows = [[n, f"{res.x_nominal[i]:.9g}", f"{res.x[i]:.9g}", f"{res.x_error[i]:+.4g}", f"{res.x_std[i]:.3g}"]
             for i, n in enumerate(res.names)]
-    lines = [f"{problem.name}: {len(meas)} measurements ({min_measurements(problem)} needed), {len(res.names)} "
+    lines = [f"{_checks.printable(problem.name)}: {len(meas)} measurements ({min_measurements(problem)} needed), {len(res.names)} "
              f"parameters, method {res.method}, loss {res.loss}",
              f"assumed noise: sigma_pos {res.sigma_pos:g} m"
              + (f" + {res.sigma_pos_ppm:g} ppm of the distance ({res.sigma_position.min() * 1e3:.4g}-"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from .._checks import printable as _p
 from ._common import add_json_argument, add_measurement_argument, add_problem_argument, emit, problem_from_args, table
 
 
@@ -65,9 +66,9 @@ def _cell_lines(problem):
 
     cell = problem.cell
     sep = cell.min_separation if cell is not None and cell.min_separation is not None else DEFAULT_MIN_SEPARATION
-    text = f"cell         {cell.describe(problem)}\n" if cell is not None else ""
+    text = f"cell         {_p(cell.describe(problem))}\n" if cell is not None else ""
     return (text + f"separation   designs keep configurations >= {math.degrees(sep):g}° apart in joint space\n"
-            f"collision    {status_line(collision_status(problem))}\n")
+            f"collision    {_p(status_line(collision_status(problem)))}\n")
 
 
 def run(args):
@@ -81,12 +82,12 @@ def run(args):
                    ["joint"] + (["label"] if labelled else []) + ["convention", "kind", "limits", "grid"])
     frames = "".join(f"{w} frame   origin xyz {_fmt(f['xyz'])} m, rpy {_fmt(f['rpy'], deg=True)}°\n"
                      for w, f in s["frames"].items())
-    urdf = (f"URDF         {s['source_path']}: links {' -> '.join(s['chain_links'])}"
+    urdf = (f"URDF         {_p(s['source_path'])}: links {' -> '.join(_p(x) for x in s['chain_links'])}"
             f" ({len(s['collision_links'])} with collision geometry)\n") if s["source_path"] else ""
     params = table([[p["name"], f"{p['nominal']:.6g}" + (f"  ({math.degrees(p['nominal']):.6g}°)" if p["unit"] == "rad" else ""),
                      p["unit"]] for p in s["parameters"]], ["parameter", "nominal", "unit"])
-    text = (f"problem      {s['problem']}  ({s['source']})\n"
-            f"robot        {s['robot']}, {len(s['joints'])} joints"
+    text = (f"problem      {_p(s['problem'])}  ({_p(s['source'])})\n"
+            f"robot        {_p(s['robot'])}, {len(s['joints'])} joints"
             f"{', base frame' if s['base_frame'] else ''}{', tool frame' if s['tool_frame'] else ''}\n"
             f"{urdf}{frames}"
             f"measurement  {s['measurement']} ({s['rows_per_configuration']} rows per configuration)\n"
@@ -96,6 +97,6 @@ def run(args):
             f"{' before the cell and self-collision filter' if s['cell'] or s['self_collision']['checked'] else ''}\n"
             f"sizes        n_min = {s['n_min']}, n_max = {s['n_max']}\n"
             f"{_cell_lines(problem)}\n{joints}\n\n{params}\n"
-            f"\nfixed at nominal: {', '.join(s['fixed_parameters']) or 'none'}")
+            f"\nfixed at nominal: {', '.join(_p(x) for x in s['fixed_parameters']) or 'none'}")
     emit(args, s, text)
     return 0

@@ -137,11 +137,13 @@ def summary(problem, plan, speed, args, fmt):
         rows.append([f"  {name} [{unit}]", f"{b * scale:.0f}", f"{a * scale:.0f}", _pct(b, a)])
     start = "" if plan.start is None else (", from the start configuration" +
                                            (" and back" if plan.return_to_start else ""))
-    head = (f"{problem.name}: {plan.n} configurations ({plan.n_distinct} distinct) from {args.design}, ordered by "
+    head = (f"{_checks.printable(problem.name)}: {plan.n} configurations ({plan.n_distinct} distinct) from "
+            f"{_checks.printable(args.design)}, ordered by "
             f"{plan.metric}{start} (seed {args.seed})")
     order = "order (design rows): " + " ".join(str(i + 1) for i in plan.order)
+    wrote = f"wrote {args.out} ({fmt})" + (f" and {args.plot}" if args.plot else "")
     return "\n".join([head, table(rows, ["", "design order", "planned order", "change"]), order,
-                      f"wrote {args.out} ({fmt})" + (f" and {args.plot}" if args.plot else "")])
+                      _checks.printable(wrote)])
 
 
 def _pct(before, after):

@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import OptcalError
 from ..io import read_configurations, to_json, write_outputs
 from ..problem import deg
+from .. import _checks
 from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
                       integer, plot_output, pool_from_args, problem_from_args)
 from .measure import add_error_arguments, add_noise_arguments
@@ -125,7 +126,7 @@ def run(args):
     out = []
     if study is not None:
         s = study.settings
-        out.append(f"{problem.name}: {args.runs} runs, {args.validation} validation configurations, noise "
+        out.append(f"{_checks.printable(problem.name)}: {args.runs} runs, {args.validation} validation configurations, noise "
                    f"sigma_pos {s['sigma_pos']:g} m" + (f" + {s['sigma_pos_ppm']:g} ppm" if s['sigma_pos_ppm'] else "")
                    + f", sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
                    f"errors {args.angle_error:g} deg / {args.length_error:g} m ({args.error_distribution}), "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..errors import OptcalError
+from .. import _checks
 from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument, emit,
                       integer, number, plot_output, pool_from_args, problem_from_args, table)
 
@@ -57,7 +58,7 @@ def run(args):
             "pool": pool.describe(), **r.to_dict(),
             "V_P": {str(h): {"O1_percent": v["V_P_O1"], "O3_percent": v["V_P_O3"]} for h, v in vp.items()}}
     rows = [[int(h), f"{a:.4f}", f"{b:.4f}"] for h, a, b in zip(r.sizes, r.o1_mean, r.o3_mean)]
-    text = (f"problem {problem.name} ({problem.measurement} measurement, m = {problem.n_params}): n = {r.n}, "
+    text = (f"problem {_checks.printable(problem.name)} ({problem.measurement} measurement, m = {problem.n_params}): n = {r.n}, "
             f"O1_min = {r.o1_min:.4f} (plateau {r.plateau:.4f})\n"
             f"pool: {pool.describe()}\n"
             f"rule: {r.rule}\n\n" + table(rows, ["h", "O1 mean", "O3 mean"]))
