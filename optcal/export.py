@@ -56,11 +56,20 @@ from .errors import OptcalError
 from .io import _fmt, _joints_to_columns, joint_columns, to_json
 
 __all__ = ["EXPORTERS", "register_exporter", "export_plan", "plan_csv", "plan_json", "plan_dict", "PLAN_COLUMNS", "urscript", "is_universal_robot",
-           "URSCRIPT_DEFAULTS"]
+           "URSCRIPT_DEFAULTS", "UR_BOUNDS", "urscript_options"]
 
 URSCRIPT_DEFAULTS = {"speed": math.radians(30.0), "acceleration": math.radians(60.0), "dwell": 2.0}
 """URScript defaults: joint speed 30°/s and acceleration 60°/s² (slow, for a cell with an instrument in it;
 the controller's own ``movej`` defaults are 1.05 rad/s and 1.4 rad/s²) and a 2 s dwell per configuration."""
+
+UR_BOUNDS = {"speed": (math.radians(0.1), math.radians(180.0)), "acceleration": (math.radians(0.1), 5.0),
+             "dwell": (0.002, 3600.0)}
+"""What a URScript plan may ask of a UR controller: ``movej`` joint speed ``v`` 0.1–180 °/s (180 °/s is the
+largest joint speed in UR's data sheets: every joint of a UR3/UR5 and the wrists of a UR10, CB3 and e-Series;
+a UR10's base, shoulder and elbow turn at 120 °/s and the controller scales the move down), joint acceleration
+``a`` 0.1 °/s² to 5 rad/s² (286 °/s²: UR gives no acceleration limit, only torques; 5 rad/s² is the
+conservative value of UR's own MoveIt configuration) and ``sleep`` 0 or 2 ms (one 500 Hz controller cycle)
+to one hour per configuration. Speeds and accelerations are in rad/s and rad/s², the dwell in s."""
 
 _UR_LIMIT = 2 * math.pi  # a UR joint turns ±360°
 _UR_NAME = re.compile(r"(^|[^a-z0-9])ur\d+e?($|[^a-z0-9])", re.IGNORECASE)
@@ -163,17 +172,14 @@ def urscript(problem, plan, *, speed=None, acceleration=None, dwell=None, name="
     ------
     OptcalError
         Not a Universal Robots arm (:func:`is_universal_robot`), angles outside the problem's limits or
-        the ±360° range of a UR joint, bad numbers.
+        the ±360° range of a UR joint, a speed, acceleration or dwell outside :data:`UR_BOUNDS`, bad numbers.
     """
     if not is_universal_robot(problem):
         kinds = "revolute" if problem.robot.n_prismatic == 0 else "revolute/prismatic"
         raise OptcalError(f"URScript is for Universal Robots arms (6 revolute joints, a problem or robot named "
                           f"urN/urNe); {problem.name!r} is a {problem.n_joints}-joint {kinds} robot "
                           f"named {problem.robot.name!r}")
-    v = _checks.positive(URSCRIPT_DEFAULTS["speed"] if speed is None else speed, "URScript joint speed [rad/s]")
-    a = _checks.positive(URSCRIPT_DEFAULTS["acceleration"] if acceleration is None else acceleration,
-                         "URScript joint acceleration [rad/s²]")
-    t = _checks.non_negative(URSCRIPT_DEFAULTS["dwell"] if dwell is None else dwell, "dwell [s]")
+    v, a, t = urscript_options(speed, acceleration, dwell)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
         raise OptcalError(f"URScript program name must be an identifier, got {name!r}")
     Q = problem.check_configurations(plan.Q, what="plan configuration")
@@ -203,6 +209,35 @@ def urscript(problem, plan, *, speed=None, acceleration=None, dwell=None, name="
         lines += ["  # return to the start", move(plan.start)]
     lines += ['  textmsg("optcal: plan finished")', "end", ""]
     return "\n".join(lines)
+
+
+def urscript_options(speed=None, acceleration=None, dwell=None):
+    """``(v [rad/s], a [rad/s²], dwell [s])`` with the defaults filled in, each within :data:`UR_BOUNDS`.
+
+    Raises
+    ------
+    OptcalError
+        One line naming the number, its value and the range a UR controller accepts.
+    """
+    v = _ur_bound(URSCRIPT_DEFAULTS["speed"] if speed is None else speed, "speed", "URScript joint speed", "°/s")
+    a = _ur_bound(URSCRIPT_DEFAULTS["acceleration"] if acceleration is None else acceleration, "acceleration",
+                  "URScript joint acceleration", "°/s²")
+    t = _checks.non_negative(URSCRIPT_DEFAULTS["dwell"] if dwell is None else dwell, "dwell [s]")
+    if t != 0:
+        t = _ur_bound(t, "dwell", "URScript dwell", "s")
+    return v, a, t
+
+
+def _ur_bound(value, key, what, unit):
+    """``value`` within :data:`UR_BOUNDS` ``[key]`` (angles shown in degrees), else one OptcalError line."""
+    value = _checks.finite(value, what)
+    lo, hi = UR_BOUNDS[key]
+    scale = 1.0 if unit == "s" else 180.0 / math.pi
+    if not lo <= value <= hi:
+        zero = " (or 0)" if key == "dwell" else ""
+        raise OptcalError(f"{what} {value * scale:.6g} {unit} is outside what a UR controller accepts: "
+                          f"{lo * scale:.6g}{zero} to {hi * scale:.6g} {unit}")
+    return value
 
 
 def _comment(text):

@@ -466,6 +466,14 @@ def test_cli_plan_writes_every_format(ur5e, design_json, tmp_path, capsys):
     (["--speed", "0"], "argument --speed: value must be positive, got 0"),
     (["--dwell", "-1"], "argument --dwell: value must be at least 0"),
     (["--seed", "-3"], "argument --seed: value must be at least 0"),
+    # what a UR controller accepts (optcal.export.UR_BOUNDS)
+    (["--speed", "1e-300"], r"URScript joint speed 1e-300 °/s is outside what a UR controller accepts: 0.1 to 180 °/s"),
+    (["--speed", "1e308"], r"URScript joint speed 1e\+308 °/s is outside .*: 0.1 to 180 °/s"),
+    (["--speed", "181"], r"URScript joint speed 181 °/s is outside"),
+    (["--acceleration", "1e308"], r"URScript joint acceleration 1e\+308 °/s² is outside .*: 0.1 to 286.479 °/s²"),
+    (["--acceleration", "0.01"], r"URScript joint acceleration 0.01 °/s² is outside"),
+    (["--dwell", "1e308"], r"URScript dwell 1e\+308 s is outside .*: 0.002 \(or 0\) to 3600 s"),
+    (["--dwell", "1e-300"], r"URScript dwell 1e-300 s is outside"),
     (["--out", "OUT/plan.png", "--format", "csv", "--plot", "OUT/plan.png"], "--out and --plot name the same file"),
     (["--format", "csv", "--dwell", "2"], "--dwell and --acceleration apply to --format urscript only"),
     (["--out", "OUT/missing/plan.csv"], "directory .*missing does not exist"),
@@ -538,3 +546,18 @@ def test_local_search_reaches_a_local_optimum(fixed):
             length = _path_len(p, D)
             assert length < _path_len(p0, D)
             assert min(_path_len(q, D) for q in _every_neighbour(p)) >= length - 1e-12
+
+
+def test_urscript_numbers_within_the_controller_bounds(ur5e, ur_plan):
+    """The bounds themselves are accepted and written exactly; a dwell of 0 is allowed (no sleep wait)."""
+    from optcal.export import UR_BOUNDS
+
+    lo, hi = UR_BOUNDS["speed"]
+    assert math.isclose(math.degrees(lo), 0.1) and math.isclose(math.degrees(hi), 180.0)
+    text = urscript(ur5e, ur_plan, speed=hi, acceleration=UR_BOUNDS["acceleration"][1], dwell=3600.0)
+    assert "a=5.0, v=3.14159265359)" in text and "sleep(3600.0)" in text
+    text = urscript(ur5e, ur_plan, speed=lo, dwell=0)
+    assert "v=0.001745329252)" in text and "sleep(0.0)" in text
+    for kw in (dict(speed=hi * 1.001), dict(acceleration=5.001), dict(dwell=3600.5), dict(dwell=0.001)):
+        with pytest.raises(oc.OptcalError, match="is outside what a UR controller accepts"):
+            urscript(ur5e, ur_plan, **kw)

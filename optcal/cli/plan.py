@@ -101,6 +101,10 @@ def run(args):
         raise OptcalError("--dwell and --acceleration apply to --format urscript only")
     if args.return_to_start and args.start is None:
         raise OptcalError("--return needs --start")
+    if fmt == "urscript":  # what the controller accepts, before any work
+        from ..export import urscript_options
+
+        urscript_options(speed, None if args.acceleration is None else math.radians(args.acceleration), args.dwell)
     plot_output(args.plot)  # before any work: a bad target fails now
     outputs(**{"--out": args.out, "--plot": args.plot})
     problem = problem_from_args(args)
