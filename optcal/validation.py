@@ -210,6 +210,10 @@ def sample_admissible(problem: Problem, n, rng=0, *, max_draws=MAX_DRAWS):
     return np.concatenate(kept, axis=0), drawn
 
 
+_POSITION_LIMIT = 1e6
+"""Largest |coordinate| [m] of a position validate works with (a robot is not 1000 km long: a unit error)."""
+
+
 def validate(problem: Problem, p_calibrated, *, measurements=None, truth=None, q=None, n=1000, rng=0,
              p_nominal=None, check_limits=True):
     """The position error before (nominal parameters) and after calibration on validation configurations.
@@ -285,10 +289,14 @@ def validate(problem: Problem, p_calibrated, *, measurements=None, truth=None, q
         source = "truth"
     if Q.shape[0] == 0:
         raise OptcalError("no validation configurations")
-    before = np.linalg.norm(target - model.fk_batch(Q, p_nom)[:, :3, 3], axis=1) * 1e3
-    after = np.linalg.norm(target - model.fk_batch(Q, p_cal)[:, :3, 3], axis=1) * 1e3
-    if not (np.all(np.isfinite(before)) and np.all(np.isfinite(after))):
-        raise OptcalError("the predicted positions are not finite: check the parameters (SI units)")
+    predicted = [model.fk_batch(Q, p)[:, :3, 3] for p in (p_nom, p_cal)]
+    for P, what in ((target, "the measured" if measurements is not None else "the true"),
+                    (predicted[0], "the nominal"), (predicted[1], "the predicted")):
+        # checked before any arithmetic: a position of 1e200 m would overflow in the norm (a numpy warning line)
+        if not np.all(np.isfinite(P)) or np.abs(P).max(initial=0.0) > _POSITION_LIMIT:
+            raise OptcalError(f"{what} positions are not finite or farther than {_POSITION_LIMIT:g} m from the base: "
+                              f"check the parameters (SI units)")
+    before, after = (np.linalg.norm(target - P, axis=1) * 1e3 for P in predicted)
     sb, sa = error_summary(before), error_summary(after)
     message = (f"mean position error {sb['mean']:.4g} -> {sa['mean']:.4g} mm, max {sb['max']:.4g} -> "
                f"{sa['max']:.4g} mm over {Q.shape[0]} configurations")

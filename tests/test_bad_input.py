@@ -798,3 +798,17 @@ def test_names_from_a_urdf_cannot_forge_lines(tmp_path, capsys):
     from optcal import _checks
 
     assert _checks.printable("a\nb\x1b\u200bc") == "a\\nb\\x1b\\u200bc" and _checks.printable("x" * 10, limit=6) == "xxx..."
+
+
+@pytest.mark.parametrize("value", ["1e200", "1e308"])
+def test_validate_huge_parameters_is_one_line(tmp_path, capsys, monkeypatch, value):
+    """Calibrated parameters of 1e200 m: one error line, no numpy overflow warning before it."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "old.png").write_bytes(SENTINEL)
+    (work / "p.json").write_text('{"parameters": {"a1": %s, "a2": %s}}' % (value, value))
+    (work / "t.json").write_text('{"parameters": {"a1": 0.001}}')
+    monkeypatch.chdir(work)
+    _one_line_refusal(["validate", "paper_4dof", "--params", "p.json", "--truth", "t.json", "--n", "10", "--plot",
+                       "old.png"], "the predicted positions are not finite or farther than 1e+06 m from the base",
+                      work, capsys)
