@@ -25,8 +25,14 @@ construction from every configuration, then 2-opt (reverse a stretch of the path
 of one to three consecutive configurations elsewhere, either way round) until no move shortens the
 path, then seeded random restarts (a "double-bridge" perturbation of the best path, improved again and
 kept when shorter; :func:`default_kicks`). The design's own order is also improved and kept as a
-candidate, so the plan is never longer than the design's order. Work is O(n²) per move with numpy:
-about 0.5 s for 30 configurations, 5-10 s for 300.
+candidate, so the plan is never longer than the design's order. Work is O(n²) per move with numpy, and the
+nearest-neighbour starts alone are O(n³): about 0.5 s for 30 configurations, 5-10 s for 300.
+
+Above :data:`LARGE_PLAN` (300) configurations that search would take minutes to hours, so a scalable
+heuristic is used instead: one nearest-neighbour path (from the start configuration, or from the most
+central configuration), then 2-opt restricted to each configuration's 10 nearest neighbours, first
+improvement, at most 100 sweeps, no random restarts (``kicks`` is ignored). It is never longer than that
+nearest-neighbour path (nor than the design's order), but carries no optimality claim.
 
 How good it is (measured): on random instances of up to 8 configurations the result is the brute-force
 optimum (every permutation; tested). Against the exact optimum of an integer program (scipy's HiGHS) on
@@ -50,7 +56,8 @@ from .errors import OptcalError
 from .problem import Problem
 from .results import Result
 
-__all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "default_kicks"]
+__all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "default_kicks",
+           "LARGE_PLAN"]
 
 METRICS = ("time", "distance")
 
@@ -192,12 +199,13 @@ def _speeds(problem, speeds):
     return v, "s"
 
 
-def _distance_matrix(A, B, metric, speeds, weights):
-    """Travel from every row of A (k, d) to every row of B (l, d), shape (k, l)."""
-    diff = np.abs(A[:, None, :] - B[None, :, :])
-    if metric == "time":
-        return (diff / speeds).max(axis=2)
-    return (diff * weights).sum(axis=2)
+def _distance_matrix(A, B, metric, speeds, weights, block=256):
+    """Travel from every row of A (k, d) to every row of B (l, d), shape (k, l) (rows in blocks: bounded memory)."""
+    out = np.empty((len(A), len(B)))
+    for r in range(0, len(A), block):
+        diff = np.abs(A[r:r + block, None, :] - B[None, :, :])
+        out[r:r + block] = (diff / speeds).max(axis=2) if metric == "time" else (diff * weights).sum(axis=2)
+    return out
 
 
 def plan_travel(problem: Problem, Q, *, start=None, return_to_start=False, metric="time", speeds=None):
@@ -335,6 +343,64 @@ def _double_bridge(p, rng):
     return np.concatenate([p[:1], inner, p[-1:]])
 
 
+LARGE_PLAN = 300
+"""Above this many configurations :func:`order_plan` uses the scalable heuristic (:func:`_large_search`)."""
+
+_NEIGHBOURS = 10   # candidate list of the large-plan 2-opt: the nearest configurations of each
+_MAX_SWEEPS = 100  # sweeps over the path of the large-plan 2-opt (a bound: same input, same work, same plan)
+
+
+def _large_search(D, n, first, last):
+    """Nearest neighbour from ``first``, then 2-opt over the ``_NEIGHBOURS`` nearest of each node (first
+    improvement, at most ``_MAX_SWEEPS`` sweeps): O(n²) memory for D, about n · _NEIGHBOURS work per sweep.
+    Deterministic (no random restarts); never longer than the nearest-neighbour path. (path, moves)."""
+    start = first if first < n else int(np.argmin(D[:n, :n].sum(axis=1)))  # free start: the most central node
+    seq = _nearest_neighbour_from(first, start, D, n)
+    p = np.array([first, *seq, last], dtype=int)
+    m = len(p)
+    pos = np.empty(len(D), dtype=int)
+    pos[p] = np.arange(m)
+    k = min(_NEIGHBOURS, n - 1)
+    near = np.argpartition(D[:n, :n] + np.diag(np.full(n, np.inf)), k, axis=1)[:, :k] if k > 0 else np.zeros((n, 0), int)
+    tol = max(1e-12 * float(D.max()), 1e-300)
+    moves = 0
+    for _ in range(_MAX_SWEEPS):
+        improved = False
+        for i in range(m - 1):
+            a, b = p[i], p[i + 1]
+            for c in near[a] if a < n else ():  # new edge (a, c): reverse p[i+1 .. pos c]
+                j = pos[c]
+                if i + 1 < j <= m - 2:
+                    d = p[j + 1]
+                    if D[a, c] + D[b, d] - D[a, b] - D[c, d] < -tol:
+                        p[i + 1:j + 1] = p[i + 1:j + 1][::-1].copy()
+                        pos[p[i + 1:j + 1]] = np.arange(i + 1, j + 1)
+                        moves += 1
+                        improved = True
+                        a, b = p[i], p[i + 1]
+            for c in near[b] if b < n else ():  # new edge (c, b): reverse p[pos c .. i]
+                j = pos[c]
+                if 1 <= j < i:
+                    e = p[j - 1]
+                    if D[e, a] + D[c, b] - D[e, c] - D[a, b] < -tol:
+                        p[j:i + 1] = p[j:i + 1][::-1].copy()
+                        pos[p[j:i + 1]] = np.arange(j, i + 1)
+                        moves += 1
+                        improved = True
+                        a = p[i]
+        if not improved:
+            break
+    return p, moves
+
+
+def _nearest_neighbour_from(first, start, D, n):
+    """Nearest-neighbour order of 0..n−1: from the start node ``first`` when it is one (< n + 1 and ≥ n), else
+    beginning at configuration ``start``."""
+    if first == n:  # a start configuration: the nearest to it comes first
+        start = int(np.argmin(D[n, :n]))
+    return _nearest_neighbour(start, D, n)
+
+
 def _search(D, n, first, last, kicks, rng):
     """Shortest path found from ``first`` through 0..n−1 to ``last`` (node indices in D); (path, moves)."""
     tol = max(1e-12 * float(D.max()), 1e-300)
@@ -453,7 +519,7 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
         D[n, :] = D[:, n] = 0.0  # unused
     first = n if q_start is not None else n + 1
     last = n if return_to_start else n + 1
-    path, moves = _search(D, n, first, last, kicks, gen)
+    path, moves = _search(D, n, first, last, kicks, gen) if n <= LARGE_PLAN else _large_search(D, n, first, last)
     order = [int(i) for i in path[1:-1]]
     Q_after = Q[order]
     kw = dict(start=q_start, return_to_start=bool(return_to_start), speeds=v)

@@ -561,3 +561,61 @@ def test_urscript_numbers_within_the_controller_bounds(ur5e, ur_plan):
     for kw in (dict(speed=hi * 1.001), dict(acceleration=5.001), dict(dwell=3600.5), dict(dwell=0.001)):
         with pytest.raises(oc.OptcalError, match="is outside what a UR controller accepts"):
             urscript(ur5e, ur_plan, **kw)
+
+
+# --------------------------------------------------------------------------------------------- large plans
+
+def _nn_cost(Q, start, metric, speeds, weights):
+    """Travel of the greedy nearest-neighbour path (written here with plain numpy), from ``start`` when given,
+    else from the configuration with the smallest summed travel to all others (the heuristic's own start)."""
+    D = _edges(Q[:, None], Q[None], metric, speeds, weights)
+    n = len(Q)
+    cur = int(np.argmin(_edges(Q, start, metric, speeds, weights))) if start is not None else int(np.argmin(D.sum(1)))
+    left = np.ones(n, bool)
+    left[cur] = False
+    total = 0.0 if start is None else float(_edges(Q[cur], start, metric, speeds, weights))
+    for _ in range(n - 1):
+        nxt = int(np.argmin(np.where(left, D[cur], np.inf)))
+        total += D[cur, nxt]
+        left[nxt] = False
+        cur = nxt
+    return total
+
+
+@pytest.mark.parametrize("start", [None, "home"])
+def test_a_2000_configuration_plan_takes_seconds_and_beats_nearest_neighbour(ur5e, start):
+    """Above LARGE_PLAN configurations: the heuristic's order is a permutation of the design rows, its travel
+    (recomputed here) no longer than the nearest-neighbour path's, and it takes seconds (was > 600 s)."""
+    import time
+
+    from optcal.plan import LARGE_PLAN
+
+    lims = ur5e.robot.limits
+    Q = np.random.default_rng(7).uniform(lims[:, 0], lims[:, 1], (2000, 6))
+    t = time.perf_counter()
+    plan = order_plan(ur5e, Q, start=start, rng=0)
+    assert time.perf_counter() - t < 60
+    assert 2000 > LARGE_PLAN and sorted(plan.order) == list(range(2000))
+    np.testing.assert_array_equal(plan.Q, Q[list(plan.order)])
+    s = home_configuration(ur5e) if start else None
+    ours = _cost(plan.Q, s, False, "time", plan.speeds, plan.weights)
+    assert math.isclose(ours, plan.travel_after, rel_tol=1e-9)
+    assert ours <= _nn_cost(Q, s, "time", plan.speeds, plan.weights) + 1e-9
+    assert plan.travel_after < 0.5 * plan.travel_before
+    again = order_plan(ur5e, Q, start=start, rng=0)
+    assert again.order == plan.order  # deterministic
+
+
+def test_small_plans_keep_the_exhaustive_search(ur5e, monkeypatch):
+    """Up to LARGE_PLAN configurations the search with every nearest-neighbour start and restarts is used
+    (the brute-force tests above hold for it); the large-plan heuristic is not called."""
+    import optcal.plan as plan_mod
+
+    def never(*args, **kwargs):
+        raise AssertionError("the large-plan heuristic ran for a small plan")
+
+    monkeypatch.setattr(plan_mod, "_large_search", never)
+    lims = ur5e.robot.limits
+    Q = np.random.default_rng(3).uniform(lims[:, 0], lims[:, 1], (40, 6))
+    plan = order_plan(ur5e, Q, rng=0)
+    assert sorted(plan.order) == list(range(40)) and plan.kicks == plan_mod.default_kicks(40)

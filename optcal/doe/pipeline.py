@@ -67,10 +67,10 @@ def distinct_count(Q, tol=DISTINCT_TOL):
     """Number of distinct configurations among the rows of ``Q`` (n, d): rows within ``tol`` in every joint
     of an earlier row are repeats."""
     Q = np.asarray(Q, dtype=float)
-    kept = []
-    for row in Q:
-        if not any(np.all(np.abs(row - k) <= tol) for k in kept):
-            kept.append(row)
+    kept = np.empty((0,) + Q.shape[1:])
+    for row in Q:  # one vectorised comparison per row against the kept ones (was a Python loop per pair)
+        if not len(kept) or not np.any(np.all(np.abs(kept - row) <= tol, axis=-1)):
+            kept = np.concatenate([kept, row[None]])
     return len(kept)
 
 
