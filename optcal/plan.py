@@ -32,7 +32,8 @@ Above :data:`LARGE_PLAN` (300) configurations that search would take minutes to 
 heuristic is used instead: one nearest-neighbour path (from the start configuration, or from the most
 central configuration), then 2-opt restricted to each configuration's 10 nearest neighbours, first
 improvement, at most 100 sweeps, no random restarts (``kicks`` is ignored). It is never longer than that
-nearest-neighbour path (nor than the design's order), but carries no optimality claim.
+nearest-neighbour path (nor than the design's order), but carries no optimality claim. More than
+:data:`MAX_PLAN` configurations (or a travel table that does not fit in memory) are refused.
 
 How good it is (measured): on random instances of up to 8 configurations the result is the brute-force
 optimum (every permutation; tested). Against the exact optimum of an integer program (scipy's HiGHS) on
@@ -57,7 +58,7 @@ from .problem import Problem
 from .results import Result
 
 __all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "default_kicks",
-           "LARGE_PLAN"]
+           "LARGE_PLAN", "MAX_PLAN"]
 
 METRICS = ("time", "distance")
 
@@ -346,6 +347,9 @@ def _double_bridge(p, rng):
 LARGE_PLAN = 300
 """Above this many configurations :func:`order_plan` uses the scalable heuristic (:func:`_large_search`)."""
 
+MAX_PLAN = 20_000
+"""The most configurations a plan orders (the travel table: 8 n² bytes, 3.2 GB at 20 000)."""
+
 _NEIGHBOURS = 10   # candidate list of the large-plan 2-opt: the nearest configurations of each
 _MAX_SWEEPS = 100  # sweeps over the path of the large-plan 2-opt (a bound: same input, same work, same plan)
 
@@ -481,7 +485,8 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     Raises
     ------
     OptcalError
-        Configurations of the wrong shape or outside the joint limits, a bad start, speed, metric or seed.
+        Configurations of the wrong shape or outside the joint limits, a bad start, speed, metric or seed;
+        more than :data:`MAX_PLAN` configurations or a travel table that would not fit in memory.
     """
     t0 = time.perf_counter()
     if not isinstance(problem, Problem):
@@ -512,6 +517,11 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     v, unit = _speeds(problem, speeds)
     w = _weights(problem)
     n, d = Q.shape
+    if n > MAX_PLAN:
+        raise OptcalError(f"{n} configurations: a plan orders at most {MAX_PLAN} (its travel table has n² entries); "
+                          f"split the design")
+    _checks.memory_fits(3 * 8 * (n + 2) ** 2, f"the travel table of {n} configurations",
+                        "split the design into smaller plans")
     nodes = np.concatenate([Q, q_start[None] if q_start is not None else np.zeros((1, d))])
     D = np.zeros((n + 2, n + 2))
     D[:n + 1, :n + 1] = _distance_matrix(nodes, nodes, metric, v, w)

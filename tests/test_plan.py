@@ -619,3 +619,20 @@ def test_small_plans_keep_the_exhaustive_search(ur5e, monkeypatch):
     Q = np.random.default_rng(3).uniform(lims[:, 0], lims[:, 1], (40, 6))
     plan = order_plan(ur5e, Q, rng=0)
     assert sorted(plan.order) == list(range(40)) and plan.kicks == plan_mod.default_kicks(40)
+
+
+def test_a_plan_too_large_for_memory_is_refused(ur5e, monkeypatch):
+    """The travel table has n² entries: more than MAX_PLAN configurations, or more than the memory holds, is one
+    line before any allocation."""
+    import optcal.plan as plan_mod
+    from optcal import _checks
+
+    assert plan_mod.MAX_PLAN == 20_000
+    Q = np.zeros((6, 6))
+    monkeypatch.setattr(plan_mod, "MAX_PLAN", 5)
+    with pytest.raises(oc.OptcalError, match="6 configurations: a plan orders at most 5"):
+        order_plan(ur5e, Q)
+    monkeypatch.setattr(plan_mod, "MAX_PLAN", 20_000)
+    monkeypatch.setattr(_checks, "available_memory", lambda: 1000)
+    with pytest.raises(oc.OptcalError, match="the travel table of 6 configurations would take .* split the design"):
+        order_plan(ur5e, Q)
