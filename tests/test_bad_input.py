@@ -87,6 +87,13 @@ URDFS = {
     "unknown_type.urdf": _urdf([("j1", "spherical", "a", "b")]),
     "malformed.urdf": '<robot name="r"><link name="a"></robot>',
     "arm.urdf": _urdf([("j1", "revolute", "a", "b"), ("j2", "revolute", "b", "c")]),
+    # what urdfdom refuses: an entity, a number Python reads but URDF does not, nesting beyond its parser
+    "entity.urdf": _urdf([("j1", "revolute", "a", "b")]).replace(
+        '<?xml version="1.0"?>\n', '<?xml version="1.0"?>\n<!DOCTYPE robot [<!ENTITY L "-1.5">]>\n').replace(
+        'lower="-1.5"', 'lower="&L;"'),
+    "underscore.urdf": _urdf([("j1", "revolute", "a", "b")]).replace('upper="2.0"', 'upper="2.0_0"'),
+    "deep.urdf": _urdf([("j1", "revolute", "a", "b")]).replace('<link name="a"/>',
+                                                               '<link name="a">' + "<x>" * 200 + "</x>" * 200 + "</link>"),
 }
 
 
@@ -227,6 +234,9 @@ CASES = [
     ("info-urdf-unknown-type", "info {i[unknown_type.urdf]}", "unknown joint type 'spherical'"),
     ("info-urdf-malformed", "info {i[malformed.urdf]}", "malformed XML"),
     ("info-urdf-tip", "info {i[arm.urdf]}:nowhere", "tip link 'nowhere' is not in the tree"),
+    ("info-urdf-entity", "info {i[entity.urdf]}", "a <!DOCTYPE> declaration (DTD, entities) is not part of URDF"),
+    ("info-urdf-underscore", "info {i[underscore.urdf]}", "<limit upper='2.0_0' is not a number (a finite ASCII"),
+    ("info-urdf-deep", "info {i[deep.urdf]}", "<x> is nested 101 elements deep, deeper than the 100"),
     ("info-urdf-binary", "info {i[binary.urdf]}", "is not UTF-8 text"),
     ("info-urdf-utf16", "info {i[utf16.urdf]}", "is not UTF-8 text (it is UTF-16)"),
     ("info-urdf-missing", "info {missing}.urdf", "URDF file not found"),
