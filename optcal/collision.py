@@ -13,6 +13,12 @@ child joint: their meshes touch at the joint) and the pairs that an SRDF next to
 ``.srdf``) disables. Our joints are matched to the URDF's by name (``Robot.joint_labels``), or else in
 order when the URDF has exactly as many one-degree-of-freedom joints; a continuous joint gets
 ``(cos q, sin q)``. Joint angles are passed unchanged, so a DH twin must share the URDF's zero position.
+
+A file pinocchio refuses, or reads with errors (urdfdom drops an element it cannot parse and goes on), a
+malformed SRDF and geometry with a NaN or infinite vertex, scale or placement are bad input
+(:class:`~optcal.errors.OptcalError`, one line): optcal never uses a URDF while its self-collision check
+is quietly off. What the C++ libraries write on file descriptor 2 meanwhile is captured into that line
+(and dropped when loading succeeds). Only a mesh that is not found leaves the check off, with the reason.
 """
 
 from __future__ import annotations
