@@ -29,10 +29,12 @@ candidate, so the plan is never longer than the design's order. Work is O(n²) p
 nearest-neighbour starts alone are O(n³): about 0.5 s for 30 configurations, 5-10 s for 300.
 
 Above :data:`LARGE_PLAN` (300) configurations that search would take minutes to hours, so a scalable
-heuristic is used instead: one nearest-neighbour path (from the start configuration, or from the most
-central configuration), then 2-opt restricted to each configuration's 10 nearest neighbours, first
-improvement, at most 100 sweeps, no random restarts (``kicks`` is ignored). It is never longer than that
-nearest-neighbour path (nor than the design's order), but carries no optimality claim. More than
+heuristic is used instead: the shortest of a few nearest-neighbour paths (from the start configuration;
+with a free start from the most central, the most peripheral and 8 evenly spaced configurations), then
+2-opt restricted to each configuration's 10 nearest neighbours, first improvement, at most 100 sweeps, no
+random restarts (``kicks`` is ignored). It is never longer than those nearest-neighbour paths (nor than
+the design's order), but carries no optimality claim: on two sets of 300 random UR5e configurations its
+move time was 1.9 % and 2.5 % above the full search's, in under 5 % of the time. More than
 :data:`MAX_PLAN` configurations (or a travel table that does not fit in memory) are refused.
 
 How good it is (measured): on random instances of up to 8 configurations the result is the brute-force
@@ -355,12 +357,19 @@ _MAX_SWEEPS = 100  # sweeps over the path of the large-plan 2-opt (a bound: same
 
 
 def _large_search(D, n, first, last):
-    """Nearest neighbour from ``first``, then 2-opt over the ``_NEIGHBOURS`` nearest of each node (first
-    improvement, at most ``_MAX_SWEEPS`` sweeps): O(n²) memory for D, about n · _NEIGHBOURS work per sweep.
-    Deterministic (no random restarts); never longer than the nearest-neighbour path. (path, moves)."""
-    start = first if first < n else int(np.argmin(D[:n, :n].sum(axis=1)))  # free start: the most central node
-    seq = _nearest_neighbour_from(first, start, D, n)
-    p = np.array([first, *seq, last], dtype=int)
+    """The shortest of a few nearest-neighbour paths (from the start configuration; or, with a free start, from
+    the most central, the most peripheral and 8 evenly spaced configurations), then 2-opt over the
+    ``_NEIGHBOURS`` nearest of each node (first improvement, at most ``_MAX_SWEEPS`` sweeps): O(n²) memory for
+    D, about n · _NEIGHBOURS work per sweep. Deterministic (no random restarts); never longer than those
+    nearest-neighbour paths. (path, moves)."""
+    if first == n:  # from the start configuration
+        seqs = [_nearest_neighbour(int(np.argmin(D[n, :n])), D, n)]
+    else:  # a free start: the most central and the most peripheral configuration, and 8 evenly spaced ones
+        total = D[:n, :n].sum(axis=1)
+        firsts = dict.fromkeys([int(np.argmin(total)), int(np.argmax(total)),
+                                *(int(i) for i in np.linspace(0, n - 1, 8))])
+        seqs = [_nearest_neighbour(c, D, n) for c in firsts]
+    p = min((np.array([first, *seq, last], dtype=int) for seq in seqs), key=lambda q: (_path_cost(q, D), tuple(q)))
     m = len(p)
     pos = np.empty(len(D), dtype=int)
     pos[p] = np.arange(m)
@@ -395,14 +404,6 @@ def _large_search(D, n, first, last):
         if not improved:
             break
     return p, moves
-
-
-def _nearest_neighbour_from(first, start, D, n):
-    """Nearest-neighbour order of 0..n−1: from the start node ``first`` when it is one (< n + 1 and ≥ n), else
-    beginning at configuration ``start``."""
-    if first == n:  # a start configuration: the nearest to it comes first
-        start = int(np.argmin(D[n, :n]))
-    return _nearest_neighbour(start, D, n)
 
 
 def _search(D, n, first, last, kicks, rng):
