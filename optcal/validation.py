@@ -290,12 +290,14 @@ def validate(problem: Problem, p_calibrated, *, measurements=None, truth=None, q
     if Q.shape[0] == 0:
         raise OptcalError("no validation configurations")
     predicted = [model.fk_batch(Q, p)[:, :3, 3] for p in (p_nom, p_cal)]
-    for P, what in ((target, "the measured" if measurements is not None else "the true"),
-                    (predicted[0], "the nominal"), (predicted[1], "the predicted")):
+    measured = measurements is not None
+    for P, what in ((target, "the measured" if measured else "the true"), (predicted[0], "the nominal"),
+                    (predicted[1], "the predicted")):
         # checked before any arithmetic: a position of 1e200 m would overflow in the norm (a numpy warning line)
         if not np.all(np.isfinite(P)) or np.abs(P).max(initial=0.0) > _POSITION_LIMIT:
+            check = "the measurements" if measured and P is target else "the parameters"
             raise OptcalError(f"{what} positions are not finite or farther than {_POSITION_LIMIT:g} m from the base: "
-                              f"check the parameters (SI units)")
+                              f"check {check} (SI units)")
     before, after = (np.linalg.norm(target - P, axis=1) * 1e3 for P in predicted)
     sb, sa = error_summary(before), error_summary(after)
     message = (f"mean position error {sb['mean']:.4g} -> {sa['mean']:.4g} mm, max {sb['max']:.4g} -> "
