@@ -439,6 +439,10 @@ CASES = [
     # ---------------------------------------------------------------- report
     ("report-out-directory", "report " + P4 + " --design {i[design.json]} --out {outdir}", "it is a directory"),
     ("report-out-missing", "report " + P4 + " --design {i[design.json]} --out {missing}.html", "does not exist"),
+    # ---------------------------------------------------------------- validate
+    ("validate-huge-measurement", "validate " + P4 + " --params {i[truth.json]} --measurements {i[m_huge.csv]} "
+     "--plot {old_png}", "the measured positions are not finite or farther than 1e+06 m from the base: check the "
+     "measurements"),
     ("report-design-missing", "report " + P4 + " --design {missing}.json --out {old_html}", "design file not found"),
     ("report-design-binary", "report " + P4 + " --design {i[binary.json]} --out {old_html}", "is not UTF-8 text"),
     ("report-design-strings", "report " + P4 + " --design {i[d_strings.json]} --out {old_html}", "got '1.5'"),
@@ -518,7 +522,7 @@ def test_corpus_size():
         commands[case[1].split()[0]] = commands.get(case[1].split()[0], 0) + 1
     assert len(CASES) >= 80 and len({c[0] for c in CASES}) == len(CASES)
     assert set(commands) == {"info", "identifiability", "indices", "size", "design", "codegen", "identify",
-                             "measure", "simulate", "report"}
+                             "measure", "simulate", "report", "validate"}
 
 
 # ------------------------------------------------------------------------------------ lenient input, accepted
