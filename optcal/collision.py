@@ -28,6 +28,7 @@ import importlib.metadata
 import os
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +92,7 @@ def _package_dirs(urdf):
     return out
 
 
+_NATIVE_LOCK = threading.Lock()
 _NATIVE_MAX = 400  # characters of the C++ libraries' messages kept in the one-line error
 
 
@@ -101,6 +103,11 @@ def _native(fn, *args, **kwargs):
     None) and the captured text. The descriptor is redirected to a temporary file and restored afterwards,
     so those multi-line messages never reach the terminal raw; :func:`_reason` puts them into one line.
     """
+    with _NATIVE_LOCK:  # descriptor 2 is the process's: one redirection at a time
+        return _native_locked(fn, *args, **kwargs)
+
+
+def _native_locked(fn, *args, **kwargs):
     try:
         sys.stderr.flush()
         saved = os.dup(2)
