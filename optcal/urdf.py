@@ -22,6 +22,7 @@ whose parent or child link does not exist, a link with two parent joints or join
 several root links, an unknown joint type, a floating or planar joint or a mimic joint on the chain, a
 base or tip link not in the tree, a base link that is not an ancestor of the tip link, an ambiguous
 default tip link, a chain without moving joint, and numbers that are missing, malformed or not finite.
+Every ``<limit>`` needs non-negative ``effort`` and ``velocity`` (URDF requires them; they are not used).
 Numbers are read as urdfdom (pinocchio's reader) reads them: ASCII decimal (``0.1``, ``-1.5e-3``), so
 ``0.1_0``, non-ASCII digits, ``inf`` and hexadecimal are refused; so are a ``<!DOCTYPE>`` (DTD, internal
 entities), a file over :data:`MAX_URDF_BYTES`, more than :data:`MAX_URDF_ELEMENTS` links or joints, and
@@ -154,6 +155,12 @@ def _parse_joint(element, where_file):
         if not lo < hi:
             raise OptcalError(f"{where}: <limit lower={lo:g} upper={hi:g}> needs lower < upper")
         limits = (lo, hi)
+    if limit_el is not None:  # URDF (and urdfdom) require both on every <limit>, whatever the joint type
+        for key in ("effort", "velocity"):
+            if limit_el.get(key) is None:
+                raise OptcalError(f"{where}: <limit> has no {key}=... (URDF requires effort and velocity)")
+            if _number(limit_el.get(key), f"<limit {key}", where) < 0:
+                raise OptcalError(f"{where}: <limit {key}={limit_el.get(key)!r}> is negative")
     return _UrdfJoint(name, jtype, links["parent"], links["child"], xyz, rpy, axis, limits,
                       element.find("mimic") is not None)
 

@@ -190,9 +190,9 @@ def _stl(path, bad=None):
             fh.write(struct.pack("<3f", 0, 0, 0) + b"".join(struct.pack("<3f", *v) for v in t) + b"\0\0")
 
 
-def _arm(tmp_path, geometry='<sphere radius="0.02"/>', limit='effort="1" velocity="1"', origin=""):
+def _arm(tmp_path, geometry='<sphere radius="0.02"/>', limit='effort="1" velocity="1"', origin="", inertial=""):
     """A three-link arm (two revolute joints), each link with ``geometry`` as its collision element."""
-    coll = f"<collision>{origin}<geometry>{geometry}</geometry></collision>"
+    coll = f"{inertial}<collision>{origin}<geometry>{geometry}</geometry></collision>"
     text = (f'<?xml version="1.0"?>\n<robot name="arm"><link name="a">{coll}</link><link name="b">{coll}</link>'
             f'<link name="c">{coll}</link>')
     for j, (p, c) in enumerate((("a", "b"), ("b", "c")), 1):
@@ -248,12 +248,14 @@ def test_a_malformed_srdf_is_bad_input(tmp_path, capfd):
 
 @needs_pin
 @pytest.mark.parametrize("kw, words", [
-    ({"limit": ""}, "limit has no effort"),
+    ({"inertial": '<inertial><mass value="x"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>'},
+     "Inertial: mass [x] is not a float"),
     ({"origin": '<origin xyz="0.1_0 0 0"/>'}, "Unable to parse component [0.1_0] to a double"),
-], ids=["limit-without-effort", "collision-origin"])
+], ids=["inertial-mass", "collision-origin"])
 def test_a_urdf_pinocchio_refuses_is_refused_with_its_message_on_one_line(tmp_path, capfd, kw, words):
-    """optcal reads the kinematics, urdfdom refuses (or drops a collision element of) the file: never kinematics
-    from it with self-collision quietly off; urdfdom's multi-line C++ message lands in the one line."""
+    """optcal reads the kinematics, urdfdom reads the file with errors (dropping an inertial or a collision
+    element): never kinematics from it with self-collision quietly off; urdfdom's multi-line C++ message lands
+    in the one line."""
     path = _arm(tmp_path, **kw)
     _refused(capfd, ["info", str(path)], words, tmp_path)
     _refused(capfd, ["info", str(path)], "pinocchio cannot read this URDF", tmp_path)
