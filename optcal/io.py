@@ -49,7 +49,8 @@ def problem_dirs():
     """Where problem names are looked up: ``$OPTCAL_PROBLEMS`` (path list), ./problems, the repository's.
 
     A name of a packaged problem (the repository's ``problems/``) found in another of these directories too is
-    refused (:func:`load_problem`): a file there would otherwise replace it and run unnoticed.
+    refused (:func:`load_problem`) unless the file there is a byte-identical copy: it would otherwise replace
+    the packaged problem and run unnoticed.
     """
     dirs = [Path(p) for p in os.environ.get("OPTCAL_PROBLEMS", "").split(os.pathsep) if p]
     dirs += [Path.cwd() / "problems", _REPO_PROBLEMS]
@@ -89,6 +90,14 @@ def _urdf_spec(spec):
     return (path, None, links[0]) if len(links) == 1 else (path, links[0], links[1])
 
 
+def _same_file(a, b):
+    """True when ``a`` is ``b`` or a byte-identical copy (a checkout's own problems/: the same code runs)."""
+    try:
+        return a.resolve() == b.resolve() or (a.stat().st_size == b.stat().st_size and a.read_bytes() == b.read_bytes())
+    except OSError:
+        return False
+
+
 def _problem_path(spec):
     path = Path(spec)
     if _urdf_spec(spec) is not None:
@@ -106,8 +115,8 @@ def _problem_path(spec):
         return path
     found = [d / f"{spec}.py" for d in problem_dirs() if (d / f"{spec}.py").is_file()]
     packaged = _REPO_PROBLEMS / f"{spec}.py"
-    if packaged.is_file() and any(c.resolve() != packaged.resolve() for c in found):
-        other = next(c for c in found if c.resolve() != packaged.resolve())
+    other = next((c for c in found if not _same_file(c, packaged)), None) if packaged.is_file() else None
+    if other is not None:
         raise OptcalError(f"problem {spec!r}: {other} would shadow the packaged problem {packaged}; a problem file "
                           f"is Python code that runs with your rights, so a packaged name is never replaced "
                           f"(rename {other.name}, or give its path)")

@@ -786,6 +786,10 @@ def test_a_local_problem_never_replaces_a_packaged_one(tmp_path, capsys, monkeyp
                       capsys)
     assert not marker.exists()
     monkeypatch.delenv("OPTCAL_PROBLEMS")
+    (other / "paper_3dof.py").write_bytes((oio._REPO_PROBLEMS / "paper_3dof.py").read_bytes())
+    monkeypatch.setenv("OPTCAL_PROBLEMS", str(other))
+    assert oc.load_problem("paper_3dof").name == "paper_3dof"  # a byte-identical copy (a checkout): the same code
+    monkeypatch.delenv("OPTCAL_PROBLEMS")
     assert oc.load_problem("mine").name == "mine"  # a name of its own: loaded from ./problems
     assert oc.load_problem(str(work / "problems" / "paper_4dof.py")).name == "paper_3dof"  # a path: the user's choice
     assert marker.exists()
