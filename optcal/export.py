@@ -68,7 +68,8 @@ UR_BOUNDS = {"speed": (math.radians(0.1), math.radians(180.0)), "acceleration": 
 largest joint speed in UR's data sheets: every joint of a UR3/UR5 and the wrists of a UR10, CB3 and e-Series;
 a UR10's base, shoulder and elbow turn at 120 °/s and the controller scales the move down), joint acceleration
 ``a`` 0.1 °/s² to 5 rad/s² (286 °/s²: UR gives no acceleration limit, only torques; 5 rad/s² is the
-conservative value of UR's own MoveIt configuration) and ``sleep`` 0 or 2 ms (one 500 Hz controller cycle)
+conservative value of UR's own MoveIt configuration, Universal_Robots_ROS2_Driver
+``ur_moveit_config/config/joint_limits.yaml``; its ``ur_description`` gives π rad/s for every UR5e joint) and ``sleep`` 0 or 2 ms (one 500 Hz controller cycle)
 to one hour per configuration. Speeds and accelerations are in rad/s and rad/s², the dwell in s."""
 
 _UR_LIMIT = 2 * math.pi  # a UR joint turns ±360°
