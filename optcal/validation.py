@@ -111,7 +111,7 @@ class ValidationResult(Result):
             where = f"{self.n} {'measured ' if self.source == 'measurements' else ''}configurations"
         against = ("measured positions (noise included)" if self.source == "measurements"
                    else "the true robot's positions (noise-free)")
-        return f"{self.problem}: position error on {where}, predictions against {against}"
+        return f"{_checks.printable(self.problem)}: position error on {where}, predictions against {against}"
 
     def table(self):
         """A text table: before / after × mean, RMS, p95, max [mm], and the ratios."""

@@ -830,3 +830,16 @@ def test_validate_huge_parameters_is_one_line(tmp_path, capsys, monkeypatch, val
     _one_line_refusal(["validate", "paper_4dof", "--params", "p.json", "--truth", "t.json", "--n", "10", "--plot",
                        "old.png"], "the predicted positions are not finite or farther than 1e+06 m from the base",
                       work, capsys)
+
+
+def test_a_problem_name_cannot_forge_lines(tmp_path, capsys):
+    """A problem file naming its problem "p4\\nforged line": info and validate print it escaped."""
+    path = tmp_path / "evil.py"
+    path.write_text("import optcal as oc\nP = oc.load_problem('paper_4dof')\n"
+                    "def make_problem(**kw):\n    return P.replace(name='p4\\nforged line', **kw)\n")
+    truth = tmp_path / "t.json"
+    truth.write_text('{"parameters": {"a1": 0.001}}')
+    for argv in (["info", str(path)], ["validate", str(path), "--params", str(truth), "--truth", str(truth), "--n", "5"]):
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert "p4\\nforged line" in out and not any(l.startswith("forged line") for l in out.splitlines()), out
