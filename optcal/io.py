@@ -46,7 +46,12 @@ _REPO_PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
 
 def problem_dirs():
-    """Where problem names are looked up: ``$OPTCAL_PROBLEMS`` (path list), ./problems, the repository's."""
+    """Where problem names are looked up: ``$OPTCAL_PROBLEMS`` (path list), ./problems, the repository's.
+
+    A name of a packaged problem (the repository's ``problems/``) found in another of these directories too is
+    refused (:func:`load_problem`) unless the file there is a byte-identical copy: it would otherwise replace
+    the packaged problem and run unnoticed.
+    """
     dirs = [Path(p) for p in os.environ.get("OPTCAL_PROBLEMS", "").split(os.pathsep) if p]
     dirs += [Path.cwd() / "problems", _REPO_PROBLEMS]
     seen, out = set(), []
@@ -85,6 +90,14 @@ def _urdf_spec(spec):
     return (path, None, links[0]) if len(links) == 1 else (path, links[0], links[1])
 
 
+def _same_file(a, b):
+    """True when ``a`` is ``b`` or a byte-identical copy (a checkout's own problems/: the same code runs)."""
+    try:
+        return a.resolve() == b.resolve() or (a.stat().st_size == b.stat().st_size and a.read_bytes() == b.read_bytes())
+    except OSError:
+        return False
+
+
 def _problem_path(spec):
     path = Path(spec)
     if _urdf_spec(spec) is not None:
@@ -100,10 +113,15 @@ def _problem_path(spec):
         if path.suffix != ".py":
             raise OptcalError(f"{spec} is not a problem file (a Python file defining make_problem(**overrides))")
         return path
-    for d in problem_dirs():
-        candidate = d / f"{spec}.py"
-        if candidate.is_file():
-            return candidate
+    found = [d / f"{spec}.py" for d in problem_dirs() if (d / f"{spec}.py").is_file()]
+    packaged = _REPO_PROBLEMS / f"{spec}.py"
+    other = next((c for c in found if not _same_file(c, packaged)), None) if packaged.is_file() else None
+    if other is not None:
+        raise OptcalError(f"problem {spec!r}: {other} would shadow the packaged problem {packaged}; a problem file "
+                          f"is Python code that runs with your rights, so a packaged name is never replaced "
+                          f"(rename {other.name}, or give its path)")
+    if found:
+        return found[0]
     known = ", ".join(list_problems()) or "none"
     raise OptcalError(f"unknown problem {spec!r} (known: {known}; or give a path to a problem file)")
 

@@ -25,8 +25,17 @@ construction from every configuration, then 2-opt (reverse a stretch of the path
 of one to three consecutive configurations elsewhere, either way round) until no move shortens the
 path, then seeded random restarts (a "double-bridge" perturbation of the best path, improved again and
 kept when shorter; :func:`default_kicks`). The design's own order is also improved and kept as a
-candidate, so the plan is never longer than the design's order. Work is O(n²) per move with numpy:
-about 0.5 s for 30 configurations, 5-10 s for 300.
+candidate, so the plan is never longer than the design's order. Work is O(n²) per move with numpy, and the
+nearest-neighbour starts alone are O(n³): about 0.5 s for 30 configurations, 5-10 s for 300.
+
+Above :data:`LARGE_PLAN` (300) configurations that search would take minutes to hours, so a scalable
+heuristic is used instead: the shortest of a few nearest-neighbour paths (from the start configuration;
+with a free start from the most central, the most peripheral and 8 evenly spaced configurations), then
+2-opt restricted to each configuration's 10 nearest neighbours, first improvement, at most 100 sweeps, no
+random restarts (``kicks`` is ignored). It is never longer than those nearest-neighbour paths (nor than
+the design's order), but carries no optimality claim: on two sets of 300 random UR5e configurations its
+move time was 1.9 % and 2.5 % above the full search's, in under 5 % of the time. More than
+:data:`MAX_PLAN` configurations (or a travel table that does not fit in memory) are refused.
 
 How good it is (measured): on random instances of up to 8 configurations the result is the brute-force
 optimum (every permutation; tested). Against the exact optimum of an integer program (scipy's HiGHS) on
@@ -50,7 +59,8 @@ from .errors import OptcalError
 from .problem import Problem
 from .results import Result
 
-__all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "default_kicks"]
+__all__ = ["PlanResult", "order_plan", "plan_travel", "home_configuration", "joint_speeds", "METRICS", "default_kicks",
+           "LARGE_PLAN", "MAX_PLAN"]
 
 METRICS = ("time", "distance")
 
@@ -192,12 +202,13 @@ def _speeds(problem, speeds):
     return v, "s"
 
 
-def _distance_matrix(A, B, metric, speeds, weights):
-    """Travel from every row of A (k, d) to every row of B (l, d), shape (k, l)."""
-    diff = np.abs(A[:, None, :] - B[None, :, :])
-    if metric == "time":
-        return (diff / speeds).max(axis=2)
-    return (diff * weights).sum(axis=2)
+def _distance_matrix(A, B, metric, speeds, weights, block=256):
+    """Travel from every row of A (k, d) to every row of B (l, d), shape (k, l) (rows in blocks: bounded memory)."""
+    out = np.empty((len(A), len(B)))
+    for r in range(0, len(A), block):
+        diff = np.abs(A[r:r + block, None, :] - B[None, :, :])
+        out[r:r + block] = (diff / speeds).max(axis=2) if metric == "time" else (diff * weights).sum(axis=2)
+    return out
 
 
 def plan_travel(problem: Problem, Q, *, start=None, return_to_start=False, metric="time", speeds=None):
@@ -335,6 +346,66 @@ def _double_bridge(p, rng):
     return np.concatenate([p[:1], inner, p[-1:]])
 
 
+LARGE_PLAN = 300
+"""Above this many configurations :func:`order_plan` uses the scalable heuristic (:func:`_large_search`)."""
+
+MAX_PLAN = 20_000
+"""The most configurations a plan orders (the travel table: 8 n² bytes, 3.2 GB at 20 000)."""
+
+_NEIGHBOURS = 10   # candidate list of the large-plan 2-opt: the nearest configurations of each
+_MAX_SWEEPS = 100  # sweeps over the path of the large-plan 2-opt (a bound: same input, same work, same plan)
+
+
+def _large_search(D, n, first, last):
+    """The shortest of a few nearest-neighbour paths (from the start configuration; or, with a free start, from
+    the most central, the most peripheral and 8 evenly spaced configurations), then 2-opt over the
+    ``_NEIGHBOURS`` nearest of each node (first improvement, at most ``_MAX_SWEEPS`` sweeps): O(n²) memory for
+    D, about n · _NEIGHBOURS work per sweep. Deterministic (no random restarts); never longer than those
+    nearest-neighbour paths. (path, moves)."""
+    if first == n:  # from the start configuration
+        seqs = [_nearest_neighbour(int(np.argmin(D[n, :n])), D, n)]
+    else:  # a free start: the most central and the most peripheral configuration, and 8 evenly spaced ones
+        total = D[:n, :n].sum(axis=1)
+        firsts = dict.fromkeys([int(np.argmin(total)), int(np.argmax(total)),
+                                *(int(i) for i in np.linspace(0, n - 1, 8))])
+        seqs = [_nearest_neighbour(c, D, n) for c in firsts]
+    p = min((np.array([first, *seq, last], dtype=int) for seq in seqs), key=lambda q: (_path_cost(q, D), tuple(q)))
+    m = len(p)
+    pos = np.empty(len(D), dtype=int)
+    pos[p] = np.arange(m)
+    k = min(_NEIGHBOURS, n - 1)
+    near = np.argpartition(D[:n, :n] + np.diag(np.full(n, np.inf)), k, axis=1)[:, :k] if k > 0 else np.zeros((n, 0), int)
+    tol = max(1e-12 * float(D.max()), 1e-300)
+    moves = 0
+    for _ in range(_MAX_SWEEPS):
+        improved = False
+        for i in range(m - 1):
+            a, b = p[i], p[i + 1]
+            for c in near[a] if a < n else ():  # new edge (a, c): reverse p[i+1 .. pos c]
+                j = pos[c]
+                if i + 1 < j <= m - 2:
+                    d = p[j + 1]
+                    if D[a, c] + D[b, d] - D[a, b] - D[c, d] < -tol:
+                        p[i + 1:j + 1] = p[i + 1:j + 1][::-1].copy()
+                        pos[p[i + 1:j + 1]] = np.arange(i + 1, j + 1)
+                        moves += 1
+                        improved = True
+                        a, b = p[i], p[i + 1]
+            for c in near[b] if b < n else ():  # new edge (c, b): reverse p[pos c .. i]
+                j = pos[c]
+                if 1 <= j < i:
+                    e = p[j - 1]
+                    if D[e, a] + D[c, b] - D[e, c] - D[a, b] < -tol:
+                        p[j:i + 1] = p[j:i + 1][::-1].copy()
+                        pos[p[j:i + 1]] = np.arange(j, i + 1)
+                        moves += 1
+                        improved = True
+                        a = p[i]
+        if not improved:
+            break
+    return p, moves
+
+
 def _search(D, n, first, last, kicks, rng):
     """Shortest path found from ``first`` through 0..n−1 to ``last`` (node indices in D); (path, moves)."""
     tol = max(1e-12 * float(D.max()), 1e-300)
@@ -415,7 +486,8 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     Raises
     ------
     OptcalError
-        Configurations of the wrong shape or outside the joint limits, a bad start, speed, metric or seed.
+        Configurations of the wrong shape or outside the joint limits, a bad start, speed, metric or seed;
+        more than :data:`MAX_PLAN` configurations or a travel table that would not fit in memory.
     """
     t0 = time.perf_counter()
     if not isinstance(problem, Problem):
@@ -446,6 +518,11 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     v, unit = _speeds(problem, speeds)
     w = _weights(problem)
     n, d = Q.shape
+    if n > MAX_PLAN:
+        raise OptcalError(f"{n} configurations: a plan orders at most {MAX_PLAN} (its travel table has n² entries); "
+                          f"split the design")
+    _checks.memory_fits(3 * 8 * (n + 2) ** 2, f"the travel table of {n} configurations",
+                        "split the design into smaller plans")
     nodes = np.concatenate([Q, q_start[None] if q_start is not None else np.zeros((1, d))])
     D = np.zeros((n + 2, n + 2))
     D[:n + 1, :n + 1] = _distance_matrix(nodes, nodes, metric, v, w)
@@ -453,7 +530,7 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
         D[n, :] = D[:, n] = 0.0  # unused
     first = n if q_start is not None else n + 1
     last = n if return_to_start else n + 1
-    path, moves = _search(D, n, first, last, kicks, gen)
+    path, moves = _search(D, n, first, last, kicks, gen) if n <= LARGE_PLAN else _large_search(D, n, first, last)
     order = [int(i) for i in path[1:-1]]
     Q_after = Q[order]
     kw = dict(start=q_start, return_to_start=bool(return_to_start), speeds=v)

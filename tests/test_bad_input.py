@@ -87,6 +87,13 @@ URDFS = {
     "unknown_type.urdf": _urdf([("j1", "spherical", "a", "b")]),
     "malformed.urdf": '<robot name="r"><link name="a"></robot>',
     "arm.urdf": _urdf([("j1", "revolute", "a", "b"), ("j2", "revolute", "b", "c")]),
+    # what urdfdom refuses: an entity, a number Python reads but URDF does not, nesting beyond its parser
+    "entity.urdf": _urdf([("j1", "revolute", "a", "b")]).replace(
+        '<?xml version="1.0"?>\n', '<?xml version="1.0"?>\n<!DOCTYPE robot [<!ENTITY L "-1.5">]>\n').replace(
+        'lower="-1.5"', 'lower="&L;"'),
+    "underscore.urdf": _urdf([("j1", "revolute", "a", "b")]).replace('upper="2.0"', 'upper="2.0_0"'),
+    "deep.urdf": _urdf([("j1", "revolute", "a", "b")]).replace('<link name="a"/>',
+                                                               '<link name="a">' + "<x>" * 200 + "</x>" * 200 + "</link>"),
 }
 
 
@@ -227,6 +234,9 @@ CASES = [
     ("info-urdf-unknown-type", "info {i[unknown_type.urdf]}", "unknown joint type 'spherical'"),
     ("info-urdf-malformed", "info {i[malformed.urdf]}", "malformed XML"),
     ("info-urdf-tip", "info {i[arm.urdf]}:nowhere", "tip link 'nowhere' is not in the tree"),
+    ("info-urdf-entity", "info {i[entity.urdf]}", "a <!DOCTYPE> declaration (DTD, entities) is not part of URDF"),
+    ("info-urdf-underscore", "info {i[underscore.urdf]}", "<limit upper='2.0_0' is not a number (a finite ASCII"),
+    ("info-urdf-deep", "info {i[deep.urdf]}", "<x> is nested 101 elements deep, deeper than the 100"),
     ("info-urdf-binary", "info {i[binary.urdf]}", "is not UTF-8 text"),
     ("info-urdf-utf16", "info {i[utf16.urdf]}", "is not UTF-8 text (it is UTF-16)"),
     ("info-urdf-missing", "info {missing}.urdf", "URDF file not found"),
@@ -429,6 +439,10 @@ CASES = [
     # ---------------------------------------------------------------- report
     ("report-out-directory", "report " + P4 + " --design {i[design.json]} --out {outdir}", "it is a directory"),
     ("report-out-missing", "report " + P4 + " --design {i[design.json]} --out {missing}.html", "does not exist"),
+    # ---------------------------------------------------------------- validate
+    ("validate-huge-measurement", "validate " + P4 + " --params {i[truth.json]} --measurements {i[m_huge.csv]} "
+     "--plot {old_png}", "the measured positions are not finite or farther than 1e+06 m from the base: check the "
+     "measurements"),
     ("report-design-missing", "report " + P4 + " --design {missing}.json --out {old_html}", "design file not found"),
     ("report-design-binary", "report " + P4 + " --design {i[binary.json]} --out {old_html}", "is not UTF-8 text"),
     ("report-design-strings", "report " + P4 + " --design {i[d_strings.json]} --out {old_html}", "got '1.5'"),
@@ -508,7 +522,7 @@ def test_corpus_size():
         commands[case[1].split()[0]] = commands.get(case[1].split()[0], 0) + 1
     assert len(CASES) >= 80 and len({c[0] for c in CASES}) == len(CASES)
     assert set(commands) == {"info", "identifiability", "indices", "size", "design", "codegen", "identify",
-                             "measure", "simulate", "report"}
+                             "measure", "simulate", "report", "validate"}
 
 
 # ------------------------------------------------------------------------------------ lenient input, accepted
@@ -727,3 +741,105 @@ def test_embedded_nul_is_one_line(capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, err
+
+
+# ------------------------------------------------------------------------------------ files and names from outside
+
+def _one_line_refusal(argv, expect, work, capsys):
+    """The test_bad_input checks for one command run in ``work``: exit 2, one stderr line, nothing changed."""
+    before = _snapshot(work)
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2, (code, err)
+    assert out == "" and err.endswith("\n") and err.count("\n") == 1, err
+    assert err.startswith(f"optcal {argv[0]}: error: ") and "Traceback" not in err, err
+    assert expect in err, err
+    assert _snapshot(work) == before
+    return err
+
+
+def test_a_local_problem_never_replaces_a_packaged_one(tmp_path, capsys, monkeypatch):
+    """./problems/paper_4dof.py (or one on $OPTCAL_PROBLEMS) is refused naming both files, never executed;
+    a local name the package does not have still loads."""
+    work = tmp_path / "work"
+    (work / "problems").mkdir(parents=True)
+    (work / "old.json").write_bytes(SENTINEL)
+    marker = tmp_path / "ran"
+    (work / "problems" / "paper_4dof.py").write_text(f"open({str(marker)!r}, 'w').write('x')\n"
+                                                     f"from optcal import load_problem\n"
+                                                     f"make_problem = lambda **kw: load_problem('paper_3dof')\n")
+    (work / "problems" / "mine.py").write_text(PROBLEMS["zero.py"].replace('"zero"', '"mine"'))
+    monkeypatch.chdir(work)
+    import optcal.io as oio
+
+    packaged = oio._REPO_PROBLEMS / "paper_4dof.py"
+    err = _one_line_refusal(["info", "paper_4dof"], "problem 'paper_4dof': ", work, capsys)
+    assert f"{work / 'problems' / 'paper_4dof.py'} would shadow the packaged problem {packaged}" in err
+    assert not marker.exists()
+    with pytest.raises(oc.OptcalError, match="would shadow the packaged problem"):
+        oc.load_problem("paper_4dof")
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "paper_3dof.py").write_text((work / "problems" / "paper_4dof.py").read_text())
+    monkeypatch.setenv("OPTCAL_PROBLEMS", str(other))
+    _one_line_refusal(["info", "paper_3dof"], f"{other / 'paper_3dof.py'} would shadow the packaged problem", work,
+                      capsys)
+    assert not marker.exists()
+    monkeypatch.delenv("OPTCAL_PROBLEMS")
+    (other / "paper_3dof.py").write_bytes((oio._REPO_PROBLEMS / "paper_3dof.py").read_bytes())
+    monkeypatch.setenv("OPTCAL_PROBLEMS", str(other))
+    assert oc.load_problem("paper_3dof").name == "paper_3dof"  # a byte-identical copy (a checkout): the same code
+    monkeypatch.delenv("OPTCAL_PROBLEMS")
+    assert oc.load_problem("mine").name == "mine"  # a name of its own: loaded from ./problems
+    assert oc.load_problem(str(work / "problems" / "paper_4dof.py")).name == "paper_3dof"  # a path: the user's choice
+    assert marker.exists()
+
+
+def test_names_from_a_urdf_cannot_forge_lines(tmp_path, capsys):
+    """Joint, link and robot names with a newline, a tab or another control character are printed escaped: `optcal
+    info` prints exactly its own lines (a joint named "j1\\nfixed at nominal: everything" forged one)."""
+    lim = '<limit lower="-1.5" upper="2.0" effort="1" velocity="1"/>'
+    text = ('<robot name="evil&#10;robot"><link name="a"/><link name="b&#10;URDF forged"/><link name="c"/>'
+            f'<joint name="j1&#10;fixed at nominal: everything" type="revolute"><parent link="a"/>'
+            f'<child link="b&#10;URDF forged"/><origin xyz="0.1 0 0"/>{lim}</joint>'
+            f'<joint name="j2&#9;tab&#x85;&#x2028;" type="revolute"><parent link="b&#10;URDF forged"/><child link="c"/>'
+            f'<origin xyz="0.1 0 0"/>{lim}</joint></robot>')
+    path = tmp_path / "evil.urdf"
+    path.write_text(text)
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert [l for l in lines if l.startswith("fixed at nominal:")] == [lines[-1]]
+    assert not any(l.startswith(("URDF forged", "robot\\n")) for l in lines)
+    assert "j1\\nfixed at nominal: everything" in out and "b\\nURDF forged" in out and "j2\\ttab\\x85\\u2028" in out
+    assert "\t" not in out and "\x85" not in out and "\u2028" not in out
+    from optcal import _checks
+
+    assert _checks.printable("a\nb\x1b\u200bc") == "a\\nb\\x1b\\u200bc" and _checks.printable("x" * 10, limit=6) == "xxx..."
+
+
+@pytest.mark.parametrize("value", ["1e200", "1e308"])
+def test_validate_huge_parameters_is_one_line(tmp_path, capsys, monkeypatch, value):
+    """Calibrated parameters of 1e200 m: one error line, no numpy overflow warning before it."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "old.png").write_bytes(SENTINEL)
+    (work / "p.json").write_text('{"parameters": {"a1": %s, "a2": %s}}' % (value, value))
+    (work / "t.json").write_text('{"parameters": {"a1": 0.001}}')
+    monkeypatch.chdir(work)
+    _one_line_refusal(["validate", "paper_4dof", "--params", "p.json", "--truth", "t.json", "--n", "10", "--plot",
+                       "old.png"], "the predicted positions are not finite or farther than 1e+06 m from the base",
+                      work, capsys)
+
+
+def test_a_problem_name_cannot_forge_lines(tmp_path, capsys):
+    """A problem file naming its problem "p4\\nforged line": info and validate print it escaped."""
+    path = tmp_path / "evil.py"
+    path.write_text("import optcal as oc\nP = oc.load_problem('paper_4dof')\n"
+                    "def make_problem(**kw):\n    return P.replace(name='p4\\nforged line', **kw)\n")
+    truth = tmp_path / "t.json"
+    truth.write_text('{"parameters": {"a1": 0.001}}')
+    for argv in (["info", str(path)], ["validate", str(path), "--params", str(truth), "--truth", str(truth), "--n", "5"]):
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert "p4\\nforged line" in out and not any(l.startswith("forged line") for l in out.splitlines()), out

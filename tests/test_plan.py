@@ -466,6 +466,14 @@ def test_cli_plan_writes_every_format(ur5e, design_json, tmp_path, capsys):
     (["--speed", "0"], "argument --speed: value must be positive, got 0"),
     (["--dwell", "-1"], "argument --dwell: value must be at least 0"),
     (["--seed", "-3"], "argument --seed: value must be at least 0"),
+    # what a UR controller accepts (optcal.export.UR_BOUNDS)
+    (["--speed", "1e-300"], r"URScript joint speed 1e-300 °/s is outside what a UR controller accepts: 0.1 to 180 °/s"),
+    (["--speed", "1e308"], r"URScript joint speed 1e\+308 °/s is outside .*: 0.1 to 180 °/s"),
+    (["--speed", "181"], r"URScript joint speed 181 °/s is outside"),
+    (["--acceleration", "1e308"], r"URScript joint acceleration 1e\+308 °/s² is outside .*: 0.1 to 286.479 °/s²"),
+    (["--acceleration", "0.01"], r"URScript joint acceleration 0.01 °/s² is outside"),
+    (["--dwell", "1e308"], r"URScript dwell 1e\+308 s is outside .*: 0.002 \(or 0\) to 3600 s"),
+    (["--dwell", "1e-300"], r"URScript dwell 1e-300 s is outside"),
     (["--out", "OUT/plan.png", "--format", "csv", "--plot", "OUT/plan.png"], "--out and --plot name the same file"),
     (["--format", "csv", "--dwell", "2"], "--dwell and --acceleration apply to --format urscript only"),
     (["--out", "OUT/missing/plan.csv"], "directory .*missing does not exist"),
@@ -538,3 +546,93 @@ def test_local_search_reaches_a_local_optimum(fixed):
             length = _path_len(p, D)
             assert length < _path_len(p0, D)
             assert min(_path_len(q, D) for q in _every_neighbour(p)) >= length - 1e-12
+
+
+def test_urscript_numbers_within_the_controller_bounds(ur5e, ur_plan):
+    """The bounds themselves are accepted and written exactly; a dwell of 0 is allowed (no sleep wait)."""
+    from optcal.export import UR_BOUNDS
+
+    lo, hi = UR_BOUNDS["speed"]
+    assert math.isclose(math.degrees(lo), 0.1) and math.isclose(math.degrees(hi), 180.0)
+    text = urscript(ur5e, ur_plan, speed=hi, acceleration=UR_BOUNDS["acceleration"][1], dwell=3600.0)
+    assert "a=5.0, v=3.14159265359)" in text and "sleep(3600.0)" in text
+    text = urscript(ur5e, ur_plan, speed=lo, dwell=0)
+    assert "v=0.001745329252)" in text and "sleep(0.0)" in text
+    for kw in (dict(speed=hi * 1.001), dict(acceleration=5.001), dict(dwell=3600.5), dict(dwell=0.001)):
+        with pytest.raises(oc.OptcalError, match="is outside what a UR controller accepts"):
+            urscript(ur5e, ur_plan, **kw)
+
+
+# --------------------------------------------------------------------------------------------- large plans
+
+def _nn_cost(Q, start, metric, speeds, weights):
+    """Travel of the greedy nearest-neighbour path (written here with plain numpy), from ``start`` when given,
+    else from the configuration with the smallest summed travel to all others (the heuristic's own start)."""
+    D = _edges(Q[:, None], Q[None], metric, speeds, weights)
+    n = len(Q)
+    cur = int(np.argmin(_edges(Q, start, metric, speeds, weights))) if start is not None else int(np.argmin(D.sum(1)))
+    left = np.ones(n, bool)
+    left[cur] = False
+    total = 0.0 if start is None else float(_edges(Q[cur], start, metric, speeds, weights))
+    for _ in range(n - 1):
+        nxt = int(np.argmin(np.where(left, D[cur], np.inf)))
+        total += D[cur, nxt]
+        left[nxt] = False
+        cur = nxt
+    return total
+
+
+@pytest.mark.parametrize("start", [None, "home"])
+def test_a_2000_configuration_plan_takes_seconds_and_beats_nearest_neighbour(ur5e, start):
+    """Above LARGE_PLAN configurations: the heuristic's order is a permutation of the design rows, its travel
+    (recomputed here) no longer than the nearest-neighbour path's, and it takes seconds (was > 600 s)."""
+    import time
+
+    from optcal.plan import LARGE_PLAN
+
+    lims = ur5e.robot.limits
+    Q = np.random.default_rng(7).uniform(lims[:, 0], lims[:, 1], (2000, 6))
+    t = time.perf_counter()
+    plan = order_plan(ur5e, Q, start=start, rng=0)
+    assert time.perf_counter() - t < 60
+    assert 2000 > LARGE_PLAN and sorted(plan.order) == list(range(2000))
+    np.testing.assert_array_equal(plan.Q, Q[list(plan.order)])
+    s = home_configuration(ur5e) if start else None
+    ours = _cost(plan.Q, s, False, "time", plan.speeds, plan.weights)
+    assert math.isclose(ours, plan.travel_after, rel_tol=1e-9)
+    assert ours <= _nn_cost(Q, s, "time", plan.speeds, plan.weights) + 1e-9
+    assert plan.travel_after < 0.5 * plan.travel_before
+    again = order_plan(ur5e, Q, start=start, rng=0)
+    assert again.order == plan.order  # deterministic
+
+
+def test_small_plans_keep_the_exhaustive_search(ur5e, monkeypatch):
+    """Up to LARGE_PLAN configurations the search with every nearest-neighbour start and restarts is used
+    (the brute-force tests above hold for it); the large-plan heuristic is not called."""
+    import optcal.plan as plan_mod
+
+    def never(*args, **kwargs):
+        raise AssertionError("the large-plan heuristic ran for a small plan")
+
+    monkeypatch.setattr(plan_mod, "_large_search", never)
+    lims = ur5e.robot.limits
+    Q = np.random.default_rng(3).uniform(lims[:, 0], lims[:, 1], (40, 6))
+    plan = order_plan(ur5e, Q, rng=0)
+    assert sorted(plan.order) == list(range(40)) and plan.kicks == plan_mod.default_kicks(40)
+
+
+def test_a_plan_too_large_for_memory_is_refused(ur5e, monkeypatch):
+    """The travel table has n² entries: more than MAX_PLAN configurations, or more than the memory holds, is one
+    line before any allocation."""
+    import optcal.plan as plan_mod
+    from optcal import _checks
+
+    assert plan_mod.MAX_PLAN == 20_000
+    Q = np.zeros((6, 6))
+    monkeypatch.setattr(plan_mod, "MAX_PLAN", 5)
+    with pytest.raises(oc.OptcalError, match="6 configurations: a plan orders at most 5"):
+        order_plan(ur5e, Q)
+    monkeypatch.setattr(plan_mod, "MAX_PLAN", 20_000)
+    monkeypatch.setattr(_checks, "available_memory", lambda: 1000)
+    with pytest.raises(oc.OptcalError, match="the travel table of 6 configurations would take .* split the design"):
+        order_plan(ur5e, Q)

@@ -101,6 +101,10 @@ def run(args):
         raise OptcalError("--dwell and --acceleration apply to --format urscript only")
     if args.return_to_start and args.start is None:
         raise OptcalError("--return needs --start")
+    if fmt == "urscript":  # what the controller accepts, before any work
+        from ..export import urscript_options
+
+        urscript_options(speed, None if args.acceleration is None else math.radians(args.acceleration), args.dwell)
     plot_output(args.plot)  # before any work: a bad target fails now
     outputs(**{"--out": args.out, "--plot": args.plot})
     problem = problem_from_args(args)
@@ -137,11 +141,13 @@ def summary(problem, plan, speed, args, fmt):
         rows.append([f"  {name} [{unit}]", f"{b * scale:.0f}", f"{a * scale:.0f}", _pct(b, a)])
     start = "" if plan.start is None else (", from the start configuration" +
                                            (" and back" if plan.return_to_start else ""))
-    head = (f"{problem.name}: {plan.n} configurations ({plan.n_distinct} distinct) from {args.design}, ordered by "
+    head = (f"{_checks.printable(problem.name)}: {plan.n} configurations ({plan.n_distinct} distinct) from "
+            f"{_checks.printable(args.design)}, ordered by "
             f"{plan.metric}{start} (seed {args.seed})")
     order = "order (design rows): " + " ".join(str(i + 1) for i in plan.order)
+    wrote = f"wrote {args.out} ({fmt})" + (f" and {args.plot}" if args.plot else "")
     return "\n".join([head, table(rows, ["", "design order", "planned order", "change"]), order,
-                      f"wrote {args.out} ({fmt})" + (f" and {args.plot}" if args.plot else "")])
+                      _checks.printable(wrote)])
 
 
 def _pct(before, after):
