@@ -116,8 +116,9 @@ class IdentificationResult(Result):
         Norm of each configuration's position / rotation residual.
     rms_position_mm, rms_rotation_deg : float
         Root mean square over configurations of those norms (rotation: NaN for position problems).
-    jac : ndarray, shape (N·rows, m)
-        Final weighted identification matrix X_w.
+    jac : ndarray, shape (N·rows, m), or None
+        Final weighted identification matrix X_w; None above :data:`CHUNK_MEASUREMENTS` measurements (the
+        covariance and the diagnostics are then computed chunk by chunk and X_w is never stored).
     rank : int
         Numerical rank of X_w at the solution.
     sigma_pos, sigma_pos_ppm, sigma_rot : float
@@ -378,12 +379,67 @@ def _cost(rw, loss, f_scale):
     return 0.5 * f_scale**2 * float(rho.sum()), drho
 
 
-def _svd_solve(A, b):
-    """Minimum-norm least squares ``A⁺ b`` and the singular values of A."""
-    U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    tol = max(A.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
+CHUNK_MEASUREMENTS = 20_000
+"""Measurements per chunk when the weighted identification matrix is factorised (:func:`_factor`): the
+stacked matrix is never formed, so memory does not grow with N·rows·m."""
+
+_STATIONARY_STEP = 1e-3
+"""A result counts as a stationary point when one more Gauss–Newton step would move it by at most this many
+standard errors (the step's Mahalanobis length, :func:`_finish`)."""
+
+
+def _chunks(n):
+    """Slices of at most :data:`CHUNK_MEASUREMENTS` measurements covering ``range(n)``."""
+    return [slice(a, min(n, a + CHUNK_MEASUREMENTS)) for a in range(0, max(n, 1), CHUNK_MEASUREMENTS)]
+
+
+def _weighted_jacobian(model, q, p, W, sl, check=False):
+    """Measurements ``sl``'s rows of the weighted identification matrix X_w (rows · len, m)."""
+    J = model.jacobian_batch(q[sl], p)
+    if check:
+        J = model.check_jacobian(J)
+    return (J * W[sl, :, None]).reshape(-1, model.n_params)
+
+
+def _factor(model, q, p, W, sw=None, rhs=None, check=False):
+    """The triangular factor of the weighted identification matrix, accumulated chunk by chunk.
+
+    ``X = diag(sw) · X_w`` (``sw``: per-row IRLS factors, default 1) is factorised ``X = Q R`` by
+    Householder QR of ``[R; X_chunk]`` for one chunk of :data:`CHUNK_MEASUREMENTS` measurements after
+    the other, with ``rhs`` as an extra column: ``R`` (m, m) has X's singular values and right singular
+    vectors (QR does not square the condition number, as the normal equations would), and
+    ``z = Qᵀ rhs`` (m,) gives the least-squares solution ``X⁺ rhs = R⁺ z`` and the squared norm of
+    ``rhs``'s projection onto X's column space, ``‖z‖²``. ``check``: :meth:`KinematicModel.check_jacobian`
+    on every chunk.
+
+    Returns
+    -------
+    R : ndarray (m, m)
+    z : ndarray (m,) or None
+    """
+    n, rows, m = q.shape[0], model.n_rows, model.n_params
+    k = m + (rhs is not None)
+    acc = np.zeros((0, k))
+    for sl in _chunks(n):
+        X = _weighted_jacobian(model, q, p, W, sl, check)
+        rsl = slice(sl.start * rows, sl.stop * rows)
+        if sw is not None:
+            X = X * sw[rsl, None]
+        if rhs is not None:
+            X = np.hstack([X, rhs[rsl, None]])
+        acc = np.linalg.qr(np.vstack([acc, X]), mode="r")
+    full = np.zeros((k, k))
+    full[:acc.shape[0]] = acc
+    return full[:m, :m], (full[:m, m] if rhs is not None else None)
+
+
+def _pinv_solve(R, z, n_rows):
+    """Minimum-norm least squares ``X⁺ b`` from ``X = QR``, ``z = Qᵀ b`` (``n_rows``: X's row count, for the
+    tolerance), and X's singular values."""
+    U, s, Vt = np.linalg.svd(R)
+    tol = max(n_rows, R.shape[1]) * np.finfo(float).eps * (s[0] if s.size else 0.0)
     inv = np.where(s > tol, 1.0 / np.where(s > tol, s, 1.0), 0.0)
-    return Vt.T @ (inv * (U.T @ b)), s
+    return Vt.T @ (inv * (U.T @ z)), s
 
 
 def _rank(s, shape):
@@ -404,10 +460,9 @@ def _solve_lls(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, xtol):
     cost, drho = _cost(rw, loss, f_scale)
     nit, status, message = 0, -1, f"iteration limit ({max_iter}) reached before convergence"
     for nit in range(1, max_iter + 1):
-        Jw = (model.jacobian_batch(q, p) * W[:, :, None]).reshape(-1, model.n_params)
         sw = np.sqrt(drho)
         try:
-            dx, s = _svd_solve(Jw * sw[:, None], rw * sw)
+            dx, s = _pinv_solve(*_factor(model, q, p, W, sw, rw * sw), rw.size)
         except np.linalg.LinAlgError as exc:  # non-finite values on the way: a failure, reported
             status, message = -2, f"the linearised least-squares step failed ({exc})"
             break
@@ -760,10 +815,10 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
     W[:, :3] = (1.0 / sigma_i)[:, None]
     W[:, 3:] = 1.0 / sigma_rot
 
-    J0 = (model.check_jacobian(model.jacobian_batch(q, p_start)) * W[:, :, None]).reshape(-1, model.n_params)
-    norms = np.linalg.norm(J0, axis=0)
+    R0, _ = _factor(model, q, p_start, W, check=True)   # X_w = Q R0: the same column norms and dependencies
+    norms = np.linalg.norm(R0, axis=0)
     scale = np.where(norms > 1e-12 * max(norms.max(), 1e-300), norms, np.inf)  # a zero column stays zero
-    s0 = np.linalg.svd(J0 / scale, compute_uv=False)
+    s0 = np.linalg.svd(R0 / scale, compute_uv=False)
     rank0 = int(np.sum(s0 > 1e-9 * s0[0])) if s0[0] > 0 else 0
     if rank0 < model.n_params:
         raise OptcalError(f"these {n} configurations do not identify the {model.n_params} parameters: the "
@@ -784,9 +839,10 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         p, nit, status, message = _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale,
                                                200 if max_iter is None else int(max_iter), hessian)
 
-    result = _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot)
+    result, share = _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, message, sigma_pos,
+                            sigma_rot)
     result.sigma_pos_ppm, result.sigma_position = float(sigma_pos_ppm), sigma_i
-    for key, value in _diagnostics(result, chi2_factor, outlier_threshold, rho_threshold).items():
+    for key, value in _diagnostics(result, chi2_factor, outlier_threshold, rho_threshold, share).items():
         setattr(result, key, value)
     if raise_on_failure and not result.success:
         raise SolverError(f"identification ({method}) did not converge: {result.message}")
@@ -839,7 +895,7 @@ def _chi2_cdf_sf(x, k):
     return 1.0 - q, q
 
 
-def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
+def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold, share):
     """σ check, outliers, correlations and weak estimates of a finished identification.
 
     - **σ check.** With correct σ the reduced χ² ``s²`` (weighted RSS / dof, every row weighted by its
@@ -907,9 +963,8 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
     rw = (r / sig_rows).ravel()
     _, drho = _cost(rw, res.loss, res.f_scale)
     wrss = (drho * rw**2).reshape(n, rows)
-    # each block's share of the dof: Σ (1 − h_ii) over its rows, h the leverages of the weighted fit
-    Q, _ = np.linalg.qr(res.jac * np.sqrt(drho)[:, None])
-    share = (1.0 - np.sum(Q**2, axis=1)).reshape(n, rows)
+    # each block's share of the dof: Σ (1 − h_ii) over its rows (``share``: 1 − h_ii, h the leverages of the
+    # IRLS-weighted fit, from :func:`_finish`)
     inlier = np.ones(n, dtype=bool)
     if 0 < flagged.size < n:
         inlier[flagged] = False
@@ -960,36 +1015,60 @@ def _diagnostics(res, chi2_factor, outlier_threshold, rho_threshold):
 
 
 def _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, message, sigma_pos, sigma_rot):
+    """The result at ``p``: covariance, rank, the stationarity check; and each row's share of the dof.
+
+    Stationarity is judged against the noise: ``decrease = ½ gᵀ (XᵀX)⁺ g`` (g the gradient of the weighted
+    cost, X the IRLS-weighted identification matrix) is the cost decrease one more Gauss–Newton step would
+    bring, and ``2·decrease`` the squared length of that step in standard errors when the σ are right
+    (``s² = 1``). The point counts as stationary when that step is at most :data:`_STATIONARY_STEP`
+    standard errors, ``decrease ≤ ½ · _STATIONARY_STEP² · max(s², 1)`` (the standard errors are those of
+    the assumed σ when the residuals are smaller, e.g. exact data at the rounding floor, and the larger
+    ones of ``s²`` otherwise). IPOPT minimises the sin(angle) form of the rotation residual, whose
+    optimum differs from the rotation-vector optimum by a relative O(angle²): ``½ (θ_max²)² ‖r‖²`` is
+    allowed on top for pose problems.
+
+    Returns
+    -------
+    result : IdentificationResult
+    share : ndarray (N, rows)
+        ``1 − h_ii``, h the leverages of the IRLS-weighted fit (each row's share of the dof).
+    """
     model = problem.model
     n, rows, m = q.shape[0], model.n_rows, model.n_params
     names = tuple(model.parameters)
     finite = np.all(np.isfinite(p))
-    if finite:
-        r = _residuals(model, q, pos, rot, p)
-        Jw = (model.jacobian_batch(q, p) * W[:, :, None]).reshape(-1, m)
-    else:
-        r = np.full((n, rows), np.nan)
-        Jw = np.full((n * rows, m), np.nan)
+    r = _residuals(model, q, pos, rot, p) if finite else np.full((n, rows), np.nan)
     rw = (r * W).ravel()
     cost, drho = _cost(rw, loss, f_scale) if finite else (math.nan, np.ones(n * rows))
     dof = n * rows - m
-    if finite:
+    jac, share = None, np.full((n, rows), np.nan)
+    if finite and n <= CHUNK_MEASUREMENTS:   # small enough to keep X_w itself (result.jac)
+        jac = _weighted_jacobian(model, q, p, W, slice(None))
+    try:
+        if not finite:
+            raise np.linalg.LinAlgError("non-finite parameters")
         sw = np.sqrt(drho)
-        Jr = Jw * sw[:, None]
-        U, s, Vt = np.linalg.svd(Jr, full_matrices=False)
-        rank = _rank(s, Jr.shape)
+        R, z = _factor(model, q, p, W, sw, rw * sw)
+        _, s, Vt = np.linalg.svd(R)
+    except np.linalg.LinAlgError:
+        rank, cov_sigma, s2, stationary = 0, np.full((m, m), np.nan), math.nan, False
+    else:
+        rank = _rank(s, (n * rows, m))
         with np.errstate(divide="ignore"):
             cov_sigma = (Vt.T / np.where(s > 0, s, np.nan) ** 2) @ Vt
         s2 = float(np.sum(drho * rw**2) / dof)
-        # stationarity: component of the weighted residual in the column space of Jr
-        g = U.T @ (rw * sw)
-        norm_r = float(np.linalg.norm(rw * sw))
-        # IPOPT minimises the sin(angle) form of the rotation residual, whose optimum differs from the
-        # rotation-vector optimum by a relative O(angle²): allow for it.
-        gtol = 1e-6 + (float(np.max(np.abs(r[:, 3:]))) ** 2 if rows == 6 else 0.0)
-        stationary = norm_r < 1e-8 or float(np.linalg.norm(g)) <= gtol * norm_r
-    else:
-        rank, cov_sigma, s2, stationary = 0, np.full((m, m), np.nan), math.nan, False
+        decrease = 0.5 * float(z @ z)
+        allowance = (0.5 * float(np.max(np.abs(r[:, 3:]))) ** 4 * float(np.sum(drho * rw**2))
+                     if rows == 6 else 0.0)
+        stationary = decrease <= 0.5 * _STATIONARY_STEP**2 * max(s2, 1.0) + allowance
+        # leverages h = ‖row of X V S⁻¹‖² over the non-zero singular values
+        tol = max(n * rows, m) * np.finfo(float).eps * s[0] * 1e3 if s.size and s[0] > 0 else math.inf
+        keep = s > tol
+        proj = Vt[keep].T / s[keep]
+        for sl in _chunks(n):
+            rsl = slice(sl.start * rows, sl.stop * rows)
+            X = (jac[rsl] if jac is not None else _weighted_jacobian(model, q, p, W, sl)) * sw[rsl, None]
+            share[sl] = (1.0 - np.sum((X @ proj) ** 2, axis=1)).reshape(-1, rows)
     cov = s2 * cov_sigma
     if status >= 0 and not stationary:
         status, message = -2, f"{message}, but the result is not a stationary point of the cost"
@@ -1009,4 +1088,4 @@ def _finish(problem, q, pos, rot, p, W, loss, f_scale, method, nit, status, mess
         cov_sigma=cov_sigma, s2=s2, dof=int(dof), cost=cost, residuals=r, residual_position_mm=res_pos_mm,
         residual_rotation_deg=res_rot_deg, rms_position_mm=float(np.sqrt(np.mean(res_pos_mm**2))),
         rms_rotation_deg=float(np.sqrt(np.mean(res_rot_deg**2))) if res_rot_deg is not None else math.nan,
-        jac=Jw, rank=int(rank), sigma_pos=sigma_pos, sigma_rot=sigma_rot, f_scale=float(f_scale))
+        jac=jac, rank=int(rank), sigma_pos=sigma_pos, sigma_rot=sigma_rot, f_scale=float(f_scale)), share

@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import optcal as oc
+import optcal.identification as ident
 from optcal.identification import identify, min_measurements
 from optcal.rotations import matrix_to_quaternion, quaternion_to_matrix
 from optcal.measurements import Measurements, parameter_errors, simulate_measurements
@@ -229,3 +230,52 @@ def test_covariance_thorough(p4, method):
         var.append(np.diag(res.cov))
     ratio = np.array(est).std(axis=0, ddof=1) / np.sqrt(np.mean(var, axis=0))
     np.testing.assert_allclose(ratio, 1.0, atol=0.06)
+
+
+# ------------------------------------------------------------------------------------ exact data (issue 14)
+
+
+def _full_range(problem, n, seed):
+    """Configurations drawn uniformly over the robot's whole joint range."""
+    lims = problem.robot.limits
+    return np.random.default_rng(seed).uniform(lims[:, 0], lims[:, 1], (n, problem.n_joints))
+
+
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+@pytest.mark.parametrize("name", ["paper_4dof", "paper_5dof"])
+def test_exact_data_is_a_stationary_point(name, method):
+    """Noise-free measurements leave residuals at the rounding floor (1e-15 m); with sigma_pos = 1e-7 m the
+    weighted residual norm exceeds the old absolute floor 1e-8 and the gradient, also at the rounding floor,
+    was compared with it: 'not a stationary point'. Judged against the noise scale, it is a success, and the
+    estimate is the synthetic truth."""
+    problem = oc.load_problem(name)
+    q = _full_range(problem, 300, seed=7)
+    p_true = _truth(problem, 1, seed=8)
+    T = problem.model.fk_batch(q, p_true)
+    res = identify(problem, q, T, method=method, sigma_pos=1e-7)
+    assert res.success and res.status >= 0, res.message
+    assert np.max(np.linalg.norm(res.residuals[:, :3], axis=1)) < 1e-12   # the data are exact
+    np.testing.assert_allclose(res.x, p_true[problem.param_index], rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("name", ["paper_4dof", "paper_5dof"])
+def test_an_unconverged_fit_is_not_a_stationary_point(name):
+    """One Gauss-Newton step from a start 10x the usual errors away is no solution: the iteration limit says so,
+    and the stationarity test alone (the result checked as if the solver had claimed convergence) too."""
+    problem = oc.load_problem(name)
+    q = _full_range(problem, 60, seed=9)
+    p_true = _truth(problem, 10, seed=10)
+    T = problem.model.fk_batch(q, p_true)
+    for method in ("lls", "ipopt"):
+        res = identify(problem, q, T, method=method, max_iter=1)
+        assert not res.success and res.status == -1
+    one_step = identify(problem, q, T, method="lls", max_iter=1)
+    W = np.empty((len(q), 6))
+    W[:, :3], W[:, 3:] = 1 / one_step.sigma_pos, 1 / one_step.sigma_rot
+    checked, _ = ident._finish(problem, q, T[:, :3, 3], T[:, :3, :3], one_step.p, W, "linear", 3.0, "lls", 1, 0,
+                               "converged", one_step.sigma_pos, one_step.sigma_rot)
+    assert not checked.success and "not a stationary point" in checked.message
+    # the converged fit of the same data passes the same test
+    done = identify(problem, q, T, method="lls")
+    assert done.success
+    np.testing.assert_allclose(done.x, p_true[problem.param_index], rtol=0, atol=1e-10)
