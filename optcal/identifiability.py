@@ -3,10 +3,15 @@
 The identification Jacobian is stacked at many seeded random configurations inside the joint limits,
 each column is scaled to unit norm (lengths and angles have different units, so scaling first makes
 the tolerance meaningful), and the rank is found by QR with column pivoting, counting the diagonal
-entries of R above ``rtol · |R₁₁|``. A maximal identifiable subset is then chosen greedily in a fixed
-preference order (the problem's declared parameters first, then the model order): a parameter is
-kept when it raises the rank of the kept columns. That order is the deterministic tie-break: between
-parameters that are redundant with each other, the earlier one stays.
+entries of R above ``rtol · |R₁₁|`` (``rtol`` = 1e-8: exact redundancy). A maximal identifiable subset is
+then chosen greedily in a fixed preference order (the problem's declared parameters first, then the model
+order), well conditioned by construction: a parameter is kept when the kept columns with it stay of full
+rank at the relative tolerance :data:`SUBSET_RTOL` = 1e-3, i.e. every diagonal entry of their pivoted QR
+factor R exceeds 1e-3 of the largest one. That order is the deterministic tie-break: between parameters
+that are redundant with each other, the earlier one stays. Parameters that the exact rank would still
+add beyond that subset (identifiable only at a level below 1e-3, e.g. an exact redundancy that right
+angles written rounded, ``rpy="1.5708"``, turn into a 1e-6 one) are ``near_redundant``: estimating them
+means estimating a direction the data barely see.
 
 Complete models. Every joint convention carries a complete error set (``mdh`` and ``dh`` five
 parameters with Hayati's β, ``urdf`` six), so with a base and a tool frame the full model of any serial
@@ -35,7 +40,11 @@ from .kinematics import KinematicModel
 from .rotations import angular_jacobian
 
 __all__ = ["IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "identifiable_parameters",
-           "preference_order"]
+           "preference_order", "SUBSET_RTOL"]
+
+SUBSET_RTOL = 1e-3
+"""Relative tolerance of the identifiable subset: every diagonal entry of the pivoted QR factor of its
+column-scaled stacked Jacobian exceeds ``SUBSET_RTOL`` times the largest one (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -45,12 +54,16 @@ class IdentifiabilityResult:
     Attributes
     ----------
     parameters : tuple of str      the parameters analysed
-    rank : int                     numerical rank of their stacked Jacobian
-    identifiable : tuple of str    a maximal identifiable subset (``rank`` names)
-    redundant : tuple of str       the rest
+    rank : int                     numerical rank of their stacked Jacobian (at ``rtol``)
+    identifiable : tuple of str    a maximal well-conditioned identifiable subset (at ``subset_rtol``; ``rank``
+                                   names unless some parameters are near-redundant)
+    redundant : tuple of str       the parameters beyond the rank (``count − rank`` names)
     singular_values : ndarray      of the column-scaled stacked Jacobian, descending
     right_vectors : ndarray        its right singular vectors, one row per singular value (m, m)
     rtol : float                   the rank tolerance used
+    near_redundant : tuple of str  identifiable at ``rtol`` but not at ``subset_rtol`` beside ``identifiable``
+                                   (``rank − len(identifiable)`` names): drop them from an estimated set
+    subset_rtol : float            the tolerance of the identifiable subset (:data:`SUBSET_RTOL`)
     """
 
     parameters: tuple
@@ -60,6 +73,8 @@ class IdentifiabilityResult:
     singular_values: np.ndarray
     right_vectors: np.ndarray | None = None
     rtol: float = 1e-8
+    near_redundant: tuple = ()
+    subset_rtol: float = SUBSET_RTOL
 
     @property
     def count(self):
@@ -100,8 +115,22 @@ def _rank(A, rtol):
     return int(np.sum(diag > rtol * diag[0])) if diag[0] > 0 else 0
 
 
+def _greedy(Xs, order, skip, rtol, kept, limit):
+    """``kept`` extended in ``order``: a column is added when the kept columns with it have full rank at ``rtol``
+    (pivoted QR, :func:`_rank`); at most ``limit`` columns."""
+    kept = list(kept)
+    for i in order:
+        if len(kept) >= limit:
+            break
+        if skip[i] or i in kept:
+            continue
+        if _rank(Xs[:, kept + [i]], rtol) == len(kept) + 1:
+            kept.append(i)
+    return kept
+
+
 def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefer=(), n_configurations=200,
-                            rtol=1e-8, rng=0):
+                            rtol=1e-8, subset_rtol=SUBSET_RTOL, rng=0):
     """Rank and redundant parameters of ``parameters`` (default: all of the robot's).
 
     Parameters
@@ -114,7 +143,10 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     n_configurations : int
         Random configurations the Jacobian is stacked over.
     rtol : float
-        Relative tolerance on the pivoted-QR diagonal of the column-scaled Jacobian.
+        Relative tolerance on the pivoted-QR diagonal of the column-scaled Jacobian (the rank).
+    subset_rtol : float
+        The same for the identifiable subset (default :data:`SUBSET_RTOL` = 1e-3: well conditioned); the
+        parameters that only ``rtol`` adds are ``near_redundant``.
     rng : int, numpy.random.Generator or None
         Seed of the random configurations (same seed, same answer).
     """
@@ -133,22 +165,16 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     rank = _rank(Xs, rtol)
     order = [names.index(p) for p in prefer if p in names]
     order += [i for i in range(len(names)) if i not in order]
-    kept = []
-    for i in order:
-        if zero[i]:
-            continue
-        if _rank(Xs[:, kept + [i]], rtol) == len(kept) + 1:
-            kept.append(i)
-        if len(kept) == rank:
-            break
+    well = _greedy(Xs, order, zero, max(subset_rtol, rtol), [], rank)
+    kept = _greedy(Xs, order, zero, rtol, well, rank)   # what the exact rank adds: near-redundant
     if len(kept) != rank:  # only with an ill-chosen rtol: the greedy and the pivoted ranks disagree
         raise OptcalError(f"identifiability: pivoted QR gives rank {rank} but the greedy subset has "
                           f"{len(kept)} parameters; try another rtol")
-    kept_set = set(kept)
-    identifiable = tuple(names[i] for i in sorted(kept_set))
-    redundant = tuple(names[i] for i in range(len(names)) if i not in kept_set)
+    identifiable = tuple(names[i] for i in sorted(well))
+    near = tuple(names[i] for i in sorted(set(kept) - set(well)))
+    redundant = tuple(names[i] for i in range(len(names)) if i not in set(kept))
     _, sigma, Vt = np.linalg.svd(Xs)
-    return IdentifiabilityResult(names, rank, identifiable, redundant, sigma, Vt, rtol)
+    return IdentifiabilityResult(names, rank, identifiable, redundant, sigma, Vt, rtol, near, float(subset_rtol))
 
 
 def preference_order(robot):
@@ -177,11 +203,14 @@ def preference_order(robot):
 
 
 def identifiable_parameters(robot, measurement="pose", *, exclude=(), rng=0):
-    """A maximal identifiable subset of the robot's parameters, in model order.
+    """A maximal well-conditioned identifiable subset of the robot's parameters, in model order.
 
     The full model's stacked Jacobian (seeded random configurations, see
     :func:`analyse_identifiability`) is reduced greedily in :func:`preference_order`: the same robot,
-    measurement and seed give the same subset, and in practice every seed does.
+    measurement and seed give the same subset, and in practice every seed does. A parameter is kept
+    only while the pivoted QR factor of the kept, column-scaled columns has every diagonal entry above
+    :data:`SUBSET_RTOL` = 1e-3 of the largest: a parameter identifiable only at a lower level (e.g. an
+    exact redundancy that a URDF's rounded right angle turns into a 1e-6 one) is left out.
 
     Parameters
     ----------
@@ -246,7 +275,7 @@ def _groups(pairs):
     return runs
 
 
-def _complete_rank(robot, measurement, full_rank):
+def _complete_rank(robot, measurement, full_rank, near=()):
     n_r, n_p = robot.n_revolute, robot.n_prismatic
     extra = _COMPLETE[measurement]
     value = 4 * n_r + 2 * n_p + extra
@@ -256,7 +285,7 @@ def _complete_rank(robot, measurement, full_rank):
     stuck = [i for i in range(2, robot.n_joints + 1)
              if robot.joints[i - 1].convention == "dh" and robot.joints[i - 2].convention != "dh"]
     out = {"formula": f"4R + 2P + {extra}", "revolute": n_r, "prismatic": n_p, "rank": value,
-           "applies": frames and not stuck, "reached": full_rank == value}
+           "applies": frames and not stuck, "reached": full_rank == value and not near}
     if stuck:
         out["note"] = (f"standard DH joint{'s' if len(stuck) > 1 else ''} {', '.join(map(str, stuck))} follow"
                        f"{'' if len(stuck) > 1 else 's'} a joint of another convention, whose last z axis "
@@ -272,6 +301,10 @@ def _complete_rank(robot, measurement, full_rank):
             if np.linalg.norm(_joint_axes(robot)[1][-1]) < 1e-9:
                 out["note"] += ("; the measured point lies on the last joint's axis, so that joint moves nothing a "
                                 "position measurement sees: put the reflector off the axis")
+    elif near:
+        out["note"] = (f"the full model reaches rank {full_rank} only with {len(near)} near-redundant parameter"
+                       f"{'s' if len(near) > 1 else ''} (identifiable below the subset tolerance): a well-conditioned "
+                       f"subset has {full_rank - len(near)}")
     elif full_rank > value:  # cannot happen for a correct model: say so rather than hide it
         out["note"] = f"the full model's rank {full_rank} exceeds the complete rank {value}: check the tolerance"
     return out
@@ -368,15 +401,28 @@ def _conditioning(res, threshold, what, warn_redundant=True):
             "weak_directions": weak, "warnings": warnings}
 
 
+def _near_warning(res, what):
+    """The warning naming the near-redundant parameters to drop (none: no warning)."""
+    if not res.near_redundant:
+        return []
+    s = res.singular_values
+    ratio = float(s[res.rank - 1] / s[0]) if res.rank and s[0] > 0 else 0.0
+    return [f"{what}: {len(res.near_redundant)} parameter{'s are' if len(res.near_redundant) > 1 else ' is'} "
+            f"identifiable only below the subset tolerance {res.subset_rtol:g} (sigma/sigma_max down to {ratio:.2g}): "
+            f"drop {', '.join(res.near_redundant)} (or declare parameters=\"auto\", a well-conditioned subset)"]
+
+
 def identifiability_report(problem, measurement=None, *, rng=0, threshold=WEAK_THRESHOLD):
     """The analysis of a problem: its declared set, the full model, the complete rank, parallel axes.
 
     Returns a JSON-ready dict:
 
-    - ``declared`` {count, rank, full_rank, parameters, redundant, singular_values, condition_number,
-      threshold, weak_directions, warnings}: the problem's declared set;
-    - ``full`` {count, rank, identifiable, redundant, singular_values, …}: every parameter of the robot,
-      the declared ones preferred;
+    - ``declared`` {count, rank, full_rank, parameters, redundant, near_redundant, subset_rtol, singular_values,
+      condition_number, threshold, weak_directions, warnings}: the problem's declared set;
+      ``near_redundant``: declared parameters identifiable only below :data:`SUBSET_RTOL` beside the
+      others (the earlier declared parameter is kept), with a warning naming them to drop;
+    - ``full`` {count, rank, identifiable, redundant, near_redundant, singular_values, …}: every parameter of
+      the robot, the declared ones preferred; ``identifiable`` is the well-conditioned subset;
     - in both, the conditioning of the column-scaled stacked Jacobian (200 seeded random
       configurations): ``singular_values`` (descending), ``condition_number`` σ_max/σ_min (inf when
       rank deficient), and ``weak_directions``: for every singular value below ``threshold × σ_max``
@@ -391,7 +437,8 @@ def identifiability_report(problem, measurement=None, *, rng=0, threshold=WEAK_T
       complete, minimal model of this robot, 4R + 2P + 6 with pose and 4R + 2P + 3 with position
       measurement (R revolute, P prismatic joints), which the full model reaches when it has a base
       and a tool frame and no standard DH joint follows a joint of another convention (``applies``);
-      ``reached`` says whether the full model's rank equals it; ``note`` explains a shortfall;
+      ``reached`` says whether the full model's rank equals it with no near-redundant parameter; ``note``
+      explains a shortfall;
     - ``parallel_axes`` {pairs, groups, beta, message, rank_without_beta?, rank_with_beta?,
       lost_without_beta?, declared_lost?, offer?}: consecutive joint axes of ``dh``/``mdh`` joints that
       are parallel at the nominal geometry (within 1e-6 rad), their Hayati β (``beta``: β_i for the
@@ -401,15 +448,17 @@ def identifiability_report(problem, measurement=None, *, rng=0, threshold=WEAK_T
     measurement = measurement or problem.measurement
     declared = analyse_identifiability(problem.robot, problem.parameters, measurement, rng=rng)
     full = analyse_identifiability(problem.robot, None, measurement, prefer=problem.parameters, rng=rng)
+    dec = _conditioning(declared, threshold, "declared")
+    dec["warnings"] = _near_warning(declared, "declared") + dec["warnings"]
     return {
         "problem": problem.name,
         "measurement": measurement,
         "declared": {"count": declared.count, "rank": declared.rank, "full_rank": declared.full_rank,
                      "parameters": list(declared.parameters), "redundant": list(declared.redundant),
-                     **_conditioning(declared, threshold, "declared")},
+                     "near_redundant": list(declared.near_redundant), "subset_rtol": declared.subset_rtol, **dec},
         "full": {"count": full.count, "rank": full.rank, "identifiable": list(full.identifiable),
-                 "redundant": list(full.redundant),
+                 "redundant": list(full.redundant), "near_redundant": list(full.near_redundant),
                  **_conditioning(full, threshold, "full model", warn_redundant=False)},
-        "complete": _complete_rank(problem.robot, measurement, full.rank),
+        "complete": _complete_rank(problem.robot, measurement, full.rank, full.near_redundant),
         "parallel_axes": _parallel_axes(problem, measurement, declared, full, rng),
     }

@@ -1,10 +1,13 @@
 """Identifiability analysis: the paper's declared sets, the full model, planted redundancies."""
 
 import math
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 import optcal as oc
+from optcal.cli.identifiability import report_text
 from optcal.kinematics import KinematicModel
 
 DECLARED = {"paper_3dof": 12, "paper_4dof": 16, "paper_5dof": 20}
@@ -155,3 +158,67 @@ def test_dh_beta_makes_a_standard_dh_table_complete():
     assert oc.analyse_identifiability(robot, None).rank == 30
     # the beta of non-parallel axes adds nothing
     assert oc.analyse_identifiability(robot, classic + ["beta1", "beta4", "beta5"]).rank == 28
+
+
+# ------------------------------------------------------------------------------------ rounded right angles (issue 14)
+
+_UR5_URDF = Path(__file__).resolve().parents[1] / "problems" / "urdf" / "ur5.urdf"
+
+
+def _ur5_from_urdf(path, parameters="auto"):
+    spec = oc.ProblemSpec("ur5_file", urdf=path, base_link="base_link", tip_link="tool0",
+                          tracker=((1.8, 0.4, -0.6), (0.0, 0.0, 0.0)), reflector=(0.05, 0.0, 0.03),
+                          parameters=parameters, grid_step=1.0)
+    return spec.make_problem()
+
+
+@pytest.fixture(scope="module")
+def ur5_files(tmp_path_factory):
+    """The shipped UR5 URDF, and the same file with its right angles written rounded, rpy="1.5708" (3.7e-6 rad
+    off pi/2, as some vendors' files have them)."""
+    text = _UR5_URDF.read_text()
+    assert "1.57079632679" in text
+    rounded = tmp_path_factory.mktemp("urdf") / "ur5_rounded.urdf"
+    rounded.write_text(text.replace("1.57079632679", "1.5708"))
+    return _UR5_URDF, rounded
+
+
+def _scaled_sigma_ratio(problem, seed=11, n=150):
+    """σ_min/σ_max of the column-scaled stacked Jacobian of the declared set, on configurations other than the
+    analysis' own (plain numpy SVD)."""
+    lims = problem.robot.limits
+    q = np.random.default_rng(seed).uniform(lims[:, 0], lims[:, 1], (n, problem.n_joints))
+    X = KinematicModel(problem.robot, problem.parameters, problem.measurement).stacked_jacobian(q)
+    s = np.linalg.svd(X / np.linalg.norm(X, axis=0), compute_uv=False)
+    return s[-1] / s[0]
+
+
+def test_rounded_right_angles_give_the_well_conditioned_subset(ur5_files):
+    """With the angles rounded, the exact redundancies base_z ~ x2 become 1e-6 directions; the automatic subset
+    kept x2 beside base_z (a 1e-6 direction) and left out z2. Chosen at the subset tolerance 1e-3 it is the
+    exact file's subset, well conditioned, and the report warns about nothing."""
+    exact, rounded = (_ur5_from_urdf(p) for p in ur5_files)
+    assert len(exact.parameters) == 30
+    assert rounded.parameters == exact.parameters
+    assert _scaled_sigma_ratio(rounded) > 1e-1 and _scaled_sigma_ratio(exact) > 1e-1
+    r = oc.identifiability_report(rounded)
+    assert r["declared"]["full_rank"] and r["declared"]["near_redundant"] == [] and r["declared"]["warnings"] == []
+    assert r["full"]["rank"] == 30 and r["full"]["near_redundant"] == [] and r["complete"]["reached"]
+
+
+def test_declared_near_redundant_parameters_are_a_warning_naming_them(ur5_files):
+    exact = _ur5_from_urdf(ur5_files[0])
+    bad = tuple("x2" if p == "z2" else p for p in exact.parameters)   # the rounded file's old automatic pick
+    problem = _ur5_from_urdf(ur5_files[1], parameters=bad)
+    assert _scaled_sigma_ratio(problem) < 1e-4   # really a 1e-6 direction (independent check)
+    r = oc.identifiability_report(problem)   # a warning, not an error
+    d = r["declared"]
+    assert d["full_rank"] and d["near_redundant"] == ["base_z"]   # x2 is declared first, so it stays
+    assert "identifiable only below the subset tolerance 0.001" in d["warnings"][0]
+    assert "drop base_z " in d["warnings"][0]
+    text = report_text(r)
+    assert "rank 30 -> full rank only below the subset tolerance 0.001, near-redundant: base_z" in text
+    assert "rank 30 -> full rank;" not in text
+    # dropping it leaves a well-conditioned set
+    kept = [p for p in bad if p != "base_z"]
+    assert _scaled_sigma_ratio(_ur5_from_urdf(ur5_files[1], parameters=kept)) > 1e-1

@@ -104,8 +104,11 @@ def test_identifiability_names_a_planted_near_redundant_pair_and_warns():
     assert weights["d1"] == pytest.approx(-weights["d2"], abs=1e-4)
     assert below[0]["singular_value"] == pytest.approx(math.sqrt(1 - math.cos(eps)), rel=0.02)
     assert d["condition_number"] == pytest.approx(d["singular_values"][0] / d["singular_values"][-1])
-    assert len(d["warnings"]) == 1 and "d1" in d["warnings"][0] and "d2" in d["warnings"][0]
-    assert "near-redundant" in d["warnings"][0]
+    # one line names the parameter to drop (below the subset tolerance 1e-3; the earlier declared d1 stays),
+    # one the near-redundant group
+    assert d["near_redundant"] == ["d2"] and len(d["warnings"]) == 2
+    assert "below the subset tolerance 0.001" in d["warnings"][0] and "drop d2 " in d["warnings"][0]
+    assert "d1" in d["warnings"][1] and "d2" in d["warnings"][1] and "near-redundant" in d["warnings"][1]
     # a well-aligned version of the same robot: no warning
     ok = oc.Problem("planted", _planted_robot(0.5), problem.parameters)
     assert oc.identifiability_report(ok)["declared"]["warnings"] == []

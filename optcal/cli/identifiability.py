@@ -24,14 +24,22 @@ def report_text(r):
                     f"{'reached' if c['reached'] else 'NOT reached'}")
     else:
         complete = f"complete rank {c['formula']} = {c['rank']}: does not apply"
+    near = d.get("near_redundant") or []
+    if not d["full_rank"]:
+        verdict = "RANK DEFICIENT, redundant: " + ", ".join(d["redundant"])
+    elif near:
+        verdict = (f"full rank only below the subset tolerance {d.get('subset_rtol', 1e-3):g}, near-redundant: "
+                   + ", ".join(near))
+    else:
+        verdict = "full rank"
     lines = [f"problem {r['problem']}, {r['measurement']} measurement",
-             f"declared: {d['count']} parameters, rank {d['rank']} -> "
-             f"{'full rank' if d['full_rank'] else 'RANK DEFICIENT, redundant: ' + ', '.join(d['redundant'])}"
-             + _condition(d)]
+             f"declared: {d['count']} parameters, rank {d['rank']} -> {verdict}" + _condition(d)]
     lines += _directions(d)
     lines += [f"full model: {f['count']} parameters, rank {f['rank']}" + _condition(f),
               f"  identifiable: {', '.join(f['identifiable'])}",
               f"  redundant:    {', '.join(f['redundant']) or 'none'}"]
+    if f.get("near_redundant"):
+        lines.append(f"  near-redundant (below the subset tolerance): {', '.join(f['near_redundant'])}")
     lines += _directions(f)
     lines.append(complete)
     if c.get("note"):
