@@ -348,13 +348,15 @@ def _positive(value, what):
 
 
 def _residuals(model, q, pos, rot, p):
-    """Unweighted residuals (n, rows): measured − predicted position, rotvec(R_m R_pᵀ)."""
-    T = model.fk_batch(q, p)
-    r_pos = pos - T[:, :3, 3]
-    if rot is None:
-        return r_pos
-    r_rot = rotation_vector(rot @ np.swapaxes(T[:, :3, :3], 1, 2))
-    return np.concatenate([r_pos, r_rot], axis=1)
+    """Unweighted residuals (n, rows): measured − predicted position, rotvec(R_m R_pᵀ) (chunk by chunk)."""
+    n = q.shape[0]
+    out = np.empty((n, 3 if rot is None else 6))
+    for sl in _chunks(n):
+        T = model.fk_batch(q[sl], p)
+        out[sl, :3] = pos[sl] - T[:, :3, 3]
+        if rot is not None:
+            out[sl, 3:] = rotation_vector(rot[sl] @ np.swapaxes(T[:, :3, :3], 1, 2))
+    return out
 
 
 def _rho(z, loss):

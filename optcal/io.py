@@ -16,13 +16,14 @@ temporaries are removed and every pre-existing file is left as it was.
 
 from __future__ import annotations
 
+import array
 import codecs
 import csv
 import importlib.util
-import io as _io
 import json
 import math
 import os
+import re
 import stat
 import sys
 import tempfile
@@ -366,19 +367,27 @@ def read_json(path, what="JSON"):
         raise OptcalError(f"{path}: not valid JSON ({exc})") from None
 
 
+_LINE = re.compile(r"[^\r\n]*(?:\r\n|\r|\n)|[^\r\n]+\Z")
+
+
+def _iter_csv_rows(path, what="CSV"):
+    """:func:`read_csv_rows` one row at a time. The text is split into lines as ``io.StringIO(text,
+    newline="")`` would (``\\r\\n``, ``\\r``, ``\\n``, endings kept) without StringIO's four-bytes-a-character
+    copy of the whole file."""
+    text = read_text(path, what)
+    try:
+        reader = csv.reader((m.group() for m in _LINE.finditer(text)), strict=True)
+        for cells in reader:
+            if cells and any(c.strip() for c in cells):
+                yield reader.line_num, cells
+    except csv.Error as exc:
+        raise OptcalError(f"{path}: malformed CSV ({exc})") from None
+
+
 def read_csv_rows(path, what="CSV"):
     """The non-blank rows of a CSV input file as ``(line_number, cells)`` (through :func:`read_text`)."""
     path = Path(path)
-    text = read_text(path, what)
-    rows = []
-    try:
-        reader = csv.reader(_io.StringIO(text, newline=""), strict=True)
-        for cells in reader:
-            if cells and any(c.strip() for c in cells):
-                rows.append((reader.line_num, cells))
-    except csv.Error as exc:
-        raise OptcalError(f"{path}: malformed CSV ({exc})") from None
-    return rows
+    return list(_iter_csv_rows(path, what))
 
 
 def match_columns(path, header, needed, *, optional=(), hints=None):
@@ -416,24 +425,22 @@ def read_csv_table(path, columns, *, optional=(), what="CSV", example=None, hint
     present (and are not read).
     """
     path = Path(path)
-    rows = read_csv_rows(path, what)
+    rows = _iter_csv_rows(path, what)   # row by row: a million rows are not held as Python strings
     example = example or ",".join(columns)
-    if not rows:
+    first = next(rows, None)
+    if first is None:
         raise OptcalError(f"{path}: empty file (expected a header row {example})")
-    header = [c.strip() for c in rows[0][1]]
+    header = [c.strip() for c in first[1]]
     if any(_is_number(c) for c in header):
         raise OptcalError(f"{path}: the first row must be a header naming the columns ({example})")
     if hints is None:
         hints = {}
     col = match_columns(path, header, list(columns), optional=optional, hints=hints)
-    data = rows[1:]
-    if not data:
-        raise OptcalError(f"{path}: no {what}s after the header")
-    values = np.empty((len(data), len(columns)))
-    for i, (line, cells) in enumerate(data):
+    flat, lines = array.array("d"), []
+    for line, cells in rows:
         if len(cells) != len(header):
             raise OptcalError(f"{path}: line {line} has {len(cells)} cells, the header has {len(header)}")
-        for k, name in enumerate(columns):
+        for name in columns:
             cell = cells[col[name]].strip()
             try:
                 v = float(cell)
@@ -441,8 +448,11 @@ def read_csv_table(path, columns, *, optional=(), what="CSV", example=None, hint
                 raise OptcalError(f"{path}: line {line}, column {name}: {cell!r} is not a number") from None
             if not math.isfinite(v):
                 raise OptcalError(f"{path}: line {line}, column {name}: {cell!r} is not a finite number")
-            values[i, k] = v
-    return values, [line for line, _ in data]
+            flat.append(v)
+        lines.append(line)
+    if not lines:
+        raise OptcalError(f"{path}: no {what}s after the header")
+    return np.frombuffer(flat, dtype=float).reshape(len(lines), len(columns)).copy(), lines
 
 
 # --- writing --------------------------------------------------------------------------------------------

@@ -279,3 +279,61 @@ def test_an_unconverged_fit_is_not_a_stationary_point(name):
     done = identify(problem, q, T, method="lls")
     assert done.success
     np.testing.assert_allclose(done.x, p_true[problem.param_index], rtol=0, atol=1e-10)
+
+
+# ------------------------------------------------------------------------------------ chunked factorisation (issue 14)
+
+
+@pytest.mark.parametrize("loss", ["linear", "huber"])
+def test_chunked_factorisation_matches_the_stacked_matrix(p4, monkeypatch, loss):
+    """Chunks of 7 measurements (the last one partial) give what the stacked weighted identification matrix gives
+    in plain numpy: the covariance (XᵀX)⁻¹, the leverages behind the per-block σ factors, the estimate."""
+    q = random_configurations(p4, 53, rng=21)
+    meas = simulate_measurements(p4, q, _truth(p4, 1, seed=22), rng=23, noise="tracker")
+    meas.position[4] += 2e-4   # an outlier, so that the huber weights differ from 1
+    whole = identify(p4, q, meas, method="lls", noise="tracker", loss=loss)
+    monkeypatch.setattr(ident, "CHUNK_MEASUREMENTS", 7, raising=False)
+    res = identify(p4, q, meas, method="lls", noise="tracker", loss=loss)
+    assert res.success and whole.success and res.jac is None and whole.jac is not None
+    np.testing.assert_allclose(res.x, whole.x, rtol=0, atol=1e-9 * np.max(whole.x_std))
+    # the reference: the stacked matrix at the solution, IRLS-weighted as the fit is
+    W = np.empty((53, 6))
+    W[:, :3], W[:, 3:] = (1 / res.sigma_position)[:, None], 1 / res.sigma_rot
+    X = (p4.model.jacobian_batch(q, res.p) * W[:, :, None]).reshape(-1, p4.n_params)
+    rw = (res.residuals * W).ravel()
+    z = (rw / res.f_scale) ** 2
+    drho = np.ones_like(z) if loss == "linear" else np.where(z <= 1, 1.0, 1 / np.sqrt(np.maximum(z, 1)))
+    Xr = X * np.sqrt(drho)[:, None]
+    np.testing.assert_allclose(res.cov_sigma, np.linalg.inv(Xr.T @ Xr), rtol=1e-8, atol=0)
+    Q, _ = np.linalg.qr(Xr)
+    share = (1 - np.sum(Q**2, axis=1)).reshape(53, 6)
+    inlier = np.ones(53, dtype=bool)
+    inlier[[o["measurement"] - 1 for o in res.outliers]] = False
+    wrss = (drho * rw**2).reshape(53, 6)
+    for block, sl in (("position", slice(0, 3)), ("rotation", slice(3, 6))):
+        ref = np.sqrt(wrss[inlier, sl].sum() / share[inlier, sl].sum())
+        assert res.sigma_factor[block] == pytest.approx(ref, rel=1e-9)
+        assert whole.sigma_factor[block] == pytest.approx(ref, rel=1e-9)
+
+
+def test_lls_never_holds_the_stacked_matrix(monkeypatch):
+    """5 000 pose measurements of the 5-DOF robot: the stacked weighted identification matrix alone is 4.8 MB (the
+    old code held it, a copy and its SVD's U: a peak of 31 MB); chunked by 250 measurements the whole
+    identification allocates less than that one matrix (its O(N·rows) vectors stay)."""
+    import tracemalloc
+
+    p5 = oc.load_problem("paper_5dof")
+    n = 5_000
+    q = _full_range(p5, n, seed=31)
+    meas = simulate_measurements(p5, q, _truth(p5, 1, seed=32), rng=33, noise="paper")
+    identify(p5, q[:50], p5.model.fk_batch(q[:50]), method="lls")   # compile and cache outside the measured run
+    monkeypatch.setattr(ident, "CHUNK_MEASUREMENTS", 250, raising=False)
+    stacked = n * 6 * p5.n_params * 8
+    tracemalloc.start()
+    try:
+        res = identify(p5, q, meas, method="lls")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert res.success
+    assert peak < stacked, f"peak {peak / 1e6:.1f} MB, the stacked matrix {stacked / 1e6:.1f} MB"
