@@ -10,6 +10,8 @@ import optcal as oc
 from optcal.cli.identifiability import report_text
 from optcal.kinematics import KinematicModel
 
+import urdf_reference as uref
+
 DECLARED = {"paper_3dof": 12, "paper_4dof": 16, "paper_5dof": 20}
 
 
@@ -222,3 +224,25 @@ def test_declared_near_redundant_parameters_are_a_warning_naming_them(ur5_files)
     # dropping it leaves a well-conditioned set
     kept = [p for p in bad if p != "base_z"]
     assert _scaled_sigma_ratio(_ur5_from_urdf(ur5_files[1], parameters=kept)) > 1e-1
+
+
+@uref.needs_erd
+def test_rounded_panda_urdf_gets_the_exact_files_subset(tmp_path):
+    """The 7-axis arm of the issue: example-robot-data's Panda URDF with its right angles written rpy="1.5708". The
+    old automatic subset had 34 parameters with five 1e-6 directions; now it is the exact file's 34, well
+    conditioned, and the report says nothing near-redundant."""
+    text = uref.erd_urdf("panda_description/urdf/panda.urdf").read_text()
+    assert "1.5707963267948966" in text
+    path = tmp_path / "panda_rounded.urdf"
+    path.write_text(text.replace("1.5707963267948966", "1.5708"))
+
+    def problem(urdf):
+        return oc.ProblemSpec("panda_file", urdf=urdf, base_link="panda_link0", tip_link="panda_link8",
+                              tracker=((1.5, 0.5, -0.4), (0.0, 0.0, math.pi)), reflector=(0.04, 0.0, 0.02),
+                              parameters="auto", grid_step=1.0).make_problem()
+
+    exact, rounded = problem(uref.erd_urdf("panda_description/urdf/panda.urdf")), problem(path)
+    assert len(rounded.parameters) == 34 and rounded.parameters == exact.parameters
+    assert _scaled_sigma_ratio(rounded) > 1e-1
+    r = oc.identifiability_report(rounded)
+    assert r["declared"]["warnings"] == [] and r["full"]["near_redundant"] == [] and r["complete"]["reached"]
