@@ -4,7 +4,8 @@ Two solvers share one residual, one weighting and one covariance computation:
 
 - ``method="lls"``: the paper's iterative linearised least squares (eqs. 4–5): at the current estimate
   the identification matrix X is evaluated again and the step is ``δΩ = X⁺ δΨ`` (the Moore–Penrose
-  inverse of the weighted matrix, via an SVD), iterated until the step is negligible (a Gauss–Newton
+  inverse of the weighted matrix: X is factorised ``X = QR`` by Householder QR chunk by chunk, never
+  stacked, and the SVD runs on the small R), iterated until the step is negligible (a Gauss–Newton
   method). A step that would raise the cost is halved (at most 30 times), which the paper's plain
   iteration does not do; near the solution every step is a full step.
 - ``method="ipopt"``: nonlinear least squares on the CasADi model (``ca.nlpsol(..., "ipopt")``). One
@@ -39,6 +40,10 @@ iteratively reweighted least squares.
 
 Only the problem's declared parameters (``problem.param_index``) are estimated; every other entry of the
 full parameter vector stays at its value in ``p0`` (default: nominal).
+
+Convergence is judged against the noise (:func:`_finish`): a result is a stationary point when one more
+Gauss–Newton step would move it by at most 1e-3 standard errors, so exact data (residuals at the rounding
+floor) converge and an unconverged fit does not.
 
 Standard errors come from the final weighted Jacobian ``X_w``: ``cov = s² (X_wᵀ X_w)⁻¹`` with
 ``s² = (weighted RSS) / (N·rows − m)``. When the σ are the true noise levels, ``s² ≈ 1``;
