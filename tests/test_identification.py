@@ -337,3 +337,28 @@ def test_lls_never_holds_the_stacked_matrix(monkeypatch):
         tracemalloc.stop()
     assert res.success
     assert peak < stacked, f"peak {peak / 1e6:.1f} MB, the stacked matrix {stacked / 1e6:.1f} MB"
+
+
+def test_cli_identifies_exact_measurements(tmp_path, capsys):
+    """A noise-free rehearsal through the files: `optcal measure --noise none`, then `optcal identify` with both
+    methods exits 0 and writes the truth (the old stationarity test failed IPOPT here: exit 1, nothing written)."""
+    import json
+
+    from optcal.cli import main
+
+    q = np.random.default_rng(3).uniform(-150, 150, (400, 5))
+    design = tmp_path / "design.csv"
+    design.write_text("q1_deg,q2_deg,q3_deg,q4_deg,q5_deg\n" + "".join(",".join(f"{v:.6f}" for v in row) + "\n"
+                                                                       for row in q))
+    meas, truth = tmp_path / "exact.csv", tmp_path / "truth.json"
+    assert main(["measure", "paper_5dof", "--design", str(design), "--truth-errors", "paper", "--noise", "none",
+                 "--seed", "1", "--truth-out", str(truth), "--out", str(meas)]) == 0
+    p_true = json.loads(truth.read_text())["parameters"]
+    for method in ("lls", "ipopt"):
+        out = tmp_path / f"params_{method}.json"
+        assert main(["identify", "paper_5dof", "--measurements", str(meas), "--method", method,
+                     "--out", str(out)]) == 0, capsys.readouterr().err
+        got = json.loads(out.read_text())
+        assert got["success"]
+        for name, value in got["parameters"].items():
+            assert value == pytest.approx(p_true.get(name, got["nominal"][name]), abs=1e-9), name
