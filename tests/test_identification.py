@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import optcal as oc
+import optcal.identification as ident
 from optcal.identification import identify, min_measurements
 from optcal.rotations import matrix_to_quaternion, quaternion_to_matrix
 from optcal.measurements import Measurements, parameter_errors, simulate_measurements
@@ -229,3 +230,135 @@ def test_covariance_thorough(p4, method):
         var.append(np.diag(res.cov))
     ratio = np.array(est).std(axis=0, ddof=1) / np.sqrt(np.mean(var, axis=0))
     np.testing.assert_allclose(ratio, 1.0, atol=0.06)
+
+
+# ------------------------------------------------------------------------------------ exact data (issue 14)
+
+
+def _full_range(problem, n, seed):
+    """Configurations drawn uniformly over the robot's whole joint range."""
+    lims = problem.robot.limits
+    return np.random.default_rng(seed).uniform(lims[:, 0], lims[:, 1], (n, problem.n_joints))
+
+
+@pytest.mark.parametrize("method", ["lls", "ipopt"])
+@pytest.mark.parametrize("name", ["paper_4dof", "paper_5dof"])
+def test_exact_data_is_a_stationary_point(name, method):
+    """Noise-free measurements leave residuals at the rounding floor (1e-15 m); with sigma_pos = 1e-7 m the
+    weighted residual norm exceeds the old absolute floor 1e-8 and the gradient, also at the rounding floor,
+    was compared with it: 'not a stationary point'. Judged against the noise scale, it is a success, and the
+    estimate is the synthetic truth."""
+    problem = oc.load_problem(name)
+    q = _full_range(problem, 300, seed=7)
+    p_true = _truth(problem, 1, seed=8)
+    T = problem.model.fk_batch(q, p_true)
+    res = identify(problem, q, T, method=method, sigma_pos=1e-7)
+    assert res.success and res.status >= 0, res.message
+    assert np.max(np.linalg.norm(res.residuals[:, :3], axis=1)) < 1e-12   # the data are exact
+    np.testing.assert_allclose(res.x, p_true[problem.param_index], rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("name", ["paper_4dof", "paper_5dof"])
+def test_an_unconverged_fit_is_not_a_stationary_point(name):
+    """One Gauss-Newton step from a start 10x the usual errors away is no solution: the iteration limit says so,
+    and the stationarity test alone (the result checked as if the solver had claimed convergence) too."""
+    problem = oc.load_problem(name)
+    q = _full_range(problem, 60, seed=9)
+    p_true = _truth(problem, 10, seed=10)
+    T = problem.model.fk_batch(q, p_true)
+    for method in ("lls", "ipopt"):
+        res = identify(problem, q, T, method=method, max_iter=1)
+        assert not res.success and res.status == -1
+    one_step = identify(problem, q, T, method="lls", max_iter=1)
+    W = np.empty((len(q), 6))
+    W[:, :3], W[:, 3:] = 1 / one_step.sigma_pos, 1 / one_step.sigma_rot
+    checked, _ = ident._finish(problem, q, T[:, :3, 3], T[:, :3, :3], one_step.p, W, "linear", 3.0, "lls", 1, 0,
+                               "converged", one_step.sigma_pos, one_step.sigma_rot)
+    assert not checked.success and "not a stationary point" in checked.message
+    # the converged fit of the same data passes the same test
+    done = identify(problem, q, T, method="lls")
+    assert done.success
+    np.testing.assert_allclose(done.x, p_true[problem.param_index], rtol=0, atol=1e-10)
+
+
+# ------------------------------------------------------------------------------------ chunked factorisation (issue 14)
+
+
+@pytest.mark.parametrize("loss", ["linear", "huber"])
+def test_chunked_factorisation_matches_the_stacked_matrix(p4, monkeypatch, loss):
+    """Chunks of 7 measurements (the last one partial) give what the stacked weighted identification matrix gives
+    in plain numpy: the covariance (XᵀX)⁻¹, the leverages behind the per-block σ factors, the estimate."""
+    q = random_configurations(p4, 53, rng=21)
+    meas = simulate_measurements(p4, q, _truth(p4, 1, seed=22), rng=23, noise="tracker")
+    meas.position[4] += 2e-4   # an outlier, so that the huber weights differ from 1
+    whole = identify(p4, q, meas, method="lls", noise="tracker", loss=loss)
+    monkeypatch.setattr(ident, "CHUNK_MEASUREMENTS", 7, raising=False)
+    res = identify(p4, q, meas, method="lls", noise="tracker", loss=loss)
+    assert res.success and whole.success and res.jac is None and whole.jac is not None
+    np.testing.assert_allclose(res.x, whole.x, rtol=0, atol=1e-9 * np.max(whole.x_std))
+    # the reference: the stacked matrix at the solution, IRLS-weighted as the fit is
+    W = np.empty((53, 6))
+    W[:, :3], W[:, 3:] = (1 / res.sigma_position)[:, None], 1 / res.sigma_rot
+    X = (p4.model.jacobian_batch(q, res.p) * W[:, :, None]).reshape(-1, p4.n_params)
+    rw = (res.residuals * W).ravel()
+    z = (rw / res.f_scale) ** 2
+    drho = np.ones_like(z) if loss == "linear" else np.where(z <= 1, 1.0, 1 / np.sqrt(np.maximum(z, 1)))
+    Xr = X * np.sqrt(drho)[:, None]
+    np.testing.assert_allclose(res.cov_sigma, np.linalg.inv(Xr.T @ Xr), rtol=1e-8, atol=0)
+    Q, _ = np.linalg.qr(Xr)
+    share = (1 - np.sum(Q**2, axis=1)).reshape(53, 6)
+    inlier = np.ones(53, dtype=bool)
+    inlier[[o["measurement"] - 1 for o in res.outliers]] = False
+    wrss = (drho * rw**2).reshape(53, 6)
+    for block, sl in (("position", slice(0, 3)), ("rotation", slice(3, 6))):
+        ref = np.sqrt(wrss[inlier, sl].sum() / share[inlier, sl].sum())
+        assert res.sigma_factor[block] == pytest.approx(ref, rel=1e-9)
+        assert whole.sigma_factor[block] == pytest.approx(ref, rel=1e-9)
+
+
+def test_lls_never_holds_the_stacked_matrix(monkeypatch):
+    """5 000 pose measurements of the 5-DOF robot: the stacked weighted identification matrix alone is 4.8 MB (the
+    old code held it, a copy and its SVD's U: a peak of 31 MB); chunked by 250 measurements the whole
+    identification allocates less than that one matrix (its O(N·rows) vectors stay)."""
+    import tracemalloc
+
+    p5 = oc.load_problem("paper_5dof")
+    n = 5_000
+    q = _full_range(p5, n, seed=31)
+    meas = simulate_measurements(p5, q, _truth(p5, 1, seed=32), rng=33, noise="paper")
+    identify(p5, q[:50], p5.model.fk_batch(q[:50]), method="lls")   # compile and cache outside the measured run
+    monkeypatch.setattr(ident, "CHUNK_MEASUREMENTS", 250, raising=False)
+    stacked = n * 6 * p5.n_params * 8
+    tracemalloc.start()
+    try:
+        res = identify(p5, q, meas, method="lls")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert res.success
+    assert peak < stacked, f"peak {peak / 1e6:.1f} MB, the stacked matrix {stacked / 1e6:.1f} MB"
+
+
+def test_cli_identifies_exact_measurements(tmp_path, capsys):
+    """A noise-free rehearsal through the files: `optcal measure --noise none`, then `optcal identify` with both
+    methods exits 0 and writes the truth (the old stationarity test failed IPOPT here: exit 1, nothing written)."""
+    import json
+
+    from optcal.cli import main
+
+    q = np.random.default_rng(3).uniform(-150, 150, (400, 5))
+    design = tmp_path / "design.csv"
+    design.write_text("q1_deg,q2_deg,q3_deg,q4_deg,q5_deg\n" + "".join(",".join(f"{v:.6f}" for v in row) + "\n"
+                                                                       for row in q))
+    meas, truth = tmp_path / "exact.csv", tmp_path / "truth.json"
+    assert main(["measure", "paper_5dof", "--design", str(design), "--truth-errors", "paper", "--noise", "none",
+                 "--seed", "1", "--truth-out", str(truth), "--out", str(meas)]) == 0
+    p_true = json.loads(truth.read_text())["parameters"]
+    for method in ("lls", "ipopt"):
+        out = tmp_path / f"params_{method}.json"
+        assert main(["identify", "paper_5dof", "--measurements", str(meas), "--method", method,
+                     "--out", str(out)]) == 0, capsys.readouterr().err
+        got = json.loads(out.read_text())
+        assert got["success"]
+        for name, value in got["parameters"].items():
+            assert value == pytest.approx(p_true.get(name, got["nominal"][name]), abs=1e-9), name
