@@ -9,6 +9,7 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import configurations_csv, to_json, write_outputs
+from ..measurements import MAX_PPM
 from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
                       integer, number, outputs, pool_from_args, problem_from_args, table)
 
@@ -58,11 +59,16 @@ def register(sub):
                         "unweighted for O3 and D, sigma for A and V); O1 and its constraint stay unweighted")
     p.add_argument("--noise", default="paper", metavar="PRESET",
                    help="noise preset giving the sigma of --weighting sigma: paper (1e-6 m, 1e-3 rad; default) | "
-                        "paper-variance | tracker (20 um, 0.01 deg; the distance term is not used here)")
+                        "paper-variance | tracker (20 um + 5 ppm of each configuration's distance from the "
+                        "tracker frame's origin, 0.01 deg)")
     p.add_argument("--sigma-pos", type=number(positive=True), metavar="M",
                    help="sigma of a position coordinate [m] for --weighting sigma")
     p.add_argument("--sigma-rot", type=number(positive=True), metavar="RAD",
                    help="sigma of a rotation component [rad] for --weighting sigma")
+    p.add_argument("--sigma-ppm", type=number(minimum=0, maximum=MAX_PPM[0], why=MAX_PPM[1]), metavar="PPM",
+                   help="distance-dependent part of the position sigma for --weighting sigma [ppm of the "
+                        "measured point's distance from the tracker frame's origin], as in 'optcal identify' "
+                        "(default: the --noise preset's, 0 except 'tracker': 5)")
     p.add_argument("--validation", metavar="FILE.csv",
                    help="criterion V: the validation configurations (CSV in degrees, as --configs); default: a "
                         "seeded sample inside the joint limits")
@@ -107,7 +113,11 @@ def summary(result):
     if crit:
         line = f"criterion {crit['name']} ({crit['weighting']}"
         if "sigma_pos" in crit:
-            line += f", sigma_pos {crit['sigma_pos']:g} m, sigma_rot {crit['sigma_rot']:g} rad"
+            line += f", sigma_pos {crit['sigma_pos']:g} m"
+            if crit.get("sigma_pos_ppm"):
+                lo, hi = crit["sigma_position_mm"]
+                line += f" + {crit['sigma_pos_ppm']:g} ppm ({lo:.4g}-{hi:.4g} mm)"
+            line += f", sigma_rot {crit['sigma_rot']:g} rad"
         line += f"): value {crit['value']:.6g} {crit['units']}"
         if crit.get("validation"):
             line += f"; {crit['validation']['configurations']} validation configurations ({crit['validation']['source']})"
@@ -183,6 +193,8 @@ def run(args):
     progress = not args.quiet and sys.stderr.isatty()
     extra = {k: getattr(args, k) for k in ("sigma_pos", "sigma_rot", "n_validation", "screen_above", "screen_size")
              if getattr(args, k) is not None}
+    if args.sigma_ppm is not None:
+        extra["sigma_pos_ppm"] = args.sigma_ppm
     if args.certificate is not None:
         extra["certificate"] = args.certificate
     if args.min_separation is not None:

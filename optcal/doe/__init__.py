@@ -18,7 +18,8 @@ from __future__ import annotations
 from ._pool import Pool
 from .candidates import POOL_SPECS, candidate_pool, parse_pool_spec, sample_configurations
 from .certificate import CERTIFICATE_MODES, RelaxedDesign, certify, o1_upper_bound, o3_upper_bound, relaxed_design
-from .criteria import CRITERIA, Criterion, criterion_name, make_criterion, validation_weight, weight_rows
+from .criteria import (CRITERIA, Criterion, RowWeights, criterion_name, make_criterion, validation_weight,
+                       weight_rows)
 from .exchange import ExchangeResult, detmax, exchange_design, random_subset
 from .pareto import max_o1_at_best_o3, pareto_front
 from .pipeline import (METHODS, WEIGHTINGS, DesignResult, DesignSettings, check_size, design, read_design,
@@ -28,7 +29,7 @@ from .shrink import ShrinkResult, shrink_design
 from .size import SizeResult, select_size, size_spread
 
 __all__ = ["Pool", "candidate_pool", "parse_pool_spec", "sample_configurations", "POOL_SPECS", "certify", "o1_upper_bound", "o3_upper_bound", "relaxed_design", "RelaxedDesign",
-           "CERTIFICATE_MODES", "CRITERIA", "Criterion", "criterion_name", "make_criterion", "validation_weight",
+           "CERTIFICATE_MODES", "CRITERIA", "Criterion", "RowWeights", "criterion_name", "make_criterion", "validation_weight",
            "weight_rows", "ExchangeResult", "detmax", "exchange_design", "random_subset", "max_o1_at_best_o3",
            "pareto_front", "METHODS", "WEIGHTINGS", "validation_configurations", "DesignResult", "DesignSettings", "check_size", "design", "read_design",
            "PolishResult", "polish_design", "ShrinkResult", "shrink_design", "SizeResult", "select_size",

@@ -655,47 +655,58 @@ class _SubBlocks(Blocks):
 
 
 class _WeightedBlocks(Blocks):
-    """Another source with every block's rows scaled by ``w`` (q,): the σ-weighted blocks of a criterion.
+    """Another source with every block's rows scaled: by ``w`` (q,), the same for every block, or by
+    ``w`` (N, q), each candidate's own (a distance-dependent σ): the σ-weighted blocks of a criterion.
 
-    Rounding is relative per entry, so the weighted stored blocks have the parent's relative rounding u;
-    ``norm2`` (for the rounding margins, where an upper bound is what is needed) bounds ‖w·J_c‖²_F by
-    ‖w·J̃_c‖²_F/(1 − u)² from one pass over the stored blocks J̃_c.
+    The stored blocks are scaled in float64 (a float32 chunk is converted first), so the weighted stored
+    blocks have exactly the parent's relative rounding u; ``norm2`` (for the rounding margins, where an
+    upper bound is what is needed) bounds ‖w·J_c‖²_F by ‖w·J̃_c‖²_F/(1 − u)² from one pass over the
+    stored blocks J̃_c.
     """
 
     def __init__(self, parent, w):
-        self.parent, self.w = parent, np.asarray(w, dtype=float).reshape(-1, 1)
+        self.parent = parent
         self.size, self.n_rows, self.m = parent.shape
+        w = np.asarray(w, dtype=float)
+        self.per_candidate = w.ndim == 2
+        self.w = w[:, :, None] if self.per_candidate else w.reshape(-1, 1)
         self.rounding = parent.rounding
         self.norm2 = None
         if parent.norm2 is not None:
-            w2 = self.w[:, 0] ** 2
+            w2 = np.square(w)
             norm2 = np.empty(self.size)
             for s, e, Jc in parent.chunks():
-                norm2[s:e] = np.einsum("kqm,q->k", np.square(Jc, dtype=float), w2)
+                ww = w2[s:e] if self.per_candidate else w2[None]
+                norm2[s:e] = np.einsum("kqm,kq->k", np.square(Jc, dtype=float), np.broadcast_to(ww, Jc.shape[:2]))
             self.norm2 = norm2 / (1.0 - 2.0 * self.rounding) ** 2 * (1 + 1e-12)
 
-    def exact(self, idx):
-        return self.parent.exact(idx) * self.w
+    def _w(self, idx):
+        return self.w[idx] if self.per_candidate else self.w
 
-    def _scaled(self, J):
-        """Stored blocks times the weights, in their own precision (float32 stays float32)."""
-        return J * self.w.astype(J.dtype)
+    def exact(self, idx):
+        return self.parent.exact(idx) * self._w(idx)
 
     def stored(self, idx):
-        return self._scaled(self.parent.stored(idx))
+        return _f64(self.parent.stored(idx)) * self._w(idx)
 
     def chunks(self, step=None):
         for s, e, Jc in self.parent.chunks(step):
-            yield s, e, self._scaled(Jc)
+            yield s, e, _f64(Jc) * self._w(slice(s, e))
 
 
 def weighted_blocks(J, w):
-    """The blocks of ``J`` (array, Pool or source) with their rows scaled by ``w`` (q,): an exact float64 array
-    source when the blocks are one, else a source that scales them as they are read."""
+    """The blocks of ``J`` (array, Pool or source) with their rows scaled by ``w``: (q,) the same for every
+    block, or (N, q) per block (a distance-dependent σ, :meth:`optcal.doe.RowWeights.at` of the pool's
+    configurations). An exact float64 array source when the blocks are one, else a source that scales
+    them as they are read."""
     src = as_blocks(J)
     w = np.asarray(w, dtype=float)
+    if w.shape not in ((src.n_rows,), (src.size, src.n_rows)):
+        raise OptcalError(f"row weights must have shape ({src.n_rows},) or ({src.size}, {src.n_rows}), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise OptcalError("row weights must be positive finite numbers (1/sigma)")
     if isinstance(src, ArrayBlocks) and src.array.dtype == np.float64:
-        return ArrayBlocks(src.array * w[:, None])
+        return ArrayBlocks(src.array * (w[:, :, None] if w.ndim == 2 else w[:, None]))
     return _WeightedBlocks(src, w)
 
 

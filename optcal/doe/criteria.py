@@ -24,6 +24,14 @@ parameters (SI: m², rad²), tr(M⁻¹) mixes them, and tr(W M⁻¹) is in m² w
 *unweighted* position rows (m per parameter unit), as :func:`validation_weight` does. Unweighted blocks
 give the same quantities per unit measurement variance (σ = 1 m and 1 rad).
 
+Distance-dependent noise (a laser tracker, ``sigma_pos_ppm`` > 0): each configuration's position rows
+are divided by its own σ_p(q) = σ_pos + ppm·10⁻⁶·‖p(q)‖, with p(q) the measured point (the tool-frame
+origin at the nominal parameters) in the measurement frame, i.e. its distance from the tracker frame's
+origin: the σ that :func:`optcal.measurements.simulate_measurements` draws with and
+:func:`optcal.identify` weights with (:func:`optcal.measurements.position_sigma`). :class:`RowWeights`
+holds that weighting and gives the weights of any configurations (numbers, or a CasADi expression for
+the polish); M⁻¹ is then again the covariance of the weighted least-squares estimate.
+
 Fast updates (every criterion has batched addition and removal scores, equal to direct m×m
 evaluation): D by the determinant lemma, A and V by Sherman–Morrison–Woodbury
 (:func:`optcal.doe._pool.update_terms`: one q×q determinant and one q×q solve per candidate). For O3 the
@@ -37,6 +45,7 @@ threshold, :func:`optcal.doe._pool.logdet_threshold`) can be checked alongside a
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -44,7 +53,8 @@ from ..errors import OptcalError
 from . import _pool
 from ._pool import _update_terms, add_lmin_exact, lmin, pd_factor, remove_scores, slogdet_pd, update_terms
 
-__all__ = ["CRITERIA", "Criterion", "criterion_name", "make_criterion", "weight_rows", "validation_weight"]
+__all__ = ["CRITERIA", "Criterion", "criterion_name", "make_criterion", "weight_rows", "validation_weight",
+           "RowWeights"]
 
 CRITERIA = ("O3", "D", "A", "V")
 """Canonical criterion names."""
@@ -298,7 +308,146 @@ def make_criterion(criterion="O3", W=None):
     return {"O3": _O3, "D": _D, "A": _A}[name]()
 
 
-def weight_rows(J, sigma_pos, sigma_rot=None):
+def _positive_sigma(v, what):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise OptcalError(f"{what} must be a number, got {v!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise OptcalError(f"{what} must be a positive finite standard deviation, got {v}")
+    return v
+
+
+_FK_CHUNK = 65536  # configurations per forward-kinematics batch of RowWeights.at
+
+
+@dataclass(frozen=True)
+class RowWeights:
+    """The σ weighting of one configuration's Jacobian rows: 1/σ per row, σ of the position rows
+    depending on the distance (module docstring, "Distance-dependent noise").
+
+    Position rows (the first 3): ``1 / (sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖p(q)‖)`` with p(q) the
+    configuration's measured point in the measurement frame at the nominal parameters (the point's
+    distance from the tracker frame's origin, as :func:`optcal.measurements.position_sigma`; for a
+    problem without a base frame, from the robot base origin, as simulation and identification take
+    it). Rotation rows (pose problems, ``n_rows`` 6): ``1 / sigma_rot``.
+
+    Attributes
+    ----------
+    sigma_pos : float       distance-independent position σ [m], > 0
+    sigma_rot : float       rotation σ [rad], > 0 (needed when ``n_rows`` is 6)
+    sigma_pos_ppm : float   distance-dependent part [ppm = 1e-6 m per m], ≥ 0
+    n_rows : int            rows per configuration: 3 (position) or 6 (position, rotation)
+    """
+
+    sigma_pos: float
+    sigma_rot: float | None = None
+    sigma_pos_ppm: float = 0.0
+    n_rows: int = 3
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        if self.n_rows not in (3, 6) or isinstance(self.n_rows, bool):
+            raise OptcalError(f"row weights are for 3 or 6 rows per configuration, got {self.n_rows!r}")
+        set_("sigma_pos", _positive_sigma(self.sigma_pos, "sigma_pos [m]"))
+        if self.n_rows == 6:
+            if self.sigma_rot is None:
+                raise OptcalError("sigma_rot [rad] is needed to weight the rotation rows of pose blocks")
+            set_("sigma_rot", _positive_sigma(self.sigma_rot, "sigma_rot [rad]"))
+        try:
+            ppm = float(self.sigma_pos_ppm)
+        except (TypeError, ValueError):
+            raise OptcalError(f"sigma_pos_ppm must be a number, got {self.sigma_pos_ppm!r}") from None
+        if not (math.isfinite(ppm) and ppm >= 0):
+            raise OptcalError(f"sigma_pos_ppm must be finite and non-negative, got {ppm}")
+        set_("sigma_pos_ppm", ppm)
+
+    @property
+    def constant(self):
+        """True when every configuration has the same weights (no distance term)."""
+        return self.sigma_pos_ppm == 0
+
+    def rows(self):
+        """The weights (q,) of a constant weighting (``sigma_pos_ppm`` 0)."""
+        if not self.constant:
+            raise OptcalError("distance-dependent row weights differ between configurations: use RowWeights.at")
+        w = [1.0 / self.sigma_pos] * 3
+        return np.array(w + [1.0 / self.sigma_rot] * 3 if self.n_rows == 6 else w)
+
+    def scaled(self, factor):
+        """The same weighting with every weight multiplied by ``factor`` > 0 (every σ divided by it)."""
+        f = float(factor)
+        return RowWeights(self.sigma_pos / f, None if self.sigma_rot is None else self.sigma_rot / f,
+                          self.sigma_pos_ppm / f, self.n_rows)
+
+    def position_sigma(self, points):
+        """The position σ [m] (k,) of measured points (k, 3) in the measurement frame."""
+        from ..measurements import position_sigma
+
+        return position_sigma(self.sigma_pos, self.sigma_pos_ppm, points)
+
+    def of_points(self, points):
+        """The weights (k, q) of the configurations whose measured points are ``points`` (k, 3) [m]."""
+        w_pos = 1.0 / self.position_sigma(points)
+        out = np.empty((w_pos.size, self.n_rows))
+        out[:, :3] = w_pos[:, None]
+        if self.n_rows == 6:
+            out[:, 3:] = 1.0 / self.sigma_rot
+        return out
+
+    def points(self, model, Q):
+        """The measured points (k, 3) [m] of configurations Q (k, d) at the nominal parameters, in the
+        measurement frame (the model's forward kinematics, in batches)."""
+        Q = np.asarray(Q, dtype=float).reshape(-1, model.n_joints)
+        out = np.empty((Q.shape[0], 3))
+        for s in range(0, Q.shape[0], _FK_CHUNK):
+            out[s:s + _FK_CHUNK] = model.fk_batch(Q[s:s + _FK_CHUNK])[:, :3, 3]
+        return out
+
+    def at(self, model, Q):
+        """The weights (k, q) of configurations Q (k, d) [rad] (every row the same when :attr:`constant`)."""
+        Q = np.asarray(Q, dtype=float).reshape(-1, model.n_joints)
+        if self.constant:
+            return np.broadcast_to(self.rows(), (Q.shape[0], self.n_rows)).copy()
+        return self.of_points(self.points(model, Q))
+
+    def casadi(self, model, q):
+        """The weights of one configuration as a CasADi column (q, 1) in the symbols ``q`` (d,): the
+        position weight ``1 / (sigma_pos + ppm·1e-6·‖p(q)‖)`` from the model's forward kinematics at the
+        nominal parameters (‖p‖ as √(p·p + 10⁻¹⁸ m²), smooth at p = 0 and within 10⁻⁹ m of the distance)."""
+        import casadi as ca
+
+        if self.constant:
+            return ca.DM(self.rows())
+        p = model.fk(q, model.nominal)[:3, 3]
+        w_pos = 1.0 / (self.sigma_pos + self.sigma_pos_ppm * 1e-6 * ca.sqrt(ca.dot(p, p) + 1e-18))
+        rows = [w_pos] * 3 + ([ca.DM(1.0 / self.sigma_rot)] * 3 if self.n_rows == 6 else [])
+        return ca.vertcat(*rows)
+
+    def to_dict(self):
+        return {"sigma_pos": self.sigma_pos, "sigma_rot": self.sigma_rot, "sigma_pos_ppm": self.sigma_pos_ppm}
+
+
+def row_weights_at(row_weights, model, Q):
+    """The weights of configurations Q (k, d): (q,) for a constant array (or a constant :class:`RowWeights`),
+    (k, q) for distance-dependent ones; None for None."""
+    if row_weights is None:
+        return None
+    if isinstance(row_weights, RowWeights):
+        return row_weights.rows() if row_weights.constant else row_weights.at(model, Q)
+    return np.asarray(row_weights, dtype=float)
+
+
+def apply_row_weights(J, w):
+    """Blocks J (k, q, m) with their rows scaled by ``w``: (q,) the same for every block, (k, q) per block,
+    None: J as it is."""
+    if w is None:
+        return J
+    w = np.asarray(w, dtype=float)
+    return J * (w[:, None] if w.ndim == 1 else w[:, :, None])
+
+
+def weight_rows(J, sigma_pos, sigma_rot=None, *, sigma_pos_ppm=0.0, points=None):
     """Jacobian blocks with each row divided by its measurement standard deviation.
 
     Parameters
@@ -306,35 +455,34 @@ def weight_rows(J, sigma_pos, sigma_rot=None):
     J : array-like, shape (..., q, m)
         Identification Jacobian blocks, q = 3 (position [m]) or 6 (position [m], then rotation [rad]).
     sigma_pos : float
-        Standard deviation of a position coordinate [m].
+        Standard deviation of a position coordinate [m] (its distance-independent part).
     sigma_rot : float, optional
         Standard deviation of a rotation-vector component [rad] (needed when q = 6).
+    sigma_pos_ppm : float, optional
+        Distance-dependent part of the position σ [ppm]: block k's position σ is
+        ``sigma_pos + sigma_pos_ppm · 10⁻⁶ · ‖points[k]‖`` (:func:`optcal.measurements.position_sigma`).
+    points : array-like, shape (..., 3), optional
+        Each block's measured point in the measurement frame [m] (needed when ``sigma_pos_ppm`` > 0).
 
     Returns
     -------
     ndarray, shape (..., q, m)
-        Rows 0–2 divided by ``sigma_pos``, rows 3–5 by ``sigma_rot``: the blocks of the σ-weighted
+        Rows 0–2 divided by the position σ, rows 3–5 by ``sigma_rot``: the blocks of the σ-weighted
         least squares, so (Σ J_wᵀJ_w)⁻¹ is the covariance of the identified parameters.
     """
     J = np.asarray(J, dtype=float)
     if J.ndim < 2 or J.shape[-2] not in (3, 6):
         raise OptcalError(f"Jacobian blocks must have 3 or 6 rows per configuration, got shape {J.shape}")
-
-    def _sigma(v, what):
-        try:
-            v = float(v)
-        except (TypeError, ValueError):
-            raise OptcalError(f"{what} must be a number, got {v!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise OptcalError(f"{what} must be a positive finite standard deviation, got {v}")
-        return v
-
-    w = [1.0 / _sigma(sigma_pos, "sigma_pos [m]")] * 3
-    if J.shape[-2] == 6:
-        if sigma_rot is None:
-            raise OptcalError("sigma_rot [rad] is needed to weight the rotation rows of pose blocks")
-        w += [1.0 / _sigma(sigma_rot, "sigma_rot [rad]")] * 3
-    return J * np.array(w)[:, None]
+    rw = RowWeights(sigma_pos, sigma_rot, sigma_pos_ppm, J.shape[-2])
+    if rw.constant:
+        return J * rw.rows()[:, None]
+    if points is None:
+        raise OptcalError("weights with sigma_pos_ppm > 0 need each block's measured point (points)")
+    pts = np.asarray(points, dtype=float)
+    if pts.shape != J.shape[:-2] + (3,):
+        raise OptcalError(f"points must have shape {J.shape[:-2] + (3,)} (one per block), got {pts.shape}")
+    w = rw.of_points(pts.reshape(-1, 3)).reshape(J.shape[:-1])
+    return J * w[..., None]
 
 
 def validation_weight(J_val):

@@ -9,10 +9,17 @@ A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean predicted variance of the end-e
 configurations), always subject to O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set
 shrinking, polish) optimises the chosen criterion. ``weighting="sigma"`` divides the criterion's
 Jacobian rows by the measurement standard deviations (position [m], rotation [rad]; the ``noise``
-preset's σ unless ``sigma_pos``/``sigma_rot`` are given), so M⁻¹ is the covariance of the σ-weighted
-least-squares estimate; the O1 constraint and the reported O1–O5 always use the unweighted rows (the
-paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices), ``"sigma"`` for A and V
-(variances).
+preset's σ unless ``sigma_pos``/``sigma_rot``/``sigma_pos_ppm`` are given), so M⁻¹ is the covariance of
+the σ-weighted least-squares estimate; the O1 constraint and the reported O1–O5 always use the
+unweighted rows (the paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices),
+``"sigma"`` for A and V (variances).
+
+A distance-dependent position σ (the ``tracker`` preset's 5 ppm, or ``sigma_pos_ppm``) weights each
+configuration's position rows by its own σ = sigma_pos + ppm·10⁻⁶·‖p‖, p its measured point in the
+measurement frame (:class:`optcal.doe.RowWeights`), as identification weights them: in the exchange and
+the certificate (every pool candidate's σ), in set shrinking (every trial configuration's) and in the
+polish (a CasADi expression of q). So the V design's ``predicted_rms_position_mm`` = √tr(W M⁻¹) is the
+prediction of the identification's own covariance at the design.
 
 :func:`design` is a short sequence of stage calls (``_stage_*`` below), configured by one
 :class:`DesignSettings`; each stage's summary goes into ``DesignResult.stages`` and its time into
@@ -96,6 +103,8 @@ class DesignSettings:
     noise : str                   noise preset giving the σ of σ weighting (default "paper": 1e-6 m, 1e-3 rad;
                                   :data:`optcal.measurements.NOISE_PRESETS`)
     sigma_pos, sigma_rot : float  σ overrides [m], [rad] for σ weighting
+    sigma_pos_ppm : float         distance-dependent position σ [ppm] for σ weighting (default: the
+                                  ``noise`` preset's, 0 except ``tracker``: 5)
     validation : None, array (N_v, d) [rad] or str / Path
                                   criterion V's validation configurations: None samples
                                   ``n_validation`` of them (:func:`validation_configurations`, seeded by the
@@ -132,6 +141,7 @@ class DesignSettings:
     noise: str = "paper"
     sigma_pos: float | None = None
     sigma_rot: float | None = None
+    sigma_pos_ppm: float | None = None
     validation: object = None
     n_validation: int = DEFAULT_N_VALIDATION
     certificate: str = DEFAULT_CERTIFICATE
@@ -204,6 +214,7 @@ class DesignSettings:
                 set_("validation", v)
         if self.resolved_weighting() == "sigma":
             self.sigma()  # validates the noise preset and σ
+            self.sigma_ppm()
 
     def resolved_criterion(self):
         """The criterion the design maximises: the given one, else O3 ("proposed"), D ("detmax-o1"), None ("random")."""
@@ -229,6 +240,21 @@ class DesignSettings:
             raise OptcalError(f"sigma weighting needs positive standard deviations; noise {self.noise!r} gives "
                               f"sigma_pos = {s_pos:g} m, sigma_rot = {s_rot:g} rad")
         return s_pos, s_rot
+
+    def sigma_ppm(self):
+        """The distance-dependent position σ [ppm] of σ weighting: ``sigma_pos_ppm``, else the ``noise`` preset's."""
+        from ..measurements import noise_ppm
+
+        return noise_ppm(self.noise, self.sigma_pos_ppm)
+
+    def row_weights(self, problem):
+        """The :class:`optcal.doe.RowWeights` of σ weighting for ``problem`` (None when unweighted)."""
+        from .criteria import RowWeights
+
+        if self.resolved_weighting() != "sigma":
+            return None
+        s_pos, s_rot = self.sigma()
+        return RowWeights(s_pos, s_rot, self.sigma_ppm(), problem.n_rows)
 
     def replace(self, **changes):
         """A validated copy with some settings changed."""
@@ -283,9 +309,10 @@ class DesignResult(Result):
     min_separation : float or None the minimum joint-space separation kept [rad, m]
     collision : dict or None       whether self-collision was checked (:func:`optcal.collision.collision_status`)
     criterion : dict or None       the criterion maximised: ``name``, ``weighting`` (with ``sigma_pos``,
-                                   ``sigma_rot`` and which σ), ``value`` (its score of the design, larger is
-                                   better), ``units``, ``validation`` (V: source and size), and for V with
-                                   σ weighting ``predicted_rms_position_mm`` = √tr(W M⁻¹)
+                                   ``sigma_rot``, ``sigma_pos_ppm``, the design's position σ range
+                                   ``sigma_position_mm`` and which σ), ``value`` (its score of the design,
+                                   larger is better), ``units``, ``validation`` (V: source and size), and
+                                   for V with σ weighting ``predicted_rms_position_mm`` = √tr(W M⁻¹)
     weakest_direction : dict or None  the design's weakest direction (:func:`optcal.indices.weakest_direction`)
     """
 
@@ -598,10 +625,10 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
                                 ("; the start was kept" if not po.improved else "; its best point was kept"))
         J_design = problem.model.jacobian_batch(Q)
         idx = observability_indices(J_design)
-        criterion = crit.summary(J_design) if crit_name is not None else None
+        criterion = crit.summary(J_design, Q) if crit_name is not None else None
         cert = None
         if "certificate" in names:
-            cert = st.run("certificate", _stage_certificate, problem, pool, s, n, o1_min, ex, J_design, idx,
+            cert = st.run("certificate", _stage_certificate, problem, pool, s, n, o1_min, ex, J_design, Q, idx,
                           off_grid, crit, cert_timings)
     finally:
         st.close()
@@ -666,24 +693,35 @@ def _given_validation(problem, s):
 
 
 class _Setup:
-    """The criterion as the stages see it: name, V's weight W, the row weights and the weighted pool."""
+    """The criterion as the stages see it: name, V's weight W, the row weights and the weighted pool.
+
+    ``row_weights`` is what shrinking and the polish get: None (unweighted), the constant weights (q,)
+    when the σ has no distance term, else the :class:`optcal.doe.RowWeights` (each configuration its own
+    σ); ``J`` is the pool as the exchange and the certificate read it (each candidate's rows weighted by
+    its own σ)."""
 
     def __init__(self, problem, pool, s):
         self.name = s.resolved_criterion()
         self.weighting = s.resolved_weighting()
+        self.model = problem.model
         self.W = None
         self.validation_info = None
         self.row_weights = None
         self.sigma = None
-        if self.weighting == "sigma":
+        self.weights = s.row_weights(problem)
+        pool_w = None
+        if self.weights is not None:
             self.sigma = s.sigma()
-            sp, sr = self.sigma
-            self.row_weights = np.array([1.0 / sp] * 3 + ([1.0 / sr] * 3 if problem.n_rows == 6 else []))
+            if self.weights.constant:
+                self.row_weights = pool_w = self.weights.rows()
+            else:
+                self.row_weights = self.weights
+                pool_w = self.weights.at(problem.model, pool.Q)   # (N, q): every candidate's own σ
         from ._pool import as_blocks, weighted_blocks
 
         # the pool's blocks as the exchange reads them (any storage); weighted ones scale the rows as read
-        self.J = as_blocks(pool) if self.row_weights is None else weighted_blocks(pool, self.row_weights)
-        self.J_o1 = None if self.row_weights is None else as_blocks(pool)
+        self.J = as_blocks(pool) if pool_w is None else weighted_blocks(pool, pool_w)
+        self.J_o1 = None if pool_w is None else as_blocks(pool)
         self.noise = s.noise
 
     def validation(self, problem, s, given, rng):
@@ -706,18 +744,33 @@ class _Setup:
 
         return make_criterion(self.name, self.W)
 
-    def weighted(self, J):
-        return J if self.row_weights is None else J * self.row_weights[:, None]
+    def weighted(self, J, Q):
+        """The blocks J (n, q, m) of the configurations Q (n, d) as the criterion sees them."""
+        from .criteria import apply_row_weights, row_weights_at
 
-    def summary(self, J_design):
+        return apply_row_weights(J, row_weights_at(self.row_weights, self.model, Q))
+
+    def label(self):
+        """How the criterion's rows are weighted, in words (for the certificate)."""
+        if self.sigma is None:
+            return "sigma-weighted rows"
+        ppm = f" + {self.weights.sigma_pos_ppm:g} ppm of the distance" if not self.weights.constant else ""
+        return f"sigma-weighted rows (sigma_pos {self.sigma[0]:g} m{ppm}, sigma_rot {self.sigma[1]:g} rad)"
+
+    def summary(self, J_design, Q):
         """The ``criterion`` dict of the design JSON."""
         crit = self.criterion()
-        M = information(self.weighted(J_design))
+        M = information(self.weighted(J_design, Q))
         value = float(crit.value(M))
         out = {"name": self.name, "description": crit.description, "weighting": self.weighting, "value": value}
         if self.sigma is not None:
-            out.update(sigma_pos=self.sigma[0], sigma_rot=self.sigma[1],
-                       sigma_source=f"noise preset {self.noise!r} with any sigma_pos/sigma_rot overrides")
+            sp = self.weights.position_sigma(self.weights.points(self.model, Q))
+            out.update(sigma_pos=self.sigma[0], sigma_rot=self.sigma[1], sigma_pos_ppm=self.weights.sigma_pos_ppm,
+                       sigma_position_mm=[1e3 * float(sp.min()), 1e3 * float(sp.max())],
+                       sigma_source=f"noise preset {self.noise!r} with any sigma_pos/sigma_rot/sigma_pos_ppm "
+                                    "overrides; position sigma = sigma_pos + sigma_pos_ppm * 1e-6 * the measured "
+                                    "point's distance from the measurement frame's origin (sigma_position_mm: "
+                                    "its range over the design)")
         unit = {"O3": "lambda_min(M)", "D": "log det M", "A": "-tr(M^-1)", "V": "-tr(W M^-1)"}[self.name]
         if self.weighting == "sigma":
             unit += {"O3": " [1/sigma^2 units]", "D": " [1/sigma^2 units]", "A": " [m^2 and rad^2 mixed]",
@@ -882,22 +935,21 @@ def _stage_exchange(problem, pool, s, n, o1_min, rng, st, crit, executor=None):
     return ex
 
 
-def _stage_certificate(problem, pool, s, n, o1_min, ex, J_design, idx, off_grid, crit, timings):
+def _stage_certificate(problem, pool, s, n, o1_min, ex, J_design, Q, idx, off_grid, crit, timings):
     """The certificate over the whole pool (its blocks streamed in chunks), started from the pool design the
     exchange found (a good, nonsingular start: the bounds after a fixed number of iterations are then
     tight), with the O3 bound under O1 ≥ O1ˢ.
 
     The O3, O1 and constrained O3 bounds are of the unweighted rows (comparable with the indices); the
-    design's criterion's own bound (A, V; O3 or D when weighted) of its rows.
+    design's criterion's own bound (A, V; O3 or D when weighted) of its rows (each pool candidate's and
+    each design configuration's rows weighted by its own σ when the σ depends on the distance).
     """
     name = crit.name or "O3"
     value = None
     if crit.name is not None and (crit.name in ("A", "V") or crit.row_weights is not None):
-        v = float(crit.criterion().value(information(crit.weighted(J_design))))
+        v = float(crit.criterion().value(information(crit.weighted(J_design, Q))))
         value = -v if crit.name in ("A", "V") else v
-    label = "sigma-weighted rows"
-    if crit.sigma is not None:
-        label = f"sigma-weighted rows (sigma_pos {crit.sigma[0]:g} m, sigma_rot {crit.sigma[1]:g} rad)"
+    label = crit.label()
     return _certify(pool, n, information(J_design), idx["O3"], idx["O1"], mode=s.certificate,
                     o1_min=o1_min if o1_min else None, criterion=name, W=crit.W, start=ex.indices,
                     M_refs=[pool.M(ex.indices)], pool_label=pool.describe(), off_grid=off_grid, value=value,

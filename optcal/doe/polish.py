@@ -37,6 +37,14 @@ Lc of M(q) = Lc·Lcᵀ as variables (diag Lc ≥ ε):
 each with the O1 row. With σ weighting (``row_weights``) M is built from the weighted rows and the O1
 row from a second factor of the unweighted information matrix (the paper's O1). Better of start and
 result by the criterion, as for O3.
+
+A distance-dependent σ (:class:`optcal.doe.RowWeights` with ``sigma_pos_ppm`` > 0) changes as the
+polish moves the configurations, so the weight is not a constant there but a CasADi expression of q:
+``1 / (σ_pos + ppm·10⁻⁶·‖p(q)‖)`` with p(q) the model's forward-kinematics position in the measurement
+(tracker) frame, inside the per-configuration J_wᵀJ_w Function (:meth:`RowWeights.casadi`). Its
+derivatives in q then enter the exact constraint Jacobian and Hessian like the Jacobian's own, so
+IPOPT optimises the criterion the design reports, and start and result are compared with the weights
+evaluated afresh at each (:meth:`RowWeights.at`).
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ import numpy as np
 from ..errors import OptcalError
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, pd_factor, slogdet_pd
-from .criteria import make_criterion
+from .criteria import RowWeights, apply_row_weights, make_criterion, row_weights_at
 
 __all__ = ["PolishResult", "polish_design"]
 
@@ -141,7 +149,7 @@ def _polish_nlp(model, n, tril, diag_idx, use_o1, criterion="O3", row_weights=No
     # one configuration
     qi = ca.SX.sym("q", d)
     Ji = model.jacobian(qi, p_nom)
-    Jw = Ji if row_weights is None else ca.diag(ca.DM(np.asarray(row_weights, dtype=float))) @ Ji
+    Jw = Ji if row_weights is None else ca.diag(_weight_expr(row_weights, model, qi)) @ Ji
     parts = [Jw.T @ Jw] + ([Ji.T @ Ji] if separate_o1 else [])
     k_parts = len(parts)
     jtj_expr = ca.vertcat(*[P[i, j] for P in parts for i, j in tril])
@@ -299,15 +307,23 @@ def _lower_sqrt(W, rtol=1e-12):
     return U[:, keep] * np.sqrt(w[keep])
 
 
-def _indices(Q, jac, thr, crit=None, row_weights=None):
+def _weight_expr(row_weights, model, qi):
+    """The row weights of one configuration as a CasADi column: constant (an array (q,)) or, for
+    :class:`RowWeights`, an expression of the symbols ``qi`` (distance-dependent σ)."""
+    if isinstance(row_weights, RowWeights):
+        return row_weights.casadi(model, qi)
+    return ca.DM(np.asarray(row_weights, dtype=float))
+
+
+def _indices(Q, model, thr, crit=None, row_weights=None):
     """λmin, log det (unweighted rows), O1 ≥ O1ˢ, and the criterion's value of the (weighted) rows."""
-    J = jac(Q)
+    J = model.jacobian_batch(Q)
     M = information(J)
     lm = float(np.linalg.eigvalsh(M)[0])
     ld = float(slogdet_pd(M))
     if crit is None:
         return lm, ld, ld >= thr, lm
-    Mw = M if row_weights is None else information(J * np.asarray(row_weights, dtype=float)[:, None])
+    Mw = M if row_weights is None else information(apply_row_weights(J, row_weights_at(row_weights, model, Q)))
     return lm, ld, ld >= thr, float(crit.value(Mw))
 
 
@@ -416,7 +432,9 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     ``criterion`` ("O3", "D", "A", "V"; any case) is maximised, for "V" with the weight ``W`` (m, m);
     ``row_weights`` (q,) scale the Jacobian rows of the criterion's information matrix (1/σ per row for σ
     weighting; the matrix is rescaled internally to a unit mean diagonal, which changes no criterion's
-    optimum); the O1 constraint always uses the unweighted rows.
+    optimum); a :class:`optcal.doe.RowWeights` with a distance-dependent σ weights each configuration by
+    its own σ(q), a CasADi expression inside the NLP (module docstring); the O1 constraint always uses
+    the unweighted rows.
     """
     crit = make_criterion(criterion, W)
     model = problem.model
@@ -424,7 +442,7 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     n, d = Q0.shape
     m = model.n_params
     thr = logdet_threshold(o1_min, n, m)
-    lm0, ld0, ok0, v0 = _indices(Q0, model.jacobian_batch, thr, crit, row_weights)
+    lm0, ld0, ok0, v0 = _indices(Q0, model, thr, crit, row_weights)
 
     nL = m * (m + 1) // 2
     tril = [(i, j) for j in range(m) for i in range(j, m)]
@@ -433,10 +451,16 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     J0 = model.jacobian_batch(Q0)
     Mu0 = information(J0)
     weights = None
-    if row_weights is not None:
-        weights = np.asarray(row_weights, dtype=float)
-        weights = weights / math.sqrt(max(float(np.trace(information(J0 * weights[:, None]))) / m, 1e-300))
-    M0 = Mu0 if weights is None else information(J0 * weights[:, None])
+    if isinstance(row_weights, RowWeights) and not row_weights.constant:
+        scale = math.sqrt(max(float(np.trace(information(apply_row_weights(J0, row_weights.at(model, Q0))))) / m,
+                              1e-300))
+        weights = row_weights.scaled(1.0 / scale)
+        M0 = information(apply_row_weights(J0, weights.at(model, Q0)))
+    else:
+        if row_weights is not None:
+            weights = np.asarray(row_weights_at(row_weights, model, Q0), dtype=float)
+            weights = weights / math.sqrt(max(float(np.trace(information(J0 * weights[:, None]))) / m, 1e-300))
+        M0 = Mu0 if weights is None else information(J0 * weights[:, None])
     separate = weights is not None and use_o1
     R = None
     if crit.name in ("A", "V"):
@@ -525,7 +549,7 @@ def polish_design(problem, Q0, o1_min=None, *, max_iter=200, tol=1e-8, margin=1e
     Q1 = np.clip(np.array(sol["x"]).ravel()[:n * d].reshape(n, d), lims[:, 0], lims[:, 1])
     Q1[fixed] = Q0[fixed]
     Q_ipopt = Q1.copy()
-    evaluate = lambda Q: _indices(Q, model.jacobian_batch, thr, crit, row_weights)  # noqa: E731
+    evaluate = lambda Q: _indices(Q, model, thr, crit, row_weights)  # noqa: E731
     lm1, ld1, ok1, v1 = evaluate(Q1)
     fits1 = _admissible(problem, Q1, delta)
     if ok1 and not fits1 and ok0:

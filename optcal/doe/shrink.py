@@ -6,7 +6,8 @@ joint j), rasterised in ten pieces (eleven values). Each round evaluates every a
 every value of its window and makes the single replacement that gives the best value of the design's
 criterion (O3 in the paper; D, A or V, :mod:`optcal.doe.criteria`, on σ-weighted rows when asked) with
 O1 ≥ O1ˢ (the paper's O1, of the unweighted rows); that angle's counter k_ij goes up by one. The
-rounds stop when every k_ij has reached K.
+rounds stop when every k_ij has reached K. With a distance-dependent σ (:class:`optcal.doe.RowWeights`
+with ``sigma_pos_ppm`` > 0) every trial configuration is weighted by its own σ, from its measured point.
 
 One deviation from the paper, for speed, which does not change the result of any round: when no
 angle's window holds a strict improvement, the replacements the paper would make are no-ops, so all
@@ -28,7 +29,7 @@ import numpy as np
 
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
-from .criteria import make_criterion
+from .criteria import apply_row_weights, make_criterion, row_weights_at
 
 __all__ = ["ShrinkResult", "shrink_design"]
 
@@ -76,9 +77,10 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
     delta : array-like, shape (d,)      window widths Δθ [rad] (default: the grid steps)
     criterion : str or Criterion        "O3" (default), "D", "A", "V" (any case)
     W : ndarray, shape (m, m)           the V criterion's validation weight
-    row_weights : array-like, shape (q,), optional
-        Factors of the Jacobian rows for the criterion (1/σ per row for σ weighting); the O1 constraint
-        always uses the unweighted rows.
+    row_weights : array-like, shape (q,), or RowWeights, optional
+        Factors of the Jacobian rows for the criterion (1/σ per row for σ weighting; a
+        :class:`optcal.doe.RowWeights` weights each configuration by its own σ, distance-dependent); the
+        O1 constraint always uses the unweighted rows.
     min_separation : float              smallest joint-space distance between two configurations [rad, m]
     progress : callable, optional       called after every round with the number of window counters k_ij
                                         raised in it (n·d·K in all), e.g. a tqdm bar's ``update``
@@ -97,10 +99,10 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
     J = jac(Q)
     m = J.shape[2]
     thr = logdet_threshold(o1_min, n, m)
-    wr = None if row_weights is None else np.asarray(row_weights, dtype=float).reshape(-1, 1)
-    weighted = (lambda X: X) if wr is None else (lambda X: X * wr)
+    wr = row_weights
+    weighted = lambda X, Qx: apply_row_weights(X, row_weights_at(wr, problem.model, Qx))  # noqa: E731
     M = information(J)
-    Mw = information(weighted(J))
+    Mw = information(weighted(J, Q))
     val = float(crit.value(Mw))
     k = np.zeros((n, d), dtype=int)
     rounds = replacements = 0
@@ -117,7 +119,7 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
         Qc = np.repeat(Q[ii], P, axis=0)
         Qc[np.arange(Qc.shape[0]), np.repeat(jj, P)] = values.ravel()
         Jc = jac(Qc)
-        Aw = _replaced(Mw, weighted(J), weighted(Jc), ii, P)
+        Aw = _replaced(Mw, weighted(J, Q), weighted(Jc, Qc), ii, P)
         score = np.asarray(crit.value(Aw), dtype=float).reshape(-1)
         if np.isfinite(thr):
             A = Aw if wr is None else _replaced(M, J, Jc, ii, P)
@@ -146,7 +148,7 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
             raised = 1
             J = jac(Q)
             M = information(J)
-            Mw = information(weighted(J))
+            Mw = information(weighted(J, Q))
             val = float(crit.value(Mw))
         else:
             k[ii, jj] += 1
