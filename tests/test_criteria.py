@@ -177,3 +177,53 @@ def test_update_terms_sign_minus_marks_indefinite_results():
     J = np.array([[[2.0, 0.0, 0.0]]])  # removing 4·e1e1ᵀ from I: not positive definite
     ld, dtr = update_terms(pd_factor(M), J, -1.0, np.eye(3))
     assert ld[0] == -np.inf and dtr[0] == np.inf
+
+
+def test_weight_rows_with_a_distance_term_divides_each_block_by_its_own_sigma():
+    rng = np.random.default_rng(5)
+    J = rng.normal(size=(4, 6, 5))
+    pts = rng.normal(size=(4, 3)) * 2.0
+    Jw = weight_rows(J, 2e-5, 1e-3, sigma_pos_ppm=5.0, points=pts)
+    sigma = 2e-5 + 5e-6 * np.sqrt(np.sum(pts ** 2, axis=1))
+    np.testing.assert_allclose(Jw[:, :3], J[:, :3] / sigma[:, None, None], rtol=1e-15)
+    np.testing.assert_allclose(Jw[:, 3:], J[:, 3:] / 1e-3, rtol=1e-15)
+    np.testing.assert_array_equal(weight_rows(J, 2e-5, 1e-3, sigma_pos_ppm=0.0, points=pts), weight_rows(J, 2e-5, 1e-3))
+    with pytest.raises(oc.OptcalError, match="points"):
+        weight_rows(J, 2e-5, 1e-3, sigma_pos_ppm=5.0)
+    with pytest.raises(oc.OptcalError, match="shape"):
+        weight_rows(J, 2e-5, 1e-3, sigma_pos_ppm=5.0, points=pts[:3])
+
+
+def test_row_weights_numbers_and_casadi_expression_agree_with_the_distance():
+    """RowWeights.at: 1/(a + b·1e-6·‖p‖) with ‖p‖ from the plain-numpy kinematics (a tracker frame 2 m away);
+    its CasADi expression has the same value (exact beyond 1 cm from the tracker) and a
+    q-derivative equal to central differences of the numbers."""
+    import casadi as ca
+
+    import reference
+    from optcal.doe import RowWeights
+
+    p = oc.load_problem("ur5e_cell")
+    rw = RowWeights(2e-5, 1.75e-4, 5.0, 6)
+    Q = np.random.default_rng(6).uniform(-2, 2, size=(5, 6))
+    d = np.array([np.linalg.norm(reference.fk(p.robot, q, p.model.nominal)[:3, 3]) for q in Q])
+    assert d.min() > 1.0
+    w = rw.at(p.model, Q)
+    np.testing.assert_allclose(w[:, :3], np.repeat((1 / (2e-5 + 5e-6 * d))[:, None], 3, axis=1), rtol=1e-12)
+    np.testing.assert_array_equal(w[:, 3:], np.full((5, 3), 1 / 1.75e-4))
+    q = ca.SX.sym("q", 6)
+    expr = rw.casadi(p.model, q)
+    f = ca.Function("w", [q], [expr, ca.jacobian(expr, q)])
+    h = 1e-6
+    for k, qk in enumerate(Q):
+        val, jac = (np.array(v) for v in f(qk))
+        np.testing.assert_allclose(val.ravel(), w[k], rtol=1e-9)
+        fd = np.column_stack([(rw.at(p.model, qk + h * e) - rw.at(p.model, qk - h * e))[0] / (2 * h) for e in np.eye(6)])
+        np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    for bad, match in (({"sigma_pos": 0.0}, "sigma_pos"), ({"sigma_pos_ppm": -1.0}, "sigma_pos_ppm"),
+                       ({"sigma_rot": None}, "sigma_rot"), ({"n_rows": 4}, "3 or 6 rows")):
+        kw = dict(sigma_pos=2e-5, sigma_rot=1e-3, sigma_pos_ppm=5.0, n_rows=6) | bad
+        with pytest.raises(oc.OptcalError, match=match):
+            RowWeights(**kw)
+    with pytest.raises(oc.OptcalError, match="differ between configurations"):
+        rw.rows()

@@ -333,3 +333,72 @@ def test_the_command_line_uses_one_blas_thread_unless_told_otherwise():
     after_numpy = "import numpy, os, optcal.cli as c; c._single_thread_blas(); print(os.environ.get('OMP_NUM_THREADS'))"
     out = subprocess.run([sys.executable, "-c", after_numpy], env=env, capture_output=True, text=True, check=True).stdout
     assert out.strip() == "None"  # too late to matter, so left alone
+
+
+def _distance_weighted_v(problem, Q, W, a, b):
+    """−tr(W M⁻¹) with each configuration's rows divided by σ = a + b·1e-6·‖p‖ (‖p‖ from the plain-numpy
+    kinematics of tests/reference.py)."""
+    import reference
+
+    d = np.array([np.linalg.norm(reference.fk(problem.robot, q, problem.model.nominal)[:3, 3]) for q in Q])
+    Jw = problem.model.jacobian_batch(Q) / (a + b * 1e-6 * d)[:, None, None]
+    return _direct("V", information(Jw), W), d
+
+
+def test_shrink_and_polish_optimise_the_distance_weighted_criterion():
+    """σ = 20 µm + 50 ppm of the distance (paper_4dof, position): shrinking and the polish report the value of
+    the distance-weighted criterion, never lose by it, and the polish ends at a stationary point of it (finite
+    differences in every free joint angle of the configurations away from the tracker's kink at ‖p‖ = 0),
+    where a polish with the constant 20 µm ends far from stationary."""
+    from optcal.doe import RowWeights
+    from optcal.doe._pool import weighted_blocks
+
+    p = oc.load_problem("paper_4dof", measurement="position")
+    a, b = 2e-5, 50.0
+    rw = RowWeights(a, None, b, 3)
+    pool = Pool(p)
+    Qv = validation_configurations(p, 40, rng=1)
+    W = oc.doe.validation_weight(p.model.jacobian_batch(Qv))
+    ex = exchange_design(weighted_blocks(pool, rw.at(p.model, pool.Q)), 8, None, "V", W=W, n_tries=1, rng=1)
+    Q0 = pool.Q[ex.indices]
+    v0, _ = _distance_weighted_v(p, Q0, W, a, b)
+    assert ex.value == pytest.approx(v0, rel=1e-9)
+    sh = shrink_design(p, Q0, None, K=1, criterion="V", W=W, row_weights=rw)
+    assert sh.value == pytest.approx(_distance_weighted_v(p, sh.Q, W, a, b)[0], rel=1e-9)
+    assert sh.value >= v0
+    lims = p.robot.limits
+
+    def worst_gradient(Q, h=1e-6):
+        v, d = _distance_weighted_v(p, Q, W, a, b)
+        g = []
+        for i in np.flatnonzero(d > 0.2):
+            for j in range(Q.shape[1]):
+                if lims[j, 0] + 1e-3 < Q[i, j] < lims[j, 1] - 1e-3:
+                    E = np.zeros_like(Q)
+                    E[i, j] = h
+                    g.append((_distance_weighted_v(p, Q + E, W, a, b)[0] - _distance_weighted_v(p, Q - E, W, a, b)[0])
+                             / (2 * h))
+        return np.max(np.abs(g)) / abs(v)
+
+    po = polish_design(p, sh.Q, None, criterion="V", W=W, row_weights=rw)
+    assert po.ipopt_status == "Solve_Succeeded" and po.improved
+    assert po.value == pytest.approx(_distance_weighted_v(p, po.Q, W, a, b)[0], rel=1e-9)
+    assert po.value >= sh.value
+    assert worst_gradient(po.Q) < 1e-2
+    plain = polish_design(p, sh.Q, None, criterion="V", W=W, row_weights=np.full(3, 1 / a))
+    assert worst_gradient(plain.Q) > 3e-2
+
+
+def test_distance_weights_without_a_distance_term_change_nothing(p3, pool3):
+    """RowWeights with ppm = 0 give exactly the results of the constant weights (q,)."""
+    from optcal.doe import RowWeights
+
+    rw = RowWeights(SIGMA[0], SIGMA[1], 0.0, 6)
+    np.testing.assert_array_equal(rw.rows(), ROWS)
+    np.testing.assert_array_equal(rw.at(p3.model, pool3.Q[:5]), np.tile(ROWS, (5, 1)))
+    Q0 = pool3.Q[exchange_design(pool3.J * ROWS[:, None], 6, None, "A", n_tries=1, rng=1).indices]
+    for fn, kw in ((shrink_design, {"K": 1}), (polish_design, {})):
+        r1 = fn(p3, Q0, None, criterion="A", row_weights=rw, **kw)
+        r2 = fn(p3, Q0, None, criterion="A", row_weights=ROWS, **kw)
+        np.testing.assert_array_equal(r1.Q, r2.Q)
+        assert r1.value == r2.value

@@ -13,6 +13,7 @@ from scipy.optimize import least_squares
 
 import optcal as oc
 from optcal.cli import main
+from optcal.doe import validation_configurations
 from optcal.measurements import NOISE_PRESETS, noise_ppm, position_sigma, simulate_measurements
 from optcal.simulation import random_configurations
 
@@ -221,6 +222,8 @@ def test_cli_tracker_noise_measure_identify(tmp_path):
     ["identify", "paper_4dof", "--measurements", "M", "--sigma-ppm", "1e9"],
     ["measure", "paper_4dof", "--design", "D", "--truth-errors", "paper", "--out", "o.csv", "--sigma-ppm", "nan"],
     ["simulate", "paper_4dof", "--random", "5", "--sigma-ppm", "abc"],
+    ["design", "paper_4dof", "--criterion", "V", "--noise", "tracker", "--sigma-ppm", "-3"],
+    ["design", "paper_4dof", "--criterion", "V", "--noise", "tracker", "--sigma-ppm", "1e5"],
 ])
 def test_cli_bad_ppm_is_one_line_exit_2(argv, capsys):
     assert main(argv) == 2
@@ -245,3 +248,106 @@ def test_cli_simulate_with_sigma_ppm(capsys):
     assert main(["simulate", "paper_4dof", "--measurement", "position", "--random", "12", "--runs", "4",
                  "--validation", "20", "--noise", "tracker", "--workers", "1"]) == 0
     assert "sigma_pos 2e-05 m + 5 ppm" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The design with distance-dependent noise: every configuration weighted by its own σ
+
+def _fd_blocks(problem, Q):
+    """Identification Jacobian blocks (n, q, m) by central differences of the plain-numpy kinematics."""
+    p0 = problem.model.nominal
+    return np.array([reference.jacobian_fd(problem.robot, q, p0, problem.param_index, problem.measurement)
+                     for q in Q])
+
+
+def _reference_prediction(problem, Q, Qv, a, b, s_rot=None):
+    """√tr(W M⁻¹) [mm], M = Σ J_iᵀ diag(1/σ_i²) J_i, σ_i = a + b·1e-6·‖p_i‖, W from the validation
+    configurations' position rows: all from the plain-numpy kinematics (no optcal code)."""
+    J = _fd_blocks(problem, Q)
+    d = _distance(problem, Q, problem.model.nominal)
+    w = np.repeat((1.0 / (a + b * 1e-6 * d))[:, None], J.shape[1], axis=1)
+    if J.shape[1] == 6:
+        w[:, 3:] = 1.0 / s_rot
+    Jw = J * w[:, :, None]
+    M = np.einsum("kri,krj->ij", Jw, Jw)
+    G = _fd_blocks(problem, Qv)[:, :3]
+    W = np.einsum("kri,krj->ij", G, G) / G.shape[0]
+    return 1e3 * np.sqrt(np.trace(W @ np.linalg.inv(M))), W, d
+
+
+def _identification_prediction(problem, Q, W, ppm, seed):
+    """√tr(W C) [mm] with C = (X_wᵀX_w)⁻¹ the covariance of an identification (lls, the same noise model)
+    on measurements simulated at Q."""
+    meas = simulate_measurements(problem, Q, _truth(problem, seed), noise="tracker", sigma_pos_ppm=ppm, rng=seed + 1)
+    res = oc.identify(problem, Q, meas, method="lls", noise="tracker", sigma_pos_ppm=ppm)
+    assert res.success, res.message
+    return 1e3 * np.sqrt(np.trace(W @ res.cov_sigma))
+
+
+@pytest.mark.parametrize("ppm", [None, 50.0])
+def test_tracker_design_predicts_what_the_identification_covariance_predicts(p4pos, ppm):
+    """A V design with --noise tracker (20 µm + 5 ppm; and 50 ppm): its predicted RMS position error is the
+    one the identification's own covariance gives at the design (within 5 %; it was 15 % below with the
+    constant 20 µm) and equals the σ_i-weighted trace from independent kinematics; the certificate's
+    design trace is the same quantity."""
+    Qv = validation_configurations(p4pos, 50, rng=1)
+    kw = {} if ppm is None else {"sigma_pos_ppm": ppm}
+    r = oc.design(p4pos, n_poses=8, o1_min=0, criterion="V", noise="tracker", validation=Qv, rng=0, n_tries=2, **kw)
+    b = 5.0 if ppm is None else ppm
+    pred = r.criterion["predicted_rms_position_mm"]
+    ref, W, d = _reference_prediction(p4pos, r.Q, Qv, 2e-5, b)
+    ident = _identification_prediction(p4pos, r.Q, W, b, seed=3)
+    assert abs(pred / ident - 1) < 0.05, (pred, ident)
+    assert pred == pytest.approx(ref, rel=1e-5)
+    assert r.criterion["sigma_pos_ppm"] == b
+    np.testing.assert_allclose(r.criterion["sigma_position_mm"], 1e3 * (2e-5 + b * 1e-6 * np.array([d.min(), d.max()])),
+                               rtol=1e-9)
+    assert r.certificate["V"]["design_trace"] == pytest.approx((1e-3 * pred) ** 2, rel=1e-9)
+    assert f"+ {b:g} ppm of the distance" in r.certificate["V"]["weighting"]
+    assert r.stages["polish"]["ipopt_status"] == "Solve_Succeeded"
+
+
+@pytest.mark.slow
+def test_tracker_design_of_the_ur5e_cell_predicts_the_identification_covariance():
+    """The issue's case (slow, ~30 s on a loaded 2-core machine): a 6-axis arm 1.6-3.2 m from the tracker,
+    --noise tracker, criterion V: predicted RMS = the identification covariance's (it was 0.022 mm
+    predicted for 0.036 mm)."""
+    problem = oc.load_problem("ur5e_cell", measurement="position")
+    Qv = validation_configurations(problem, 60, rng=1)
+    r = oc.design(problem, n_poses=20, criterion="V", noise="tracker", validation=Qv, rng=0, n_tries=2,
+                  certificate="none")
+    pred = r.criterion["predicted_rms_position_mm"]
+    ref, W, d = _reference_prediction(problem, r.Q, Qv, 2e-5, 5.0)
+    assert d.min() > 1.0   # the tracker is metres away: the ppm term is a third of σ or more
+    assert abs(pred / _identification_prediction(problem, r.Q, W, 5.0, seed=5) - 1) < 0.05
+    assert pred == pytest.approx(ref, rel=1e-4)
+
+
+def test_design_without_a_distance_term_is_the_constant_sigma_design(p4pos):
+    """ppm = 0 takes the constant weighting: the tracker preset with --sigma-ppm 0 gives exactly the
+    design of a constant σ of 20 µm (the 'paper' preset with that σ)."""
+    Qv = validation_configurations(p4pos, 30, rng=1)
+    kw = dict(n_poses=7, o1_min=0, criterion="V", validation=Qv, rng=0, n_tries=1, certificate="quick")
+    a = oc.design(p4pos, noise="tracker", sigma_pos_ppm=0.0, **kw)
+    b = oc.design(p4pos, noise="paper", sigma_pos=2e-5, **kw)
+    np.testing.assert_array_equal(a.Q, b.Q)
+    assert a.criterion["value"] == b.criterion["value"] and a.criterion["sigma_pos_ppm"] == 0.0
+    assert a.certificate["V"]["trace_lower"] == b.certificate["V"]["trace_lower"]
+    assert "ppm" not in a.certificate["V"]["weighting"]
+    ref, _, _ = _reference_prediction(p4pos, a.Q, Qv, 2e-5, 0.0)
+    assert a.criterion["predicted_rms_position_mm"] == pytest.approx(ref, rel=1e-5)
+
+
+def test_cli_design_with_tracker_noise(tmp_path, capsys):
+    out = tmp_path / "d.json"
+    argv = ["design", "paper_4dof", "--measurement", "position", "--n-poses", "6", "--o1-min", "0", "--criterion",
+            "V", "--n-validation", "30", "--tries", "1", "--no-polish", "--no-shrink", "--certificate", "none",
+            "--noise", "tracker", "--quiet", "--out", str(out)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    crit = json.loads(out.read_text())["criterion"]
+    assert crit["sigma_pos_ppm"] == 5.0 and "+ 5 ppm (" in text
+    assert main(argv + ["--sigma-ppm", "40"]) == 0
+    crit40 = json.loads(out.read_text())["criterion"]
+    assert crit40["sigma_pos_ppm"] == 40.0 and crit40["predicted_rms_position_mm"] > crit["predicted_rms_position_mm"]
+    assert json.loads(out.read_text())["settings"]["sigma_pos_ppm"] == 40.0

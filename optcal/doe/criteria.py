@@ -321,7 +321,7 @@ def _positive_sigma(v, what):
 _FK_CHUNK = 65536  # configurations per forward-kinematics batch of RowWeights.at
 
 SMOOTH_DISTANCE = 1e-2
-"""ε [m] of the polish's smooth distance √(‖p‖² + ε²) (:meth:`RowWeights.casadi`)."""
+"""ε [m]: within it of the tracker the polish's distance is smoothed (:meth:`RowWeights.casadi`)."""
 
 
 @dataclass(frozen=True)
@@ -419,17 +419,19 @@ class RowWeights:
         position weight ``1 / (sigma_pos + ppm·1e-6·‖p(q)‖)`` from the model's forward kinematics at the
         nominal parameters, for the polish.
 
-        The distance is smoothed, ``√(‖p‖² + ε²)`` with ε = :data:`SMOOTH_DISTANCE` (1 cm): ‖p‖ has a kink
-        at the tracker, and a criterion that gains from small σ pulls points towards it (a problem whose
-        measurement frame is the robot base), where IPOPT then stalls. The smoothing changes σ by at most
-        ppm·10⁻⁶·ε (0.05 µm at 5 ppm), and only within a few ε of the tracker; every design is evaluated with
-        the exact σ (:meth:`at`)."""
+        The distance is exact beyond ε = :data:`SMOOTH_DISTANCE` (1 cm) from the tracker and
+        ``(‖p‖² + ε²) / 2ε`` within it (continuous with its derivative): ‖p‖ has a kink at the tracker, and
+        a criterion that gains from small σ pulls points towards it (a problem whose measurement frame is
+        the robot base), where IPOPT then stalls. Within 1 cm this changes σ by at most ppm·10⁻⁶·ε/2
+        (0.025 µm at 5 ppm); every design is evaluated with the exact σ (:meth:`at`)."""
         import casadi as ca
 
         if self.constant:
             return ca.DM(self.rows())
         p = model.fk(q, model.nominal)[:3, 3]
-        w_pos = 1.0 / (self.sigma_pos + self.sigma_pos_ppm * 1e-6 * ca.sqrt(ca.dot(p, p) + SMOOTH_DISTANCE ** 2))
+        d2, eps = ca.dot(p, p), SMOOTH_DISTANCE
+        dist = ca.if_else(d2 >= eps ** 2, ca.sqrt(ca.fmax(d2, eps ** 2)), (d2 + eps ** 2) / (2 * eps))
+        w_pos = 1.0 / (self.sigma_pos + self.sigma_pos_ppm * 1e-6 * dist)
         rows = [w_pos] * 3 + ([ca.DM(1.0 / self.sigma_rot)] * 3 if self.n_rows == 6 else [])
         return ca.vertcat(*rows)
 
