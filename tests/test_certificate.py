@@ -244,3 +244,33 @@ def test_on_the_fly_scores_equal_the_packed_ones(tiny, monkeypatch):
         b = relaxed_design(J, n, name, start=S, tol=1e-4, scores=fly)
         assert a.converged and b.converged and min(a.bound, b.bound) >= ref - 1e-9
         np.testing.assert_allclose(b.bound, a.bound, rtol=5e-4)
+
+
+@pytest.mark.parametrize("storage", ["float64", "float32"])
+def test_distance_weighted_v_bound_is_below_every_design(storage):
+    """Each candidate weighted by its own σ = 1 µm + 200 ppm of its distance (the distance term dominates):
+    the certificate's V bound of the weighted pool lies below tr(W M_w⁻¹) of every 3-configuration design
+    of the 64 candidates, enumerated with the weights computed by hand from the plain-numpy kinematics."""
+    import reference
+    from optcal.doe import RowWeights
+    from optcal.doe._pool import weighted_blocks
+
+    problem = oc.load_problem("paper_3dof", grid_step=90 * oc.deg)
+    pool = Pool(problem, storage=storage)
+    ref_pool = Pool(problem)
+    d = np.array([np.linalg.norm(reference.fk(problem.robot, q, problem.model.nominal)[:3, 3]) for q in ref_pool.Q])
+    w = np.column_stack([np.repeat((1 / (1e-6 + 200e-6 * d))[:, None], 3, axis=1), np.full((pool.size, 3), 1e3)])
+    rw = RowWeights(1e-6, 1e-3, 200.0, 6)
+    np.testing.assert_allclose(rw.at(problem.model, pool.Q), w, rtol=1e-12)
+    n = 3
+    W = validation_weight(ref_pool.J[::7])
+    traces = _enumerate(ref_pool.J * w[:, :, None], n, W)["trV"]
+    best = float(traces[np.isfinite(traces)].min())
+    M = information(ref_pool.J[:n])
+    cert = certify(pool, n, M, 0.0, mode="quick", criterion="V", W=W, value=best,
+                   J_weighted=weighted_blocks(pool, rw.at(problem.model, pool.Q)))["V"]
+    assert 0 < cert["trace_lower"] <= best * (1 + 1e-12) and cert["design_gap_percent"] >= -1e-9
+    # with the constant σ of the nearest point the bound is another (wrong) number
+    const = certify(pool, n, M, 0.0, mode="quick", criterion="V", W=W,
+                    J_weighted=weighted_blocks(pool, w.max(axis=0)))["V"]
+    assert const["trace_lower"] < 0.9 * cert["trace_lower"]

@@ -211,6 +211,42 @@ def test_sigma_weighted_exchange_on_compact_pools_equals_weighting_the_float64_b
         assert got.o1 == ref.o1
 
 
+def test_distance_weights_of_compact_pools_equal_the_float64_ones(ur5e, pools20k):
+    """Per-candidate σ (20 µm + 5 ppm of each point's distance, plain-numpy kinematics): the weights of the
+    float32 and recomputed pools equal the float64 pool's, their weighted exact blocks equal the float64
+    weighted blocks, the float32 stored blocks are the rounded blocks times the same weights (so the
+    rounding margins bound them), and the exchange picks the same design from the float32 pool."""
+    import reference
+    from optcal.doe import RowWeights
+    from optcal.doe._pool import weighted_blocks
+
+    rw = RowWeights(2e-5, 1.75e-4, 5.0, 6)
+    p64 = pools20k["float64"]
+    w64 = rw.at(ur5e.model, p64.Q)
+    for storage in ("float32", "recompute"):
+        np.testing.assert_array_equal(rw.at(ur5e.model, pools20k[storage].Q), w64)
+    d = np.array([np.linalg.norm(reference.fk(ur5e.robot, q, ur5e.model.nominal)[:3, 3]) for q in p64.Q[:20]])
+    np.testing.assert_allclose(w64[:20, 0], 1 / (2e-5 + 5e-6 * d), rtol=1e-12)
+    assert w64[:, 0].max() > 1.05 * w64[:, 0].min()          # the weights differ between candidates
+    Jw = p64.J * w64[:, :, None]                             # the reference: weighted by hand
+    assert np.array_equal(weighted_blocks(p64, w64).array, Jw)
+    idx = np.arange(0, p64.size, 997)
+    src32 = weighted_blocks(pools20k["float32"], w64)
+    for storage in ("float32", "recompute"):
+        assert np.array_equal(weighted_blocks(pools20k[storage], w64).exact(idx), Jw[idx]), storage
+    assert np.array_equal(src32.stored(idx), pools20k["float32"].J[idx].astype(float) * w64[idx][:, :, None])
+    exact = np.einsum("kqm,kqm->k", Jw, Jw)
+    assert np.all(src32.norm2 >= exact) and np.all(src32.norm2 <= exact * (1 + 1e-6))
+    W = oc.doe.validation_weight(p64.J[:50])
+    ref = exchange_design(Jw, 8, None, "V", W=W, n_tries=1, n_start=ur5e.n_min, rng=1)
+    got = exchange_design(src32, 8, None, "V", W=W, n_tries=1, n_start=ur5e.n_min, rng=1)
+    assert got.indices.tolist() == ref.indices.tolist() and got.value == ref.value   # (recomputed: exact, above)
+    with pytest.raises(oc.OptcalError, match="row weights must have shape"):
+        weighted_blocks(p64, w64[:10])
+    with pytest.raises(oc.OptcalError, match="positive finite"):
+        weighted_blocks(p64, -w64)
+
+
 def test_certificate_of_a_float32_pool_bounds_every_design(tmp_path):
     """64 candidates stored in float32: the bounds with rounding margins exceed the exhaustive optima."""
     problem = oc.load_problem("paper_3dof", grid_step=90 * oc.deg)
