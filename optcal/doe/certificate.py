@@ -879,7 +879,8 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
                                 weighted rows with ``J_weighted``); with ``J_weighted`` and O3 or D:
                                 λmin or log det of the weighted information matrix
     J_weighted : ndarray (N, q, m) or a block source, optional
-        The pool's blocks as the design's criterion sees them (σ-weighted rows): the bound of the
+        The pool's blocks as the design's criterion sees them (σ-weighted rows; with a distance-dependent
+        σ each candidate's rows by its own, :func:`optcal.doe._pool.weighted_blocks`): the bound of the
         design's criterion is then computed on them (A, V: the entries ``A``/``V``; O3, D: an entry
         ``O3_weighted``/``D_weighted``), while the O3, O1 and constrained O3 bounds stay on ``J`` (the
         paper's indices, comparable with ``o3`` and ``o1``)
