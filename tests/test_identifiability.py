@@ -1,6 +1,7 @@
 """Identifiability analysis: the paper's declared sets, the full model, planted redundancies."""
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -246,3 +247,21 @@ def test_rounded_panda_urdf_gets_the_exact_files_subset(tmp_path):
     assert _scaled_sigma_ratio(rounded) > 1e-1
     r = oc.identifiability_report(rounded)
     assert r["declared"]["warnings"] == [] and r["full"]["near_redundant"] == [] and r["complete"]["reached"]
+
+
+def test_design_warns_of_declared_near_redundant_parameters(ur5_files):
+    """The design pipeline refused only rank-deficient declared sets: a near-redundant one (a 1e-6 direction)
+    was designed silently. Now the pool check warns, naming the parameter to drop; the exact file's set and the
+    automatic subset of the rounded file design without a warning."""
+    from optcal.doe.pipeline import _check_identifiable
+
+    exact = _ur5_from_urdf(ur5_files[0])
+    bad = tuple("x2" if p == "z2" else p for p in exact.parameters)
+    problem = _ur5_from_urdf(ur5_files[1], parameters=bad)
+    pool = oc.candidate_pool(problem, "sample:600", rng=1)
+    with pytest.warns(RuntimeWarning, match=r"drop base_z \(or declare parameters=\"auto\""):
+        _check_identifiable(problem, pool)
+    for good in (exact, _ur5_from_urdf(ur5_files[1])):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            _check_identifiable(good, oc.candidate_pool(good, "sample:600", rng=1))

@@ -33,6 +33,7 @@ import dataclasses
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -864,6 +865,8 @@ def _check_identifiable(problem, pool, sample=400):
     The column-scaled information matrix of a seeded sample of the pool is tested first (cheap); only when it
     is rank deficient does the identifiability analysis run to name the parameters.
     """
+    from ..identifiability import SUBSET_RTOL, _near_warning, analyse_identifiability
+
     N = pool.size
     idx = np.random.default_rng(0).choice(N, size=min(sample, N), replace=False)
     X = pool.blocks(np.sort(idx)).reshape(-1, pool.m)
@@ -871,9 +874,11 @@ def _check_identifiable(problem, pool, sample=400):
     if np.all(norms > 0):
         s = np.linalg.svd(X / norms, compute_uv=False)
         if s[-1] > 1e-8 * s[0]:
+            if s[-1] < SUBSET_RTOL * s[0]:  # identifiable, but maybe only through a near-redundant direction
+                res = analyse_identifiability(problem.robot, problem.parameters, problem.measurement)
+                for line in _near_warning(res, f"the declared parameters of {problem.name!r}"):
+                    warnings.warn(line, RuntimeWarning, stacklevel=4)
             return
-    from ..identifiability import analyse_identifiability
-
     res = analyse_identifiability(problem.robot, problem.parameters, problem.measurement)
     redundant = ", ".join(res.redundant) if res.redundant else "none found by the analysis (check the pool)"
     raise OptcalError(f"the declared parameters of {problem.name!r} are not identifiable from this pool: rank "
