@@ -632,6 +632,62 @@ def test_write_outputs_is_all_or_nothing(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
 
 
+class _Stop(KeyboardInterrupt):
+    pass
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize("other_thread", [False, True])
+def test_write_outputs_signal_between_renames_is_delivered_after_all_of_them(tmp_path, monkeypatch, sig,
+                                                                            other_thread):
+    """A signal arriving after the first of three renames: every output is new, then the signal acts.
+
+    With another thread running, the kernel may hand the signal to that thread; the handler must still
+    wait for the renames.
+    """
+    import signal
+    import threading
+
+    import optcal.io as oio
+
+    signum = getattr(signal, sig)
+    paths = [tmp_path / f"out{k}.txt" for k in range(3)]
+    for p in paths:
+        p.write_text("old\n")
+    fired = []
+
+    def handler(signum, frame):
+        fired.append(signum)
+        raise _Stop()
+
+    real = os.replace
+    renamed = []
+
+    def replace_then_signal(src, dst):
+        real(src, dst)
+        renamed.append(dst)
+        if len(renamed) == 1:
+            os.kill(os.getpid(), signum)
+            time.sleep(0.05)  # time for a handler to run here, as it would on a loaded machine
+
+    previous = signal.signal(signum, handler)
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait, daemon=True)
+    if other_thread:
+        helper.start()
+    monkeypatch.setattr(oio.os, "replace", replace_then_signal)
+    try:
+        with pytest.raises(_Stop):
+            oio.write_outputs({p: "new\n" for p in paths})
+    finally:
+        signal.signal(signum, previous)
+        stop.set()
+    assert fired == [signum]  # delivered once, after the block
+    assert [p.read_text() for p in paths] == ["new\n"] * 3  # all or nothing: here all
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out0.txt", "out1.txt", "out2.txt"]
+    assert signal.getsignal(signum) is previous
+
+
 def test_write_outputs_refuses_devices_and_follows_links(tmp_path):
     import optcal.io as oio
 
