@@ -17,23 +17,20 @@ temporaries are removed and every pre-existing file is left as it was.
 from __future__ import annotations
 
 import codecs
-import contextlib
 import csv
 import importlib.util
 import io as _io
 import json
 import math
 import os
-import signal
 import stat
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 import numpy as np
 
-from . import _checks
+from . import _checks, _signals
 from .errors import OptcalError
 from .problem import Problem
 
@@ -536,7 +533,7 @@ def write_outputs(outputs):
                 os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
             except OSError as exc:
                 raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
-        with _signals_deferred():  # a SIGTERM between two renames would leave one output new, one old
+        with _signals.deferred():  # a SIGTERM between two renames would leave one output new, one old
             for target, tmp in zip(targets, temps):
                 try:
                     os.replace(tmp, target)
@@ -550,51 +547,6 @@ def write_outputs(outputs):
             except OSError:
                 pass
     return targets
-
-
-_DEFERRED_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
-
-
-@contextlib.contextmanager
-def _signals_deferred():
-    """Hold SIGINT, SIGTERM and SIGHUP back while the block runs; deliver them, in order, after it.
-
-    In the main thread the Python handlers (and the default actions) are replaced by one that only
-    records the signal, and ``pthread_sigmask`` blocks the signals in this thread as well; afterwards
-    the previous handlers and mask are restored and every recorded signal is raised again, so an
-    interrupt takes effect right after the block (a KeyboardInterrupt, the CLI's SIGTERM exception, or
-    the default action). Replacing the handlers, not only masking, matters: the kernel hands a
-    process-wide signal to any other thread that does not block it, and Python then runs the handler
-    in the main thread anyway. Ignored signals stay ignored. Elsewhere than the main thread (where
-    Python delivers no signal to the running code) the block just runs.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending = []
-
-    def record(signum, frame):
-        pending.append(signum)
-
-    previous = {}
-    mask = None
-    try:
-        for sig in _DEFERRED_SIGNALS:
-            handler = signal.getsignal(sig)
-            if handler is None or handler == signal.SIG_IGN:  # not installed from Python, or ignored
-                continue
-            previous[sig] = handler
-            signal.signal(sig, record)
-        if hasattr(signal, "pthread_sigmask"):
-            mask = signal.pthread_sigmask(signal.SIG_BLOCK, list(previous))
-        yield
-    finally:
-        if mask is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a blocked pending signal reaches `record`
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        for sig in dict.fromkeys(pending):
-            signal.raise_signal(sig)
 
 
 def atomic_write(path, text):
