@@ -15,7 +15,7 @@ __version__ = "0.1.0"
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "errors": ("OptcalError", "SolverError"),
+    "errors": ("OptcalError", "SolverError", "WorkerError"),
     "results": ("Result", "STATUS"),
     "conventions": ("CONVENTIONS", "MEASUREMENTS", "deg"),
     "problem": ("Frame", "Joint", "Problem", "Robot", "robot_from_table"),

@@ -11,3 +11,8 @@ class OptcalError(ValueError):
 
 class SolverError(RuntimeError):
     """A numerical solver failed; the message carries the solver's status."""
+
+
+class WorkerError(RuntimeError):
+    """A worker process died under optcal (killed from outside, e.g. by the out-of-memory killer): not
+    bad input and not a bug; the message says how it ended."""

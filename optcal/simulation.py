@@ -25,7 +25,9 @@ workers. Runs go through any :class:`concurrent.futures.Executor` (``executor=``
 ``get_executor()``) or a process pool of ``workers`` processes (spawned, with single-threaded BLAS;
 ``workers="auto"`` chooses the number from the measured cost of a run, see :func:`simulate_study`).
 An error or interruption (KeyboardInterrupt, or SIGTERM under :func:`optcal.cli.main`) terminates the
-pool's workers before it propagates.
+pool's workers before it propagates (each wait bounded: a worker still starting up does not hang the
+stop); a worker killed from outside (the out-of-memory killer, a user) ends the study with
+:class:`optcal.errors.WorkerError` saying how it ended.
 
 A run whose identification fails (rank-deficient design, no convergence) is recorded as failed (NaN
 metrics) and counted; summaries use the successful runs.
@@ -34,6 +36,7 @@ metrics) and counted; summaries use the successful runs.
 from __future__ import annotations
 
 import concurrent.futures
+import concurrent.futures.process
 import contextlib
 import dataclasses
 import math
@@ -46,8 +49,8 @@ import warnings
 
 import numpy as np
 
-from . import _checks
-from .errors import OptcalError, SolverError
+from . import _checks, _signals
+from .errors import OptcalError, SolverError, WorkerError
 from .identification import identify, min_measurements
 from .indices import observability_indices
 from .measurements import PAPER_ERRORS, noise_levels, noise_ppm, parameter_errors, simulate_measurements
@@ -356,21 +359,57 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
         tasks += [(j, a, min(n_runs, a + chunk)) for a in range(start, n_runs, chunk)]
     own = executor is None
     if own:
-        with _single_thread_blas():  # workers are spawned during the submits below
-            executor = concurrent.futures.ProcessPoolExecutor(
-                max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
+        executor = concurrent.futures.ProcessPoolExecutor(
+            max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
     finished = False
     try:
-        futures = {executor.submit(_run_chunk, portable, *jobs[j], seeds[a:b], a == 0): (j, a, b)
-                   for j, a, b in tasks}
+        # Workers are spawned inside submit: single-threaded BLAS in their environment, and an interrupt
+        # held back until each is registered with the pool (one arriving inside the spawn left a worker
+        # the pool did not know, blocked in its start-up, holding the task pipe: the stop path hung).
+        with _single_thread_blas(), (_signals.deferred() if own else contextlib.nullcontext()):
+            futures = {executor.submit(_run_chunk, portable, *jobs[j], seeds[a:b], a == 0): (j, a, b)
+                       for j, a, b in tasks}
         for f in _progress(concurrent.futures.as_completed(futures), progress, total=len(futures)):
             j, a, b = futures[f]
             rows[j][a:b] = f.result()
         finished = True
+    except concurrent.futures.process.BrokenProcessPool:
+        raise WorkerError(_worker_death(executor if own else None)) from None
     finally:
         if own:
             _stop_pool(executor, finished)
     return rows
+
+
+_KILLING_SIGNALS = {getattr(signal, n) for n in ("SIGKILL", "SIGTERM", "SIGINT", "SIGHUP", "SIGQUIT")
+                    if hasattr(signal, n)}
+
+
+def _worker_death(executor):
+    """One line saying how a worker of a broken process pool ended (``executor``: ours, else None)."""
+    processes = list((getattr(executor, "_processes", None) or {}).values())
+    codes = []
+    for p in processes:
+        with contextlib.suppress(Exception):
+            if p.exitcode is not None:
+                codes.append((p.pid, p.exitcode))
+    # the pool terminates (SIGTERM) the other workers once one has died: prefer any other ending
+    codes.sort(key=lambda c: c[1] == -signal.SIGTERM)
+    advice = "run the study again (with fewer workers if memory is short)"
+    if not codes:
+        return f"a worker process ended unexpectedly; {advice}"
+    pid, code = codes[0]
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = "unknown signal"
+        if -code in _KILLING_SIGNALS:
+            who = "the out-of-memory killer or a user" if -code == signal.SIGKILL else "another program or a user"
+            return f"a worker process (pid {pid}) was killed (signal {-code}, {name}) from outside optcal, " \
+                   f"probably by {who}; {advice}"
+        return f"a worker process (pid {pid}) died of signal {-code} ({name}); {advice}"
+    return f"a worker process (pid {pid}) exited unexpectedly (exit code {code}); {advice}"
 
 
 def _executor_width(executor):
@@ -391,27 +430,42 @@ def _run_here(problem, jobs, seeds, rows, progress):
                 rows[j][k] = _one_run(local, box, *job, seed, keep=(k == 0))
 
 
-def _stop_pool(executor, finished):
-    """Shut a process pool down; after an error or interruption, stop its workers first.
+_STOP_GRACE = 2.0  # s, for stopped workers to exit (and again after SIGKILL) and for the pool's threads
+
+
+def _stop_pool(executor, finished, grace=_STOP_GRACE):
+    """Shut a process pool down; after an error or interruption, stop its workers first, never waiting forever.
 
     ``shutdown(cancel_futures=True)`` does not stop a worker in the middle of a task (it would finish
     its chunk, and an interrupted parent would leave it running), so the workers are terminated, then
-    killed if they linger.
+    killed if they linger. ``shutdown(wait=True)`` is not used on that path: it waits for the task
+    queue's feeder thread, which can be blocked writing a large task into a pipe no worker reads any
+    more (a worker stopped during its start-up); that wait is cancelled, and every join is bounded.
     """
     if finished:
         executor.shutdown(wait=True)
         return
     processes = list((getattr(executor, "_processes", None) or {}).values())
+    manager = getattr(executor, "_executor_manager_thread", None)
+    call_queue = getattr(executor, "_call_queue", None)
     for p in processes:
         with contextlib.suppress(Exception):
             p.terminate()
-    executor.shutdown(wait=True, cancel_futures=True)
+    if call_queue is not None:
+        with contextlib.suppress(Exception):
+            call_queue.cancel_join_thread()  # the pool's manager thread must not wait for the feeder
+    executor.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + grace
     for p in processes:
         with contextlib.suppress(Exception):
-            p.join(2.0)
+            p.join(max(0.0, deadline - time.monotonic()))
+    for p in processes:
+        with contextlib.suppress(Exception):
             if p.is_alive():
                 p.kill()
-                p.join(2.0)
+                p.join(grace)
+    if manager is not None:  # it notices the dead workers, fails the pending futures and closes the queues
+        manager.join(grace)
 
 
 def _progress(iterable, progress, total=None):

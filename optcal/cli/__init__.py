@@ -4,7 +4,8 @@ Each sub-command is a module in this package with ``register(subparsers)``, whic
 sets ``func`` to a handler ``func(args) -> int``. Bad input raises :class:`optcal.OptcalError`, which
 :func:`main` prints as one line on stderr with exit code 2.
 
-Exit codes: 0 success, 1 a solver failed or a design missed its constraint, 2 bad input (one line on
+Exit codes: 0 success, 1 a solver failed, a design missed its constraint or a worker process was killed
+from outside (:class:`optcal.errors.WorkerError`), 2 bad input (one line on
 stderr, nothing written), 3 an internal error: any other exception is still one line,
 ``optcal COMMAND: internal error: TypeName: message (please report)``; set ``OPTCAL_DEBUG=1`` in the
 environment to get the Python traceback instead. Messages are printed on one line whatever they hold
@@ -27,7 +28,7 @@ import sys
 import threading
 import warnings
 
-from ..errors import OptcalError, SolverError
+from ..errors import OptcalError, SolverError, WorkerError
 
 # Sub-command modules, in the order ``optcal --help`` lists them.
 COMMANDS = ["info", "identifiability", "indices"]
@@ -140,6 +141,9 @@ def main(argv=None):
         return 2
     except SolverError as exc:
         _say(f"{command}: solver failed: {exc}")
+        return 1
+    except WorkerError as exc:  # a worker killed from outside (the OOM killer, a user): not our bug
+        _say(f"{command}: error: {exc}")
         return 1
     except Terminated:
         _say(f"{command}: terminated")
