@@ -40,6 +40,7 @@ model copied under the expected name) and against other users; someone who can w
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -63,7 +64,10 @@ _FORMAT = 1              # manifest format
 _TIMEOUT = 600           # s, one compiler run
 _STALE = 3600            # s, leftover temporary files older than this are removed before a build
 _RTOL = 1e-9             # compiled vs interpreted, relative to the output's largest entry
+_MANIFEST_BYTES = 1 << 20  # the largest manifest read (a real one is a few kB)
 _MISSING = "missing"     # verification outcome that is an ordinary cache miss (no warning)
+_OPEN_FLAGS = (os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+               | getattr(os, "O_CLOEXEC", 0))  # no symlink followed, no wait on a FIFO
 _loaded = {}             # key -> verified compiled Function (this process)
 _warned = set()          # one warning per refused directory
 
@@ -142,6 +146,20 @@ def _usable_cache_dir():
         return None
 
 
+def cache_warnings():
+    """Check the cache directory now, as :func:`compile_function` would (one warning if it is unsafe), and
+    return the directories warned about so far, for :func:`share_cache_warnings` in worker processes (so the
+    warning is printed once, by the main process, not again by every worker)."""
+    if os.environ.get("OPTCAL_NO_COMPILE", "") in ("", "0") and c_compiler() is not None:
+        _usable_cache_dir()
+    return frozenset(_warned)
+
+
+def share_cache_warnings(directories):
+    """In a worker process: the cache directories the main process has already warned about."""
+    _warned.update(directories)
+
+
 # ----------------------------------------------------------------------------------------------
 # manifests and verification
 
@@ -174,29 +192,68 @@ def _cache_key(source: bytes, cc: str) -> str:
     return hashlib.sha256(source + " ".join((cc,) + _CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
 
 
+def _open_regular(path):
+    """``(file, None)`` for a regular file opened without following a symlink, else ``(None, reason)``.
+
+    Opening does not wait (``O_NONBLOCK``: a FIFO would block until a writer comes); a FIFO, device,
+    directory or symbolic link is refused. ``FileNotFoundError`` propagates.
+    """
+    try:
+        fd = os.open(path, _OPEN_FLAGS)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return None, "a symbolic link"
+        return None, f"cannot be opened ({exc.strerror or exc})"
+    fh = os.fdopen(fd, "rb")
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        fh.close()
+        return None, "not a regular file"
+    return fh, None
+
+
+def _read_manifest(path):
+    """``(text, None)``, or ``(None, reason)``; ``(None, _MISSING)`` when there is none."""
+    try:
+        fh, reason = _open_regular(path)
+    except FileNotFoundError:
+        return None, _MISSING  # a library without manifest (older optcal, or a builder between its two renames)
+    if fh is None:
+        return None, f"manifest {reason}" if reason.startswith("cannot") else f"manifest is {reason}"
+    with fh:
+        try:
+            data = fh.read(_MANIFEST_BYTES + 1)
+        except OSError as exc:
+            return None, f"manifest unreadable ({exc.strerror or exc})"
+    if len(data) > _MANIFEST_BYTES:
+        return None, f"manifest is larger than {_MANIFEST_BYTES} bytes"
+    try:
+        return data.decode("utf-8"), None
+    except UnicodeDecodeError:
+        return None, "manifest is not UTF-8 text"
+
+
 def _verify(library, expect, manifest_path=None):
     """None if ``library`` and its manifest are what ``expect`` describes; else the reason (a short text).
 
-    ``manifest_path`` defaults to the library's own (``<name>_<key>.json``).
+    ``manifest_path`` defaults to the library's own (``<name>_<key>.json``). Both are opened without
+    following symlinks or waiting on a FIFO, must be regular files, and the manifest is read up to
+    ``_MANIFEST_BYTES``.
     """
     try:
-        fd = os.open(library, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        fh, reason = _open_regular(library)
     except FileNotFoundError:
         return _MISSING
-    except OSError as exc:
-        return f"cannot be opened ({exc.strerror or exc})"
-    with os.fdopen(fd, "rb") as fh:
+    if fh is None:
+        return reason
+    with fh:
         st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            return "not a regular file"
         if st.st_uid != os.getuid():
             return f"owned by uid {st.st_uid}, not by you"
-        try:
-            text = (manifest_path or _manifest_path(library)).read_text()
-        except FileNotFoundError:
-            return _MISSING  # a library without manifest (older optcal, or a builder between its two renames)
-        except (OSError, UnicodeDecodeError) as exc:
-            return f"manifest unreadable ({exc})"
+        text, reason = _read_manifest(manifest_path or _manifest_path(library))
+        if text is None:
+            return reason
         try:
             manifest = json.loads(text)
         except ValueError:
@@ -360,37 +417,43 @@ def _private_copy(library):
     refused code), and a library overwritten in place (``cp x.so ...``) while mapped crashes the
     process that loaded it. The copy is verified, loaded and unlinked at once.
     """
-    fd, copy = tempfile.mkstemp(dir=library.parent, prefix=f".{library.stem}.", suffix=".load.tmp")
-    try:
-        with os.fdopen(fd, "wb") as out, open(library, "rb") as src:
-            shutil.copyfileobj(src, out)
-    except BaseException:
-        _unlink(copy)
-        raise
+    src, reason = _open_regular(library)
+    if src is None:
+        raise CacheError(f"{library} is {reason}")
+    with src:
+        fd, copy = tempfile.mkstemp(dir=library.parent, prefix=f".{library.stem}.", suffix=".load.tmp")
+        try:
+            with os.fdopen(fd, "wb") as out:
+                shutil.copyfileobj(src, out)
+        except BaseException:
+            _unlink(copy)
+            raise
     return Path(copy)
 
 
 def _load_checked(name, library, expect, f):
-    """``(compiled, None)`` for a verified library that behaves like ``f``, else ``(None, reason)``."""
+    """``(compiled, None, False)`` for a verified library that behaves like ``f``, else ``(None, reason,
+    at_fault)``: ``at_fault`` is False when the library is sound and only loading it failed here (no room
+    for the private copy: a full disk), so it must be kept, not deleted."""
     try:
         copy = _private_copy(library)
-    except OSError as exc:
-        return None, f"cannot be copied for loading ({exc.strerror or exc})"
+    except OSError as exc:  # CacheError included
+        return None, f"cannot be copied for loading ({exc.strerror or exc})", _verify(library, expect) is not None
     try:
         reason = _verify(copy, expect, _manifest_path(library))  # exactly the file that is loaded
-        if reason is not None:
-            return None, reason
+        if reason is not None:  # the copy is bad: the library too, or only the copy (a short write)?
+            return None, reason, _verify(library, expect) is not None
         try:
             compiled = ca.external(name, str(copy))
         except Exception as exc:  # casadi raises RuntimeError, with a long message
             lines = [line.strip() for line in str(exc).splitlines() if "Cannot load" in line]
-            return None, (lines[0] if lines else "ca.external failed")
+            return None, (lines[0] if lines else "ca.external failed"), True
     finally:
         _unlink(copy)  # the loaded mapping stays valid
     reason = _mismatch(compiled, f)
     if reason is not None:
-        return None, reason
-    return compiled, None
+        return None, reason, True
+    return compiled, None, False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -430,9 +493,13 @@ def compile_function(f: ca.Function) -> ca.Function:
 
             for attempt in range(2):
                 _ensure_built(library, expect, build)
-                compiled, reason = _load_checked(name, library, expect, f)
+                compiled, reason, at_fault = _load_checked(name, library, expect, f)
                 if compiled is not None:
                     break
+                if not at_fault:  # a sound, verified library (the disk is full, say): keep it for next time
+                    warnings.warn(f"compiled library {library} cannot be loaded ({reason}); using interpreted "
+                                  "CasADi", RuntimeWarning, stacklevel=2)
+                    return f
                 _discard(library)
                 warnings.warn(f"compiled library {library} does not behave like {name} ({reason}); "
                               + ("rebuilding it" if attempt == 0 else "using interpreted CasADi"),

@@ -202,9 +202,31 @@ def _run_chunk(problem, settings, q_valid, design, size, seeds, first):
             for k, s in enumerate(seeds)]
 
 
-def _init_worker():
+def _warning_setup():
+    """What a worker needs to print warnings as this process does (the initializer's arguments): the
+    command whose one-line format :func:`optcal.cli.main` installed (or None), and the compile-cache
+    directories already warned about here (checked now: that warning is printed once, not per worker)."""
+    from . import _compile
+
+    return getattr(warnings.showwarning, "optcal_command", None), _compile.cache_warnings()
+
+
+def _worker_warnings(command, warned):
+    """In a worker: print warnings as the main process does (see :func:`_warning_setup`)."""
+    if command is not None:  # one line, as the CLI's main process prints them, not Python's two
+        from .cli import _one_line_warnings
+
+        warnings.showwarning = _one_line_warnings(command)
+    if warned:
+        from . import _compile
+
+        _compile.share_cache_warnings(warned)
+
+
+def _init_worker(command=None, warned=frozenset()):
     for key in _BLAS_ENV:
         os.environ[key] = "1"
+    _worker_warnings(command, warned)
     # Ctrl-C reaches the whole process group: the parent stops the workers, they print no tracebacks
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True, name="optcal-orphan").start()
@@ -360,7 +382,8 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
     own = executor is None
     if own:
         executor = concurrent.futures.ProcessPoolExecutor(
-            max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
+            max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+            initargs=_warning_setup())
     finished = False
     try:
         # Workers are spawned inside submit: single-threaded BLAS in their environment, and an interrupt

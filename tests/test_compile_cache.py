@@ -400,3 +400,175 @@ def test_racing_builders_all_end_with_a_verified_library(cache):
     lib = _library(cache, "racer")
     assert _manifest(lib)["library_sha256"] == _sha(lib)
     assert sorted(os.listdir(cache)) == sorted([lib.name, lib.with_suffix(".json").name])
+
+
+# ------------------------------------------------------------------ manifests that are not files
+
+
+def test_fifo_manifest_is_refused_at_once_not_waited_on(cache, builds, monkeypatch, tmp_path):
+    import threading
+    import time
+
+    f = _function(1.0)
+    _compile.compile_function(f)
+    lib = _library(cache)
+    genuine = _sha(lib)
+    manifest = lib.with_suffix(".json")
+    manifest.unlink()
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    os.link(fifo, manifest)  # the same FIFO under a second name, for the watchdog below
+    released = threading.Event()
+
+    def release():  # if the reader blocks in open() waiting for a writer, be that writer after 20 s
+        if not released.wait(20):
+            fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+            os.close(fd)
+
+    watchdog = threading.Thread(target=release, daemon=True)
+    watchdog.start()
+    _fresh_process_cache(monkeypatch)
+    builds.clear()
+    t0 = time.monotonic()
+    try:
+        with pytest.warns(RuntimeWarning, match=r"failed verification \(manifest is not a regular file\)"):
+            g = _compile.compile_function(f)
+        elapsed = time.monotonic() - t0
+    finally:
+        released.set()
+        watchdog.join()
+    assert elapsed < 15  # not the 20 s until the watchdog wrote (a build takes a few seconds)
+    assert g.class_name() == "External" and len(builds) == 1
+    assert stat.S_ISREG(os.lstat(manifest).st_mode) and _manifest(lib)["library_sha256"] == _sha(lib) == genuine
+
+
+_DEV_ZERO = r"""
+import resource, sys, warnings
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))  # reading /dev/zero whole ends here, not in swap
+import casadi as ca
+from optcal import _compile
+x = ca.SX.sym("x", 3)
+f = ca.Function("zerotest", [x], [ca.sin(x) * 2.0], ["x"], ["y"])
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    g = _compile.compile_function(f)
+print(g.class_name(), *[str(w.message) for w in caught], sep="\n")
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="no /dev/zero")
+def test_manifest_symlinked_to_dev_zero_is_refused_without_reading_it(cache):
+    env = dict(os.environ, OPTCAL_CACHE_DIR=str(cache))
+    env.pop("OPTCAL_NO_COMPILE", None)
+
+    def run():
+        proc = subprocess.run([sys.executable, "-c", _DEV_ZERO], env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return proc.stdout.splitlines()
+
+    assert run() == ["External"]
+    lib = _library(cache, "zerotest")
+    manifest = lib.with_suffix(".json")
+    genuine = _sha(lib)
+    manifest.unlink()
+    manifest.symlink_to("/dev/zero")
+    lines = run()
+    assert lines[0] == "External" and len(lines) == 2
+    assert "failed verification (manifest is a symbolic link); rebuilding it" in lines[1]
+    assert not manifest.is_symlink() and _manifest(lib)["library_sha256"] == _sha(lib) == genuine
+
+
+def test_oversized_manifest_is_refused_without_reading_it_whole(cache, builds, monkeypatch):
+    f = _function(1.0)
+    _compile.compile_function(f)
+    lib = _library(cache)
+    manifest = lib.with_suffix(".json")
+    with open(manifest, "r+b") as fh:  # a valid manifest, then 8 MiB of spaces (sparse)
+        fh.seek(8 << 20)
+        fh.write(b" ")
+    reason = _compile._verify(lib, {})
+    assert reason == f"manifest is larger than {_compile._MANIFEST_BYTES} bytes"
+    _fresh_process_cache(monkeypatch)
+    builds.clear()
+    with pytest.warns(RuntimeWarning, match="manifest is larger than"):
+        assert _compile.compile_function(f).class_name() == "External"
+    assert len(builds) == 1 and _manifest(lib)["library_sha256"] == _sha(lib)
+
+
+# ------------------------------------------------------------------------------------ a full disk
+
+
+@pytest.mark.parametrize("where", ["new file", "write"])
+def test_full_disk_never_deletes_a_verified_library(cache, builds, monkeypatch, where):
+    """No room for the private copy that is loaded: the sound library stays (and is used once there is room)."""
+    import errno
+
+    f = _function(1.0)
+    _compile.compile_function(f)
+    lib = _library(cache)
+    files = {p.name: p.read_bytes() for p in cache.iterdir()}
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    if where == "new file":
+        def mkstemp(*args, **kwargs):
+            raise full
+
+        monkeypatch.setattr(_compile.tempfile, "mkstemp", mkstemp)
+    else:
+        def copyfileobj(src, dst, *args):
+            dst.write(src.read(100))
+            raise full
+
+        monkeypatch.setattr(_compile.shutil, "copyfileobj", copyfileobj)
+    _fresh_process_cache(monkeypatch)
+    builds.clear()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        g = _compile.compile_function(f)
+    assert g is f  # interpreted: correct, slower
+    assert [str(w.message) for w in caught] == [
+        f"compiled library {lib} cannot be loaded (cannot be copied for loading (No space left on device)); "
+        "using interpreted CasADi"]
+    assert {p.name: p.read_bytes() for p in cache.iterdir()} == files  # the library, its manifest; no partial copy
+    assert builds == []
+    monkeypatch.undo()  # room again (the undo also drops the fixture's settings: restore them)
+    monkeypatch.setenv("OPTCAL_CACHE_DIR", str(cache))
+    monkeypatch.delenv("OPTCAL_NO_COMPILE", raising=False)
+    monkeypatch.setattr(_compile, "_loaded", {})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        g = _compile.compile_function(f)
+    assert g.class_name() == "External"
+    np.testing.assert_allclose(_values(g), _values(f), rtol=1e-14)
+
+
+# ------------------------------------------------------------------------------- worker processes
+
+
+def test_worker_warnings_are_one_line_like_the_main_process(capsys):
+    from optcal.simulation import _worker_warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        _worker_warnings("simulate", frozenset())
+        warnings.warn("compiled library x.so failed verification\n(forged)", RuntimeWarning)
+    assert capsys.readouterr().err == "optcal simulate: warning: compiled library x.so failed verification\\n(forged)\n"
+
+
+def test_unsafe_cache_warning_is_one_line_once_with_a_worker_pool(tmp_path):
+    """The main process warns; the workers (spawned: their own warning machinery) neither repeat it nor
+    print Python's two-line format."""
+    unsafe = tmp_path / "cache"
+    unsafe.mkdir()
+    unsafe.chmod(0o777)
+    env = dict(os.environ, OPTCAL_CACHE_DIR=str(unsafe))
+    env.pop("OPTCAL_NO_COMPILE", None)
+    proc = subprocess.run([sys.executable, "-m", "optcal", "simulate", "paper_4dof", "--random", "10", "--runs", "300",
+                           "--workers", "2", "--json"], env=env, capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"optcal simulate: warning: compile cache {unsafe} is not safe to load code from (it is world-writable "
+        f"(mode 0777)); fix: chmod 700 {unsafe}, or set OPTCAL_CACHE_DIR to a private directory of yours; using "
+        "interpreted CasADi (correct, slower)"]
+    assert json.loads(proc.stdout)["study"]["runs"] == 300
+    assert os.listdir(unsafe) == []

@@ -104,6 +104,7 @@ def _one_line_warnings(command):
     def show(message, category, filename, lineno, file=None, line=None):
         _say(f"optcal {command}: warning: {message}", file)
 
+    show.optcal_command = command  # worker processes print their warnings the same way
     return show
 
 
