@@ -204,12 +204,12 @@ def _open_regular(path):
         raise
     except OSError as exc:
         if exc.errno == errno.ELOOP:
-            return None, "a symbolic link"
+            return None, "is a symbolic link"
         return None, f"cannot be opened ({exc.strerror or exc})"
     fh = os.fdopen(fd, "rb")
     if not stat.S_ISREG(os.fstat(fd).st_mode):
         fh.close()
-        return None, "not a regular file"
+        return None, "is not a regular file"
     return fh, None
 
 
@@ -220,7 +220,7 @@ def _read_manifest(path):
     except FileNotFoundError:
         return None, _MISSING  # a library without manifest (older optcal, or a builder between its two renames)
     if fh is None:
-        return None, f"manifest {reason}" if reason.startswith("cannot") else f"manifest is {reason}"
+        return None, f"manifest {reason}"
     with fh:
         try:
             data = fh.read(_MANIFEST_BYTES + 1)
@@ -246,7 +246,7 @@ def _verify(library, expect, manifest_path=None):
     except FileNotFoundError:
         return _MISSING
     if fh is None:
-        return reason
+        return f"the library {reason}"
     with fh:
         st = os.fstat(fh.fileno())
         if st.st_uid != os.getuid():
@@ -361,6 +361,12 @@ def _build(cc, source, library, expect, workdir):
         _unlink(partial)  # the partial file of an interrupted or failed build
 
 
+def _unreadable(reason):
+    """Whether a verification ``reason`` says only that a file could not be opened or read here (too many
+    open files, an I/O error): no proof that the library is bad, so a failed rebuild must not delete it."""
+    return "cannot be opened" in reason or reason.startswith("manifest unreadable")
+
+
 def _ensure_built(library, expect, build):
     """Make ``library`` a verified build: keep a valid one, else (re)build and verify again."""
     reason = first = _verify(library, expect)
@@ -373,7 +379,7 @@ def _ensure_built(library, expect, build):
         try:
             build()
         except BaseException:
-            if first != _MISSING:
+            if first != _MISSING and not _unreadable(first):
                 _discard(library)  # never leave a library that failed verification behind
             raise
         reason = _verify(library, expect)
@@ -419,7 +425,7 @@ def _private_copy(library):
     """
     src, reason = _open_regular(library)
     if src is None:
-        raise CacheError(f"{library} is {reason}")
+        raise CacheError(f"{library} {reason}")
     with src:
         fd, copy = tempfile.mkstemp(dir=library.parent, prefix=f".{library.stem}.", suffix=".load.tmp")
         try:

@@ -572,3 +572,41 @@ def test_unsafe_cache_warning_is_one_line_once_with_a_worker_pool(tmp_path):
         "interpreted CasADi (correct, slower)"]
     assert json.loads(proc.stdout)["study"]["runs"] == 300
     assert os.listdir(unsafe) == []
+
+
+def test_failed_rebuild_after_an_unreadable_manifest_keeps_the_library(cache, monkeypatch):
+    """Too many open files when reading the manifest, then a full disk for the rebuild: the library,
+    not shown to be bad, is kept."""
+    import errno
+    import pathlib
+
+    f = _function(1.0)
+    _compile.compile_function(f)
+    lib = _library(cache)
+    files = {p.name: p.read_bytes() for p in cache.iterdir()}
+    manifest = str(lib.with_suffix(".json"))
+    busy = OSError(errno.EMFILE, os.strerror(errno.EMFILE))
+    real_open, real_read_text = os.open, pathlib.Path.read_text
+
+    def open_(path, *args, **kwargs):
+        if str(path) == manifest:
+            raise busy
+        return real_open(path, *args, **kwargs)
+
+    def read_text(self, *args, **kwargs):
+        if str(self) == manifest:
+            raise busy
+        return real_read_text(self, *args, **kwargs)
+
+    def build(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(_compile.os, "open", open_)
+    monkeypatch.setattr(pathlib.Path, "read_text", read_text)
+    monkeypatch.setattr(_compile, "_build", build)
+    _fresh_process_cache(monkeypatch)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert _compile.compile_function(f) is f
+    assert "No space left on device" in str(caught[-1].message)
+    assert {p.name: p.read_bytes() for p in cache.iterdir()} == files
