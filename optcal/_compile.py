@@ -16,9 +16,14 @@ Loading a shared library runs its code, so nothing is loaded that this process c
   build: sha256 of the source and of the library, its size, the CasADi version, the compiler and
   flags, and the Function's name and input/output names and shapes. Before ``ca.external`` is called
   the manifest must parse and match the current source, compiler, flags and signature, and the
-  library file (a regular file owned by the user) must have the recorded size and sha256. A missing
-  library or manifest is built; anything else (garbled manifest, truncated, random, empty or foreign
-  library) is rebuilt with a warning, never loaded.
+  library file (a regular file owned by the user) must have the recorded size and sha256. Both files
+  are opened without following a symbolic link and without waiting (a FIFO would block the open),
+  must be regular files, and at most 1 MiB of manifest is read (a link to /dev/zero is refused, not
+  read). A missing library or manifest is built; anything else (garbled, linked or oversized
+  manifest, truncated, random, empty or foreign library) is rebuilt with a warning, never loaded.
+- A library is deleted only when it is shown to be bad: not when the private copy below cannot be
+  written (a full disk: one warning, interpreted CasADi, the library kept for the next run), nor when
+  its manifest could not be opened or read and the rebuild then fails.
 - What is loaded is a private copy, verified again just before ``ca.external`` and unlinked right
   after: the dynamic loader would reuse a stale mapping of a path it loaded before, and a library
   overwritten in place while mapped would crash the process.

@@ -384,7 +384,7 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
         executor = concurrent.futures.ProcessPoolExecutor(
             max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
             initargs=_warning_setup())
-    finished = False
+    finished = stopped = False
     try:
         # Workers are spawned inside submit: single-threaded BLAS in their environment, and an interrupt
         # held back until each is registered with the pool (one arriving inside the spawn left a worker
@@ -397,9 +397,11 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
             rows[j][a:b] = f.result()
         finished = True
     except concurrent.futures.process.BrokenProcessPool:
-        raise WorkerError(_worker_death(executor if own else None)) from None
+        processes = _stop_pool(executor, False) if own else []  # stopped and joined: every exit code known
+        stopped = True
+        raise WorkerError(_worker_death(processes)) from None
     finally:
-        if own:
+        if own and not stopped:
             _stop_pool(executor, finished)
     return rows
 
@@ -408,9 +410,8 @@ _KILLING_SIGNALS = {getattr(signal, n) for n in ("SIGKILL", "SIGTERM", "SIGINT",
                     if hasattr(signal, n)}
 
 
-def _worker_death(executor):
-    """One line saying how a worker of a broken process pool ended (``executor``: ours, else None)."""
-    processes = list((getattr(executor, "_processes", None) or {}).values())
+def _worker_death(processes):
+    """One line saying how a worker of a broken process pool ended (``processes``: its stopped workers)."""
     codes = []
     for p in processes:
         with contextlib.suppress(Exception):
@@ -457,7 +458,8 @@ _STOP_GRACE = 2.0  # s, for stopped workers to exit (and again after SIGKILL) an
 
 
 def _stop_pool(executor, finished, grace=_STOP_GRACE):
-    """Shut a process pool down; after an error or interruption, stop its workers first, never waiting forever.
+    """Shut a process pool down (returning its worker processes); after an error or interruption, stop its
+    workers first, never waiting forever.
 
     ``shutdown(cancel_futures=True)`` does not stop a worker in the middle of a task (it would finish
     its chunk, and an interrupted parent would leave it running), so the workers are terminated, then
@@ -465,10 +467,10 @@ def _stop_pool(executor, finished, grace=_STOP_GRACE):
     queue's feeder thread, which can be blocked writing a large task into a pipe no worker reads any
     more (a worker stopped during its start-up); that wait is cancelled, and every join is bounded.
     """
+    processes = list((getattr(executor, "_processes", None) or {}).values())
     if finished:
         executor.shutdown(wait=True)
-        return
-    processes = list((getattr(executor, "_processes", None) or {}).values())
+        return processes
     manager = getattr(executor, "_executor_manager_thread", None)
     call_queue = getattr(executor, "_call_queue", None)
     for p in processes:
@@ -489,6 +491,7 @@ def _stop_pool(executor, finished, grace=_STOP_GRACE):
                 p.join(grace)
     if manager is not None:  # it notices the dead workers, fails the pending futures and closes the queues
         manager.join(grace)
+    return processes
 
 
 def _progress(iterable, progress, total=None):
