@@ -407,7 +407,6 @@ def test_racing_builders_all_end_with_a_verified_library(cache):
 
 def test_fifo_manifest_is_refused_at_once_not_waited_on(cache, builds, monkeypatch, tmp_path):
     import threading
-    import time
 
     f = _function(1.0)
     _compile.compile_function(f)
@@ -418,26 +417,32 @@ def test_fifo_manifest_is_refused_at_once_not_waited_on(cache, builds, monkeypat
     fifo = tmp_path / "fifo"
     os.mkfifo(fifo)
     os.link(fifo, manifest)  # the same FIFO under a second name, for the watchdog below
-    released = threading.Event()
+    checked, waited = threading.Event(), []
+    verify = _compile._verify
 
-    def release():  # if the reader blocks in open() waiting for a writer, be that writer after 20 s
-        if not released.wait(20):
-            fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
-            os.close(fd)
+    def first_check_returns(*args, **kwargs):
+        try:
+            return verify(*args, **kwargs)
+        finally:
+            checked.set()
 
+    def release():  # if the first check is still blocked after 30 s (in open(), for a writer): be the writer
+        if not checked.wait(30):
+            waited.append(True)
+            os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+
+    monkeypatch.setattr(_compile, "_verify", first_check_returns)
     watchdog = threading.Thread(target=release, daemon=True)
     watchdog.start()
     _fresh_process_cache(monkeypatch)
     builds.clear()
-    t0 = time.monotonic()
     try:
         with pytest.warns(RuntimeWarning, match=r"failed verification \(manifest is not a regular file\)"):
             g = _compile.compile_function(f)
-        elapsed = time.monotonic() - t0
     finally:
-        released.set()
+        checked.set()
         watchdog.join()
-    assert elapsed < 15  # not the 20 s until the watchdog wrote (a build takes a few seconds)
+    assert not waited  # the check did not wait for a writer
     assert g.class_name() == "External" and len(builds) == 1
     assert stat.S_ISREG(os.lstat(manifest).st_mode) and _manifest(lib)["library_sha256"] == _sha(lib) == genuine
 
