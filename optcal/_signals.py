@@ -10,7 +10,7 @@ DEFERRED = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if 
 
 
 @contextlib.contextmanager
-def deferred():
+def deferred(block=()):
     """Hold SIGINT, SIGTERM and SIGHUP back while the block runs; deliver them, in order, after it.
 
     In the main thread the Python handlers (and the default actions) are replaced by one that only
@@ -19,11 +19,16 @@ def deferred():
     SIGTERM exception, or the default action). Ignored signals stay ignored. Elsewhere than the main
     thread (where Python runs no signal handler) the block just runs.
 
-    Why not ``pthread_sigmask``: it blocks a signal in the calling thread only, and the kernel then
+    ``block``: signals also blocked (``pthread_sigmask``) in this thread during the block, so that the
+    processes spawned inside it start with them blocked (``exec`` keeps the mask): workers spawned with
+    SIGINT blocked do not die of a Ctrl-C (sent to the whole process group) with a traceback before they
+    can ignore it. A signal held by the mask reaches the recorder when the mask is lifted.
+
+    Why the handlers are replaced, not the signals only masked: a mask is per thread, and the kernel
     hands a process-wide signal to another thread (CasADi or BLAS start one), after which Python runs
-    the handler in the main thread all the same; and a mask is inherited by processes spawned inside
-    the block, so their ``terminate()`` would do nothing. A caught signal is reset to its default by
-    ``exec``, so workers spawned here start with the usual handlers.
+    the handler in the main thread all the same; and a mask is inherited by the processes spawned
+    under it (SIGTERM blocked there would make their ``terminate()`` do nothing). A caught signal is
+    reset to its default by ``exec``, so processes spawned here start with the usual handlers.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -33,7 +38,7 @@ def deferred():
     def record(signum, frame):
         pending.append(signum)
 
-    previous = {}
+    previous, mask = {}, None
     try:
         for sig in DEFERRED:
             handler = signal.getsignal(sig)
@@ -41,9 +46,20 @@ def deferred():
                 continue
             previous[sig] = handler
             signal.signal(sig, record)
+        if block and hasattr(signal, "pthread_sigmask"):
+            mask = signal.pthread_sigmask(signal.SIG_BLOCK, block)
         yield
     finally:
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # runs `record` for a signal the mask held
+        error = None
         for sig, handler in previous.items():
-            signal.signal(sig, handler)  # a signal arriving now reaches `record` or `handler`: either acts once
+            try:
+                signal.signal(sig, handler)
+            except BaseException as exc:  # a new signal, to a handler already restored: restore the rest first
+                error = error or exc
+                signal.signal(sig, handler)
+        if error is not None:
+            raise error
         for sig in dict.fromkeys(pending):
             signal.raise_signal(sig)

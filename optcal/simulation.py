@@ -386,10 +386,12 @@ def _execute(problem, jobs, seeds, executor, workers, chunk, progress):
             initargs=_warning_setup())
     finished = stopped = False
     try:
-        # Workers are spawned inside submit: single-threaded BLAS in their environment, and an interrupt
-        # held back until each is registered with the pool (one arriving inside the spawn left a worker
-        # the pool did not know, blocked in its start-up, holding the task pipe: the stop path hung).
-        with _single_thread_blas(), (_signals.deferred() if own else contextlib.nullcontext()):
+        # Workers are spawned inside submit: single-threaded BLAS in their environment, an interrupt held
+        # back until each is registered with the pool (one arriving inside the spawn left a worker the
+        # pool did not know, blocked in its start-up, holding the task pipe: the stop path hung), and
+        # SIGINT blocked in them from the start (a Ctrl-C reaches them too; _init_worker ignores it).
+        spawning = _signals.deferred(block=(signal.SIGINT,)) if own else contextlib.nullcontext()
+        with _single_thread_blas(), spawning:
             futures = {executor.submit(_run_chunk, portable, *jobs[j], seeds[a:b], a == 0): (j, a, b)
                        for j, a, b in tasks}
         for f in _progress(concurrent.futures.as_completed(futures), progress, total=len(futures)):

@@ -59,6 +59,18 @@ def _marked(marker):
     return found
 
 
+def _signal_set(pid, field):
+    """The signals in a mask of /proc/PID/status (SigCgt: caught, SigIgn: ignored, SigBlk: blocked)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                bits = int(line.split()[1], 16)
+                return {k + 1 for k in range(64) if bits >> k & 1}
+    except OSError:
+        pass
+    return set()
+
+
 def _children(pid):
     return [c for c in _proc_pids() if (_stat(c) or (None, None))[1] == pid]
 
@@ -293,6 +305,28 @@ def test_worker_killed_from_outside_is_one_line_not_an_internal_error(tmp_path):
                                    "(signal 9, SIGKILL) from outside optcal"), err
         assert "internal error" not in err and "please report" not in err
         assert not plot.exists()
+        assert _wait_gone(marker) == []
+    finally:
+        _cleanup(proc, marker)
+
+
+def test_ctrl_c_to_the_process_group_while_workers_start_is_one_line(tmp_path):
+    """A terminal's Ctrl-C reaches the workers too; while they start up (before their initializer ignores
+    SIGINT) each used to die with a KeyboardInterrupt traceback on stderr."""
+    marker = str(tmp_path / "cache")
+    env = dict(os.environ, OPTCAL_CACHE_DIR=marker)
+    proc = _start(["simulate", "paper_4dof", "--random", "10", "--runs", "20000", "--workers", "2"], env, tmp_path)
+    try:
+        def starting():  # both workers' Python runs (its SIGINT handler is installed), not yet ignoring it
+            found = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
+            catching = [c for c in found if signal.SIGINT in _signal_set(c, "SigCgt")]
+            return catching if len(catching) == 2 else []
+
+        workers = _wait_for(starting, "two workers starting up", proc=proc)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, err
+        assert err.splitlines() == ["optcal simulate: interrupted"]
         assert _wait_gone(marker) == []
     finally:
         _cleanup(proc, marker)
