@@ -510,7 +510,8 @@ def write_outputs(outputs):
     Every target is checked (:func:`check_outputs`), every content written to a temporary file in its
     target's directory, and only when all of them are complete are they renamed over their targets (the
     renames are the last step and do not fail on a sane file system). On any failure, or an interrupt,
-    the temporaries are removed and every existing file is left untouched.
+    the temporaries are removed and every existing file is left untouched; a SIGINT, SIGTERM or SIGHUP
+    arriving during the renames takes effect after the last one (:func:`optcal._signals.deferred`).
     """
     items = [(Path(p), c) for p, c in (outputs.items() if isinstance(outputs, dict) else outputs)]
     for path, content in items:
