@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _checks
+from . import _checks, _signals
 from .errors import OptcalError
 from .problem import Problem
 
@@ -538,7 +538,8 @@ def write_outputs(outputs):
     Every target is checked (:func:`check_outputs`), every content written to a temporary file in its
     target's directory, and only when all of them are complete are they renamed over their targets (the
     renames are the last step and do not fail on a sane file system). On any failure, or an interrupt,
-    the temporaries are removed and every existing file is left untouched.
+    the temporaries are removed and every existing file is left untouched; a SIGINT, SIGTERM or SIGHUP
+    arriving during the renames takes effect after the last one (:func:`optcal._signals.deferred`).
     """
     items = [(Path(p), c) for p, c in (outputs.items() if isinstance(outputs, dict) else outputs)]
     for path, content in items:
@@ -561,12 +562,13 @@ def write_outputs(outputs):
                 os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
             except OSError as exc:
                 raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
-        for target, tmp in zip(targets, temps):
-            try:
-                os.replace(tmp, target)
-            except OSError as exc:
-                raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
-        temps = []
+        with _signals.deferred():  # a SIGTERM between two renames would leave one output new, one old
+            for target, tmp in zip(targets, temps):
+                try:
+                    os.replace(tmp, target)
+                except OSError as exc:
+                    raise OptcalError(f"cannot write {target}: {_reason(exc)}") from None
+            temps = []
     finally:
         for tmp in temps:
             try:
