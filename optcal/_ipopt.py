@@ -15,8 +15,8 @@
   the acceptable level) did *not* hold, so it is no statement of convergence at any accuracy. Callers
   that set tolerances at the precision the problem allows (identification scales them to the noise)
   reach status 0 or 1 at a solution; a tiny step is then a failure worth reporting.
-- **Interrupts**: while a solver runs in the main thread, SIGINT and SIGTERM (those with a Python handler:
-  Python's KeyboardInterrupt, the command line's SIGTERM handler) only set a flag, and the
+- **Interrupts**: while a solver runs in the main thread, SIGINT, SIGTERM and SIGHUP only set a flag
+  (:func:`optcal._signals.deferred`, the same deferral the output renames use), and the
   iteration callback every solver carries asks IPOPT to stop at the end of the current iteration
   (``User_Requested_Stop``). After the solve the previous handlers are restored and the signal is
   delivered again to them (``signal.raise_signal``): a KeyboardInterrupt, or the command line's
@@ -31,11 +31,11 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-import signal
 import threading
 
 import casadi as ca
 
+from . import _signals
 from .errors import OptcalError
 
 __all__ = ["QUIET", "STATUS_OF", "status_code", "user_options", "Solver", "nlpsol_convention"]
@@ -214,40 +214,6 @@ class _Iterations(ca.Callback):
         return [1 if self.caught else 0]
 
 
-_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-@contextlib.contextmanager
-def _signals_deferred(caught):
-    """SIGINT / SIGTERM only appended to the list ``caught`` while the block runs (main thread only; other
-    threads cannot set handlers). The previous handlers are back when the block ends; the caller
-    re-delivers a caught signal."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {}
-
-    def record(signum, frame):
-        caught.append(signum)
-
-    try:
-        for sig in _SIGNALS:
-            old = signal.getsignal(sig)
-            if not callable(old):   # ignored stays ignored, the default action (no Python handler for CasADi to
-                continue            # swallow: it ends the process at once) and a handler set outside Python stay
-            previous[sig] = signal.signal(sig, record)
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-def _redeliver(signum):
-    """Deliver ``signum`` again, now to the restored handler: it raises KeyboardInterrupt (SIGINT) or the
-    command line's Terminated (SIGTERM). Returns only when the handler returns."""
-    signal.raise_signal(signum)
-
-
 class Solver:
     """An IPOPT solver (``ca.nlpsol``) with optcal's quiet defaults, iteration callback and interrupts.
 
@@ -285,12 +251,10 @@ class Solver:
         cb, caught = self.callback, []
         cb.progress, cb.caught = progress, caught
         try:
-            with _signals_deferred(caught):
+            with _signals.deferred(pending=caught):  # a caught signal is delivered again when the block ends
                 sol = self.function(**args)
         finally:
             cb.progress, cb.caught = None, ()
-            if caught:
-                _redeliver(caught[0])
         stats = self.function.stats()
         if stats.get("return_status") == "Invalid_Option":
             raise OptcalError("IPOPT refused its options when it started (Invalid_Option)")

@@ -10,7 +10,7 @@ DEFERRED = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if 
 
 
 @contextlib.contextmanager
-def deferred(block=()):
+def deferred(block=(), pending=None):
     """Hold SIGINT, SIGTERM and SIGHUP back while the block runs; deliver them, in order, after it.
 
     In the main thread the Python handlers (and the default actions) are replaced by one that only
@@ -24,6 +24,9 @@ def deferred(block=()):
     SIGINT blocked do not die of a Ctrl-C (sent to the whole process group) with a traceback before they
     can ignore it. A signal held by the mask reaches the recorder when the mask is lifted.
 
+    ``pending``: a list the recorded signals are appended to as they arrive, for a block that can stop
+    early when asked (IPOPT's iteration callback in :mod:`optcal._ipopt` checks it).
+
     Why the handlers are replaced, not the signals only masked: a mask is per thread, and the kernel
     hands a process-wide signal to another thread (CasADi or BLAS start one), after which Python runs
     the handler in the main thread all the same; and a mask is inherited by the processes spawned
@@ -33,7 +36,7 @@ def deferred(block=()):
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    pending = []
+    pending = [] if pending is None else pending
 
     def record(signum, frame):
         pending.append(signum)

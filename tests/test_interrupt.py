@@ -322,7 +322,7 @@ def test_ctrl_c_to_the_process_group_while_workers_start_is_one_line(tmp_path):
             catching = [c for c in found if signal.SIGINT in _signal_set(c, "SigCgt")]
             return catching if len(catching) == 2 else []
 
-        workers = _wait_for(starting, "two workers starting up", proc=proc)
+        _wait_for(starting, "two workers starting up", proc=proc)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, err
