@@ -131,6 +131,11 @@ class ProblemSpec:
     cell : optcal.Cell, optional
         The measurement cell: tracker range, floor, acceptance cone, cell joint limits, minimum
         separation of configurations, collision URDF (see :class:`optcal.Cell`).
+    kinematics : str or Path, optional
+        A UR kinematics YAML (a robot's factory calibration as ``ur_calibration`` writes it; see
+        :mod:`optcal.model_export`) as the nominal model in place of the table: six ``urdf`` joints about
+        z, each the file's transform with a six-parameter perturbation, the table's limits, tracker, tool
+        and reflector kept. Six-joint tables only.
     """
 
     name: str
@@ -155,6 +160,7 @@ class ProblemSpec:
     n_max: int = 50
     source: str = ""
     cell: object = None
+    kinematics: str | None = None
 
     def __post_init__(self):
         if (self.table is None) == (self.urdf is None):
@@ -189,6 +195,10 @@ class ProblemSpec:
         if self.urdf is not None:
             from .urdf import robot_from_urdf
 
+            if self.kinematics is not None:
+                raise OptcalError(f"problem {self.name!r}: kinematics= (a UR kinematics file) replaces a DH table's "
+                                  "model; a URDF problem has its own")
+
             robot = robot_from_urdf(self.urdf, self.base_link, self.tip_link, name=self.name,
                                     continuous_range=self.continuous_range, base=base, tool=tool)
             if self.limits is not None:
@@ -197,8 +207,21 @@ class ProblemSpec:
                 robot = dataclasses.replace(robot, joints=joints)
             return robot
         limits = (-math.pi, math.pi) if self.limits is None else self.limits
+        if self.kinematics is not None:
+            return self._kinematics_robot(limits, base, tool)
         return robot_from_table(self.name, self.table, convention=self.convention, limits=limits,
                                 kinds=self.kinds, base=base, tool=tool)
+
+    def _kinematics_robot(self, limits, base, tool):
+        from .model_export import robot_from_ur_kinematics
+
+        if len(self.table) != 6:
+            raise OptcalError(f"problem {self.name!r}: kinematics= (a UR kinematics file) needs a six-joint robot, "
+                              f"this table has {len(self.table)} joints")
+        if self.kinds is not None and any(k != "revolute" for k in self.kinds):
+            raise OptcalError(f"problem {self.name!r}: kinematics= (a UR kinematics file) needs six revolute joints")
+        return robot_from_ur_kinematics(self.kinematics, name=self.name, limits=_per_joint_limits(limits, 6),
+                                        base=base, tool=tool)
 
     def declared(self, robot) -> tuple:
         """The declared parameters of ``robot`` under this specification's ``parameters`` rule."""
@@ -223,6 +246,9 @@ class ProblemSpec:
         robot = spec.robot()
         step = auto_grid_step(robot, spec.max_pool) if isinstance(spec.grid_step, str) and spec.grid_step == "auto" \
             else spec.grid_step
+        source = (spec.source or "").strip()
+        if spec.kinematics is not None:
+            source = f"nominal kinematics from {spec.kinematics} (UR kinematics file)" + (f"; {source}" if source else "")
         return Problem(name=spec.name, robot=robot, parameters=spec.declared(robot), measurement=spec.measurement,
-                       grid_step=step, n_min=spec.n_min, n_max=spec.n_max, source=(spec.source or "").strip(),
+                       grid_step=step, n_min=spec.n_min, n_max=spec.n_max, source=source,
                        cell=spec.cell)

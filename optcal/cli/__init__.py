@@ -37,6 +37,7 @@ COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
 COMMANDS.append("report")  # optcal/cli/report.py
 COMMANDS.append("plan")  # optcal/cli/plan.py
 COMMANDS.append("validate")  # optcal/cli/validate.py
+COMMANDS.append("export-model")  # optcal/cli/export_model.py
 
 
 INTERNAL_ERROR = 3
@@ -76,7 +77,7 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMANDS:
-        importlib.import_module(f".{name}", __name__).register(sub)
+        importlib.import_module(f".{name.replace('-', '_')}", __name__).register(sub)
     return parser
 
 

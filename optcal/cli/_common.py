@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from .. import _checks
@@ -11,8 +12,49 @@ from ..io import check_outputs, load_problem, to_json
 
 
 def add_problem_argument(parser):
+    """PROBLEM and the options that change its cell or nominal model: ``--tracker``, ``--reflector``, ``--kinematics``."""
     parser.add_argument("problem", metavar="PROBLEM",
-                        help="a problem name (a file in problems/) or a path to a problem file")
+                        help="a problem name (a file in problems/), a path to a problem file, or a URDF "
+                             "(arm.urdf, arm.urdf:TIP, arm.urdf:BASE:TIP)")
+    cell = parser.add_argument_group("the cell and the nominal model (override the problem's)")
+    cell.add_argument("--tracker", type=_numbers(6, "x,y,z,roll,pitch,yaw"), metavar="X,Y,Z,ROLL,PITCH,YAW",
+                      help="the base frame: the robot's base seen from the measurement (laser-tracker) frame, "
+                           "x,y,z in m and URDF roll,pitch,yaw in degrees (a rough set-up measurement; its six "
+                           "corrections base_x ... base_rz are identified)")
+    cell.add_argument("--reflector", type=_numbers(3, "x,y,z"), metavar="X,Y,Z",
+                      help="the reflector (SMR) offset in the tool (flange) frame, x,y,z in m: the nominal of "
+                           "tool_x, tool_y, tool_z")
+    cell.add_argument("--kinematics", metavar="FILE.yaml",
+                      help="a UR kinematics file (the robot's factory calibration, as ur_calibration writes it) as "
+                           "the nominal model of a six-joint UR problem")
+
+
+def _numbers(count, what):
+    """An argparse ``type``: ``count`` comma-separated finite numbers."""
+    def parse(text):
+        fields = [f.strip() for f in text.split(",")]
+        try:
+            values = tuple(float(f) for f in fields)
+        except ValueError:
+            values = ()
+        if len(values) != count or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"expected {count} comma-separated finite numbers {what}, got {text!r}")
+        return values
+
+    return parse
+
+
+def _cell_overrides(args):
+    """``load_problem`` overrides of ``--tracker`` (degrees to radians), ``--reflector`` and ``--kinematics``."""
+    out = {}
+    if getattr(args, "tracker", None) is not None:
+        t = args.tracker
+        out["tracker"] = (t[:3], tuple(math.radians(v) for v in t[3:]))
+    if getattr(args, "reflector", None) is not None:
+        out["reflector"] = args.reflector
+    if getattr(args, "kinematics", None) is not None:
+        out["kinematics"] = args.kinematics
+    return out
 
 
 def add_json_argument(parser):
@@ -29,6 +71,8 @@ def add_measurement_argument(parser):
 def problem_from_args(args, **overrides):
     if getattr(args, "load_measurement", False) and getattr(args, "measurement", None):
         overrides.setdefault("measurement", args.measurement)
+    for key, value in _cell_overrides(args).items():
+        overrides.setdefault(key, value)
     return load_problem(args.problem, **overrides)
 
 
