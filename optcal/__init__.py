@@ -38,6 +38,7 @@ _EXPORTS = {
     "validation": ("ValidationResult", "validate"),
     "plan": ("PlanResult", "home_configuration", "order_plan"),
     "export": ("EXPORTERS", "export_plan", "register_exporter"),
+    "model_export": ("export_model", "read_ur_kinematics"),
     "doe": ("Pool", "candidate_pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front",
             "read_design", "select_size", "size_spread", "validation_configurations"),
 }

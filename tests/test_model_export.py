@@ -362,7 +362,7 @@ def test_ur_yaml_composed_as_the_description_does_gives_the_calibrated_fk(tmp_pa
     problem = oc.load_problem("ur5e")
     p = _calibrated(problem)
     out = tmp_path / "calibration.yaml"
-    r = export_model(problem, p, "ur-yaml", out, hash="calib_123")
+    r = oc.export_model(problem, p, "ur-yaml", out, hash="calib_123")
     six, hash_ = _parse_ur_yaml(out.read_text())
     assert hash_ == "calib_123"
     base, tail = _dh_tail_and_base(problem, p)
