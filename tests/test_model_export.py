@@ -484,6 +484,16 @@ def test_tracker_and_reflector_on_the_command_line_equal_a_problem_file(tmp_path
     assert (nominal["tool_x"], nominal["tool_z"]) == (0.05, 0.03)
 
 
+def test_negative_tracker_values_in_the_equals_form(tmp_path, capsys):
+    code, out, err = _run(["info", "ur5e", "--tracker=-1.8,0.4,-0.6,0,0,90", "--reflector=-0.05,0,0.03", "--json"],
+                          capsys)
+    assert code == 0, err
+    frames = json.loads(out)["frames"]
+    assert frames["base"]["xyz"] == [-1.8, 0.4, -0.6] and abs(frames["base"]["rpy"][2] - math.pi / 2) < 1e-15
+    nominal = {p["name"]: p["nominal"] for p in json.loads(out)["parameters"]}
+    assert nominal["tool_x"] == -0.05
+
+
 def test_tracker_help_states_the_units(capsys):
     code, out, _ = _run(["info", "--help"], capsys)
     assert code == 0 and "in m and URDF roll,pitch,yaw in degrees" in " ".join(out.split())

@@ -20,10 +20,11 @@ def add_problem_argument(parser):
     cell.add_argument("--tracker", type=_numbers(6, "x,y,z,roll,pitch,yaw"), metavar="X,Y,Z,ROLL,PITCH,YAW",
                       help="the base frame: the robot's base seen from the measurement (laser-tracker) frame, "
                            "x,y,z in m and URDF roll,pitch,yaw in degrees (a rough set-up measurement; its six "
-                           "corrections base_x ... base_rz are identified)")
+                           "corrections base_x ... base_rz are identified); a first value below zero needs "
+                           "the = form: --tracker=-1.8,0.4,-0.6,0,0,180")
     cell.add_argument("--reflector", type=_numbers(3, "x,y,z"), metavar="X,Y,Z",
                       help="the reflector (SMR) offset in the tool (flange) frame, x,y,z in m: the nominal of "
-                           "tool_x, tool_y, tool_z")
+                           "tool_x, tool_y, tool_z (--reflector=-0.05,0,0.03 for a first value below zero)")
     cell.add_argument("--kinematics", metavar="FILE.yaml",
                       help="a UR kinematics file (the robot's factory calibration, as ur_calibration writes it) as "
                            "the nominal model of a six-joint UR problem")
