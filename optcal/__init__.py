@@ -37,6 +37,7 @@ _EXPORTS = {
     "simulation": ("StudySettings", "simulate_study", "size_sweep"),
     "validation": ("ValidationResult", "validate"),
     "plan": ("PlanResult", "home_configuration", "order_plan"),
+    "compensation": ("CompensationResult", "compensate"),
     "export": ("EXPORTERS", "export_plan", "register_exporter"),
     "doe": ("Pool", "candidate_pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front",
             "read_design", "select_size", "size_spread", "validation_configurations"),

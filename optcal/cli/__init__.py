@@ -37,6 +37,7 @@ COMMANDS += ["size", "design"]  # optcal/cli/{size,design}.py
 COMMANDS.append("report")  # optcal/cli/report.py
 COMMANDS.append("plan")  # optcal/cli/plan.py
 COMMANDS.append("validate")  # optcal/cli/validate.py
+COMMANDS.append("compensate")  # optcal/cli/compensate.py
 
 
 INTERNAL_ERROR = 3
