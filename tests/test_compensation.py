@@ -1,0 +1,330 @@
+"""Offline compensation (optcal.compensation, ``optcal compensate``): checked against a plain-numpy FK
+(tests/reference.py), a closed-form planar inverse kinematics and a simulated truth."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import optcal as oc
+from optcal.cli import main
+from optcal.compensation import compensate, compensation_errors
+from optcal.io import write_configurations_csv, write_json
+from optcal.measurements import true_parameters, write_truth
+from optcal.validation import sample_admissible
+
+from reference import fk as ref_fk
+from reference import rpy, trans
+
+TOL = 1e-9
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _skew_angle(Ra, Rb):
+    """|rotation angle| of Ra Rbᵀ from its skew part (sin θ ≈ θ: accurate for the small angles checked)."""
+    W = Ra @ Rb.T
+    return 0.5 * np.linalg.norm([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+
+
+@pytest.fixture(scope="module")
+def ur5e():
+    return oc.load_problem("ur5e")
+
+
+@pytest.fixture(scope="module")
+def truth(ur5e):
+    # a realistic robot: 2 mm and 0.05° on every declared parameter (about 7 mm of pose error)
+    return true_parameters(ur5e, length=2e-3, angle=math.radians(0.05), rng=1)
+
+
+@pytest.fixture(scope="module")
+def calibrated(ur5e, truth):
+    """A calibration from simulated tracker measurements of 40 random configurations."""
+    Q, _ = sample_admissible(ur5e, 40, rng=5)
+    meas = oc.simulate_measurements(ur5e, Q, truth, noise="tracker", rng=2)
+    fit = oc.identify(ur5e, meas, noise="tracker", method="lls")
+    assert fit.success
+    return fit
+
+
+def _well_inside(problem, n, rng, margin_deg=15.0, min_cond=0.03):
+    """Configurations away from the joint limits and from singularities (numpy FK, finite differences)."""
+    Q, _ = sample_admissible(problem, 4 * n, rng=rng)
+    lims = problem.robot.limits
+    m = math.radians(margin_deg)
+    keep = np.all((Q > lims[:, 0] + m) & (Q < lims[:, 1] - m), axis=1)
+    out = []
+    for q in Q[keep]:
+        Jq = _joint_jacobian_fd(problem, q)
+        s = np.linalg.svd(Jq, compute_uv=False)
+        if s[-1] / s[0] > min_cond:
+            out.append(q)
+        if len(out) == n:
+            break
+    return np.array(out)
+
+
+def _joint_jacobian_fd(problem, q, h=1e-6):
+    p = problem.model.nominal
+    T = ref_fk(problem.robot, q, p)
+    cols = []
+    for j in range(problem.n_joints):
+        dq = np.zeros(problem.n_joints)
+        dq[j] = h
+        A, B = ref_fk(problem.robot, q + dq, p), ref_fk(problem.robot, q - dq, p)
+        W = (A[:3, :3] - B[:3, :3]) / (2 * h) @ T[:3, :3].T
+        cols.append(np.r_[(A[:3, 3] - B[:3, 3]) / (2 * h), 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0],
+                                                                           W[1, 0] - W[0, 1]])])
+    return np.array(cols).T
+
+
+def test_joint_targets_reach_the_nominal_pose_numpy_fk(ur5e, calibrated):
+    """FK_calibrated(q') = FK_nominal(q) to 1e-9 m and 1e-9 rad, by an independent numpy FK."""
+    Q = _well_inside(ur5e, 25, rng=11)
+    res = compensate(ur5e, calibrated.p, Q)
+    assert res.success and res.n_failed == 0, res.message
+    p_nom = ur5e.model.nominal
+    for q, qc in zip(Q, res.q):
+        A, B = ref_fk(ur5e.robot, qc, calibrated.p), ref_fk(ur5e.robot, q, p_nom)
+        assert np.linalg.norm(A[:3, 3] - B[:3, 3]) <= TOL + 1e-12
+        assert _skew_angle(A[:3, :3], B[:3, :3]) <= TOL + 1e-12
+    np.testing.assert_allclose(res.correction, res.q - Q, atol=0)
+    assert np.all(res.residual_pos <= TOL) and np.all(res.residual_rot <= TOL)
+    assert 0 < np.abs(res.correction).max() < math.radians(10)  # something was corrected
+
+
+def test_uncalibrated_parameters_change_nothing(ur5e):
+    Q = _well_inside(ur5e, 5, rng=12)
+    res = compensate(ur5e, ur5e.model.nominal, Q)
+    assert res.success
+    np.testing.assert_allclose(res.q, Q, atol=1e-12)
+
+
+def _planar(limits=((-math.pi, math.pi), (-math.pi, math.pi))):
+    """A planar 2R arm (links 0.5 m and 0.3 m), position measurement, a2 and the tool's x identified."""
+    robot = oc.robot_from_table("planar2r", [(0, 0, 0, 0, 0), (0, 0.5, 0, 0, 0)], convention="mdh", limits=limits,
+                                tool=oc.Frame(x=0.3))
+    return oc.Problem(name="planar2r", robot=robot, parameters=("a2", "tool_x"), measurement="position")
+
+
+def _planar_ik(x, y, l1, l2, elbow_sign):
+    c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+    q2 = elbow_sign * math.acos(c2)
+    q1 = math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+    return q1, q2
+
+
+def test_planar_2r_matches_the_closed_form():
+    problem = _planar()
+    names = problem.robot.parameter_names
+    p_cal = problem.model.nominal.copy()
+    p_cal[names.index("a2")] = 0.51
+    p_cal[names.index("tool_x")] = 0.295
+    Q = np.array([[0.3, 1.2], [-2.0, -0.7], [1.0, 2.5], [2.9, -1.9]])
+    res = compensate(problem, p_cal, Q)
+    assert res.success and res.task == "position"
+    for q, qc in zip(Q, res.q):
+        x = 0.5 * math.cos(q[0]) + 0.3 * math.cos(q[0] + q[1])
+        y = 0.5 * math.sin(q[0]) + 0.3 * math.sin(q[0] + q[1])
+        q1, q2 = _planar_ik(x, y, 0.51, 0.295, np.sign(q[1]))
+        assert abs(math.remainder(qc[0] - q1, 2 * math.pi)) < 1e-9
+        assert abs(qc[1] - q2) < 1e-9
+
+
+def test_a_solution_outside_the_limits_fails_the_target():
+    """The elbow at its limit; longer calibrated links need it to bend further: outside the limits."""
+    problem = _planar(limits=((-math.pi, math.pi), (-2.0, 2.0)))
+    names = problem.robot.parameter_names
+    p_cal = problem.model.nominal.copy()
+    p_cal[names.index("a2")] = 0.52
+    Q = np.array([[0.1, 2.0], [0.1, 1.0]])
+    x = 0.5 * math.cos(0.1) + 0.3 * math.cos(2.1)
+    y = 0.5 * math.sin(0.1) + 0.3 * math.sin(2.1)
+    assert _planar_ik(x, y, 0.52, 0.3, 1)[1] > 2.0  # the closed form agrees that it must leave the limits
+    res = compensate(problem, p_cal, Q)
+    assert not res.success and res.target_status == ["outside_limits", "ok"]
+    assert "q2" in res.reasons[0] and "outside its limits" in res.reasons[0]
+    assert np.all(np.isnan(res.q[0])) and np.all(np.isfinite(res.q[1]))  # never a silently wrong row
+
+
+def test_an_unreachable_target_is_named():
+    """The arm stretched out: the shorter calibrated arm cannot reach the nominal point."""
+    problem = _planar()
+    names = problem.robot.parameter_names
+    p_cal = problem.model.nominal.copy()
+    p_cal[names.index("tool_x")] = 0.29
+    res = compensate(problem, p_cal, np.array([[0.4, 0.0], [0.4, 1.0]]))
+    assert res.target_status[0] in ("unreachable", "singular") and res.target_status[1] == "ok"
+    assert "mm" in res.reasons[0] and "away" in res.reasons[0]
+    assert res.failure_line().startswith("1 of 2 targets cannot be compensated: target 1:")
+
+
+def test_pose_targets_use_the_nominal_inverse_kinematics(ur5e, calibrated):
+    """Poses = FK_nominal(Q): the nominal IK from nearby seeds gives Q back, then the joint-target result."""
+    from optcal.rotations import matrix_to_quaternion
+
+    Q = _well_inside(ur5e, 10, rng=13)
+    T = ur5e.model.fk_batch(Q)
+    X = np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
+    res = compensate(ur5e, calibrated.p, X, seeds=Q + 0.05)
+    assert res.success and res.kind == "poses"
+    np.testing.assert_allclose(res.q_program, Q, atol=1e-8)
+    joint = compensate(ur5e, calibrated.p, Q)
+    np.testing.assert_allclose(res.q, joint.q, atol=1e-8)
+
+
+def test_an_unreachable_pose_is_named(ur5e, calibrated):
+    X = np.array([[5.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])  # 3 m beyond the reach of the arm
+    res = compensate(ur5e, calibrated.p, X)
+    assert res.target_status == ["unreachable_nominal"] and "does not reach" in res.reasons[0]
+
+
+def test_non_unit_quaternion_is_refused(ur5e, calibrated):
+    with pytest.raises(oc.OptcalError, match="norm 1.2"):
+        compensate(ur5e, calibrated.p, np.array([[0.5, 0.1, 0.2, 1.2, 0.0, 0.0, 0.0]]))
+
+
+def test_position_only_calibration_keeps_the_nominal_orientation(truth):
+    """Position measurement on a 6-joint arm: the full pose is solved with the nominal orientation target."""
+    problem = oc.load_problem("ur5e", measurement="position")
+    p_true = truth.copy()
+    undeclared = np.setdiff1d(np.arange(problem.model.n_all), problem.param_index)
+    p_true[undeclared] = problem.model.nominal[undeclared]  # a single reflector sees no tool rotation
+    Q, _ = sample_admissible(problem, 40, rng=5)
+    fit = oc.identify(problem, oc.simulate_measurements(problem, Q, p_true, noise="tracker", rng=2),
+                      noise="tracker", method="lls")
+    targets = _well_inside(problem, 20, rng=14)
+    res = compensate(problem, fit.p, targets)
+    assert res.success and res.task == "pose" and "nominal orientation kept" in res.orientation
+    for q, qc in zip(targets, res.q):
+        A, B = ref_fk(problem.robot, qc, fit.p), ref_fk(problem.robot, q, problem.model.nominal)
+        assert np.linalg.norm(A[:3, 3] - B[:3, 3]) <= TOL + 1e-12
+        assert _skew_angle(A[:3, :3], B[:3, :3]) <= TOL + 1e-12
+    err = compensation_errors(problem, res, fit.p, p_true)
+    assert err["compensated"]["position_mm"]["mean"] < 0.05 * err["uncompensated"]["position_mm"]["mean"]
+    assert err["compensated"]["rotation_deg"]["mean"] < err["uncompensated"]["rotation_deg"]["mean"]
+
+
+def test_ur5e_truth_compensated_error_is_the_calibrated_model_error(ur5e, truth, calibrated):
+    """Simulation: uncompensated ≈ before calibration, compensated within 5 % of the after-calibration error."""
+    Q = _well_inside(ur5e, 50, rng=15)
+    res = compensate(ur5e, calibrated.p, Q)
+    assert res.success
+    val = oc.validate(ur5e, calibrated.p, truth=truth, q=Q)  # before / after calibration at the program's joints
+    # the true robot's position at the compensated joints, by the numpy FK, against the intended position
+    p_nom = ur5e.model.nominal
+    after_comp = np.array([np.linalg.norm(ref_fk(ur5e.robot, qc, truth)[:3, 3] - ref_fk(ur5e.robot, q, p_nom)[:3, 3])
+                           for q, qc in zip(Q, res.q)]) * 1e3
+    before = np.array([np.linalg.norm(ref_fk(ur5e.robot, q, truth)[:3, 3] - ref_fk(ur5e.robot, q, p_nom)[:3, 3])
+                       for q in Q]) * 1e3
+    np.testing.assert_allclose(before.mean(), val.before["mean"], rtol=1e-9)
+    assert abs(after_comp.mean() - val.after["mean"]) <= 0.05 * val.after["mean"]
+    assert after_comp.mean() < 0.02 * before.mean()
+    err = compensation_errors(ur5e, res, calibrated.p, truth)
+    np.testing.assert_allclose(err["compensated_position_mm"], after_comp, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(err["uncompensated_position_mm"], before, rtol=1e-9)
+
+
+# --- the command line --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, ur5e, truth, calibrated):
+    d = tmp_path_factory.mktemp("comp")
+    write_json(d / "params.json", calibrated.to_dict())
+    write_truth(d / "truth.json", ur5e, truth)
+    Q = _well_inside(ur5e, 8, rng=16)
+    write_configurations_csv(d / "program.csv", ur5e, Q)
+    return d, Q
+
+
+def test_cli_csv_json_and_truth(capsys, files, ur5e, calibrated):
+    d, Q = files
+    code, out, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                         str(d / "program.csv"), "--out", str(d / "c.csv"), "--truth", str(d / "truth.json"))
+    assert code == 0, err
+    assert "compensated" in out and "calibrated model vs true" in out
+    rows = (d / "c.csv").read_text().splitlines()
+    assert rows[0].startswith("target,status,q1_deg") and len(rows) == 1 + len(Q)
+    head = rows[0].split(",")
+    vals = np.array([[float(c) for c in r.split(",")[2:14]] for r in rows[1:]])
+    qc = np.radians(vals[:, :6])
+    np.testing.assert_allclose(np.radians(vals[:, 6:]), qc - Q, atol=1e-10)
+    assert head[-3:] == ["residual_mm", "residual_deg", "reason"]
+    for q, c in zip(Q, qc):  # the file's joints (rounded to 1e-9 deg) still reach the nominal pose
+        A, B = ref_fk(ur5e.robot, c, calibrated.p), ref_fk(ur5e.robot, q, ur5e.model.nominal)
+        assert np.linalg.norm(A[:3, 3] - B[:3, 3]) < 1e-9
+    code, out, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                         str(d / "program.csv"), "--out", str(d / "c.json"), "--truth", str(d / "truth.json"), "--json")
+    assert code == 0, err
+    data = json.loads((d / "c.json").read_text())
+    assert data["n"] == len(Q) and data["n_failed"] == 0 and "validation" in data
+    assert json.loads(out)["targets"][0]["status"] == "ok"
+
+
+def test_cli_urscript_movej_and_movel(capsys, files, ur5e):
+    d, Q = files
+    code, _, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                       str(d / "program.csv"), "--out", str(d / "c.script"))
+    assert code == 0, err
+    text = (d / "c.script").read_text()
+    assert text.startswith("def optcal_compensated():") and text.count("movej([") == len(Q)
+    code, _, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                       str(d / "program.csv"), "--out", str(d / "l.script"), "--move", "movel")
+    assert code == 0, err
+    lines = [ln for ln in (d / "l.script").read_text().splitlines() if "movel(p[" in ln]
+    assert len(lines) == len(Q)
+    # the first pose: the nominal controller's FK at the compensated joints, in the robot's base frame
+    joints = [float(v) for v in text.split("movej([")[1].split("]")[0].split(",")]
+    robot = ur5e.robot
+    T0 = trans(*robot.base.xyz) @ rpy(*robot.base.rpy)  # the nominal tracker-to-base frame (its errors are 0)
+    T = np.linalg.inv(T0) @ ref_fk(robot, np.array(joints), ur5e.model.nominal)
+    pose = [float(v) for v in lines[0].split("p[")[1].split("]")[0].split(",")]
+    np.testing.assert_allclose(pose[:3], T[:3, 3], atol=1e-11)
+
+
+def _exit2_nothing_written(capsys, tmp_path, argv, match):
+    out = tmp_path / "out.csv"
+    code, stdout, err = run(capsys, *argv, "--out", str(out))
+    assert code == 2 and not out.exists() and stdout == ""
+    assert len(err.strip().splitlines()) == 1 and match in err, err
+
+
+def test_cli_bad_input_is_one_line_exit_2_nothing_written(capsys, tmp_path, files):
+    d, Q = files
+    params = str(d / "params.json")
+    # targets outside the joint limits (q2 in [-180, 0])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("q1_deg,q2_deg,q3_deg,q4_deg,q5_deg,q6_deg\n0,10,20,0,0,0\n")
+    _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--params", params, "--targets", str(bad)],
+                           "q2 = 10° is outside its limits")
+    # a non-unit quaternion
+    poses = tmp_path / "poses.csv"
+    poses.write_text("x,y,z,qw,qx,qy,qz\n0.4,0.1,0.3,1,0,0,0\n0.4,0.1,0.3,0.9,0,0,0\n")
+    _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--params", params, "--targets", str(poses)],
+                           "line 3: the quaternion (qw, qx, qy, qz) has norm 0.9")
+    # a params file from another problem, and one identified on another nominal model
+    other = json.loads((d / "params.json").read_text())
+    other["problem"] = "ur5"
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--params", str(tmp_path / "other.json"),
+                                              "--targets", str(d / "program.csv")], "not 'ur5e'")
+    other["problem"] = "ur5e"
+    other["nominal"]["a2"] = -0.6127
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--params", str(tmp_path / "other.json"),
+                                              "--targets", str(d / "program.csv")], "another model")
+    # an unreachable pose target: exit 2 naming it, nothing written; --allow-failures writes it with its status
+    far = tmp_path / "far.csv"
+    far.write_text("x,y,z,qw,qx,qy,qz\n5,0,0,1,0,0,0\n")
+    argv = ["compensate", "ur5e", "--params", params, "--targets", str(far)]
+    _exit2_nothing_written(capsys, tmp_path, argv, "target 1 (line 2): unreachable_nominal")
+    code, _, err = run(capsys, *argv, "--out", str(tmp_path / "w.csv"), "--allow-failures")
+    assert code == 0 and "warning" in err
+    row = (tmp_path / "w.csv").read_text().splitlines()[1].split(",")
+    assert row[1] == "unreachable_nominal" and row[2] == ""
