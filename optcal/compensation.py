@@ -560,12 +560,19 @@ def compensation_errors(problem: Problem, result: CompensationResult, p_calibrat
 # --- files ---------------------------------------------------------------------------------------------
 
 def read_params(path, problem: Problem):
-    """The calibrated full parameter vector from params.json (:func:`optcal.io.read_parameter_file`), and
-    refused when its ``nominal`` values are not the problem's: parameters identified on another model."""
+    """The calibrated full parameter vector from params.json (:func:`optcal.io.read_parameter_file`),
+    refused when it identifies parameters the problem does not declare (another measurement model) or when
+    its ``nominal`` values are not the problem's: parameters identified on another model."""
     from .io import read_json, read_parameter_file
 
     p = read_parameter_file(path, problem, what="params")
     data = read_json(path, "params")
+    given = data.get("parameters") if isinstance(data, dict) else None
+    extra = [name for name in (given or {}) if name not in problem.parameters]
+    if extra:
+        shown = ", ".join(extra[:6]) + (", ..." if len(extra) > 6 else "")
+        raise OptcalError(f"{path}: identifies {shown}, which problem {problem.name!r} ({problem.measurement} "
+                          f"measurement) does not declare: parameters of another model (another --measurement?)")
     nominal = data.get("nominal") if isinstance(data, dict) else None
     if isinstance(nominal, dict):
         names = problem.robot.parameter_names

@@ -319,6 +319,9 @@ def test_cli_bad_input_is_one_line_exit_2_nothing_written(capsys, tmp_path, file
     (tmp_path / "other.json").write_text(json.dumps(other))
     _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--params", str(tmp_path / "other.json"),
                                               "--targets", str(d / "program.csv")], "another model")
+    # a pose calibration's params with the position-only variant (tool rotations not declared there)
+    _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--measurement", "position", "--params", params,
+                                              "--targets", str(d / "program.csv")], "does not declare")
     # an unreachable pose target: exit 2 naming it, nothing written; --allow-failures writes it with its status
     far = tmp_path / "far.csv"
     far.write_text("x,y,z,qw,qx,qy,qz\n5,0,0,1,0,0,0\n")
