@@ -32,8 +32,9 @@ The task (what is matched)
   nominal controller would have put it, and corrected only through the identified parameters that move
   both (joint offsets, link twists); orientation errors a single reflector cannot see (``tool_rx, ry,
   rz``) are not compensated. A position-only solve with the minimal-norm correction would instead tilt
-  the tool by the correction's own angle (a 1 cm correction made by the shoulder turns the tool by about
-  0.7°); keeping the nominal orientation turns it by nothing the calibration did not see.
+  the tool by the correction's own angle: on ``ur5e`` (a truth of 2 mm and 0.05° on each declared
+  parameter, 500 targets inside the workspace) by 1.1° on average, 4.7° at most, where keeping the
+  nominal orientation leaves the true robot 0.014° from it (0.19° uncompensated).
 
 The solver
 ----------
@@ -464,7 +465,10 @@ def _why_not(e, cond, pose):
 def _limit_reason(problem, j, value, lim):
     if problem.robot.joints[j].kind == "revolute":
         v, lo, hi = np.degrees([value, lim[0], lim[1]])
-        return f"the solution has joint q{j + 1} = {v:.6g}°, outside its limits [{lo:.6g}°, {hi:.6g}°]"
+        turn = value - math.copysign(2 * math.pi, value)
+        hint = (f" (the same pose at {math.degrees(turn):.6g}° is a full turn away: widen the problem's limits to the "
+                "controller's if the program may turn it)") if lim[0] <= turn <= lim[1] else ""
+        return f"the solution has joint q{j + 1} = {v:.6g}°, outside its limits [{lo:.6g}°, {hi:.6g}°]{hint}"
     return f"the solution has joint q{j + 1} = {value:.6g} m, outside its limits [{lim[0]:.6g} m, {lim[1]:.6g} m]"
 
 

@@ -211,6 +211,45 @@ def test_position_only_calibration_keeps_the_nominal_orientation(truth):
     assert err["compensated"]["rotation_deg"]["mean"] < err["uncompensated"]["rotation_deg"]["mean"]
 
 
+def test_position_only_nominal_orientation_beats_minimal_norm(truth):
+    """The choice for position-only calibrations: a minimal-norm position-only solve reaches the same
+    position but tilts the true tool far more than keeping the nominal orientation does."""
+    from optcal.compensation import _solve
+
+    problem = oc.load_problem("ur5e", measurement="position")
+    Q, _ = sample_admissible(problem, 40, rng=5)
+    fit = oc.identify(problem, oc.simulate_measurements(problem, Q, truth, noise="tracker", rng=2), noise="tracker",
+                      method="lls")
+    targets = _well_inside(problem, 20, rng=17)
+    goal = problem.model.fk_batch(targets)
+    kept = compensate(problem, fit.p, targets)
+    q_min, _, conv, _, _ = _solve(problem, fit.p, targets, goal, False)
+    assert kept.success and conv.all()
+
+    def true_errors(Qc):
+        pos, rot = [], []
+        for qc, G in zip(Qc, goal):
+            A = ref_fk(problem.robot, qc, truth)
+            pos.append(np.linalg.norm(A[:3, 3] - G[:3, 3]) * 1e3)
+            rot.append(math.degrees(_skew_angle(A[:3, :3], G[:3, :3])))
+        return np.mean(pos), np.mean(rot)
+
+    pos_kept, rot_kept = true_errors(kept.q)
+    pos_min, rot_min = true_errors(q_min)
+    _, rot_program = true_errors(targets)
+    assert abs(pos_kept - pos_min) < 0.1 * pos_kept  # the same position accuracy
+    assert rot_kept < rot_program < rot_min  # the minimal-norm solve tilts the tool beyond the uncompensated error
+
+
+def test_a_singular_target_is_named(ur5e, calibrated):
+    """Wrist axes 4 and 6 aligned (q5 = 0): the correction is ill-determined; the target fails, named."""
+    Q = np.radians([[20.0, -70.0, 60.0, -80.0, 0.0, 30.0], [20.0, -70.0, 60.0, -80.0, 60.0, 30.0]])
+    res = compensate(ur5e, calibrated.p, Q)
+    assert res.target_status[0] in ("singular", "large_correction") and res.target_status[1] == "ok"
+    assert res.failure_line().startswith("1 of 2 targets cannot be compensated: target 1: ")
+    assert np.all(np.isnan(res.q[0]))
+
+
 def test_ur5e_truth_compensated_error_is_the_calibrated_model_error(ur5e, truth, calibrated):
     """Simulation: uncompensated ≈ before calibration, compensated within 5 % of the after-calibration error."""
     Q = _well_inside(ur5e, 50, rng=15)
