@@ -48,7 +48,8 @@ error; μ shrinks after a good step and grows after a bad one.
 Each target gets a status (:data:`STATUSES`): ``ok``, or a failure with a reason naming the row:
 ``outside_limits`` (the solution leaves a joint's limits), ``large_correction`` (a joint moves more than
 ``max_correction_deg`` / ``max_correction_mm``: a target near a singularity), ``singular`` (no solution
-and the task Jacobian has lost rank, or a solution where σmin/σmax of the task Jacobian is below 1e-3), ``unreachable`` (no solution: the closest pose found is given), and
+or a solution where σmin/σmax of the task Jacobian is below 1e-3), ``unreachable`` (no solution: the
+closest pose found is given), and
 for pose targets ``unreachable_nominal`` (the nominal model does not reach the pose from the seeds). A
 failed target's joints are NaN: never a silently wrong row.
 """
@@ -79,8 +80,7 @@ TOL_ROT = 1e-9
 
 MAX_ITER = 100
 _QUAT_TOL = 1e-5      # |‖quaternion‖ − 1| above this is refused
-_SINGULAR = 1e-6      # σ_min / σ_max of the task Jacobian below this, no solution: singular
-_NEAR_SINGULAR = 1e-3  # ... below this at a solution: singular (the correction is ill-determined)
+_NEAR_SINGULAR = 1e-3  # σ_min / σ_max of the task Jacobian below this: singular (with or without a solution)
 _N_RESTARTS = 15      # extra seeds tried for pose targets without given seeds
 _MAX_STEP = 0.25      # largest joint step of one iteration [rad, m] (a trust region)
 
@@ -122,7 +122,7 @@ def _errors(T, target, pose):
 
 
 def _step(J, e, mu):
-    """Minimal-norm damped step ``Jᵀ (J Jᵀ + μ I)⁻¹ e`` (or ``(JᵀJ + μ I)⁻¹ Jᵀ e`` when rows > joints)."""
+    """Minimal-norm damped step ``Jᵀ (J Jᵀ + μ I)⁻¹ e`` (``(JᵀJ + μ I)⁻¹ Jᵀ e`` when rows > joints)."""
     m, d = J.shape[1], J.shape[2]
     if m <= d:
         A = J @ np.swapaxes(J, 1, 2) + mu[:, None, None] * np.eye(m)
@@ -138,11 +138,13 @@ def _converged(e, pose):
     return ok
 
 
-def _solve(problem, p, q0, target, pose, max_iter=MAX_ITER):
+def _solve(problem, p, q0, target, pose, max_iter=MAX_ITER, max_move=None):
     """Damped Gauss–Newton for every target at once.
 
-    Returns ``q`` (n, d), ``e`` (n, m) the final errors, ``converged`` (n,), ``conditioning`` (n,) the
-    σ_min / σ_max of the task Jacobian at the final iterate, and the iterations done.
+    ``max_move`` (d,), optional: a target whose joints move further than this from ``q0`` is given up (it
+    will fail its correction limit anyway). Returns ``q`` (n, d), ``e`` (n, m) the final errors,
+    ``converged`` (n,), ``conditioning`` (n,) the σ_min / σ_max of the task Jacobian at the final iterate,
+    and the iterations done.
     """
     kernel = _kernel(problem.model)
     rows = slice(0, 6 if pose else 3)
@@ -182,6 +184,8 @@ def _solve(problem, p, q0, target, pose, max_iter=MAX_ITER):
             small = np.linalg.norm(dq, axis=1) <= 1e-15 * (1.0 + np.linalg.norm(q[idx], axis=1))
             stalled[idx[small & ~done[idx]]] = True
             stalled[rej[lam[rej] > 1e10]] = True
+            if max_move is not None:
+                stalled[acc[np.any(np.abs(q[acc] - q0[acc]) > max_move, axis=1) & ~done[acc]]] = True
     s = np.linalg.svd(J, compute_uv=False) if len(q) else np.zeros((0, 1))
     cond = s[:, -1] / np.maximum(s[:, 0], 1e-300) if s.size else np.zeros(0)
     return q, e, done, cond, nit
@@ -311,8 +315,8 @@ def _orientation_note(problem, task):
     return "full pose compensated (position and orientation)"
 
 
-def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None, p_nominal=None, max_correction_deg=10.0,
-               max_correction_mm=10.0, labels=None, max_iter=MAX_ITER):
+def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None, p_nominal=None,
+               max_correction_deg=10.0, max_correction_mm=10.0, labels=None, max_iter=MAX_ITER):
     """Compensate a robot program's targets for the calibrated model (module docstring).
 
     Parameters
@@ -391,15 +395,26 @@ def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None
     e = np.full((n, 6 if pose else 3), np.nan)
     nit = 0
     if reach.any():
-        q_r, e_r, conv, cond, nit = _solve(problem, p_cal, Q[reach], goal[reach], pose, max_iter)
+        prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
+        limit = np.where(prismatic, max_dq_m, max_dq_rad)
+        q_r, e_r, conv, cond, nit = _solve(problem, p_cal, Q[reach], goal[reach], pose, max_iter, 2 * limit)
         q[reach], e[reach] = q_r, e_r
         idx = np.flatnonzero(reach)
         for k, i in enumerate(idx):
             if not conv[k]:
                 status[i], reasons[i] = _why_not(e_r[k], cond[k], pose)
+                far = np.abs(q_r[k] - Q[i]) > 2 * limit
+                if far.any():
+                    j = int(np.flatnonzero(far)[0])
+                    status[i] = "large_correction"
+                    reasons[i] = (f"no solution within {2 * max_correction_deg:g}° / {2 * max_correction_mm:g} mm of "
+                                  f"the program's joints (the search moved q{j + 1} beyond it; σmin/σmax "
+                                  f"{cond[k]:.2g}): "
+                                  "near a singularity")
             elif cond[k] < _NEAR_SINGULAR:
                 status[i] = "singular"
-                reasons[i] = (f"the solution is at a singularity (σmin/σmax of the task Jacobian {cond[k]:.2g}, below "
+                reasons[i] = (f"the solution is at a singularity (σmin/σmax of the task Jacobian {cond[k]:.2g}, "
+                              "below "
                               f"{_NEAR_SINGULAR:g}): the correction is ill-determined")
     # limits and the size of the correction, for the converged ones
     lims = problem.robot.limits
@@ -456,8 +471,9 @@ def _why_not(e, cond, pose):
     rot = f", {math.degrees(float(np.linalg.norm(e[3:]))):.3g}° in orientation" if pose else ""
     if not np.all(np.isfinite(e)):
         return "unreachable", "the model's pose is not finite there"
-    if cond < _SINGULAR:
-        return "singular", (f"the task Jacobian has lost rank (σmin/σmax = {cond:.2g}); the closest pose found is "
+    if cond < _NEAR_SINGULAR:
+        return "singular", (f"no solution, the task Jacobian is (nearly) singular (σmin/σmax = {cond:.2g}); the "
+                            "closest pose found is "
                             f"{pos_mm:.3g} mm{rot} away")
     return "unreachable", f"the closest pose found is {pos_mm:.3g} mm{rot} away"
 
@@ -669,13 +685,17 @@ def compensation_dict(problem, result, truth_errors=None):
             "targets": [{"target": k + 1, "label": result.labels[k], "status": result.target_status[k],
                          "reason": result.reasons[k], "q_program_deg": deg(result.q_program[k]),
                          "q_deg": deg(result.q[k]), "correction_deg": deg(result.correction[k]),
-                         "residual_pos_m": None if math.isnan(result.residual_pos[k]) else float(result.residual_pos[k]),
-                         "residual_rot_rad": None if math.isnan(result.residual_rot[k]) else float(result.residual_rot[k])}
+                         "residual_pos_m": _number(result.residual_pos[k]),
+                         "residual_rot_rad": _number(result.residual_rot[k])}
                         for k in range(result.n)],
             "optcal_version": __version__}
     if truth_errors is not None:
         data["validation"] = {k: v for k, v in truth_errors.items() if not k.endswith("_position_mm")}
     return data
+
+
+def _number(value):
+    return None if math.isnan(value) else float(value)
 
 
 def compensation_json(problem, result, truth_errors=None, **_):
@@ -701,7 +721,8 @@ def compensation_urscript(problem, result, *, move="movej", speed=None, accelera
     from .export import URSCRIPT_DEFAULTS, _UR_LIMIT, _comment, _urnum, is_universal_robot
 
     if not is_universal_robot(problem):
-        raise OptcalError(f"URScript is for Universal Robots arms (6 revolute joints, a problem or robot named urN/urNe); "
+        raise OptcalError("URScript is for Universal Robots arms (6 revolute joints, a problem or robot named "
+                          "urN/urNe); "
                           f"{problem.name!r} is not")
     if result.n_failed:
         raise OptcalError(f"a URScript program needs every target: {result.failure_line()}")
@@ -723,7 +744,8 @@ def compensation_urscript(problem, result, *, move="movej", speed=None, accelera
              f"task {result.task}",
              f"  # orientation: {_comment(result.orientation)}"]
     if joint:
-        lines.append(f"  # joint angles in rad; movej a = {math.degrees(a):.6g} deg/s^2, v = {math.degrees(v):.6g} deg/s")
+        lines.append(f"  # joint angles in rad; movej a = {math.degrees(a):.6g} deg/s^2, "
+                     f"v = {math.degrees(v):.6g} deg/s")
         for k, q in enumerate(Q, 1):
             lines += [f"  # target {k}", f"  movej([{', '.join(_urnum(x) for x in q)}], a={_urnum(a)}, v={_urnum(v)})"]
     else:

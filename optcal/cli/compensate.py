@@ -16,7 +16,8 @@ from pathlib import Path
 
 from ..errors import OptcalError
 from . import _say
-from ._common import add_json_argument, add_measurement_argument, add_problem_argument, number, outputs, problem_from_args
+from ._common import (add_json_argument, add_measurement_argument, add_problem_argument, number, outputs,
+                      problem_from_args)
 
 
 def register(sub):
@@ -78,7 +79,8 @@ def _seed(text, problem):
 
 
 def run(args):
-    from ..compensation import compensate, compensation_dict, compensation_errors, export_compensation, read_params, read_targets
+    from ..compensation import (compensate, compensation_dict, compensation_errors, export_compensation, read_params,
+                                read_targets)
     from ..io import to_json, write_outputs
     from ..measurements import read_truth
 
@@ -143,7 +145,8 @@ def summary(problem, result, errors, args, fmt):
         lines.append(res)
     if errors is not None:
         lines += ["", f"true robot's error at the {errors['n']} compensated targets (truth: {args.truth}):",
-                  f"{'':<34}{'mean':>10}{'RMS':>10}{'max':>10}   [mm]" + ("    mean / max [deg]" if result.task == "pose" else "")]
+                  f"{'':<34}{'mean':>10}{'RMS':>10}{'max':>10}   [mm]"
+                  + ("    mean / max [deg]" if result.task == "pose" else "")]
         for key, label in (("uncompensated", "uncompensated (program as is)"), ("compensated", "compensated"),
                            ("model", "calibrated model vs true")):
             s, r = errors[key]["position_mm"], errors[key]["rotation_deg"]
