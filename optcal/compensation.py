@@ -124,11 +124,18 @@ def _errors(T, target, pose):
 def _step(J, e, mu):
     """Minimal-norm damped step ``Jᵀ (J Jᵀ + μ I)⁻¹ e`` (``(JᵀJ + μ I)⁻¹ Jᵀ e`` when rows > joints)."""
     m, d = J.shape[1], J.shape[2]
+    mu = np.maximum(mu, 1e-300)[:, None, None]
     if m <= d:
-        A = J @ np.swapaxes(J, 1, 2) + mu[:, None, None] * np.eye(m)
-        return np.einsum("nmd,nm->nd", J, np.linalg.solve(A, e[:, :, None])[:, :, 0])
-    A = np.swapaxes(J, 1, 2) @ J + mu[:, None, None] * np.eye(d)
-    return np.linalg.solve(A, np.einsum("nmd,nm->nd", J, e)[:, :, None])[:, :, 0]
+        return np.einsum("nmd,nm->nd", J, _solve_stack(J @ np.swapaxes(J, 1, 2) + mu * np.eye(m), e))
+    return _solve_stack(np.swapaxes(J, 1, 2) @ J + mu * np.eye(d), np.einsum("nmd,nm->nd", J, e))
+
+
+def _solve_stack(A, b):
+    """``A⁻¹ b`` for a stack of small symmetric matrices; the pseudo-inverse where one is singular."""
+    try:
+        return np.linalg.solve(A, b[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        return np.einsum("nij,nj->ni", np.linalg.pinv(A, hermitian=True), b)
 
 
 def _converged(e, pose):
@@ -202,6 +209,9 @@ def _targets_as_transforms(targets):
         bad = (err > 1e-9) | (np.linalg.det(R) < 0)
         if bad.any():
             raise OptcalError(f"pose target {_first(bad)}: the rotation is not a rotation matrix (RRᵀ ≠ I)")
+        bottom = np.any(X[:, 3] != (0.0, 0.0, 0.0, 1.0), axis=1)
+        if bottom.any():
+            raise OptcalError(f"pose target {_first(bottom)}: the last row of a transform must be 0, 0, 0, 1")
         return X
     if X.ndim != 2 or X.shape[1] != 7:
         raise OptcalError(f"pose targets must have 7 values each (x, y, z [m], qw, qx, qy, qz), got shape {X.shape}")

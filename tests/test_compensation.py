@@ -370,3 +370,34 @@ def test_cli_bad_input_is_one_line_exit_2_nothing_written(capsys, tmp_path, file
     assert code == 0 and "warning" in err
     row = (tmp_path / "w.csv").read_text().splitlines()[1].split(",")
     assert row[1] == "unreachable_nominal" and row[2] == ""
+
+
+def test_seven_joint_arm_needs_kind_and_takes_a_small_correction():
+    """panda (7 joints): (n, 7) is ambiguous; as joint targets the redundant solve still meets the nominal pose."""
+    problem = oc.load_problem("panda")
+    p_cal = true_parameters(problem, length=1e-3, angle=math.radians(0.02), rng=3)
+    Q = _well_inside(problem, 5, rng=18, margin_deg=10.0, min_cond=0.02)
+    with pytest.raises(oc.OptcalError, match="kind='joints'"):
+        compensate(problem, p_cal, Q)
+    res = compensate(problem, p_cal, Q, kind="joints")
+    assert res.success and res.task == "pose"
+    for q, qc in zip(Q, res.q):
+        A, B = ref_fk(problem.robot, qc, p_cal), ref_fk(problem.robot, q, problem.model.nominal)
+        assert np.linalg.norm(A[:3, 3] - B[:3, 3]) <= TOL + 1e-12
+        assert _skew_angle(A[:3, :3], B[:3, :3]) <= TOL + 1e-12
+    assert np.abs(res.correction).max() < math.radians(5)
+
+
+def test_transform_targets_equal_quaternion_targets(ur5e, calibrated):
+    from optcal.rotations import matrix_to_quaternion
+
+    Q = _well_inside(ur5e, 4, rng=19)
+    T = ur5e.model.fk_batch(Q)
+    X = np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
+    a = compensate(ur5e, calibrated.p, T, seeds=Q)
+    b = compensate(ur5e, calibrated.p, X, seeds=Q)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-9)
+    T_bad = T.copy()
+    T_bad[2, 3, 3] = 2.0
+    with pytest.raises(oc.OptcalError, match="pose target 3: the last row"):
+        compensate(ur5e, calibrated.p, T_bad, seeds=Q)
