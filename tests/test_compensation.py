@@ -401,3 +401,35 @@ def test_transform_targets_equal_quaternion_targets(ur5e, calibrated):
     T_bad[2, 3, 3] = 2.0
     with pytest.raises(oc.OptcalError, match="pose target 3: the last row"):
         compensate(ur5e, calibrated.p, T_bad, seeds=Q)
+
+
+def test_cli_pose_targets_with_seed_columns_and_seed_config(capsys, tmp_path, files, ur5e):
+    from optcal.rotations import matrix_to_quaternion
+
+    d, Q = files
+    T = ur5e.model.fk_batch(Q)
+    X = np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
+    seeds = np.degrees(Q) + 1.0
+    head = "x,y,z,qw,qx,qy,qz," + ",".join(f"q{j}_deg" for j in range(1, 7))
+    rows = [",".join(repr(float(v)) for v in np.r_[x, s]) for x, s in zip(X, seeds)]
+    (tmp_path / "poses.csv").write_text(head + "\n" + "\n".join(rows) + "\n")
+    argv = ["compensate", "ur5e", "--params", str(d / "params.json")]
+    code, _, err = run(capsys, *argv, "--targets", str(tmp_path / "poses.csv"), "--out", str(tmp_path / "p.json"))
+    assert code == 0, err
+    code, _, err = run(capsys, *argv, "--targets", str(d / "program.csv"), "--out", str(tmp_path / "j.json"))
+    assert code == 0, err
+    p = json.loads((tmp_path / "p.json").read_text())
+    j = json.loads((tmp_path / "j.json").read_text())
+    assert p["kind"] == "poses" and j["kind"] == "joints"
+    np.testing.assert_allclose([t["q_deg"] for t in p["targets"]], [t["q_deg"] for t in j["targets"]], atol=1e-7)
+    np.testing.assert_allclose([t["q_program_deg"] for t in p["targets"]], np.degrees(Q), atol=1e-7)
+    # one seed for all (the file without seed columns), and --seed-config with joint targets refused
+    (tmp_path / "poses1.csv").write_text("x,y,z,qw,qx,qy,qz\n" + ",".join(repr(float(v)) for v in X[0]) + "\n")
+    seed = ",".join(f"{v:.6f}" for v in seeds[0])
+    code, _, err = run(capsys, *argv, "--targets", str(tmp_path / "poses1.csv"), "--out", str(tmp_path / "p1.json"),
+                       f"--seed-config={seed}")
+    assert code == 0, err
+    np.testing.assert_allclose(json.loads((tmp_path / "p1.json").read_text())["targets"][0]["q_deg"],
+                               j["targets"][0]["q_deg"], atol=1e-7)
+    _exit2_nothing_written(capsys, tmp_path, [*argv, "--targets", str(d / "program.csv"), f"--seed-config={seed}"],
+                           "--seed-config goes with pose targets")
