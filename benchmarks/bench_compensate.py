@@ -7,7 +7,10 @@ parameter, 40 random configurations measured with tracker noise, LLS). Two sets 
 σmin/σmax of the task Jacobian above 0.03). For each: wall and CPU seconds of ``oc.compensate`` (the best
 of ``--repeat`` runs; the first call, which compiles or loads the kernel, is timed separately), the
 share of targets that fail and why, the largest residual, and the true robot's error uncompensated and
-compensated. Run by hand: ``python benchmarks/bench_compensate.py [--n 10000] [--repeat 3]``.
+compensated. Then the position-only variant (``--measurement position``) on 500 workspace targets: the
+true tool orientation error of the program, of the compensation (nominal orientation kept) and of a
+minimal-norm position-only solve, the alternative it was chosen over.
+Run by hand: ``python benchmarks/bench_compensate.py [--n 10000] [--repeat 3]``.
 """
 
 import argparse
@@ -20,8 +23,9 @@ import time
 import numpy as np
 
 import optcal as oc
-from optcal.compensation import _kernel, compensate, compensation_errors
+from optcal.compensation import _kernel, _solve, compensate, compensation_errors
 from optcal.measurements import true_parameters
+from optcal.rotations import rotation_vector
 from optcal.validation import sample_admissible
 
 
@@ -78,6 +82,31 @@ def main():
                 f"(model {err['model']['position_mm']['mean']:.4f})")
         print(f"{name:>10} {wall:>9.2f} {cpu:>8.2f} {res.nit:>5} {100 * res.n_failed / res.n:>7.2f}%  {resid:>22}  "
               f"{true:>46}  {dict(why) or '-'}")
+
+    _position_only(truth)
+
+
+def _position_only(truth, n=500):
+    problem = oc.load_problem("ur5e", measurement="position")
+    model = problem.model
+    Q, _ = sample_admissible(problem, 40, rng=5)
+    fit = oc.identify(problem, oc.simulate_measurements(problem, Q, truth, noise="tracker", rng=2), noise="tracker",
+                      method="lls")
+    targets = _workspace(problem, n, 3)
+    goal = model.fk_batch(targets)
+    kept = compensate(problem, fit.p, targets)
+    q_min, _, conv, _, _ = _solve(problem, fit.p, targets, goal, False)
+
+    def errors(Qc):
+        A = model.fk_batch(Qc, truth)
+        rot = np.degrees(np.linalg.norm(rotation_vector(A[:, :3, :3] @ np.swapaxes(goal[:, :3, :3], 1, 2)), axis=1))
+        return np.linalg.norm(A[:, :3, 3] - goal[:, :3, 3], axis=1).mean() * 1e3, rot.mean(), rot.max()
+
+    print(f"position-only ur5e, {n} workspace targets ({kept.n_failed} failed, minimal-norm converged "
+          f"{int(conv.sum())}): true error, position mean [mm], orientation mean / max [deg]")
+    for label, Qc in (("program as is", targets), ("nominal orientation kept", kept.q), ("minimal-norm position", q_min)):
+        pos, rot, worst = errors(Qc)
+        print(f"  {label:<26} {pos:>9.4f} {rot:>9.4f} / {worst:.4f}")
 
 
 if __name__ == "__main__":

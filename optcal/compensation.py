@@ -32,9 +32,10 @@ The task (what is matched)
   nominal controller would have put it, and corrected only through the identified parameters that move
   both (joint offsets, link twists); orientation errors a single reflector cannot see (``tool_rx, ry,
   rz``) are not compensated. A position-only solve with the minimal-norm correction would instead tilt
-  the tool by the correction's own angle: on ``ur5e`` (a truth of 2 mm and 0.05° on each declared
-  parameter, 500 targets inside the workspace) by 1.1° on average, 4.7° at most, where keeping the
-  nominal orientation leaves the true robot 0.014° from it (0.19° uncompensated).
+  the tool by the correction's own angle: on ``ur5e`` (a truth of 2 mm and 0.05° on each pose parameter,
+  500 targets inside the workspace; ``benchmarks/bench_compensate.py``) by 1.12° on average, 4.69° at
+  most, where keeping the nominal orientation leaves the true tool 0.087° off (0.203° uncompensated; the
+  rest is the tool's own rotation error, which one reflector cannot see).
 
 The solver
 ----------
