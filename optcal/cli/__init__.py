@@ -38,6 +38,7 @@ COMMANDS.append("report")  # optcal/cli/report.py
 COMMANDS.append("plan")  # optcal/cli/plan.py
 COMMANDS.append("validate")  # optcal/cli/validate.py
 COMMANDS.append("export-model")  # optcal/cli/export_model.py
+COMMANDS.append("compensate")  # optcal/cli/compensate.py
 
 
 INTERNAL_ERROR = 3
