@@ -14,10 +14,29 @@ The controller keeps its nominal model; every target is replaced by the joints `
   first the nominal inverse kinematics from a seed (the ``seeds`` given, else a default seed and a few
   deterministic restarts), i.e. the joints the nominal controller would use, then as for joint targets.
 
-Poses are those of the model's end-effector frame (the tool frame: the reflector for a tracker problem) in
-the problem's base frame: for a problem with a tracker frame (``ur5e``), that is the measurement (tracker)
-frame with its nominal placement, exactly the frame in which :func:`optcal.validate` measures the error
-"before" and "after".
+Poses are those of the model's end-effector frame (the tool frame: the reflector for a tracker problem).
+
+The frame of the targets
+------------------------
+``frame="base"`` (the default): the robot's own base frame, the controller's, in which a robot program's
+targets are given. For a problem with a tracker frame (``ur5e``, ``ur5_cell``: the chain starts at the
+tracker, ``B(p)`` the tracker-to-base transform), each side's own tracker-to-base transform is removed:
+``B(p_cal)⁻¹ FK_cal(q') = B(p_nom)⁻¹ FK_nom(q)``, so that where the tracker stood during the calibration
+changes nothing. ``frame="measurement"`` matches ``FK_cal(q') = FK_nom(q)`` in the tracker (measurement)
+frame with its nominal placement instead (pose targets given in that frame): the compensated robot then also
+"corrects" the tracker's placement, which is right only when the program's targets were themselves
+measured in that frame (a fixture located with the tracker). Without a tracker frame the two are the same.
+
+The gauge: which base frame is "calibrated". A tracker sees the tool in its own frame only, so the base
+frame's error parameters and the first joint's cannot all be told apart: a rotation about joint 1's axis
+(its zero offset) and a shift along it (d1) move the tool exactly as the same rotation and shift of the
+tracker-to-base transform do. Identification therefore keeps one of each pair at its nominal value (the
+identified parameter subset: ``ur5e`` identifies ``base_rz``, ``base_z`` and keeps ``theta1``, ``d1``): the
+calibrated base frame is the one in which joint 1's zero and d1 are exactly nominal. For a user: a real
+zero offset of joint 1 or a height error of the first link is attributed to the tracker's placement and
+*not* compensated in the base frame; everything the arm's other parameters and the tool explain is.
+Targets taught or measured in the cell (relative to the tracker's frame) do not have that blind spot:
+compensate them with ``frame="measurement"``.
 
 The task (what is matched)
 --------------------------
@@ -64,14 +83,19 @@ import weakref
 
 import numpy as np
 
+FRAMES = ("base", "measurement")
+"""The frames a program's targets may be given in (module docstring: the robot's base frame, or the
+tracker's measurement frame)."""
+
 from . import _checks
 from .errors import OptcalError
 from .problem import Problem
 from .results import Result
 from .rotations import quaternion_to_matrix, rotation_vector
 
-__all__ = ["CompensationResult", "compensate", "compensation_errors", "read_targets", "read_params", "STATUSES",
-           "TOL_POS", "TOL_ROT", "EXPORTERS", "export_compensation", "register_exporter"]
+__all__ = ["CompensationResult", "compensate", "compensation_errors", "measured_errors", "read_targets",
+           "read_params", "STATUSES", "FRAMES", "TOL_POS", "TOL_ROT", "EXPORTERS", "export_compensation",
+           "register_exporter"]
 
 TOL_POS = 1e-9
 """Convergence tolerance of the position [m]."""
@@ -244,10 +268,15 @@ class CompensationResult(Result):
     problem, measurement : str
     kind : {"joints", "poses"}
         What the targets were.
+    frame : {"base", "measurement"}
+        The frame of the targets and of ``intended`` (module docstring).
     task : {"pose", "position"}
         What was matched (module docstring).
     orientation : str
         What the compensation assumes about the tool's orientation, in words.
+    intended : ndarray, shape (n, 4, 4)
+        The pose each target means, in ``frame``: ``FK_nominal(q_program)`` (with the nominal
+        tracker-to-base transform removed in the base frame), or the pose target itself.
     q_program : ndarray, shape (n, d)
         The program's joints: the joint targets, or the nominal inverse kinematics of the pose targets
         (NaN where the nominal model does not reach the pose) [rad, m].
@@ -270,8 +299,10 @@ class CompensationResult(Result):
     problem: str
     measurement: str
     kind: str
+    frame: str
     task: str
     orientation: str
+    intended: np.ndarray
     q_program: np.ndarray
     q: np.ndarray
     correction: np.ndarray
@@ -315,6 +346,30 @@ def _full_vector(problem, p, what):
     return full(problem, p, what)
 
 
+def _base(problem, p):
+    """The tracker-to-base transform (4, 4) of the full parameter vector ``p`` (identity without a
+    tracker frame)."""
+    if problem.robot.base is None:
+        return np.eye(4)
+    from .model_export import model_transforms
+
+    return model_transforms(problem, p)["base"]
+
+
+def _inverse(T):
+    """Inverse of a rigid transform (4, 4)."""
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _in_frame(problem, T, p, frame):
+    """Poses ``T`` (n, 4, 4) of the model's frame (the tracker's with a tracker frame) in ``frame``: the
+    base frame removes the tracker-to-base transform of ``p``."""
+    return T if frame == "measurement" else _inverse(_base(problem, p)) @ T
+
+
 def _orientation_note(problem, task):
     if task == "position":
         return (f"position only: a {problem.n_joints}-joint arm cannot set its orientation independently; the joint "
@@ -326,7 +381,7 @@ def _orientation_note(problem, task):
     return "full pose compensated (position and orientation)"
 
 
-def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None, p_nominal=None,
+def compensate(problem: Problem, p_calibrated, targets, *, kind=None, frame="base", seeds=None, p_nominal=None,
                max_correction_deg=10.0, max_correction_mm=10.0, labels=None, max_iter=MAX_ITER):
     """Compensate a robot program's targets for the calibrated model (module docstring).
 
@@ -336,10 +391,13 @@ def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None
     p_calibrated : array-like, shape (n_all,), or IdentificationResult
         The calibrated full parameter vector.
     targets : array-like
-        Joint targets, shape (n, d) [rad, m], inside the joint limits; or pose targets in the base frame,
+        Joint targets, shape (n, d) [rad, m], inside the joint limits; or pose targets in ``frame``,
         shape (n, 7) ``x, y, z [m], qw, qx, qy, qz`` (unit quaternion) or (n, 4, 4) transforms.
     kind : {"joints", "poses"}, optional
         What ``targets`` holds (default: from its shape; needed for a 7-joint robot's (n, 7) array).
+    frame : {"base", "measurement"}
+        Where the targets' poses are matched (module docstring): the robot's base frame (default: each
+        model's own tracker-to-base transform removed) or the tracker's measurement frame.
     seeds : array-like, shape (d,) or (n, d), optional
         Pose targets: the configuration(s) the nominal inverse kinematics starts from (the program's
         branch). Default: the middle of the joint ranges, nudged off its singularities, then up to
@@ -371,6 +429,7 @@ def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None
     model = problem.model
     p_cal = _full_vector(problem, p_calibrated, "the calibrated parameters")
     p_nom = model.nominal if p_nominal is None else _full_vector(problem, p_nominal, "the nominal parameters")
+    frame = _checks.choice(frame, FRAMES, "frame")
     max_dq_rad = math.radians(_checks.positive(max_correction_deg, "max_correction_deg"))
     max_dq_m = _checks.positive(max_correction_mm, "max_correction_mm") * 1e-3
     max_iter = _checks.whole(max_iter, "max_iter", minimum=1, maximum=10_000)
@@ -388,15 +447,18 @@ def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None
         Q = problem.check_configurations(X, what="target")
         if len(Q) == 0:
             raise OptcalError("no targets")
-        goal = model.fk_batch(Q, p_nom)
+        intended = _in_frame(problem, model.fk_batch(Q, p_nom), p_nom, frame)
         status = np.array(["ok"] * len(Q), dtype=object)
         reasons = [""] * len(Q)
     else:
         kind = "poses"
-        goal = _targets_as_transforms(X)
-        if len(goal) == 0:
+        intended = _targets_as_transforms(X)
+        if len(intended) == 0:
             raise OptcalError("no targets")
-        Q, status, reasons = _nominal_ik(problem, p_nom, goal, seeds, pose, max_iter)
+        goal_nom = intended if frame == "measurement" else _base(problem, p_nom) @ intended
+        Q, status, reasons = _nominal_ik(problem, p_nom, goal_nom, seeds, pose, max_iter)
+    # what the calibrated model must reach, in its own tracker frame
+    goal = intended if frame == "measurement" else _base(problem, p_cal) @ intended
     n = len(goal)
     labels = [f"target {k}" for k in range(1, n + 1)] if labels is None else [str(s) for s in labels]
     if len(labels) != n:
@@ -452,8 +514,8 @@ def compensate(problem: Problem, p_calibrated, targets, *, kind=None, seeds=None
     res_rot = np.linalg.norm(e[:, 3:], axis=1) if pose else np.full(n, np.nan)
     result = CompensationResult(
         success=not failed.any(), status=-3 if failed.any() else 0, nit=nit, message="", problem=problem.name,
-        measurement=problem.measurement, kind=kind, task=task, orientation=_orientation_note(problem, task),
-        q_program=Q, q=q, correction=dq, residual_pos=res_pos, residual_rot=res_rot,
+        measurement=problem.measurement, kind=kind, frame=frame, task=task,
+        orientation=_orientation_note(problem, task), intended=intended, q_program=Q, q=q, correction=dq, residual_pos=res_pos, residual_rot=res_rot,
         target_status=[str(s) for s in status], reasons=list(reasons), labels=labels)
     if failed.any():
         result.message = result.failure_line()
@@ -551,40 +613,108 @@ def _nominal_ik(problem, p_nom, goal, seeds, pose, max_iter):
 
 # --- validation in simulation ------------------------------------------------------------------------
 
-def compensation_errors(problem: Problem, result: CompensationResult, p_calibrated, truth, *, p_nominal=None):
+def compensation_errors(problem: Problem, result: CompensationResult, p_calibrated, truth):
     """The true robot's error at the program's targets, uncompensated and compensated (simulation).
 
-    For every compensated target: the intended pose (``FK_nominal(q_program)``, i.e. the pose target),
-    the true robot's pose at the program's joints (``uncompensated``) and at the compensated joints
+    For every compensated target, in the result's frame (:attr:`CompensationResult.frame`; in the base
+    frame the *true* tracker-to-base transform is removed from the true robot's pose, the calibrated one
+    from the calibrated model's): the intended pose (:attr:`CompensationResult.intended`), the true
+    robot's pose at the program's joints (``uncompensated``) and at the compensated joints
     (``compensated``), and the calibrated model's own error there (``model``: true against calibrated at
     the compensated joints, the after-calibration model error that compensation cannot beat).
 
     Returns
     -------
     dict
-        ``n`` and, for each of ``uncompensated``, ``compensated``, ``model``: ``position_mm`` and (pose
-        task) ``rotation_deg``, each :func:`optcal.validation.error_summary` (mean, rms, p95, max), and the
+        ``n``, ``frame`` and, for each of ``uncompensated``, ``compensated``, ``model``: ``position_mm`` and
+        ``rotation_deg``, each :func:`optcal.validation.error_summary` (mean, rms, p95, max), and the
         per-target position errors ``*_position_mm`` arrays (NaN-free, compensated targets only).
     """
-    from .validation import error_summary
-
     model = problem.model
     p_cal = _full_vector(problem, p_calibrated, "the calibrated parameters")
     p_true = _full_vector(problem, truth, "the true parameters")
-    p_nom = model.nominal if p_nominal is None else _full_vector(problem, p_nominal, "the nominal parameters")
     ok = result.ok
     if not ok.any():
         raise OptcalError("no compensated target to validate")
     Q0, Q1 = result.q_program[ok], result.q[ok]
-    goal = model.fk_batch(Q0, p_nom)
-    T0, T1 = model.fk_batch(Q0, p_true), model.fk_batch(Q1, p_true)
-    Tc = model.fk_batch(Q1, p_cal)
-    out = {"n": int(ok.sum()), "frame": "the problem's base frame (the measurement frame with a tracker)"}
+    goal = result.intended[ok]
+    frame = result.frame
+    T0 = _in_frame(problem, model.fk_batch(Q0, p_true), p_true, frame)
+    T1 = _in_frame(problem, model.fk_batch(Q1, p_true), p_true, frame)
+    Tc = _in_frame(problem, model.fk_batch(Q1, p_cal), p_cal, frame)
+    out = {"n": int(ok.sum()), "frame": _frame_words(problem, frame)}
     for name, A, B in (("uncompensated", T0, goal), ("compensated", T1, goal), ("model", T1, Tc)):
-        pos = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1) * 1e3
-        rot = np.degrees(np.linalg.norm(rotation_vector(A[:, :3, :3] @ np.swapaxes(B[:, :3, :3], 1, 2)), axis=1))
-        out[name] = {"position_mm": error_summary(pos), "rotation_deg": error_summary(rot)}
-        out[f"{name}_position_mm"] = pos
+        _summarise(out, name, A[:, :3, 3], B, rotation=A[:, :3, :3])
+    return out
+
+
+def _frame_words(problem, frame):
+    if problem.robot.base is None:
+        return "the robot's base frame (the problem has no tracker frame)"
+    if frame == "base":
+        return "the robot's base frame (each model's tracker-to-base transform removed)"
+    return "the tracker's measurement frame (nominal placement)"
+
+
+def _summarise(out, name, pos, goal, rotation=None):
+    """``out[name]`` = error summaries of positions (n, 3) [m] (and rotations) against ``goal`` (n, 4, 4)."""
+    from .validation import error_summary
+
+    e_pos = np.linalg.norm(pos - goal[:, :3, 3], axis=1) * 1e3
+    out[name] = {"position_mm": error_summary(e_pos)}
+    if rotation is not None:
+        rv = rotation_vector(rotation @ np.swapaxes(goal[:, :3, :3], 1, 2))
+        out[name]["rotation_deg"] = error_summary(np.degrees(np.linalg.norm(rv, axis=1)))
+    out[f"{name}_position_mm"] = e_pos
+
+
+MATCH_DEG = 0.01
+"""A measured row's joints must lie within this [deg] (or 1e-4 of it in m for a prismatic joint) of the
+program's: the rows are the program's targets, in order."""
+
+
+def measured_errors(problem: Problem, result: CompensationResult, p_calibrated, compensated=None, program=None):
+    """The robot's measured error at the program's targets, with real measurements (module docstring).
+
+    The user runs the compensated program (and, to compare, the original one) on the robot and measures
+    the reached poses with the instrument: :class:`optcal.measurements.Measurements` (``optcal measure``'s
+    CSV), one row per target, in the program's order, each row's joints those of the program run (the
+    compensated joints, resp. the program's, within :data:`MATCH_DEG`). Only the compensated targets are
+    compared. The measurements are in the tracker's frame; in the base frame they are taken into the
+    robot's base frame through the *calibrated* tracker-to-base transform (the only estimate of it), in the
+    measurement frame they are compared as they are. Orientation is compared when the measurements have it.
+
+    Returns
+    -------
+    dict
+        ``n``, ``frame`` and ``compensated`` and/or ``uncompensated``: ``position_mm`` (and
+        ``rotation_deg``), each :func:`optcal.validation.error_summary`, plus ``*_position_mm`` arrays.
+    """
+    if compensated is None and program is None:
+        raise OptcalError("give the measurements of the compensated program, of the original one, or both")
+    p_cal = _full_vector(problem, p_calibrated, "the calibrated parameters")
+    ok = result.ok
+    if not ok.any():
+        raise OptcalError("no compensated target to compare")
+    out = {"n": int(ok.sum()), "frame": _frame_words(problem, result.frame)}
+    B_inv = _inverse(_base(problem, p_cal)) if result.frame == "base" else np.eye(4)
+    for name, meas, Q, what in (("compensated", compensated, result.q, "the compensated program's"),
+                                ("uncompensated", program, result.q_program, "the original program's")):
+        if meas is None:
+            continue
+        if len(meas) != result.n:
+            raise OptcalError(f"{len(meas)} measured rows for {what} {result.n} targets: one row per target, in "
+                              "order")
+        prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
+        tol = np.where(prismatic, 1e-4 * MATCH_DEG, math.radians(MATCH_DEG))
+        far = np.any(np.abs(meas.q[ok] - Q[ok]) > tol, axis=1)
+        if far.any():
+            k = int(np.flatnonzero(ok)[int(np.flatnonzero(far)[0])])
+            raise OptcalError(f"measured row {k + 1}: its joints are not {what} {result.labels[k]} (more than "
+                              f"{MATCH_DEG:g}° apart): measure the program's targets in order")
+        pos = meas.position[ok] @ B_inv[:3, :3].T + B_inv[:3, 3]
+        rot = None if meas.rotation is None else B_inv[:3, :3] @ meas.rotation[ok]
+        _summarise(out, name, pos, result.intended[ok], rotation=rot)
     return out
 
 
@@ -593,10 +723,11 @@ def compensation_errors(problem: Problem, result: CompensationResult, p_calibrat
 def read_params(path, problem: Problem):
     """The calibrated full parameter vector from params.json (:func:`optcal.io.read_parameter_file`),
     refused when it identifies parameters the problem does not declare (another measurement model) or when
-    its ``nominal`` values are not the problem's: parameters identified on another model."""
+    its ``nominal`` values are not the problem's: parameters identified on another model; a file must name
+    its problem (``"problem"``)."""
     from .io import read_json, read_parameter_file
 
-    p = read_parameter_file(path, problem, what="params")
+    p = read_parameter_file(path, problem, what="params", require_problem=True)
     data = read_json(path, "params")
     given = data.get("parameters") if isinstance(data, dict) else None
     extra = [name for name in (given or {}) if name not in problem.parameters]
@@ -662,11 +793,13 @@ def read_targets(path, problem: Problem):
 
 def compensation_csv(problem, result, **_):
     """CSV: ``target, status``, compensated joints (``q1_deg, …``), corrections (``dq1_deg, …``; ``_mm`` for a
-    prismatic joint), ``residual_mm``, ``residual_deg``, ``reason``. Failed targets have empty joints."""
-    from .io import _fmt, _joints_to_columns, joint_columns
+    prismatic joint), ``residual_mm``, ``residual_deg``, ``reason``. Failed targets have empty joints. The file
+    is a configuration CSV too (:func:`optcal.io.read_configurations` skips the extra columns): ``optcal plan
+    --design compensated.csv``."""
+    from .io import _fmt, _joints_to_columns, compensated_columns, joint_columns
 
     cols = joint_columns(problem)
-    dcols = [("d" + c[:-2] + "mm") if c.endswith("_m") else "d" + c for c in cols]
+    dcols = list(compensated_columns(problem)[2:2 + len(cols)])
     prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
     head = ["target", "status"] + cols + dcols + ["residual_mm", "residual_deg", "reason"]
     lines = [",".join(head)]
@@ -681,14 +814,15 @@ def compensation_csv(problem, result, **_):
     return "\n".join(lines) + "\n"
 
 
-def compensation_dict(problem, result, truth_errors=None):
+def compensation_dict(problem, result, truth_errors=None, measured=None):
     """The JSON document: problem, task, orientation assumption, per-target joints (deg), corrections,
     residuals, statuses, and with a truth the validation errors."""
     from . import __version__
     from .io import _joints_to_columns
 
     deg = lambda a: [None if not np.isfinite(v) else float(v) for v in _joints_to_columns(problem, a)]  # noqa: E731
-    data = {"problem": problem.name, "measurement": result.measurement, "kind": result.kind, "task": result.task,
+    data = {"problem": problem.name, "measurement": result.measurement, "kind": result.kind, "frame": result.frame,
+            "task": result.task,
             "orientation": result.orientation, "n": result.n, "n_failed": result.n_failed,
             "success": result.success, "message": result.message, "joint_names": list(problem.joint_names),
             "units": "joints in degrees (metres for prismatic joints); residual_pos_m [m], residual_rot_rad [rad]",
@@ -702,6 +836,8 @@ def compensation_dict(problem, result, truth_errors=None):
             "optcal_version": __version__}
     if truth_errors is not None:
         data["validation"] = {k: v for k, v in truth_errors.items() if not k.endswith("_position_mm")}
+    if measured is not None:
+        data["measured"] = {k: v for k, v in measured.items() if not k.endswith("_position_mm")}
     return data
 
 
@@ -709,10 +845,10 @@ def _number(value):
     return None if math.isnan(value) else float(value)
 
 
-def compensation_json(problem, result, truth_errors=None, **_):
+def compensation_json(problem, result, truth_errors=None, measured=None, **_):
     from .io import to_json
 
-    return to_json(compensation_dict(problem, result, truth_errors))
+    return to_json(compensation_dict(problem, result, truth_errors, measured))
 
 
 MOVEL_DEFAULTS = {"speed": 0.05, "acceleration": 0.5}

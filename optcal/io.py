@@ -217,9 +217,10 @@ def read_configurations(path, problem: Problem):
 
     CSV: a header row naming the joints (:func:`joint_columns`: ``q1_deg, q2_deg, …`` in degrees, ``qj_m``
     in metres for a prismatic joint), in any order, then one configuration per row; the ``step`` and
-    ``design_row`` columns of a measurement plan (``optcal plan --format csv``) are allowed and skipped. Missing, unknown or
-    duplicate columns, empty, non-numeric or non-finite cells and joint values outside the limits are
-    errors naming the line and column. JSON (suffix ``.json``): a design file with ``configurations_deg``.
+    ``design_row`` columns of a measurement plan (``optcal plan --format csv``) and the extra columns of a
+    compensated program (``optcal compensate``: :func:`compensated_columns`) are allowed and skipped.
+    Missing, unknown or duplicate columns, empty, non-numeric or non-finite cells and joint values outside
+    the limits are errors naming the line and column. JSON (suffix ``.json``): a design file with ``configurations_deg``.
     """
     path = Path(path)
     if path.suffix.lower() == ".json":
@@ -227,17 +228,27 @@ def read_configurations(path, problem: Problem):
 
         return read_design(path, problem).Q
     columns = joint_columns(problem)
-    values, _ = read_csv_table(path, columns, optional=("step", "design_row"), what="configuration",
-                               hints=_unit_hints(problem))
+    values, _ = read_csv_table(path, columns, optional=("step", "design_row") + compensated_columns(problem),
+                               what="configuration", hints=_unit_hints(problem))
     return problem.check_configurations(_joints_from_columns(problem, values), what=f"{path}: configuration")
 
 
-def read_parameter_file(path, problem: Problem, *, what="parameter"):
+def compensated_columns(problem: Problem):
+    """The columns of a compensated-program CSV besides the joints (``optcal compensate``): ``target``,
+    ``status``, the corrections ``dq1_deg, …`` (``dqj_mm`` for a prismatic joint), ``residual_mm``,
+    ``residual_deg``, ``reason``."""
+    dq = tuple("d" + c[:-2] + "mm" if c.endswith("_m") else "d" + c for c in joint_columns(problem))
+    return ("target", "status") + dq + ("residual_mm", "residual_deg", "reason")
+
+
+def read_parameter_file(path, problem: Problem, *, what="parameter", require_problem=False):
     """The full parameter vector (shape (n_all,), SI) from a JSON file with ``parameters`` {name: value}.
 
     Written by ``optcal identify --out`` (params.json) and ``optcal measure --truth-out`` (truth.json).
     All parameters or only some may be given: the others keep their nominal values. Unknown names,
-    non-finite values, ``"success": false`` and a ``"problem"`` other than ``problem.name`` are errors.
+    non-finite values, ``"success": false`` and a ``"problem"`` other than ``problem.name`` are errors;
+    with ``require_problem`` (export-model, compensate: a robot gets these numbers) so is a file without
+    ``"problem"`` (another robot's names may all exist in this one: panda's all exist in ur5e).
     """
     path = Path(path)
     data = read_json(path, what)
@@ -259,6 +270,9 @@ def read_parameter_file(path, problem: Problem, *, what="parameter"):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise OptcalError(f"{path}: parameter {name!r} must be a finite number, got {_clip(repr(value), 40)}")
         p[names.index(name)] = _checks.finite(value, f"{path}: parameter {name!r}")
+    if require_problem and not isinstance(data.get("problem"), str):
+        raise OptcalError(f"{path}: the file does not name its problem (no \"problem\" key): refusing parameters that "
+                          f"may be another robot's; add \"problem\": \"{problem.name}\" if they are this one's")
     return p
 
 

@@ -546,8 +546,8 @@ def export_model(problem, params, format="urdf", out=None, *, hash=None):
     problem : Problem or str
         The problem (or a spec for :func:`optcal.load_problem`).
     params : path or array-like
-        A parameter file (``optcal identify --out``, ``{"parameters": {name: value}}``, SI, all or some
-        parameters) or the full parameter vector, shape (n_all,).
+        A parameter file (``optcal identify --out``, ``{"problem": name, "parameters": {name: value}}``, SI,
+        all or some parameters; the ``problem`` key is required) or the full parameter vector, shape (n_all,).
     format : {"urdf", "ur-yaml", "json"}
     out : path, optional
         Where to write (all or nothing, :func:`optcal.io.write_outputs`); None: only return the text.
@@ -572,7 +572,7 @@ def export_model(problem, params, format="urdf", out=None, *, hash=None):
 
         check_output(out, "model")
     if isinstance(params, (str, Path)):
-        p = read_parameter_file(params, problem, what="params")
+        p = read_parameter_file(params, problem, what="params", require_problem=True)
     else:
         p = _full_vector(problem, params)
     tf = model_transforms(problem, p)

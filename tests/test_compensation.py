@@ -14,6 +14,7 @@ from optcal.io import write_configurations_csv, write_json
 from optcal.measurements import true_parameters, write_truth
 from optcal.validation import sample_admissible
 
+from reference import _frame as ref_frame
 from reference import fk as ref_fk
 from reference import rpy, trans
 
@@ -24,6 +25,27 @@ def run(capsys, *argv):
     code = main(list(argv))
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def ref_tracker(robot, p):
+    """The tracker-to-base transform of ``p`` by the numpy reference (identity without a tracker frame)."""
+    if robot.base is None:
+        return np.eye(4)
+    v = dict(zip(robot.parameter_names, p))
+    return ref_frame(robot.base, [v[f"base_{k}"] for k in ("x", "y", "z", "rx", "ry", "rz")])
+
+
+def ref_fk_base(robot, q, p):
+    """The numpy FK in the robot's base frame: the tracker-to-base transform of ``p`` removed."""
+    return np.linalg.inv(ref_tracker(robot, p)) @ ref_fk(robot, q, p)
+
+
+def _base_poses(problem, Q):
+    """Nominal tool poses at ``Q`` in the robot's base frame, as (n, 7) x, y, z, qw, qx, qy, qz."""
+    from optcal.rotations import matrix_to_quaternion
+
+    T = np.array([ref_fk_base(problem.robot, q, problem.model.nominal) for q in Q])
+    return np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
 
 
 def _skew_angle(Ra, Rb):
@@ -84,14 +106,17 @@ def _joint_jacobian_fd(problem, q, h=1e-6):
     return np.array(cols).T
 
 
-def test_joint_targets_reach_the_nominal_pose_numpy_fk(ur5e, calibrated):
-    """FK_calibrated(q') = FK_nominal(q) to 1e-9 m and 1e-9 rad, by an independent numpy FK."""
+@pytest.mark.parametrize("frame", ["base", "measurement"])
+def test_joint_targets_reach_the_nominal_pose_numpy_fk(ur5e, calibrated, frame):
+    """FK_calibrated(q') = FK_nominal(q) to 1e-9 m and 1e-9 rad, by an independent numpy FK: in the robot's
+    base frame (each side's tracker-to-base transform removed) or in the tracker's frame."""
     Q = _well_inside(ur5e, 25, rng=11)
-    res = compensate(ur5e, calibrated.p, Q)
-    assert res.success and res.n_failed == 0, res.message
+    res = compensate(ur5e, calibrated.p, Q, frame=frame)
+    assert res.success and res.n_failed == 0 and res.frame == frame, res.message
     p_nom = ur5e.model.nominal
+    fk = ref_fk_base if frame == "base" else ref_fk
     for q, qc in zip(Q, res.q):
-        A, B = ref_fk(ur5e.robot, qc, calibrated.p), ref_fk(ur5e.robot, q, p_nom)
+        A, B = fk(ur5e.robot, qc, calibrated.p), fk(ur5e.robot, q, p_nom)
         assert np.linalg.norm(A[:3, 3] - B[:3, 3]) <= TOL + 1e-12
         assert _skew_angle(A[:3, :3], B[:3, :3]) <= TOL + 1e-12
     np.testing.assert_allclose(res.correction, res.q - Q, atol=0)
@@ -170,13 +195,17 @@ def test_pose_targets_use_the_nominal_inverse_kinematics(ur5e, calibrated):
     from optcal.rotations import matrix_to_quaternion
 
     Q = _well_inside(ur5e, 10, rng=13)
-    T = ur5e.model.fk_batch(Q)
-    X = np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
-    res = compensate(ur5e, calibrated.p, X, seeds=Q + 0.05)
-    assert res.success and res.kind == "poses"
+    res = compensate(ur5e, calibrated.p, _base_poses(ur5e, Q), seeds=Q + 0.05)  # base frame (the default)
+    assert res.success and res.kind == "poses" and res.frame == "base"
     np.testing.assert_allclose(res.q_program, Q, atol=1e-8)
     joint = compensate(ur5e, calibrated.p, Q)
     np.testing.assert_allclose(res.q, joint.q, atol=1e-8)
+    # in the tracker's frame: the poses FK_nominal(Q) there
+    T = ur5e.model.fk_batch(Q)
+    X = np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
+    meas = compensate(ur5e, calibrated.p, X, seeds=Q + 0.05, frame="measurement")
+    np.testing.assert_allclose(meas.q_program, Q, atol=1e-8)
+    np.testing.assert_allclose(meas.q, compensate(ur5e, calibrated.p, Q, frame="measurement").q, atol=1e-8)
 
 
 def test_an_unreachable_pose_is_named(ur5e, calibrated):
@@ -203,7 +232,7 @@ def test_position_only_calibration_keeps_the_nominal_orientation(truth):
     res = compensate(problem, fit.p, targets)
     assert res.success and res.task == "pose" and "nominal orientation kept" in res.orientation
     for q, qc in zip(targets, res.q):
-        A, B = ref_fk(problem.robot, qc, fit.p), ref_fk(problem.robot, q, problem.model.nominal)
+        A, B = ref_fk_base(problem.robot, qc, fit.p), ref_fk_base(problem.robot, q, problem.model.nominal)
         assert np.linalg.norm(A[:3, 3] - B[:3, 3]) <= TOL + 1e-12
         assert _skew_angle(A[:3, :3], B[:3, :3]) <= TOL + 1e-12
     err = compensation_errors(problem, res, fit.p, p_true)
@@ -222,7 +251,7 @@ def test_position_only_nominal_orientation_beats_minimal_norm(truth):
                       method="lls")
     targets = _well_inside(problem, 20, rng=17)
     goal = problem.model.fk_batch(targets)
-    kept = compensate(problem, fit.p, targets)
+    kept = compensate(problem, fit.p, targets, frame="measurement")  # goal: the tracker-frame poses
     q_min, _, conv, _, _ = _solve(problem, fit.p, targets, goal, False)
     assert kept.success and conv.all()
 
@@ -251,9 +280,10 @@ def test_a_singular_target_is_named(ur5e, calibrated):
 
 
 def test_ur5e_truth_compensated_error_is_the_calibrated_model_error(ur5e, truth, calibrated):
-    """Simulation: uncompensated ≈ before calibration, compensated within 5 % of the after-calibration error."""
+    """Simulation, in the tracker's frame (where oc.validate measures): uncompensated ≈ before calibration,
+    compensated within 5 % of the after-calibration error."""
     Q = _well_inside(ur5e, 50, rng=15)
-    res = compensate(ur5e, calibrated.p, Q)
+    res = compensate(ur5e, calibrated.p, Q, frame="measurement")
     assert res.success
     val = oc.validate(ur5e, calibrated.p, truth=truth, q=Q)  # before / after calibration at the program's joints
     # the true robot's position at the compensated joints, by the numpy FK, against the intended position
@@ -295,8 +325,8 @@ def test_cli_csv_json_and_truth(capsys, files, ur5e, calibrated):
     qc = np.radians(vals[:, :6])
     np.testing.assert_allclose(np.radians(vals[:, 6:]), qc - Q, atol=1e-10)
     assert head[-3:] == ["residual_mm", "residual_deg", "reason"]
-    for q, c in zip(Q, qc):  # the file's joints (rounded to 1e-9 deg) still reach the nominal pose
-        A, B = ref_fk(ur5e.robot, c, calibrated.p), ref_fk(ur5e.robot, q, ur5e.model.nominal)
+    for q, c in zip(Q, qc):  # the file's joints (rounded to 1e-9 deg) still reach the nominal pose (base frame)
+        A, B = ref_fk_base(ur5e.robot, c, calibrated.p), ref_fk_base(ur5e.robot, q, ur5e.model.nominal)
         assert np.linalg.norm(A[:3, 3] - B[:3, 3]) < 1e-9
     code, out, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
                          str(d / "program.csv"), "--out", str(d / "c.json"), "--truth", str(d / "truth.json"), "--json")
@@ -382,7 +412,7 @@ def test_seven_joint_arm_needs_kind_and_takes_a_small_correction():
     res = compensate(problem, p_cal, Q, kind="joints")
     assert res.success and res.task == "pose"
     for q, qc in zip(Q, res.q):
-        A, B = ref_fk(problem.robot, qc, p_cal), ref_fk(problem.robot, q, problem.model.nominal)
+        A, B = ref_fk_base(problem.robot, qc, p_cal), ref_fk_base(problem.robot, q, problem.model.nominal)
         assert np.linalg.norm(A[:3, 3] - B[:3, 3]) <= TOL + 1e-12
         assert _skew_angle(A[:3, :3], B[:3, :3]) <= TOL + 1e-12
     assert np.abs(res.correction).max() < math.radians(5)
@@ -407,8 +437,7 @@ def test_cli_pose_targets_with_seed_columns_and_seed_config(capsys, tmp_path, fi
     from optcal.rotations import matrix_to_quaternion
 
     d, Q = files
-    T = ur5e.model.fk_batch(Q)
-    X = np.hstack([T[:, :3, 3], matrix_to_quaternion(T[:, :3, :3])])
+    X = _base_poses(ur5e, Q)
     seeds = np.degrees(Q) + 1.0
     head = "x,y,z,qw,qx,qy,qz," + ",".join(f"q{j}_deg" for j in range(1, 7))
     rows = [",".join(repr(float(v)) for v in np.r_[x, s]) for x, s in zip(X, seeds)]

@@ -6,6 +6,12 @@ If any target cannot be compensated (unreachable, singular, outside the joint li
 program with a point silently missing or wrong is worse than none. ``--allow-failures`` writes the file
 anyway (CSV and JSON only: failed targets keep their row, with the status and reason and empty joints) and
 exits 0 with a warning line.
+
+``--frame base`` (the default) takes the targets in the robot's base frame (the controller's; each model's
+tracker-to-base transform removed), ``--frame measurement`` in the tracker's frame
+(:mod:`optcal.compensation`). ``--truth`` checks in simulation; ``--measurements reached.csv`` (and
+``--measurements-before``) with real data: the compensated (original) program run on the robot and measured
+with the instrument, in ``optcal measure``'s CSV format, one row per target in order.
 """
 
 from __future__ import annotations
@@ -31,6 +37,10 @@ def register(sub):
                    help="the program's targets: a configuration CSV (q1_deg, ...: the joints the nominal controller "
                         "uses) or a design JSON; or a pose CSV with columns x,y,z [m],qw,qx,qy,qz (base frame; "
                         "optional q1_deg, ... columns are the seeds of the inverse kinematics)")
+    p.add_argument("--frame", choices=["base", "measurement"], default="base",
+                   help="the frame of the targets: the robot's base frame (default; the controller's: where the tracker "
+                        "stood changes nothing) or the tracker's measurement frame (the tracker's placement is "
+                        "corrected too)")
     p.add_argument("--out", required=True, metavar="FILE", help="write the compensated targets here (atomically)")
     p.add_argument("--format", metavar="csv|json|urscript",
                    help="output format (default from the --out suffix: .csv, .json, .script)")
@@ -53,6 +63,11 @@ def register(sub):
     p.add_argument("--truth", metavar="truth.json",
                    help="in simulation: the true parameters (optcal measure --truth-out): print the true robot's error "
                         "at the targets, uncompensated and compensated, beside the calibrated model's own error")
+    p.add_argument("--measurements", metavar="reached.csv",
+                   help="real data: the compensated program run on the robot and measured (optcal measure's CSV, one row "
+                        "per target, in order): print its error against the intended poses")
+    p.add_argument("--measurements-before", metavar="program.csv",
+                   help="likewise for the original (uncompensated) program, printed beside it")
     add_json_argument(p)
     p.set_defaults(func=run)
 
@@ -79,10 +94,10 @@ def _seed(text, problem):
 
 
 def run(args):
-    from ..compensation import (compensate, compensation_dict, compensation_errors, export_compensation, read_params,
-                                read_targets)
+    from ..compensation import (compensate, compensation_dict, compensation_errors, export_compensation,
+                                measured_errors, read_params, read_targets)
     from ..io import to_json, write_outputs
-    from ..measurements import read_truth
+    from ..measurements import read_measurements, read_truth
 
     fmt = _format(args)
     if fmt != "urscript" and (args.move != "movej" or args.speed is not None or args.acceleration is not None):
@@ -93,6 +108,8 @@ def run(args):
     problem = problem_from_args(args)
     p_cal = read_params(args.params, problem)
     p_true = read_truth(args.truth, problem) if args.truth else None
+    reached = read_measurements(args.measurements, problem) if args.measurements else None
+    before = read_measurements(args.measurements_before, problem) if args.measurements_before else None
     kind, targets, seeds, labels = read_targets(args.targets, problem)
     if args.seed_config is not None:
         if kind != "poses":
@@ -100,11 +117,14 @@ def run(args):
         if seeds is not None:
             raise OptcalError(f"{args.targets} has seed columns already; drop --seed-config or the columns")
         seeds = problem.check_configurations(_seed(args.seed_config, problem)[None], what="--seed-config")[0]
-    result = compensate(problem, p_cal, targets, kind=kind, seeds=seeds, labels=labels,
+    result = compensate(problem, p_cal, targets, kind=kind, frame=args.frame, seeds=seeds, labels=labels,
                         max_correction_deg=args.max_correction)
     if result.n_failed and not args.allow_failures:
         raise OptcalError(f"{result.failure_line()}; nothing written (--allow-failures writes the others)")
     errors = compensation_errors(problem, result, p_cal, p_true) if p_true is not None else None
+    measured = None
+    if reached is not None or before is not None:
+        measured = measured_errors(problem, result, p_cal, compensated=reached, program=before)
     options = {}
     if fmt == "urscript":
         options = {"move": args.move}
@@ -114,18 +134,18 @@ def run(args):
         else:
             options["speed"], options["acceleration"] = args.speed, args.acceleration
     elif fmt == "json":
-        options = {"truth_errors": errors}
+        options = {"truth_errors": errors, "measured": measured}
     write_outputs({args.out: export_compensation(problem, result, fmt, **options)})  # all or nothing
     if result.n_failed:
         _say(f"optcal compensate: warning: {result.failure_line()}")
     if args.json:
-        sys.stdout.write(to_json(compensation_dict(problem, result, errors)))
+        sys.stdout.write(to_json(compensation_dict(problem, result, errors, measured)))
         return 0
-    sys.stdout.write(summary(problem, result, errors, args, fmt) + "\n")
+    sys.stdout.write(summary(problem, result, errors, args, fmt, measured) + "\n")
     return 0
 
 
-def summary(problem, result, errors, args, fmt):
+def summary(problem, result, errors, args, fmt, measured=None):
     """The compensation in words: targets, largest correction and residual, the truth check."""
     import numpy as np
 
@@ -144,15 +164,28 @@ def summary(problem, result, errors, args, fmt):
             res += f", {result.residual_rot[ok].max():.2g} rad"
         lines.append(res)
     if errors is not None:
-        lines += ["", f"true robot's error at the {errors['n']} compensated targets (truth: {args.truth}):",
-                  f"{'':<34}{'mean':>10}{'RMS':>10}{'max':>10}   [mm]"
-                  + ("    mean / max [deg]" if result.task == "pose" else "")]
-        for key, label in (("uncompensated", "uncompensated (program as is)"), ("compensated", "compensated"),
-                           ("model", "calibrated model vs true")):
-            s, r = errors[key]["position_mm"], errors[key]["rotation_deg"]
-            row = f"{label:<34}{s['mean']:>10.4g}{s['rms']:>10.4g}{s['max']:>10.4g}"
-            if result.task == "pose":
-                row += f"        {r['mean']:.3g} / {r['max']:.3g}"
-            lines.append(row)
+        lines += ["", f"true robot's error at the {errors['n']} compensated targets (truth: {args.truth}), in "
+                      f"{errors['frame']}:"]
+        lines += _table(errors, (("uncompensated", "uncompensated (program as is)"), ("compensated", "compensated"),
+                                 ("model", "calibrated model vs true")), result.task == "pose")
+    if measured is not None:
+        lines += ["", f"measured error at the {measured['n']} compensated targets, in {measured['frame']}:"]
+        lines += _table(measured, (("uncompensated", f"original program ({args.measurements_before})"),
+                                   ("compensated", f"compensated ({args.measurements})")),
+                        any("rotation_deg" in measured.get(k, {}) for k in ("compensated", "uncompensated")))
     lines.append(f"wrote {args.out} ({fmt})")
     return "\n".join(lines)
+
+
+def _table(errors, rows, rotation):
+    """Rows of mean / RMS / max position errors [mm] (and mean / max rotation errors [deg])."""
+    lines = [f"{'':<34}{'mean':>10}{'RMS':>10}{'max':>10}   [mm]" + ("    mean / max [deg]" if rotation else "")]
+    for key, label in rows:
+        if key not in errors:
+            continue
+        s, r = errors[key]["position_mm"], errors[key].get("rotation_deg")
+        row = f"{label:<34}{s['mean']:>10.4g}{s['rms']:>10.4g}{s['max']:>10.4g}"
+        if rotation and r is not None:
+            row += f"        {r['mean']:.3g} / {r['max']:.3g}"
+        lines.append(row)
+    return lines
