@@ -248,7 +248,7 @@ def read_parameter_file(path, problem: Problem, *, what="parameter", require_pro
     All parameters or only some may be given: the others keep their nominal values. Unknown names,
     non-finite values, ``"success": false`` and a ``"problem"`` other than ``problem.name`` are errors;
     with ``require_problem`` (export-model, compensate: a robot gets these numbers) so is a file without
-    ``"problem"`` (another robot's names may all exist in this one: panda's all exist in ur5e).
+    ``"problem"`` (another robot's names may exist in this one: all but two of panda's identified ones do in ur5e).
     """
     path = Path(path)
     data = read_json(path, what)

@@ -462,3 +462,161 @@ def test_cli_pose_targets_with_seed_columns_and_seed_config(capsys, tmp_path, fi
                                j["targets"][0]["q_deg"], atol=1e-7)
     _exit2_nothing_written(capsys, tmp_path, [*argv, "--targets", str(d / "program.csv"), f"--seed-config={seed}"],
                            "--seed-config goes with pose targets")
+
+
+# --- the frame of the targets, validation with measurements, read-back, params naming their problem ---------
+
+def _with_only(problem, p_err, names):
+    """The nominal vector with the entries of ``p_err`` whose names start with one of ``names``."""
+    p = problem.model.nominal.copy()
+    for i, n in enumerate(problem.robot.parameter_names):
+        if n.startswith(names):
+            p[i] = p_err[i]
+    return p
+
+
+def test_tracker_placement_errors_base_frame_changes_nothing(ur5e, truth):
+    """A robot whose only errors are where the tracker stands: its arm is the nominal one, so a program in the
+    robot's base frame needs no correction; in the tracker's frame the placement is 'corrected'."""
+    p_place = _with_only(ur5e, truth, ("base_",))
+    assert np.abs(p_place - ur5e.model.nominal).max() > 1e-3  # the tracker is 2 mm / 0.05° off
+    Q = _well_inside(ur5e, 20, rng=21)
+    base = compensate(ur5e, p_place, Q)  # the calibrated model = that robot exactly
+    assert base.success and np.abs(base.correction).max() < 1e-9
+    meas = compensate(ur5e, p_place, Q, frame="measurement")
+    assert meas.success and np.abs(meas.correction).max() > 1e-4
+    err = compensation_errors(ur5e, base, p_place, p_place)
+    assert err["uncompensated"]["position_mm"]["max"] < 1e-6 and err["compensated"]["position_mm"]["max"] < 1e-6
+    # in the tracker's frame the uncompensated program is off by the placement error (numpy FK)
+    before = [np.linalg.norm(ref_fk(ur5e.robot, q, p_place)[:3, 3] - ref_fk(ur5e.robot, q, ur5e.model.nominal)[:3, 3])
+              for q in Q]
+    err_m = compensation_errors(ur5e, meas, p_place, p_place)
+    np.testing.assert_allclose(err_m["uncompensated_position_mm"], np.array(before) * 1e3, rtol=1e-9)
+    assert err_m["uncompensated"]["position_mm"]["mean"] > 1.0 and err_m["compensated"]["position_mm"]["max"] < 1e-6
+
+
+@pytest.fixture(scope="module")
+def arm_truth(ur5e, truth):
+    """A robot with joint, link and tool errors but the tracker where nominal, and its calibration."""
+    p_true = _with_only(ur5e, truth, tuple(n for n in ur5e.robot.parameter_names if not n.startswith("base_")))
+    Q, _ = sample_admissible(ur5e, 40, rng=5)
+    fit = oc.identify(ur5e, oc.simulate_measurements(ur5e, Q, p_true, noise="tracker", rng=3), noise="tracker",
+                      method="lls")
+    assert fit.success
+    return p_true, fit
+
+
+def test_base_frame_compensation_reaches_the_intended_base_poses_on_the_truth(ur5e, arm_truth):
+    """Joint/link errors: at the compensated joints the true robot's base-frame pose is the intended one to the
+    calibrated model's base-frame error (numpy FK, the true resp. calibrated tracker transform removed)."""
+    p_true, fit = arm_truth
+    Q = _well_inside(ur5e, 50, rng=22)
+    res = compensate(ur5e, fit.p, Q)
+    assert res.success
+    rb = ur5e.robot
+    goal = [ref_fk_base(rb, q, ur5e.model.nominal) for q in Q]
+    before = np.array([np.linalg.norm(ref_fk_base(rb, q, p_true)[:3, 3] - G[:3, 3]) for q, G in zip(Q, goal)]) * 1e3
+    after = np.array([np.linalg.norm(ref_fk_base(rb, c, p_true)[:3, 3] - G[:3, 3])
+                      for c, G in zip(res.q, goal)]) * 1e3
+    model = np.array([np.linalg.norm(ref_fk_base(rb, c, p_true)[:3, 3] - ref_fk_base(rb, c, fit.p)[:3, 3])
+                      for c in res.q]) * 1e3
+    assert after.mean() < 0.02 * before.mean()
+    assert abs(after.mean() - model.mean()) <= 0.05 * model.mean()
+    val = oc.validate(ur5e, fit.p, truth=p_true, q=Q)  # the tracker-frame after-calibration error, same order
+    assert after.mean() < 3 * val.after["mean"]
+    err = compensation_errors(ur5e, res, fit.p, p_true)
+    np.testing.assert_allclose(err["uncompensated_position_mm"], before, rtol=1e-9)
+    np.testing.assert_allclose(err["compensated_position_mm"], after, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(err["model_position_mm"], model, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("frame", ["base", "measurement"])
+def test_measured_errors_from_simulated_measurements_of_the_truth(ur5e, truth, calibrated, frame):
+    """Real-data validation: the programs run on the (simulated) true robot, measured by the tracker."""
+    from optcal.compensation import measured_errors
+
+    Q = _well_inside(ur5e, 20, rng=23)
+    res = compensate(ur5e, calibrated.p, Q, frame=frame)
+    after = oc.simulate_measurements(ur5e, res.q, truth, noise="none")
+    before = oc.simulate_measurements(ur5e, Q, truth, noise="none")
+    got = measured_errors(ur5e, res, calibrated.p, compensated=after, program=before)
+    # independent: the measured point taken into the frame through the calibrated tracker transform (numpy)
+    B = ref_tracker(ur5e.robot, calibrated.p) if frame == "base" else np.eye(4)
+    fk = ref_fk_base if frame == "base" else ref_fk
+    for name, meas, Qm in (("compensated", after, res.q), ("uncompensated", before, Q)):
+        want = [np.linalg.norm((np.linalg.inv(B) @ np.r_[m, 1.0])[:3] - fk(ur5e.robot, q, ur5e.model.nominal)[:3, 3])
+                for m, q in zip(meas.position, Q)]
+        np.testing.assert_allclose(got[f"{name}_position_mm"], np.array(want) * 1e3, rtol=1e-7, atol=1e-9)
+    assert got["compensated"]["position_mm"]["mean"] < 0.05 * got["uncompensated"]["position_mm"]["mean"]
+    if frame == "measurement":  # noise-free measurements = the truth check
+        truth_err = compensation_errors(ur5e, res, calibrated.p, truth)
+        np.testing.assert_allclose(got["compensated_position_mm"], truth_err["compensated_position_mm"], atol=1e-9)
+    with pytest.raises(oc.OptcalError, match="measured row 1: its joints are not the compensated program's"):
+        measured_errors(ur5e, res, calibrated.p, compensated=before)
+    with pytest.raises(oc.OptcalError, match="19 measured rows"):
+        measured_errors(ur5e, res, calibrated.p, compensated=oc.simulate_measurements(ur5e, res.q[1:], truth))
+
+
+def test_cli_measurements_before_and_after(capsys, tmp_path, files, ur5e, truth):
+    from optcal.measurements import write_measurements
+
+    d, Q = files
+    argv = ["compensate", "ur5e", "--params", str(d / "params.json"), "--targets", str(d / "program.csv")]
+    code, _, err = run(capsys, *argv, "--out", str(tmp_path / "c.json"))
+    assert code == 0, err
+    qc = np.radians([t["q_deg"] for t in json.loads((tmp_path / "c.json").read_text())["targets"]])
+    write_measurements(tmp_path / "reached.csv", ur5e, oc.simulate_measurements(ur5e, qc, truth, noise="tracker",
+                                                                                 rng=4))
+    write_measurements(tmp_path / "before.csv", ur5e, oc.simulate_measurements(ur5e, Q, truth, noise="tracker", rng=5))
+    code, out, err = run(capsys, *argv, "--out", str(tmp_path / "c2.json"), "--measurements",
+                         str(tmp_path / "reached.csv"), "--measurements-before", str(tmp_path / "before.csv"))
+    assert code == 0, err
+    assert "measured error at the 8 compensated targets, in the robot's base frame" in out
+    m = json.loads((tmp_path / "c2.json").read_text())["measured"]
+    assert m["compensated"]["position_mm"]["mean"] < 0.1 * m["uncompensated"]["position_mm"]["mean"]
+    _exit2_nothing_written(capsys, tmp_path, [*argv, "--measurements", str(tmp_path / "before.csv")],
+                           "its joints are not the compensated program's")
+
+
+def test_compensated_csv_reads_back_as_configurations(capsys, tmp_path, files, ur5e):
+    """The compensated program is a configuration CSV: read_configurations and optcal plan --design take it."""
+    from optcal.io import read_configurations
+
+    d, Q = files
+    out = tmp_path / "compensated.csv"
+    code, _, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                       str(d / "program.csv"), "--out", str(out))
+    assert code == 0, err
+    head = out.read_text().splitlines()[0].split(",")
+    assert "status" in head and "dq1_deg" in head and "reason" in head
+    q_file = read_configurations(out, ur5e)
+    q_json = np.radians([t["q_deg"] for t in compensation_dict_from_cli(capsys, d)["targets"]])
+    np.testing.assert_allclose(q_file, q_json, atol=1e-10)
+    code, _, err = run(capsys, "plan", "ur5e", "--design", str(out), "--out", str(tmp_path / "plan.csv"))
+    assert code == 0, err
+    assert len((tmp_path / "plan.csv").read_text().splitlines()) == 1 + len(Q)
+
+
+def compensation_dict_from_cli(capsys, d):
+    code, out, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                         str(d / "program.csv"), "--out", str(d / "again.json"), "--json")
+    assert code == 0, err
+    return json.loads(out)
+
+
+def test_params_without_problem_are_refused_by_export_and_compensate(capsys, tmp_path, files):
+    """panda's identified parameters but two exist in ur5e: a file that does not name its problem is refused."""
+    panda = oc.load_problem("panda")
+    ur5e_names = oc.load_problem("ur5e").robot.parameter_names
+    values = {n: float(v) for n, v in zip(panda.robot.parameter_names, panda.model.nominal)
+              if n in panda.parameters and n in ur5e_names}
+    assert len(values) == len(panda.parameters) - 2  # all of panda's identified ones but alpha7, a7
+    (tmp_path / "anon.json").write_text(json.dumps({"parameters": values}))
+    assert oc.io.read_parameter_file(tmp_path / "anon.json", oc.load_problem("ur5e")).shape  # accepted elsewhere
+    d, _ = files
+    _exit2_nothing_written(capsys, tmp_path, ["compensate", "ur5e", "--params", str(tmp_path / "anon.json"),
+                                              "--targets", str(d / "program.csv")],
+                           'does not name its problem (no "problem" key)')
+    _exit2_nothing_written(capsys, tmp_path, ["export-model", "ur5e", "--params", str(tmp_path / "anon.json"),
+                                              "--format", "urdf"],
+                           'does not name its problem (no "problem" key)')
