@@ -515,7 +515,8 @@ def compensate(problem: Problem, p_calibrated, targets, *, kind=None, frame="bas
     result = CompensationResult(
         success=not failed.any(), status=-3 if failed.any() else 0, nit=nit, message="", problem=problem.name,
         measurement=problem.measurement, kind=kind, frame=frame, task=task,
-        orientation=_orientation_note(problem, task), intended=intended, q_program=Q, q=q, correction=dq, residual_pos=res_pos, residual_rot=res_rot,
+        orientation=_orientation_note(problem, task), intended=intended, q_program=Q, q=q, correction=dq,
+        residual_pos=res_pos, residual_rot=res_rot,
         target_status=[str(s) for s in status], reasons=list(reasons), labels=labels)
     if failed.any():
         result.message = result.failure_line()

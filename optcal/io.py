@@ -220,7 +220,8 @@ def read_configurations(path, problem: Problem):
     ``design_row`` columns of a measurement plan (``optcal plan --format csv``) and the extra columns of a
     compensated program (``optcal compensate``: :func:`compensated_columns`) are allowed and skipped.
     Missing, unknown or duplicate columns, empty, non-numeric or non-finite cells and joint values outside
-    the limits are errors naming the line and column. JSON (suffix ``.json``): a design file with ``configurations_deg``.
+    the limits are errors naming the line and column. JSON (suffix ``.json``): a design file with
+    ``configurations_deg``.
     """
     path = Path(path)
     if path.suffix.lower() == ".json":

@@ -434,8 +434,6 @@ def test_transform_targets_equal_quaternion_targets(ur5e, calibrated):
 
 
 def test_cli_pose_targets_with_seed_columns_and_seed_config(capsys, tmp_path, files, ur5e):
-    from optcal.rotations import matrix_to_quaternion
-
     d, Q = files
     X = _base_poses(ur5e, Q)
     seeds = np.degrees(Q) + 1.0
@@ -620,3 +618,29 @@ def test_params_without_problem_are_refused_by_export_and_compensate(capsys, tmp
     _exit2_nothing_written(capsys, tmp_path, ["export-model", "ur5e", "--params", str(tmp_path / "anon.json"),
                                               "--format", "urdf"],
                            'does not name its problem (no "problem" key)')
+
+
+def test_the_gauge_joint_1_zero_and_d1_are_the_tracker_placement_in_the_base_frame(ur5e):
+    """The documented blind spot: a real zero offset of joint 1 and a d1 error are identified as the tracker's
+    placement (base_rz, base_z; theta1, d1 are not identified), so the base-frame compensation leaves them,
+    and the measurement-frame one corrects them."""
+    names = ur5e.robot.parameter_names
+    p_true = ur5e.model.nominal.copy()
+    p_true[names.index("theta1")] += math.radians(0.05)
+    p_true[names.index("d1")] += 1e-3
+    Q, _ = sample_admissible(ur5e, 40, rng=5)
+    fit = oc.identify(ur5e, oc.simulate_measurements(ur5e, Q, p_true, noise="none"), method="lls")
+    dp = fit.p - ur5e.model.nominal
+    np.testing.assert_allclose(abs(dp[names.index("base_rz")]), math.radians(0.05), rtol=1e-6)
+    np.testing.assert_allclose(abs(dp[names.index("base_z")]), 1e-3, rtol=1e-6)
+    targets = _well_inside(ur5e, 10, rng=24)
+    base = compensate(ur5e, fit.p, targets)
+    assert base.success and np.abs(base.correction).max() < 1e-8
+    err = compensation_errors(ur5e, base, fit.p, p_true)
+    # independent: the true robot's base-frame error at the program, numpy FK
+    rb, p_nom = ur5e.robot, ur5e.model.nominal
+    want = [np.linalg.norm(ref_fk_base(rb, q, p_true)[:3, 3] - ref_fk_base(rb, q, p_nom)[:3, 3]) for q in targets]
+    np.testing.assert_allclose(err["compensated_position_mm"], np.array(want) * 1e3, rtol=1e-6)
+    assert min(want) > 0.9e-3  # at least the 1 mm of d1: not compensated
+    meas = compensation_errors(ur5e, compensate(ur5e, fit.p, targets, frame="measurement"), fit.p, p_true)
+    assert meas["compensated"]["position_mm"]["max"] < 1e-5

@@ -543,7 +543,7 @@ def test_bad_urdf_for_the_export(tmp_path, capsys):
                                           "</joint></robot>"))
     p = oc.load_problem(f"{clash}:l0:tip")
     params2 = tmp_path / "p2.json"
-    params2.write_text(json.dumps({"parameters": {"x2": 0.001}}))
+    params2.write_text(json.dumps({"problem": p.name, "parameters": {"x2": 0.001}}))
     _fails(["export-model", f"{clash}:l0:tip", "--params", params2, "--format", "urdf", "--out", tmp_path / "m.urdf"],
            ["already has a link 'optcal_tool'"], tmp_path, capsys)
     assert p.n_joints == 3

@@ -38,9 +38,9 @@ def register(sub):
                         "uses) or a design JSON; or a pose CSV with columns x,y,z [m],qw,qx,qy,qz (base frame; "
                         "optional q1_deg, ... columns are the seeds of the inverse kinematics)")
     p.add_argument("--frame", choices=["base", "measurement"], default="base",
-                   help="the frame of the targets: the robot's base frame (default; the controller's: where the tracker "
-                        "stood changes nothing) or the tracker's measurement frame (the tracker's placement is "
-                        "corrected too)")
+                   help="the frame of the targets: the robot's base frame (default; the controller's: where the "
+                        "tracker stood changes nothing) or the tracker's measurement frame (the tracker's placement "
+                        "is corrected too)")
     p.add_argument("--out", required=True, metavar="FILE", help="write the compensated targets here (atomically)")
     p.add_argument("--format", metavar="csv|json|urscript",
                    help="output format (default from the --out suffix: .csv, .json, .script)")
@@ -64,8 +64,8 @@ def register(sub):
                    help="in simulation: the true parameters (optcal measure --truth-out): print the true robot's error "
                         "at the targets, uncompensated and compensated, beside the calibrated model's own error")
     p.add_argument("--measurements", metavar="reached.csv",
-                   help="real data: the compensated program run on the robot and measured (optcal measure's CSV, one row "
-                        "per target, in order): print its error against the intended poses")
+                   help="real data: the compensated program run on the robot and measured (optcal measure's CSV, "
+                        "one row per target, in order): print its error against the intended poses")
     p.add_argument("--measurements-before", metavar="program.csv",
                    help="likewise for the original (uncompensated) program, printed beside it")
     add_json_argument(p)
