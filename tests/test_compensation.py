@@ -569,7 +569,7 @@ def test_cli_measurements_before_and_after(capsys, tmp_path, files, ur5e, truth)
     code, out, err = run(capsys, *argv, "--out", str(tmp_path / "c2.json"), "--measurements",
                          str(tmp_path / "reached.csv"), "--measurements-before", str(tmp_path / "before.csv"))
     assert code == 0, err
-    assert "measured error at the 8 compensated targets, in the robot's base frame" in out
+    assert "measured error at the 8 compensated targets (original " in out and "in the robot's base frame" in out
     m = json.loads((tmp_path / "c2.json").read_text())["measured"]
     assert m["compensated"]["position_mm"]["mean"] < 0.1 * m["uncompensated"]["position_mm"]["mean"]
     _exit2_nothing_written(capsys, tmp_path, [*argv, "--measurements", str(tmp_path / "before.csv")],

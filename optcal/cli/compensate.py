@@ -169,9 +169,11 @@ def summary(problem, result, errors, args, fmt, measured=None):
         lines += _table(errors, (("uncompensated", "uncompensated (program as is)"), ("compensated", "compensated"),
                                  ("model", "calibrated model vs true")), result.task == "pose")
     if measured is not None:
-        lines += ["", f"measured error at the {measured['n']} compensated targets, in {measured['frame']}:"]
-        lines += _table(measured, (("uncompensated", f"original program ({args.measurements_before})"),
-                                   ("compensated", f"compensated ({args.measurements})")),
+        files = ", ".join(f"{k} {v}" for k, v in (("original", args.measurements_before),
+                                                    ("compensated", args.measurements)) if v)
+        lines += ["", f"measured error at the {measured['n']} compensated targets ({files}), in {measured['frame']}:"]
+        lines += _table(measured, (("uncompensated", "original program (as measured)"),
+                                   ("compensated", "compensated program (as measured)")),
                         any("rotation_deg" in measured.get(k, {}) for k in ("compensated", "uncompensated")))
     lines.append(f"wrote {args.out} ({fmt})")
     return "\n".join(lines)
