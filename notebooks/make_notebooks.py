@@ -608,7 +608,35 @@ calibration cannot fall below it."""),
 meas_val = oc.simulate_measurements(problem, validation.q[:100], p_true, noise="tracker", rng=4)
 measured = oc.validate(problem, fit, measurements=meas_val)
 print(measured.describe())
-print(measured.table())"""),
+print(measured.table())"""),    ("md", """\
+### 6. Putting the calibration to work: the calibrated model out, a compensated program
+The calibrated model goes where robot software reads it: a URDF (the user's `ur5.urdf` with the calibrated
+joint origins, the tracker frame and the reflector as named fixed joints). The UR driver's kinematics YAML
+needs joints that turn about z; this ROS-Industrial URDF turns four of them about y, so the export refuses
+it in one line (a DH or factory-kinematics UR problem such as `ur5e` exports it).
+
+Or the controller keeps its nominal model and the program is compensated offline: every target's joints
+corrected so that the calibrated robot reaches, in the robot's base frame, the pose the nominal controller
+meant (`frame="base"`, the default: where the tracker stood changes nothing). 50 validation configurations
+stand in for a robot program; the true robot's error at them, as programmed and compensated."""),
+    ("code", """\
+urdf = oc.export_model(problem, fit.p, "urdf", out=OUT / "ur5_calibrated.urdf")
+print(f"wrote {urdf['path']}: {urdf['text'].count('<joint ')} joints")
+try:
+    oc.export_model(problem, fit.p, "ur-yaml")
+except oc.OptcalError as exc:
+    print("ur-yaml refused:", exc)
+
+program = validation.q[:50]
+comp = oc.compensate(problem, fit, program)
+print(comp.message)
+for label, status, _ in comp.failures(3):
+    print(f"  {label}: {status}")
+errors = oc.compensation_errors(problem, comp, fit, p_true)
+print(f"true robot's position error at the {errors['n']} compensated targets, {errors['frame']}:")
+for key in ("uncompensated", "compensated", "model"):
+    e = errors[key]["position_mm"]
+    print(f"  {key:<14} mean {e['mean']:.4f} mm, max {e['max']:.4f} mm")"""),
 ]
 
 

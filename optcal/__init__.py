@@ -37,7 +37,7 @@ _EXPORTS = {
     "simulation": ("StudySettings", "simulate_study", "size_sweep"),
     "validation": ("ValidationResult", "validate"),
     "plan": ("PlanResult", "home_configuration", "order_plan"),
-    "compensation": ("CompensationResult", "compensate"),
+    "compensation": ("CompensationResult", "compensate", "compensation_errors", "measured_errors"),
     "export": ("EXPORTERS", "export_plan", "register_exporter"),
     "model_export": ("export_model", "read_ur_kinematics"),
     "doe": ("Pool", "candidate_pool", "DesignResult", "DesignSettings", "SizeResult", "design", "pareto_front",
