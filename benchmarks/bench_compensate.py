@@ -63,6 +63,7 @@ def main():
           f"{os.getloadavg()[0]:.2f} at start; first call (kernel compiled or loaded) {time.perf_counter() - t0:.2f} s "
           f"wall, {_cpu() - c0:.2f} s CPU")
     sets = {"uniform": sample_admissible(problem, args.n, rng=9)[0], "workspace": _workspace(problem, args.n, 9)}
+    print("targets in the robot's base frame (compensate's default; true errors in that frame)")
     print(f"{'targets':>10} {'wall [s]':>9} {'CPU [s]':>8} {'iter':>5} {'failed':>8}  {'max residual':>22}  "
           f"{'true error: program -> compensated [mm, mean]':>46}  failures")
     for name, targets in sets.items():
@@ -94,7 +95,7 @@ def _position_only(truth, n=500):
                       method="lls")
     targets = _workspace(problem, n, 3)
     goal = model.fk_batch(targets)
-    kept = compensate(problem, fit.p, targets)
+    kept = compensate(problem, fit.p, targets, frame="measurement")  # goal: the tracker-frame poses, as q_min's
     q_min, _, conv, _, _ = _solve(problem, fit.p, targets, goal, False)
 
     def errors(Qc):
