@@ -679,9 +679,9 @@ def measured_errors(problem: Problem, result: CompensationResult, p_calibrated, 
 
     The user runs the compensated program (and, to compare, the original one) on the robot and measures
     the reached poses with the instrument: :class:`optcal.measurements.Measurements` (``optcal measure``'s
-    CSV), one row per target, in the program's order, each row's joints those of the program run (the
-    compensated joints, resp. the program's, within :data:`MATCH_DEG`). Only the compensated targets are
-    compared. The measurements are in the tracker's frame; in the base frame they are taken into the
+    CSV), one row per target (or per compensated target: the program without its failed targets), in the
+    program's order, each row's joints those of the program run (the compensated joints, resp. the
+    program's, within :data:`MATCH_DEG`). Only the compensated targets are compared. The measurements are in the tracker's frame; in the base frame they are taken into the
     robot's base frame through the *calibrated* tracker-to-base transform (the only estimate of it), in the
     measurement frame they are compared as they are. Orientation is compared when the measurements have it.
 
@@ -703,18 +703,23 @@ def measured_errors(problem: Problem, result: CompensationResult, p_calibrated, 
                                 ("uncompensated", program, result.q_program, "the original program's")):
         if meas is None:
             continue
-        if len(meas) != result.n:
-            raise OptcalError(f"{len(meas)} measured rows for {what} {result.n} targets: one row per target, in "
-                              "order")
+        if len(meas) == result.n:
+            rows = np.flatnonzero(ok)       # a row per target: the failed targets' rows are skipped
+        elif len(meas) == int(ok.sum()):
+            rows = np.arange(len(meas))     # a row per compensated target (the program without its failures)
+        else:
+            raise OptcalError(f"{len(meas)} measured rows for {what} {result.n} targets ({int(ok.sum())} "
+                              "compensated): one row per target, or per compensated target, in order")
         prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
         tol = np.where(prismatic, 1e-4 * MATCH_DEG, math.radians(MATCH_DEG))
-        far = np.any(np.abs(meas.q[ok] - Q[ok]) > tol, axis=1)
+        far = np.any(np.abs(meas.q[rows] - Q[ok]) > tol, axis=1)
         if far.any():
-            k = int(np.flatnonzero(ok)[int(np.flatnonzero(far)[0])])
-            raise OptcalError(f"measured row {k + 1}: its joints are not {what} {result.labels[k]} (more than "
-                              f"{MATCH_DEG:g}° apart): measure the program's targets in order")
-        pos = meas.position[ok] @ B_inv[:3, :3].T + B_inv[:3, 3]
-        rot = None if meas.rotation is None else B_inv[:3, :3] @ meas.rotation[ok]
+            i = int(np.flatnonzero(far)[0])
+            k = int(np.flatnonzero(ok)[i])
+            raise OptcalError(f"measured row {rows[i] + 1}: its joints are not {what} {result.labels[k]} (more "
+                              f"than {MATCH_DEG:g}° apart): measure the program's targets in order")
+        pos = meas.position[rows] @ B_inv[:3, :3].T + B_inv[:3, 3]
+        rot = None if meas.rotation is None else B_inv[:3, :3] @ meas.rotation[rows]
         _summarise(out, name, pos, result.intended[ok], rotation=rot)
     return out
 

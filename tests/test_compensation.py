@@ -553,6 +553,13 @@ def test_measured_errors_from_simulated_measurements_of_the_truth(ur5e, truth, c
         measured_errors(ur5e, res, calibrated.p, compensated=before)
     with pytest.raises(oc.OptcalError, match="19 measured rows"):
         measured_errors(ur5e, res, calibrated.p, compensated=oc.simulate_measurements(ur5e, res.q[1:], truth))
+    # a program with a failed target: measured without it (19 rows) or with every row (20), the same errors
+    res.target_status[0] = "singular"
+    full = measured_errors(ur5e, res, calibrated.p, compensated=after)
+    short = measured_errors(ur5e, res, calibrated.p, compensated=oc.simulate_measurements(ur5e, res.q[1:], truth,
+                                                                                          noise="none"))
+    np.testing.assert_allclose(full["compensated_position_mm"], got["compensated_position_mm"][1:], rtol=1e-12)
+    np.testing.assert_allclose(short["compensated_position_mm"], full["compensated_position_mm"], rtol=1e-9)
 
 
 def test_cli_measurements_before_and_after(capsys, tmp_path, files, ur5e, truth):

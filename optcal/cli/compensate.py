@@ -35,7 +35,7 @@ def register(sub):
                    help="the calibrated parameters (optcal identify --out)")
     p.add_argument("--targets", required=True, metavar="FILE",
                    help="the program's targets: a configuration CSV (q1_deg, ...: the joints the nominal controller "
-                        "uses) or a design JSON; or a pose CSV with columns x,y,z [m],qw,qx,qy,qz (base frame; "
+                        "uses) or a design JSON; or a pose CSV with columns x,y,z [m],qw,qx,qy,qz (in --frame; "
                         "optional q1_deg, ... columns are the seeds of the inverse kinematics)")
     p.add_argument("--frame", choices=["base", "measurement"], default="base",
                    help="the frame of the targets: the robot's base frame (default; the controller's: where the "
