@@ -670,20 +670,21 @@ def _summarise(out, name, pos, goal, rotation=None):
 
 
 MATCH_DEG = 0.01
-"""A measured row's joints must lie within this [deg] (or 1e-4 of it in m for a prismatic joint) of the
-program's: the rows are the program's targets, in order."""
+"""A measured row's joints must lie within this [deg] of the program's (1e-6 m for a prismatic joint): the
+rows are the program's targets, in order."""
 
 
 def measured_errors(problem: Problem, result: CompensationResult, p_calibrated, compensated=None, program=None):
-    """The robot's measured error at the program's targets, with real measurements (module docstring).
+    """The robot's measured error at the program's targets, with real measurements .
 
     The user runs the compensated program (and, to compare, the original one) on the robot and measures
     the reached poses with the instrument: :class:`optcal.measurements.Measurements` (``optcal measure``'s
     CSV), one row per target (or per compensated target: the program without its failed targets), in the
     program's order, each row's joints those of the program run (the compensated joints, resp. the
-    program's, within :data:`MATCH_DEG`). Only the compensated targets are compared. The measurements are in the tracker's frame; in the base frame they are taken into the
-    robot's base frame through the *calibrated* tracker-to-base transform (the only estimate of it), in the
-    measurement frame they are compared as they are. Orientation is compared when the measurements have it.
+    program's, within :data:`MATCH_DEG`). Only the compensated targets are compared. The measurements are
+    in the tracker's frame; in the base frame they are taken into the robot's base frame through the
+    *calibrated* tracker-to-base transform (the only estimate of it), in the measurement frame they are
+    compared as they are. Orientation is compared when the measurements have it.
 
     Returns
     -------
