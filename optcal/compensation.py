@@ -113,8 +113,9 @@ STATUSES = ("ok", "outside_limits", "large_correction", "singular", "unreachable
 """Per-target status: ``ok`` or the failure (module docstring)."""
 
 POSE_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz")
-"""Columns of a pose-target CSV: position [m] and unit quaternion (scalar first), in the base frame (the
-names of the measurement CSV). Joint columns (``q1_deg, …``) in the same file are the seeds."""
+"""Columns of a pose-target CSV: position [m] and unit quaternion (scalar first), in the compensation's
+frame (the robot's base frame by default; the names of the measurement CSV). Joint columns (``q1_deg, …``)
+in the same file are the seeds."""
 
 _KERNELS = weakref.WeakKeyDictionary()  # KinematicModel -> compiled batch of (T, J_q)
 
