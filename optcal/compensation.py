@@ -873,7 +873,7 @@ def compensation_urscript(problem, result, *, move="movej", speed=None, accelera
     Refused when any target failed (a program with a point missing is not the program), for a robot that
     is not a Universal Robots arm (:func:`optcal.export.is_universal_robot`), or for angles beyond ±360°.
     """
-    from .export import URSCRIPT_DEFAULTS, _UR_LIMIT, _comment, _urnum, is_universal_robot
+    from .export import _UR_LIMIT, _comment, _urnum, is_universal_robot, urscript_linear_options, urscript_options
 
     if not is_universal_robot(problem):
         raise OptcalError("URScript is for Universal Robots arms (6 revolute joints, a problem or robot named "
@@ -884,11 +884,11 @@ def compensation_urscript(problem, result, *, move="movej", speed=None, accelera
     if move not in ("movej", "movel"):
         raise OptcalError(f"move must be 'movej' or 'movel', got {move!r}")
     joint = move == "movej"
-    defaults = URSCRIPT_DEFAULTS if joint else MOVEL_DEFAULTS
-    unit = "rad/s" if joint else "m/s"
-    v = _checks.positive(defaults["speed"] if speed is None else speed, f"URScript speed [{unit}]")
-    a = _checks.positive(defaults["acceleration"] if acceleration is None else acceleration,
-                         f"URScript acceleration [{unit}²]")
+    if joint:   # every robot-facing number within what the controller accepts (optcal.export.UR_BOUNDS)
+        v, a, _ = urscript_options(speed, acceleration, 0.0)
+    else:
+        v, a = urscript_linear_options(MOVEL_DEFAULTS["speed"] if speed is None else speed,
+                                       MOVEL_DEFAULTS["acceleration"] if acceleration is None else acceleration)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", str(name)):
         raise OptcalError(f"URScript program name must be an identifier, got {name!r}")
     Q = result.q

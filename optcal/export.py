@@ -56,7 +56,8 @@ from .errors import OptcalError
 from .io import _fmt, _joints_to_columns, joint_columns, to_json
 
 __all__ = ["EXPORTERS", "register_exporter", "export_plan", "plan_csv", "plan_json", "plan_dict", "PLAN_COLUMNS", "urscript", "is_universal_robot",
-           "URSCRIPT_DEFAULTS", "UR_BOUNDS", "urscript_options"]
+           "URSCRIPT_DEFAULTS", "UR_BOUNDS", "UR_LINEAR_BOUNDS", "urscript_options",
+           "urscript_linear_options"]
 
 URSCRIPT_DEFAULTS = {"speed": math.radians(30.0), "acceleration": math.radians(60.0), "dwell": 2.0}
 """URScript defaults: joint speed 30°/s and acceleration 60°/s² (slow, for a cell with an instrument in it;
@@ -71,6 +72,11 @@ a UR10's base, shoulder and elbow turn at 120 °/s and the controller scales the
 conservative value of UR's own MoveIt configuration, Universal_Robots_ROS2_Driver
 ``ur_moveit_config/config/joint_limits.yaml``; its ``ur_description`` gives π rad/s for every UR5e joint) and ``sleep`` 0 or 2 ms (one 500 Hz controller cycle)
 to one hour per configuration. Speeds and accelerations are in rad/s and rad/s², the dwell in s."""
+
+UR_LINEAR_BOUNDS = {"speed": (0.001, 1.0), "acceleration": (0.001, 1.2)}
+"""What a ``movel`` of optcal's may ask of a UR controller: tool speed 1 mm/s to 1 m/s (the typical TCP speed
+of UR's data sheets) and tool acceleration 1 mm/s² to 1.2 m/s² (URScript's own ``movel`` default, never
+exceeded by a program for a cell with an instrument in it); in m/s and m/s²."""
 
 _UR_LIMIT = 2 * math.pi  # a UR joint turns ±360°
 _UR_NAME = re.compile(r"(^|[^a-z0-9])ur\d+e?($|[^a-z0-9])", re.IGNORECASE)
@@ -229,11 +235,17 @@ def urscript_options(speed=None, acceleration=None, dwell=None):
     return v, a, t
 
 
-def _ur_bound(value, key, what, unit):
-    """``value`` within :data:`UR_BOUNDS` ``[key]`` (angles shown in degrees), else one OptcalError line."""
+def urscript_linear_options(speed, acceleration):
+    """``(v [m/s], a [m/s²])`` of a ``movel``, each within :data:`UR_LINEAR_BOUNDS` (one OptcalError line)."""
+    return (_ur_bound(speed, "speed", "URScript tool speed", "m/s", UR_LINEAR_BOUNDS),
+            _ur_bound(acceleration, "acceleration", "URScript tool acceleration", "m/s²", UR_LINEAR_BOUNDS))
+
+
+def _ur_bound(value, key, what, unit, bounds=UR_BOUNDS):
+    """``value`` within ``bounds[key]`` (angles shown in degrees), else one OptcalError line."""
     value = _checks.finite(value, what)
-    lo, hi = UR_BOUNDS[key]
-    scale = 1.0 if unit == "s" else 180.0 / math.pi
+    lo, hi = bounds[key]
+    scale = 180.0 / math.pi if unit.startswith("°") else 1.0
     if not lo <= value <= hi:
         zero = " (or 0)" if key == "dwell" else ""
         raise OptcalError(f"{what} {value * scale:.6g} {unit} is outside what a UR controller accepts: "

@@ -651,3 +651,23 @@ def test_the_gauge_joint_1_zero_and_d1_are_the_tracker_placement_in_the_base_fra
     assert min(want) > 0.9e-3  # at least the 1 mm of d1: not compensated
     meas = compensation_errors(ur5e, compensate(ur5e, fit.p, targets, frame="measurement"), fit.p, p_true)
     assert meas["compensated"]["position_mm"]["max"] < 1e-5
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--speed", "1e-300"], "URScript joint speed"),
+    (["--speed", "1e308"], "URScript joint speed"),
+    (["--acceleration", "1e308"], "URScript joint acceleration"),
+    (["--move", "movel", "--speed", "1e308"], "URScript tool speed 1e+308 m/s is outside"),
+    (["--move", "movel", "--speed", "1e-300"], "URScript tool speed"),
+    (["--move", "movel", "--acceleration", "50"], "URScript tool acceleration 50 m/s² is outside"),
+])
+def test_cli_urscript_numbers_are_bounded_like_plans(capsys, tmp_path, files, extra, match):
+    """Every robot-facing number of a compensated program lies within what the controller accepts (the bounds
+    of optcal.export: joint speed/acceleration as for plans, tool speed/acceleration for movel): before, any
+    positive float was written (v=0.0 for 1e-300, a 309-digit speed for 1e308)."""
+    d, _ = files
+    out = tmp_path / "c.script"
+    code, stdout, err = run(capsys, "compensate", "ur5e", "--params", str(d / "params.json"), "--targets",
+                            str(d / "program.csv"), "--out", str(out), *extra)
+    assert code == 2 and not out.exists() and stdout == ""
+    assert len(err.strip().splitlines()) == 1 and match in err, err
