@@ -63,7 +63,7 @@ def read_configurations(path, problem: Problem):
     """
     path = Path(path)
     if path.suffix.lower() == ".json":
-        from .doe.pipeline import read_design
+        from .doe.result import read_design
 
         return read_design(path, problem).Q
     columns = joint_columns(problem)

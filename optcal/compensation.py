@@ -733,7 +733,8 @@ def read_params(path, problem: Problem):
     refused when it identifies parameters the problem does not declare (another measurement model) or when
     its ``nominal`` values are not the problem's: parameters identified on another model; a file must name
     its problem (``"problem"``)."""
-    from .io import read_json, read_parameter_file
+    from ._files import read_json
+    from .columns import read_parameter_file
 
     p = read_parameter_file(path, problem, what="params", require_problem=True)
     data = read_json(path, "params")
@@ -766,7 +767,8 @@ def read_targets(path, problem: Problem):
     """
     from pathlib import Path
 
-    from .io import _joints_from_columns, joint_columns, read_configurations, read_csv_rows, read_csv_table
+    from ._files import read_csv_rows, read_csv_table
+    from .columns import _joints_from_columns, joint_columns, read_configurations
 
     path = Path(path)
     if path.suffix.lower() != ".json":
@@ -804,7 +806,7 @@ def compensation_csv(problem, result, **_):
     prismatic joint), ``residual_mm``, ``residual_deg``, ``reason``. Failed targets have empty joints. The file
     is a configuration CSV too (:func:`optcal.io.read_configurations` skips the extra columns): ``optcal plan
     --design compensated.csv``."""
-    from .io import _fmt, _joints_to_columns, compensated_columns, joint_columns
+    from .columns import _fmt, _joints_to_columns, compensated_columns, joint_columns
 
     cols = joint_columns(problem)
     dcols = list(compensated_columns(problem)[2:2 + len(cols)])
@@ -826,7 +828,7 @@ def compensation_dict(problem, result, truth_errors=None, measured=None):
     """The JSON document: problem, task, orientation assumption, per-target joints (deg), corrections,
     residuals, statuses, and with a truth the validation errors."""
     from . import __version__
-    from .io import _joints_to_columns
+    from .columns import _joints_to_columns
 
     deg = lambda a: [None if not np.isfinite(v) else float(v) for v in _joints_to_columns(problem, a)]  # noqa: E731
     data = {"problem": problem.name, "measurement": result.measurement, "kind": result.kind, "frame": result.frame,
@@ -854,7 +856,7 @@ def _number(value):
 
 
 def compensation_json(problem, result, truth_errors=None, measured=None, **_):
-    from .io import to_json
+    from ._files import to_json
 
     return to_json(compensation_dict(problem, result, truth_errors, measured))
 

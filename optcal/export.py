@@ -53,7 +53,8 @@ import numpy as np
 
 from . import _checks
 from .errors import OptcalError
-from .io import _fmt, _joints_to_columns, joint_columns, to_json
+from ._files import to_json
+from .columns import _fmt, _joints_to_columns, joint_columns
 
 __all__ = ["EXPORTERS", "register_exporter", "export_plan", "plan_csv", "plan_json", "plan_dict", "PLAN_COLUMNS", "urscript", "is_universal_robot",
            "URSCRIPT_DEFAULTS", "UR_BOUNDS", "UR_LINEAR_BOUNDS", "urscript_options",

@@ -739,7 +739,7 @@ def _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, hessia
 def _noise_sigmas(noise, sigma_pos, sigma_rot, sigma_pos_ppm=None):
     """The weighting σ: ``(sigma_pos [m], sigma_rot [rad], sigma_pos_ppm [ppm])``, the preset's values unless
     overridden (σ must be positive, the ppm non-negative)."""
-    from .measurements import NOISE_PRESETS, noise_levels, noise_ppm
+    from .noise import NOISE_PRESETS, noise_levels, noise_ppm
 
     s_pos, s_rot, _ = noise_levels(noise, sigma_pos, sigma_rot)
     ppm = noise_ppm(noise, sigma_pos_ppm)
@@ -864,7 +864,7 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
             raise OptcalError(f"p0 must be the full parameter vector of {model.n_all} finite values")
         p_start = p_start.copy()
     rows = model.n_rows
-    from .measurements import position_sigma
+    from .noise import position_sigma
 
     sigma_i = position_sigma(sigma_pos, sigma_pos_ppm, pos)   # (n,) [m]
     if not np.all(np.isfinite(sigma_i)):

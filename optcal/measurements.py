@@ -77,8 +77,8 @@ import numpy as np
 
 from . import _checks
 from .errors import OptcalError
-from .io import (_joints_from_columns, _joints_to_columns, _unit_hints, atomic_write, joint_columns, read_csv_table,
-                 read_parameter_file, write_json)
+from ._files import atomic_write, read_csv_table, write_json
+from .columns import _joints_from_columns, _joints_to_columns, _unit_hints, joint_columns, read_parameter_file
 from .noise import MAX_PPM, MIN_NOISE, NOISE_PRESETS, noise_levels, noise_ppm, position_sigma  # noqa: F401
 from .problem import Problem, deg
 from .rotations import expmap, matrix_to_quaternion, quaternion_to_matrix

@@ -230,7 +230,7 @@ def _fixed_joint(name, parent, child, T, indent="  "):
 
 def _urdf_from_file(problem, tf):
     """The user's URDF with the calibrated origins (module docstring)."""
-    from .io import read_text
+    from ._files import read_text
     from .urdf import _chain, _read
 
     robot = problem.robot
@@ -422,14 +422,16 @@ def export_model(problem, params, format="urdf", out=None, *, hash=None):
         ``format``, ``text``, ``path`` (or None), ``problem`` and, for ``ur-yaml``, ``not_in_file``: the base
         and tool transforms the six cannot hold (xyz, rpy).
     """
-    from .io import load_problem, read_parameter_file, to_json, write_outputs
+    from ._files import to_json, write_outputs
+    from .columns import read_parameter_file
+    from .loading import load_problem
 
     if format not in FORMATS:
         raise OptcalError(f"unknown export format {format!r}; expected one of {', '.join(FORMATS)}")
     if not hasattr(problem, "robot"):
         problem = load_problem(problem)
     if out is not None:
-        from .io import check_output
+        from ._files import check_output
 
         check_output(out, "model")
     if isinstance(params, (str, Path)):

@@ -492,7 +492,7 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     t0 = time.perf_counter()
     if not isinstance(problem, Problem):
         raise OptcalError(f"expected an optcal.Problem, got {type(problem).__name__}")
-    from .doe.pipeline import DesignResult, distinct_count
+    from .doe.result import DesignResult, distinct_count
 
     if isinstance(Q, DesignResult):
         if Q.problem is not None and Q.problem != problem.name:

@@ -635,6 +635,6 @@ def image_format(path):
 
 def save_figure(fig, path, dpi=120):
     """Save a figure atomically (a failed save never leaves a partial image); format from the suffix."""
-    from .io import atomic_write_bytes
+    from ._files import atomic_write_bytes
 
     atomic_write_bytes(path, figure_bytes(fig, image_format(path), dpi=dpi))

@@ -213,7 +213,7 @@ class ProblemSpec:
                                 kinds=self.kinds, base=base, tool=tool)
 
     def _kinematics_robot(self, limits, base, tool):
-        from .model_export import robot_from_ur_kinematics
+        from .ur_kinematics import robot_from_ur_kinematics
 
         if len(self.table) != 6:
             raise OptcalError(f"problem {self.name!r}: kinematics= (a UR kinematics file) needs a six-joint robot, "

@@ -26,7 +26,8 @@ import numpy as np
 from .errors import OptcalError
 from .indices import observability_indices
 from . import _checks
-from .io import atomic_write, read_configurations, read_json
+from ._files import atomic_write, read_json
+from .columns import read_configurations
 
 __all__ = ["load_design", "load_size", "design_report", "write_report"]
 
@@ -91,7 +92,7 @@ def load_design(problem, design):
         Missing or malformed file, configurations that do not fit the problem, a design made for another
         problem, malformed ``indices`` / ``certificate`` / ``stages`` / ``size_selection`` fields.
     """
-    from .doe.pipeline import DesignResult, design_for
+    from .doe.result import DesignResult, design_for
 
     if isinstance(design, DesignResult):
         return design_for(problem, design).Q, design.to_dict()

@@ -53,7 +53,8 @@ from . import _checks, _signals
 from .errors import OptcalError, SolverError, WorkerError
 from .identification import identify, min_measurements
 from .indices import observability_indices
-from .measurements import PAPER_ERRORS, noise_levels, noise_ppm, parameter_errors, simulate_measurements
+from .measurements import PAPER_ERRORS, parameter_errors, simulate_measurements
+from .noise import noise_levels, noise_ppm
 from .problem import Problem
 from .results import Result
 

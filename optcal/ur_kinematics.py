@@ -116,7 +116,7 @@ def read_ur_kinematics(path) -> URKinematics:
     finite numbers; ``hash`` is optional. The angles are URDF roll-pitch-yaw, as the description applies
     them (module docstring).
     """
-    from .io import read_text
+    from ._files import read_text
 
     path = Path(path)
     data = read_simple_yaml(read_text(path, "kinematics"), path)

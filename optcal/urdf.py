@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
-from .io import read_text
+from ._files import read_text
 from .problem import Frame, Joint, Robot
 from .rotations import origin_from_matrix, origin_matrix
 

@@ -636,11 +636,11 @@ def test_write_outputs_is_all_or_nothing(tmp_path, monkeypatch):
             raise OSError(28, "No space left on device")
         return real(fd, *args, **kwargs)
 
-    monkeypatch.setattr(oio.os, "fdopen", failing)
+    monkeypatch.setattr(os, "fdopen", failing)
     with pytest.raises(oc.OptcalError, match=r"cannot write .*b.txt: no space left on device"):
         oio.write_outputs({a: "new a\n", b: b"new b\n"})
     assert a.read_text() == "old a\n" and sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
-    monkeypatch.setattr(oio.os, "fdopen", real)
+    monkeypatch.setattr(os, "fdopen", real)
     oio.write_outputs({a: "new a\n", b: b"new b\n"})
     assert a.read_text() == "new a\n" and b.read_bytes() == b"new b\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
@@ -689,7 +689,7 @@ def test_write_outputs_signal_between_renames_is_delivered_after_all_of_them(tmp
     helper = threading.Thread(target=stop.wait, daemon=True)
     if other_thread:
         helper.start()
-    monkeypatch.setattr(oio.os, "replace", replace_then_signal)
+    monkeypatch.setattr(os, "replace", replace_then_signal)
     try:
         with pytest.raises(_Stop):
             oio.write_outputs({p: "new\n" for p in paths})

@@ -16,7 +16,8 @@ import numpy as np
 
 from .._compile import c_compiler, compile_source
 from ..errors import OptcalError
-from ..io import _umask, read_parameter_file, to_json
+from .._files import _umask, to_json
+from ..columns import read_parameter_file
 from ..problem import Problem
 from .symbolic import functions as _functions
 from .templates import add_void_casts, demo_c, dimensions as _dims, header_doc, makefile, parameters_h, readme

@@ -22,9 +22,10 @@ from .criteria import (CRITERIA, Criterion, RowWeights, criterion_name, make_cri
                        weight_rows)
 from .exchange import ExchangeResult, detmax, exchange_design, random_subset
 from .pareto import max_o1_at_best_o3, pareto_front
-from .pipeline import (METHODS, WEIGHTINGS, DesignResult, DesignSettings, check_size, design, read_design,
-                       validation_configurations)
+from .pipeline import check_size, design, validation_configurations
 from .polish import PolishResult, polish_design
+from .result import DesignResult, read_design
+from .settings import DesignSettings, METHODS, WEIGHTINGS
 from .shrink import ShrinkResult, shrink_design
 from .size import SizeResult, select_size, size_spread
 

@@ -102,7 +102,7 @@ def candidate_pool(problem, source="grid", *, rng=0, storage="auto"):
     if kind == "grid":
         return Pool(problem, storage=storage)
     if kind == "csv":
-        from ..io import read_configurations
+        from ..columns import read_configurations
 
         Q = read_configurations(value, problem)
         return Pool(problem, Q=Q, storage=storage, kind="user",

@@ -385,7 +385,7 @@ class RowWeights:
 
     def position_sigma(self, points):
         """The position σ [m] (k,) of measured points (k, 3) in the measurement frame."""
-        from ..measurements import position_sigma
+        from ..noise import position_sigma
 
         return position_sigma(self.sigma_pos, self.sigma_pos_ppm, points)
 

@@ -269,7 +269,7 @@ def _given_validation(problem, s):
     if v is None:
         return None
     if isinstance(v, str):
-        from ..io import read_configurations
+        from ..columns import read_configurations
 
         try:
             return read_configurations(v, problem)

@@ -194,7 +194,7 @@ def read_design(path, problem=None):
     With ``problem``, the design must have been made for it (same name) and its configurations must fit
     it (number of joints, joint limits).
     """
-    from ..io import read_json
+    from .._files import read_json
 
     path = Path(path)
     data = read_json(path, "design")

@@ -200,7 +200,7 @@ class DesignSettings:
 
     def sigma(self):
         """(σ_pos [m], σ_rot [rad]) of σ weighting: the ``noise`` preset's, overridden by ``sigma_pos``/``sigma_rot``."""
-        from ..measurements import noise_levels
+        from ..noise import noise_levels
 
         s_pos, s_rot, _ = noise_levels(self.noise, self.sigma_pos, self.sigma_rot)
         if not (s_pos > 0 and s_rot > 0):
@@ -210,7 +210,7 @@ class DesignSettings:
 
     def sigma_ppm(self):
         """The distance-dependent position σ [ppm] of σ weighting: ``sigma_pos_ppm``, else the ``noise`` preset's."""
-        from ..measurements import noise_ppm
+        from ..noise import noise_ppm
 
         return noise_ppm(self.noise, self.sigma_pos_ppm)
 
