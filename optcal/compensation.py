@@ -91,7 +91,13 @@ from . import _checks
 from .errors import OptcalError
 from .problem import Problem
 from .results import Result
-from .rotations import quaternion_to_matrix, rotation_vector
+from .rotations import angular_jacobian, quaternion_to_matrix, rotation_vector
+from ._files import read_csv_rows, read_csv_table, read_json, to_json
+from .columns import (_fmt, _joints_from_columns, _joints_to_columns, compensated_columns, joint_columns,
+                      read_configurations, read_parameter_file)
+from .export import _UR_LIMIT, _comment, _urnum, is_universal_robot, urscript_linear_options, urscript_options
+from .model_export import model_transforms
+from .validation import _full_vector as _validated_full_vector, error_summary
 
 __all__ = ["CompensationResult", "compensate", "compensation_errors", "measured_errors", "read_targets",
            "read_params", "STATUSES", "FRAMES", "TOL_POS", "TOL_ROT", "EXPORTERS", "export_compensation",
@@ -128,7 +134,6 @@ def _kernel(model):
         import casadi as ca
 
         from .kinematics import _Batch
-        from .rotations import angular_jacobian
 
         q, p = model._sym_q, model._sym_p
         T = model.fk(q, p)
@@ -342,9 +347,7 @@ class CompensationResult(Result):
 
 
 def _full_vector(problem, p, what):
-    from .validation import _full_vector as full
-
-    return full(problem, p, what)
+    return _validated_full_vector(problem, p, what)
 
 
 def _base(problem, p):
@@ -352,7 +355,6 @@ def _base(problem, p):
     tracker frame)."""
     if problem.robot.base is None:
         return np.eye(4)
-    from .model_export import model_transforms
 
     return model_transforms(problem, p)["base"]
 
@@ -660,8 +662,6 @@ def _frame_words(problem, frame):
 
 def _summarise(out, name, pos, goal, rotation=None):
     """``out[name]`` = error summaries of positions (n, 3) [m] (and rotations) against ``goal`` (n, 4, 4)."""
-    from .validation import error_summary
-
     e_pos = np.linalg.norm(pos - goal[:, :3, 3], axis=1) * 1e3
     out[name] = {"position_mm": error_summary(e_pos)}
     if rotation is not None:
@@ -733,9 +733,6 @@ def read_params(path, problem: Problem):
     refused when it identifies parameters the problem does not declare (another measurement model) or when
     its ``nominal`` values are not the problem's: parameters identified on another model; a file must name
     its problem (``"problem"``)."""
-    from ._files import read_json
-    from .columns import read_parameter_file
-
     p = read_parameter_file(path, problem, what="params", require_problem=True)
     data = read_json(path, "params")
     given = data.get("parameters") if isinstance(data, dict) else None
@@ -766,9 +763,6 @@ def read_targets(path, problem: Problem):
     (:func:`optcal.io.read_configurations`: degrees, inside the limits). Labels name the file's line.
     """
     from pathlib import Path
-
-    from ._files import read_csv_rows, read_csv_table
-    from .columns import _joints_from_columns, joint_columns, read_configurations
 
     path = Path(path)
     if path.suffix.lower() != ".json":
@@ -806,8 +800,6 @@ def compensation_csv(problem, result, **_):
     prismatic joint), ``residual_mm``, ``residual_deg``, ``reason``. Failed targets have empty joints. The file
     is a configuration CSV too (:func:`optcal.io.read_configurations` skips the extra columns): ``optcal plan
     --design compensated.csv``."""
-    from .columns import _fmt, _joints_to_columns, compensated_columns, joint_columns
-
     cols = joint_columns(problem)
     dcols = list(compensated_columns(problem)[2:2 + len(cols)])
     prismatic = np.array([j.kind == "prismatic" for j in problem.robot.joints])
@@ -828,7 +820,6 @@ def compensation_dict(problem, result, truth_errors=None, measured=None):
     """The JSON document: problem, task, orientation assumption, per-target joints (deg), corrections,
     residuals, statuses, and with a truth the validation errors."""
     from . import __version__
-    from .columns import _joints_to_columns
 
     deg = lambda a: [None if not np.isfinite(v) else float(v) for v in _joints_to_columns(problem, a)]  # noqa: E731
     data = {"problem": problem.name, "measurement": result.measurement, "kind": result.kind, "frame": result.frame,
@@ -856,8 +847,6 @@ def _number(value):
 
 
 def compensation_json(problem, result, truth_errors=None, measured=None, **_):
-    from ._files import to_json
-
     return to_json(compensation_dict(problem, result, truth_errors, measured))
 
 
@@ -875,8 +864,6 @@ def compensation_urscript(problem, result, *, move="movej", speed=None, accelera
     Refused when any target failed (a program with a point missing is not the program), for a robot that
     is not a Universal Robots arm (:func:`optcal.export.is_universal_robot`), or for angles beyond ±360°.
     """
-    from .export import _UR_LIMIT, _comment, _urnum, is_universal_robot, urscript_linear_options, urscript_options
-
     if not is_universal_robot(problem):
         raise OptcalError("URScript is for Universal Robots arms (6 revolute joints, a problem or robot named "
                           "urN/urNe); "

@@ -15,6 +15,7 @@ from pathlib import Path
 from ._files import _clip
 from .errors import OptcalError
 from .problem import Problem
+from .problem_spec import ProblemSpec
 
 __all__ = ["load_problem", "problem_dirs", "list_problems"]
 
@@ -154,8 +155,6 @@ def load_problem(spec, **overrides) -> Problem:
         raise OptcalError(f"cannot read problem {_clip(str(spec))}: {reason}") from None
     urdf = _urdf_spec(str(spec))
     if urdf is not None:
-        from .problem_spec import ProblemSpec
-
         _, base_link, tip_link = urdf
         fields = {"base_link": base_link, "tip_link": tip_link}
         fields.update(overrides)

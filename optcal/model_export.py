@@ -82,6 +82,10 @@ from .errors import OptcalError
 from .rotations import origin_from_matrix, origin_matrix
 from .ur_kinematics import (_UR_FIELDS, UR_JOINTS, UR_LABELS, URKinematics, _yaml_number,  # noqa: F401
                             read_simple_yaml, read_ur_kinematics, robot_from_ur_kinematics)
+from ._files import check_output, read_text, to_json, write_outputs
+from .columns import read_parameter_file
+from .loading import load_problem
+from .urdf import _chain, _read
 
 __all__ = ["FORMATS", "UR_JOINTS", "export_model", "model_transforms", "read_ur_kinematics", "ur_kinematics_yaml",
            "robot_from_ur_kinematics", "read_simple_yaml"]
@@ -230,9 +234,6 @@ def _fixed_joint(name, parent, child, T, indent="  "):
 
 def _urdf_from_file(problem, tf):
     """The user's URDF with the calibrated origins (module docstring)."""
-    from ._files import read_text
-    from .urdf import _chain, _read
-
     robot = problem.robot
     path = robot.source_path
     if not Path(path).is_file():
@@ -422,17 +423,11 @@ def export_model(problem, params, format="urdf", out=None, *, hash=None):
         ``format``, ``text``, ``path`` (or None), ``problem`` and, for ``ur-yaml``, ``not_in_file``: the base
         and tool transforms the six cannot hold (xyz, rpy).
     """
-    from ._files import to_json, write_outputs
-    from .columns import read_parameter_file
-    from .loading import load_problem
-
     if format not in FORMATS:
         raise OptcalError(f"unknown export format {format!r}; expected one of {', '.join(FORMATS)}")
     if not hasattr(problem, "robot"):
         problem = load_problem(problem)
     if out is not None:
-        from ._files import check_output
-
         check_output(out, "model")
     if isinstance(params, (str, Path)):
         p = read_parameter_file(params, problem, what="params", require_problem=True)

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.figure import Figure
+from ._files import atomic_write_bytes
+from .errors import OptcalError
 
 __all__ = ["OptcalFigure", "plot_size_curves", "plot_spread", "plot_design_indices", "plot_pareto", "plot_design_robot",
            "plot_sweep", "plot_study_typical", "plot_study_distributions", "plot_study", "plot_accuracy_study",
@@ -456,8 +458,6 @@ def plot_accuracy_study(results, *, reference=None, title=None):
     """
     items = list(results.items()) if isinstance(results, dict) else [(None, results)]
     if not items:
-        from .errors import OptcalError
-
         raise OptcalError("no studies to plot")
     cols = min(2, len(items))
     rows = -(-len(items) // cols)
@@ -624,8 +624,6 @@ def image_format(path):
 
     from matplotlib.backend_bases import FigureCanvasBase
 
-    from .errors import OptcalError
-
     fmt = Path(path).suffix.lstrip(".").lower() or "png"
     supported = FigureCanvasBase.get_supported_filetypes()
     if fmt not in supported:
@@ -635,6 +633,4 @@ def image_format(path):
 
 def save_figure(fig, path, dpi=120):
     """Save a figure atomically (a failed save never leaves a partial image); format from the suffix."""
-    from ._files import atomic_write_bytes
-
     atomic_write_bytes(path, figure_bytes(fig, image_format(path), dpi=dpi))

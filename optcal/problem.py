@@ -17,6 +17,7 @@ from . import _checks
 from .conventions import CONVENTIONS, FRAME_PARAMS, JOINT_PARAMS, MEASUREMENTS, TABLE_PARAMS, UNITS, deg
 from .errors import OptcalError
 from .rotations import origin_from_matrix, origin_matrix
+from ._checks import memory_fits
 
 __all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "MEASUREMENTS", "CONVENTIONS", "deg"]
 
@@ -416,8 +417,6 @@ class Problem:
         Raises OptcalError, saying how large the pool is, when its array would not fit in memory
         (:func:`optcal._checks.memory_fits`).
         """
-        from ._checks import memory_fits
-
         grids = self.joint_grids()
         n = math.prod(len(g) for g in grids)
         memory_fits(n * self.n_joints * 8, f"the candidate pool of {self.name!r} ({n:.6g} configurations of "

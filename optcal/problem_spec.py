@@ -24,6 +24,8 @@ import numpy as np
 from .errors import OptcalError
 from .conventions import MEASUREMENTS
 from .problem import Frame, Problem, Robot, robot_from_table
+from .ur_kinematics import robot_from_ur_kinematics
+from .urdf import robot_from_urdf
 
 __all__ = ["ProblemSpec", "auto_grid_step", "MAX_POOL"]
 
@@ -193,8 +195,6 @@ class ProblemSpec:
                 raise OptcalError(f"reflector must be three numbers (x, y, z) [m], got {self.reflector!r}") from None
             tool = dataclasses.replace(tool or Frame(), x=x, y=y, z=z)
         if self.urdf is not None:
-            from .urdf import robot_from_urdf
-
             if self.kinematics is not None:
                 raise OptcalError(f"problem {self.name!r}: kinematics= (a UR kinematics file) replaces a DH table's "
                                   "model; a URDF problem has its own")
@@ -213,8 +213,6 @@ class ProblemSpec:
                                 kinds=self.kinds, base=base, tool=tool)
 
     def _kinematics_robot(self, limits, base, tool):
-        from .ur_kinematics import robot_from_ur_kinematics
-
         if len(self.table) != 6:
             raise OptcalError(f"problem {self.name!r}: kinematics= (a UR kinematics file) needs a six-joint robot, "
                               f"this table has {len(self.table)} joints")

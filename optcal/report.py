@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
-from .indices import observability_indices
+from .indices import observability_indices, weakest_direction
 from . import _checks
 from ._files import atomic_write, read_json
 from .columns import read_configurations
@@ -232,7 +232,6 @@ def design_report(problem, design, *, title=None, figures=True, size=None):
                                                   ", ".join(f"{a}: {_fmt(b)}" for a, b in v.items()))]
                 for k, v in crit.items()]
         parts += ["<h2>Criterion</h2>", _table(["", ""], rows, left=(0, 1))]
-    from .indices import weakest_direction
 
     weak = weakest_direction(J, problem.parameters)
     wrows = [[html.escape(p_["parameter"]), f"{p_['weight']:+.3f}"] for p_ in weak["parameters"]]

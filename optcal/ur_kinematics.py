@@ -13,6 +13,8 @@ from pathlib import Path
 
 from .errors import OptcalError
 from .rotations import origin_from_matrix, origin_matrix
+from ._files import read_text
+from .problem import Joint, Robot
 
 __all__ = ["UR_JOINTS", "UR_LABELS", "URKinematics", "read_ur_kinematics", "robot_from_ur_kinematics",
            "read_simple_yaml"]
@@ -116,8 +118,6 @@ def read_ur_kinematics(path) -> URKinematics:
     finite numbers; ``hash`` is optional. The angles are URDF roll-pitch-yaw, as the description applies
     them (module docstring).
     """
-    from ._files import read_text
-
     path = Path(path)
     data = read_simple_yaml(read_text(path, "kinematics"), path)
     kin = data.get("kinematics")
@@ -155,8 +155,6 @@ def robot_from_ur_kinematics(path, *, name, limits=None, base=None, tool=None):
     Joint ``j``'s origin is the file's transform ``j`` (``ur_description``'s joint origins), so the
     robot's frames are the description's: DH frame 0 (the controller's ``base``) to ``tool0``.
     """
-    from .problem import Joint, Robot
-
     kin = read_ur_kinematics(path)
     limits = [(-2 * math.pi, 2 * math.pi)] * 6 if limits is None else limits
     joints = tuple(Joint(convention="urdf", xyz=xyz, rpy=rpy, axis=(0.0, 0.0, 1.0), limits=tuple(lim))

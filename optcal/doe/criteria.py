@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import OptcalError
+from ..noise import position_sigma
 from . import _pool
 from ._pool import _update_terms, add_lmin_exact, lmin, pd_factor, remove_scores, slogdet_pd, update_terms
 
@@ -385,8 +386,6 @@ class RowWeights:
 
     def position_sigma(self, points):
         """The position σ [m] (k,) of measured points (k, 3) in the measurement frame."""
-        from ..noise import position_sigma
-
         return position_sigma(self.sigma_pos, self.sigma_pos_ppm, points)
 
     def of_points(self, points):

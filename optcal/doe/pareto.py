@@ -13,8 +13,10 @@ import math
 
 import numpy as np
 
+from .. import _checks
 from ..errors import OptcalError
-from ._pool import as_blocks, information, o1_from_logdet, remove_scores, slogdet_pd
+from ..problem import Problem
+from ._pool import Pool, as_blocks, information, o1_from_logdet, remove_scores, slogdet_pd
 from .exchange import ExchangeResult, _pool_logdets, exchange_design
 from .shrink import shrink_design
 
@@ -90,11 +92,6 @@ def pareto_front(source, n, *, n_points=8, rng=0, n_tries=4, shrink=False, K=3):
     list of dict ``{"O1_min", "O1", "O3", "indices"}`` (plus ``"Q"`` [rad] with shrinking), sorted by O1,
     non-dominated only.
     """
-    from ..problem import Problem
-    from ._pool import Pool
-
-    from .. import _checks
-
     n_points = _checks.whole(n_points, "n_points (O1s values of the Pareto sweep)", minimum=1, maximum=1000)
     n_tries = _checks.whole(n_tries, "n_tries (initial-set tries)", minimum=1, maximum=1000)
     pool = Pool(source) if isinstance(source, Problem) else source

@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import _checks
 from ..errors import OptcalError
+from .._files import read_json
 from ..results import Result
 
 __all__ = ["DesignResult", "read_design", "design_for", "distinct_count", "DISTINCT_TOL"]
@@ -194,8 +195,6 @@ def read_design(path, problem=None):
     With ``problem``, the design must have been made for it (same name) and its configurations must fit
     it (number of joints, joint limits).
     """
-    from .._files import read_json
-
     path = Path(path)
     data = read_json(path, "design")
     try:

@@ -13,6 +13,7 @@ import numpy as np
 
 from .. import _checks
 from ..errors import OptcalError
+from ..noise import noise_levels, noise_ppm
 from .size import DEFAULT_SETS, DEFAULT_THRESHOLD
 
 __all__ = ["METHODS", "CERTIFICATE_MODES", "WEIGHTINGS", "DEFAULT_CERTIFICATE", "DEFAULT_N_VALIDATION", "MAX_TRIES",
@@ -200,8 +201,6 @@ class DesignSettings:
 
     def sigma(self):
         """(σ_pos [m], σ_rot [rad]) of σ weighting: the ``noise`` preset's, overridden by ``sigma_pos``/``sigma_rot``."""
-        from ..noise import noise_levels
-
         s_pos, s_rot, _ = noise_levels(self.noise, self.sigma_pos, self.sigma_rot)
         if not (s_pos > 0 and s_rot > 0):
             raise OptcalError(f"sigma weighting needs positive standard deviations; noise {self.noise!r} gives "
@@ -210,8 +209,6 @@ class DesignSettings:
 
     def sigma_ppm(self):
         """The distance-dependent position σ [ppm] of σ weighting: ``sigma_pos_ppm``, else the ``noise`` preset's."""
-        from ..noise import noise_ppm
-
         return noise_ppm(self.noise, self.sigma_pos_ppm)
 
     def row_weights(self, problem):

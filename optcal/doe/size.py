@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import OptcalError
 from ..indices import indices_from_singular_values
+from ..problem import Problem
 from ..results import Result
 
 __all__ = ["SizeResult", "select_size", "random_set_indices", "size_spread", "o1_min_for"]
@@ -96,7 +97,6 @@ def _indices_of(src, S):
 def _source(source, n_min=None, n_max=None):
     """Block source (exact blocks through ``exact``) and size range of a Problem, a Pool or blocks (N, q, m)."""
     from ._pool import ArrayBlocks, Pool
-    from ..problem import Problem
 
     if isinstance(source, Problem):
         source = Pool(source)
