@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptcalError
-from .indices import observability_indices
+from .indices import observability_indices, weakest_direction
 from . import _checks
-from .io import atomic_write, read_configurations, read_json
+from ._files import atomic_write, read_json
+from .columns import read_configurations
 
 __all__ = ["load_design", "load_size", "design_report", "write_report"]
 
@@ -91,7 +92,7 @@ def load_design(problem, design):
         Missing or malformed file, configurations that do not fit the problem, a design made for another
         problem, malformed ``indices`` / ``certificate`` / ``stages`` / ``size_selection`` fields.
     """
-    from .doe.pipeline import DesignResult, design_for
+    from .doe.result import DesignResult, design_for
 
     if isinstance(design, DesignResult):
         return design_for(problem, design).Q, design.to_dict()
@@ -231,7 +232,6 @@ def design_report(problem, design, *, title=None, figures=True, size=None):
                                                   ", ".join(f"{a}: {_fmt(b)}" for a, b in v.items()))]
                 for k, v in crit.items()]
         parts += ["<h2>Criterion</h2>", _table(["", ""], rows, left=(0, 1))]
-    from .indices import weakest_direction
 
     weak = weakest_direction(J, problem.parameters)
     wrows = [[html.escape(p_["parameter"]), f"{p_['weight']:+.3f}"] for p_ in weak["parameters"]]
