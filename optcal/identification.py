@@ -65,6 +65,7 @@ import collections
 import dataclasses
 import math
 import threading
+import types
 import weakref
 
 import casadi as ca
@@ -588,51 +589,127 @@ def _mapped_sum(f, n):
     return inner.map(f"{f.name()}_map{n}", "serial", n // _BLOCK, shared, outs)
 
 
-def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
-    """An IPOPT solver (:class:`optcal._ipopt.Solver`) for ``n_pad`` (padded) measurements, cached per
-    thread (nlpsol objects are not thread-safe) and per nlpsol ``options`` (the tolerances, the user's).
+_IPOPT_CHUNK = _padded_size(CHUNK_MEASUREMENTS)
+"""Measurements per evaluation of the mapped per-measurement Functions (a multiple of ``_BLOCK``): the
+IPOPT objective, its gradient and its Hessian are summed chunk by chunk (:class:`_ChunkedSum`), so their
+work memory does not grow with the number of measurements."""
 
-    The objective is one measurement's cost mapped over the measurements (``Function.map`` with the
-    sums taken inside the map), so the expression graph has a fixed small size whatever their number
-    is; the gradient and the Hessian of the Lagrangian (exact, or Gauss–Newton) are given to IPOPT as
-    mapped Functions too. IPOPT's variables are the parameters in standard errors:
-    ``x = x_0 + T u`` with ``T`` whitening the cost's Hessian at ``x_0`` (:func:`_whitening`; Gauss–Newton:
-    ``J_w T`` has orthonormal columns), and the objective is the cost itself, ``½ Σ (weighted residual)²`` (robust:
-    ``½ f² Σ ρ``), so its gradient in ``u`` is the Gauss–Newton step in standard errors
-    (:func:`_solve_ipopt`). Parameter vector: ``vec(Q), vec(Y), a, vec(W), base, f_scale, x_0, vec(T)``
-    (W: the row weights, rows × n).
+
+class _Data:
+    """The measurements one IPOPT solve sums over (set by :func:`_solve_ipopt`, read by :class:`_ChunkedSum`).
+
+    The arrays are the caller's (no copy); each chunk's inputs ``(Q, Y, a, W)`` of the mapped Functions
+    (measurements as columns, padded to :func:`_padded_size` with the chunk's first measurement, ``a = 0``)
+    are made when the chunk is evaluated.
+    """
+
+    def __init__(self, q, pos, rot, W, base, f_scale):
+        self.q, self.pos, self.rot, self.W = q, pos, rot, W
+        self.base, self.f_scale = ca.DM(base), float(f_scale)
+        n = q.shape[0]
+        self.slices = [slice(a, min(n, a + _IPOPT_CHUNK)) for a in range(0, n, _IPOPT_CHUNK)]
+
+    def chunk(self, sl):
+        """``(n_pad, [Q, Y, a, W])`` for the measurements ``sl``."""
+        k = sl.stop - sl.start
+        n_pad = _padded_size(k)
+        idx = np.r_[np.arange(sl.start, sl.stop), np.full(n_pad - k, sl.start)]
+        Y = self.pos[idx].T
+        if self.rot is not None:
+            Y = np.vstack([Y, self.rot[idx].transpose(0, 2, 1).reshape(n_pad, 9).T])
+        active = np.r_[np.ones(k), np.zeros(n_pad - k)][None, :]
+        return n_pad, [self.q[idx].T, Y, active, self.W[idx].T]
+
+
+class _ChunkedSum(ca.Callback):
+    """``x ↦ Σ_measurements f(q, y, a, x, base, w, f_scale)`` for one of :func:`_measurement_terms`'
+    Functions ``f``: the mapped sum (:func:`_mapped_sum`) evaluated on one chunk of :data:`_IPOPT_CHUNK`
+    measurements after the other and the chunks' outputs added. The measurements are ``holder.data``
+    (a :class:`_Data`, set for the duration of a solve); a problem of at most one chunk is one evaluation
+    of the same mapped Function the whole problem would use.
+    """
+
+    def __init__(self, name, f, holder):
+        ca.Callback.__init__(self)
+        self.f, self.holder, self.mapped = f, holder, collections.OrderedDict()
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return self.f.n_out()
+
+    def get_name_in(self, i):
+        return "x"
+
+    def get_name_out(self, i):
+        return self.f.name_out(i)
+
+    def get_sparsity_in(self, i):
+        return self.f.sparsity_in(3)
+
+    def get_sparsity_out(self, i):
+        return self.f.sparsity_out(i)
+
+    def _map(self, n_pad):
+        g = self.mapped.get(n_pad)
+        if g is None:
+            g = self.mapped[n_pad] = _mapped_sum(self.f, n_pad)
+            while len(self.mapped) > 4:
+                self.mapped.popitem(last=False)
+        return g
+
+    def eval(self, arg):
+        data, x = self.holder.data, arg[0]
+        total = None
+        for sl in data.slices:
+            n_pad, (Q, Y, A, W) = data.chunk(sl)
+            out = self._map(n_pad)(Q, Y, A, x, data.base, W, data.f_scale)
+            out = list(out) if isinstance(out, (list, tuple)) else [out]
+            total = out if total is None else [t + o for t, o in zip(total, out)]
+        return total
+
+
+def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
+    """An IPOPT solver (:class:`optcal._ipopt.Solver`) for the identification, cached per thread (nlpsol
+    objects are not thread-safe) and per nlpsol ``options`` (the tolerances, the user's); the same solver
+    serves every number of measurements (``n_pad`` is accepted for the callers' sake and not used).
+
+    The objective is one measurement's cost summed over the measurements by a :class:`_ChunkedSum`
+    (the per-measurement Function mapped over a chunk, with the sums taken inside the map), so the
+    expression graph has a fixed small size and the work memory a fixed bound whatever their number is;
+    the gradient and the Hessian of the Lagrangian (exact, or Gauss–Newton) are given to IPOPT as
+    such sums too. The measurements are not in the nlpsol's parameter vector: :func:`_solve_ipopt` sets
+    them on ``solver.data`` (``.data``, a :class:`_Data`) for the solve. IPOPT's variables are the
+    parameters in standard errors: ``x = x_0 + T u`` with ``T`` whitening the cost's Hessian at ``x_0``
+    (:func:`_whitening`; Gauss–Newton: ``J_w T`` has orthonormal columns), and the objective is the cost
+    itself, ``½ Σ (weighted residual)²`` (robust: ``½ f² Σ ρ``), so its gradient in ``u`` is the
+    Gauss–Newton step in standard errors (:func:`_solve_ipopt`). Parameter vector: ``x_0, vec(T)``.
     """
     cache = getattr(_local, "solvers", None)
     if cache is None:
         cache = _local.solvers = collections.OrderedDict()
-    key = (id(model), n_pad, loss, int(max_iter), hessian, tuple(sorted((options or {}).items())))
+    key = (id(model), loss, int(max_iter), hessian, tuple(sorted((options or {}).items())))
     entry = cache.get(key)
     if entry is not None and entry[0] is model:
         cache.move_to_end(key)
         return entry[1]
     conv = _ipopt.nlpsol_convention()
-    cost, cost_grad, hess = _measurement_terms(model, loss, hessian)
-    d, rows, m, n_all = model.n_joints, model.n_rows, model.n_params, model.n_all
-    ny = 12 if rows == 6 else 3
-    n = n_pad
+    holder = types.SimpleNamespace(data=None)   # the solve's measurements (a _Data) go to holder.data
+    sums = tuple(_ChunkedSum(f"optcal_ident_sum{i}_{loss}", f, holder)
+                 for i, f in enumerate(_measurement_terms(model, loss, hessian)))
+    m = model.n_params
     u = ca.MX.sym("u", m)
-    par = ca.MX.sym("p", (d + ny + 1 + rows) * n + n_all + 1 + m + m * m)
-    Q = ca.reshape(par[:d * n], d, n)
-    Y = ca.reshape(par[d * n:(d + ny) * n], ny, n)
-    A = ca.reshape(par[(d + ny) * n:(d + ny + 1) * n], 1, n)
-    o = (d + ny + 1) * n
-    W = ca.reshape(par[o:o + rows * n], rows, n)
-    o += rows * n
-    base, fs = par[o:o + n_all], par[o + n_all]
-    o += n_all + 1
-    x0, T = par[o:o + m], ca.reshape(par[o + m:], m, m)
-    args = [Q, Y, A, x0 + T @ u, base, W, fs]
-    f = _mapped_sum(cost, n)(*args)
-    c, g = _mapped_sum(cost_grad, n)(*args)
+    par = ca.MX.sym("p", m + m * m)
+    x0, T = par[:m], ca.reshape(par[m:], m, m)
+    x = x0 + T @ u
+    f = sums[0](x)
+    c, g = sums[1](x)
     grad_f = ca.Function("nlp_grad_f", [u, par], [c, T.T @ g] if conv["grad_f_with_f"] else [T.T @ g],
                          ["x", "p"], ["f", "grad_f_x"] if conv["grad_f_with_f"] else ["grad_f_x"])
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
-    H = _mapped_sum(hess, n)(*args)   # one triangle of the Hessian in x
+    H = sums[2](x)   # one triangle of the Hessian in x
     H = H + H.T - ca.diag(ca.diag(H))
     Hu = T.T @ H @ T
     Hu = ca.triu(Hu) if conv["triu"] else ca.tril(Hu)
@@ -643,6 +720,7 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
             "grad_f": grad_f, "hess_lag": hess_lag, "no_nlp_grad": True, "calc_lam_p": False,
             "calc_lam_x": False, "calc_f": False, "calc_g": False}
     solver = _ipopt.Solver("optcal_identify", {"x": u, "p": par, "f": f}, opts, options)
+    solver.data, solver.sums = holder, sums   # the callbacks live as long as the solver
     cache[key] = (model, solver)
     while len(cache) > _CACHE_SIZE:
         cache.popitem(last=False)
@@ -691,23 +769,25 @@ def _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, hessia
                "ipopt.acceptable_iter": 3, **(options or {})}
     solver = _ipopt_solver(model, n_pad, loss, max_iter, hessian, options)
     hess = solver.function.get_function("nlp_hess_l")
-    Y = pos.T if rot is None else np.vstack([pos.T, rot.transpose(0, 2, 1).reshape(n, 9).T])
-    pad = n_pad - n   # padding repeats the first measurement with a = 0
-    Qp = np.hstack([q.T, np.repeat(q[:1].T, pad, axis=1)])
-    Yp = np.hstack([Y, np.repeat(Y[:, :1], pad, axis=1)])
-    active = np.r_[np.ones(n), np.zeros(pad)]
-    Wp = np.hstack([W.T, np.repeat(W[:1].T, pad, axis=1)])
-    data = np.concatenate([Qp.ravel(order="F"), Yp.ravel(order="F"), active, Wp.ravel(order="F"), p_start,
-                           [f_scale]])
 
     def par(x0, T):
-        return np.concatenate([data, x0, T.ravel(order="F")])
+        return np.concatenate([x0, T.ravel(order="F")])
 
     def whitened(x0, T):   # T' with T'ᵀ H(x0) T' = I, from the Hessian in the current variables
         Hu = np.array(hess(np.zeros(m), par(x0, T), 1.0, np.zeros(0)))
         Hu = Hu + Hu.T - np.diag(np.diag(Hu))
         return T @ _whitening(Hu)
 
+    solver.data.data = _Data(q, pos, rot, W, p_start, f_scale)
+    try:
+        return _ipopt_runs(model, solver, whitened, par, p_start, max_iter)
+    finally:
+        solver.data.data = None   # the solver is cached: do not keep the measurements alive
+
+
+def _ipopt_runs(model, solver, whitened, par, p_start, max_iter):
+    """:func:`_solve_ipopt`'s one or two IPOPT runs: ``(p, nit, status, message)``."""
+    m = model.n_params
     x0 = p_start[model.param_index]
     T = whitened(x0, np.eye(m))
     nit, runs = 0, 0
