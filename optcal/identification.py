@@ -11,14 +11,16 @@ Two solvers share one residual, one weighting and one covariance computation:
 - ``method="ipopt"``: nonlinear least squares on the CasADi model (``ca.nlpsol(..., "ipopt")``). One
   measurement's cost, its gradient and its Hessian block are SX Functions (compiled to C when a
   compiler is present, cached on disk), mapped over the measurements in blocks of 64 with the sums
-  taken inside the map: the expression graph has the same small size for 10 or 100 000 measurements
-  and memory grows only with the data. IPOPT gets the exact gradient and, by default, the
-  Gauss–Newton Hessian ``Σ ρ'(z) JᵀJ`` (``hessian="gauss-newton"``; ``"exact"`` gives the exact
-  second derivatives; both reach the same optimum, Gauss–Newton is cheaper per iteration). IPOPT's
+  taken inside the map, and evaluated on 20 032 measurements at a time from the caller's arrays (a
+  ``ca.Callback`` per sum, :class:`_ChunkedSum`): the expression graph has the same small size for 10
+  or 10⁶ measurements and IPOPT's work memory is bounded by one chunk. IPOPT gets the exact gradient
+  and, by default, the Gauss–Newton Hessian ``Σ ρ'(z) JᵀJ`` (``hessian="gauss-newton"``; ``"exact"``
+  gives the exact second derivatives; both reach the same optimum, Gauss–Newton is cheaper per
+  iteration). IPOPT's
   variables are the parameters in standard errors and its tolerances are in standard errors too
   (:func:`_solve_ipopt`), so a fit at the noise floor ends ``Solve_Succeeded``. One solver
-  object per thread, problem and padded size (sizes within one block of 64 share a solver; padding
-  slots carry zero weight), cached and reused.
+  object per thread, problem, loss and options, whatever the number of measurements (a chunk is padded
+  to a multiple of 64 with zero-weight slots), cached and reused.
 
 Residuals per configuration (``pose``: 6 rows, ``position``: 3 rows):
 
@@ -572,7 +574,7 @@ _BLOCK = 64
 
 
 def _padded_size(n):
-    """Measurements are mapped in blocks of ``_BLOCK``; sizes within one block share a solver."""
+    """Measurements are mapped in blocks of ``_BLOCK``; sizes within one block share a mapped Function."""
     return n if n <= _BLOCK else -(-n // _BLOCK) * _BLOCK
 
 
