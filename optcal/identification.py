@@ -602,17 +602,21 @@ class _Data:
 
     The arrays are the caller's (no copy); each chunk's inputs ``(Q, Y, a, W)`` of the mapped Functions
     (measurements as columns, padded to :func:`_padded_size` with the chunk's first measurement, ``a = 0``)
-    are made when the chunk is evaluated.
+    are made when the chunk is evaluated (once, when there is only one chunk).
     """
 
     def __init__(self, q, pos, rot, W, base, f_scale):
         self.q, self.pos, self.rot, self.W = q, pos, rot, W
-        self.base, self.f_scale = ca.DM(base), float(f_scale)
+        self.base, self.f_scale = ca.DM(base), ca.DM(float(f_scale))
         n = q.shape[0]
         self.slices = [slice(a, min(n, a + _IPOPT_CHUNK)) for a in range(0, n, _IPOPT_CHUNK)]
+        self._only = self._chunk(self.slices[0]) if len(self.slices) == 1 else None   # made once
 
     def chunk(self, sl):
-        """``(n_pad, [Q, Y, a, W])`` for the measurements ``sl``."""
+        """``(n_pad, [Q, Y, a, W])`` (DM) for the measurements ``sl``."""
+        return self._only if self._only is not None else self._chunk(sl)
+
+    def _chunk(self, sl):
         k = sl.stop - sl.start
         n_pad = _padded_size(k)
         idx = np.r_[np.arange(sl.start, sl.stop), np.full(n_pad - k, sl.start)]
@@ -620,7 +624,7 @@ class _Data:
         if self.rot is not None:
             Y = np.vstack([Y, self.rot[idx].transpose(0, 2, 1).reshape(n_pad, 9).T])
         active = np.r_[np.ones(k), np.zeros(n_pad - k)][None, :]
-        return n_pad, [self.q[idx].T, Y, active, self.W[idx].T]
+        return n_pad, [ca.DM(a) for a in (self.q[idx].T, Y, active, self.W[idx].T)]
 
 
 class _ChunkedSum(ca.Callback):
@@ -667,8 +671,7 @@ class _ChunkedSum(ca.Callback):
         total = None
         for sl in data.slices:
             n_pad, (Q, Y, A, W) = data.chunk(sl)
-            out = self._map(n_pad)(Q, Y, A, x, data.base, W, data.f_scale)
-            out = list(out) if isinstance(out, (list, tuple)) else [out]
+            out = self._map(n_pad).call([Q, Y, A, x, data.base, W, data.f_scale])
             total = out if total is None else [t + o for t, o in zip(total, out)]
         return total
 
