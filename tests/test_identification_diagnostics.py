@@ -7,6 +7,7 @@ results), and the normal distribution (how often an unbiased estimate lies withi
 
 import json
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -295,6 +296,81 @@ def test_ipopt_solver_is_reused_and_has_a_fixed_size(p4):
     big = ident._ipopt_solver(p4.model, ident._padded_size(20000), "linear", 200, "gauss-newton").function
     for name in ("nlp_f", "nlp_grad_f", "nlp_hess_l"):
         assert big.get_function(name).n_nodes() == s1.get_function(name).n_nodes()   # graph size independent of N
+
+
+_IPOPT_PEAK = """
+import sys
+import numpy as np
+import optcal as oc
+import optcal.identification as ident
+from optcal.measurements import NOISE_PRESETS, simulate_measurements, parameter_errors
+
+def kib(key):
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith(key))
+
+solve, grown = ident._solve_ipopt, []
+def measured(*args, **kwargs):   # the peak RSS increase while IPOPT runs
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")             # VmHWM := VmRSS
+    before = kib("VmRSS")
+    out = solve(*args, **kwargs)
+    grown.append(kib("VmHWM") - before)
+    return out
+ident._solve_ipopt = measured
+p = oc.load_problem("paper_4dof")
+n = int(sys.argv[1])
+q = np.random.default_rng(5).uniform(-np.pi, np.pi, (n, 4))
+meas = simulate_measurements(p, q, p.model.nominal + parameter_errors(p, rng=1), rng=3, **NOISE_PRESETS["paper"])
+oc.identify(p, q[:200], type(meas)(q=q[:200], position=meas.position[:200],
+            rotation=meas.rotation[:200]))   # builds (and compiles) the solver
+res = oc.identify(p, q, meas)
+print(res.status, grown[-1] * 1024)
+"""
+
+
+def test_ipopt_memory_is_bounded_by_a_chunk_not_the_measurements(p4):
+    """Before: the measurements were IPOPT's parameter vector, sliced into n-sized work vectors in each of
+    nlp_f, nlp_grad_f and nlp_hess_l: the solve's peak grew by about 3.3 kB per measurement (167 MB at
+    50 000, 2.6 GB at 10⁶ measurements, 4.3 times the weighted identification matrix). Now the sums run
+    chunk by chunk on the caller's arrays: the peak RSS increase while IPOPT runs (a fresh process,
+    paper_4dof, 50 000 measurements, ~22 MB measured) stays below the size of that matrix (N·6·16 doubles,
+    38 MB), which IPOPT never needs."""
+    import os
+    import subprocess
+    import sys
+
+    if not os.access("/proc/self/clear_refs", os.W_OK):
+        pytest.skip("needs Linux's /proc/self/clear_refs to reset the peak RSS")
+    n = 50_000
+    out = subprocess.run([sys.executable, "-c", _IPOPT_PEAK, str(n)], capture_output=True, text=True,
+                         check=True, timeout=300).stdout.split()
+    assert int(out[0]) == 0
+    assert int(out[1]) < n * p4.n_rows * p4.n_params * 8
+
+
+def test_chunked_sums_equal_one_mapped_sum_over_all_measurements(p4):
+    """The Callbacks' chunk-by-chunk sums (2.4 chunks, the last padded) against the mapped Function over
+    all the measurements at once (the previous evaluation): cost, gradient and Gauss–Newton Hessian."""
+    n = 2 * ident._IPOPT_CHUNK + 9_000 + 5
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-np.pi, np.pi, (n, 4))
+    meas = simulate_measurements(p4, q, _truth(p4, 2), rng=3, **PAPER)
+    W = rng.uniform(0.5, 2.0, (n, p4.n_rows)) * 1e3
+    data = ident._Data(q, meas.position, meas.rotation, W, p4.model.nominal, 1.0)
+    assert len(data.slices) == 3
+    holder = type("H", (), {"data": data})()
+    x = ca.DM(_truth(p4, 2)[p4.model.param_index])
+    n_pad = ident._padded_size(n)
+    idx = np.r_[np.arange(n), np.zeros(n_pad - n, dtype=int)]
+    Y = np.vstack([meas.position[idx].T, meas.rotation[idx].transpose(0, 2, 1).reshape(n_pad, 9).T])
+    whole = [q[idx].T, Y, np.r_[np.ones(n), np.zeros(n_pad - n)][None, :], x, p4.model.nominal, W[idx].T, 1.0]
+    for i, f in enumerate(ident._measurement_terms(p4.model, "linear", "gauss-newton")):
+        chunked = ident._ChunkedSum(f"optcal_test_sum{i}", f, holder).call([x])
+        for a, b in zip(chunked, ident._mapped_sum(f, n_pad).call(whole)):
+            a, b = np.array(a), np.array(b)
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
 
 
 def test_bad_diagnostic_options(p4):
