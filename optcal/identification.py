@@ -73,7 +73,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from . import _ipopt
+from . import _ipopt, _signals
 from ._compile import compile_function
 from .conventions import HESSIANS, IDENTIFICATION_METHODS, LOSSES
 from .errors import OptcalError, SolverError
@@ -632,7 +632,11 @@ class _ChunkedSum(ca.Callback):
     Functions ``f``: the mapped sum (:func:`_mapped_sum`) evaluated on one chunk of :data:`_IPOPT_CHUNK`
     measurements after the other and the chunks' outputs added. The measurements are ``holder.data``
     (a :class:`_Data`, set for the duration of a solve); a problem of at most one chunk is one evaluation
-    of the same mapped Function the whole problem would use.
+    of the same mapped Function the whole problem would use. Runs Python inside CasADi, so it is only
+    evaluated with the signals deferred (an interrupt raised in it would come back as a RuntimeError);
+    once one is held back (``holder.iterations.caught``, the solver's iteration callback's list), it
+    returns NaN without evaluating the other chunks, so an interrupt ends IPOPT within one chunk, not one
+    iteration (seconds at 10⁶ measurements), and is then raised by the deferral.
     """
 
     def __init__(self, name, f, holder):
@@ -670,6 +674,8 @@ class _ChunkedSum(ca.Callback):
         data, x = self.holder.data, arg[0]
         total = None
         for sl in data.slices:
+            if self.holder.iterations.caught:   # a signal is held back (optcal._ipopt.Solver.solve): stop now
+                return [ca.DM(self.f.sparsity_out(i), np.nan) for i in range(self.f.n_out())]
             n_pad, (Q, Y, A, W) = data.chunk(sl)
             out = self._map(n_pad).call([Q, Y, A, x, data.base, W, data.f_scale])
             total = out if total is None else [t + o for t, o in zip(total, out)]
@@ -701,7 +707,8 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
         cache.move_to_end(key)
         return entry[1]
     conv = _ipopt.nlpsol_convention()
-    holder = types.SimpleNamespace(data=None)   # the solve's measurements (a _Data) go to holder.data
+    # the solve's measurements (a _Data) go to holder.data; holder.iterations: the solver's iteration callback
+    holder = types.SimpleNamespace(data=None, iterations=types.SimpleNamespace(caught=()))
     sums = tuple(_ChunkedSum(f"optcal_ident_sum{i}_{loss}", f, holder)
                  for i, f in enumerate(_measurement_terms(model, loss, hessian)))
     m = model.n_params
@@ -723,9 +730,11 @@ def _ipopt_solver(model, n_pad, loss, max_iter, hessian, options=None):
     # The derivatives come from the Functions above; CasADi must not differentiate the (compiled) cost.
     opts = {"ipopt.max_iter": int(max_iter), "ipopt.nlp_scaling_method": "none",
             "grad_f": grad_f, "hess_lag": hess_lag, "no_nlp_grad": True, "calc_lam_p": False,
-            "calc_lam_x": False, "calc_f": False, "calc_g": False}
+            "calc_lam_x": False, "calc_f": False, "calc_g": False,
+            "show_eval_warnings": False}   # a NaN (an interrupt, or bad data) is IPOPT's status, not a raw line
     solver = _ipopt.Solver("optcal_identify", {"x": u, "p": par, "f": f}, opts, options)
     solver.data, solver.sums = holder, sums   # the callbacks live as long as the solver
+    holder.iterations = solver.callback      # its .caught: the signals held back during a solve
     cache[key] = (model, solver)
     while len(cache) > _CACHE_SIZE:
         cache.popitem(last=False)
@@ -779,7 +788,12 @@ def _solve_ipopt(model, q, pos, rot, p_start, W, loss, f_scale, max_iter, hessia
         return np.concatenate([x0, T.ravel(order="F")])
 
     def whitened(x0, T):   # T' with T'ᵀ H(x0) T' = I, from the Hessian in the current variables
-        Hu = np.array(hess(np.zeros(m), par(x0, T), 1.0, np.zeros(0)))
+        caught = solver.callback.caught = []   # as in Solver.solve: the Callbacks stop when a signal came
+        try:
+            with _signals.deferred(pending=caught):
+                Hu = np.array(hess(np.zeros(m), par(x0, T), 1.0, np.zeros(0)))
+        finally:
+            solver.callback.caught = ()
         Hu = Hu + Hu.T - np.diag(np.diag(Hu))
         return T @ _whitening(Hu)
 

@@ -6,6 +6,7 @@ results), and the normal distribution (how often an unbiased estimate lies withi
 """
 
 import json
+import types
 
 import casadi as ca
 import numpy as np
@@ -359,7 +360,7 @@ def test_chunked_sums_equal_one_mapped_sum_over_all_measurements(p4):
     W = rng.uniform(0.5, 2.0, (n, p4.n_rows)) * 1e3
     data = ident._Data(q, meas.position, meas.rotation, W, p4.model.nominal, 1.0)
     assert len(data.slices) == 3
-    holder = type("H", (), {"data": data})()
+    holder = types.SimpleNamespace(data=data, iterations=types.SimpleNamespace(caught=()))
     x = ca.DM(_truth(p4, 2)[p4.model.param_index])
     n_pad = ident._padded_size(n)
     idx = np.r_[np.arange(n), np.zeros(n_pad - n, dtype=int)]
