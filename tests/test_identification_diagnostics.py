@@ -374,6 +374,44 @@ def test_chunked_sums_equal_one_mapped_sum_over_all_measurements(p4):
             np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
 
 
+class _Stop(Exception):
+    pass
+
+
+def test_a_signal_while_ipopt_sums_stops_it_within_one_chunk(p4, monkeypatch):
+    """The chunked sums run Python inside CasADi. Checked: a SIGINT during the start point's whitening
+    (first chunk) or inside IPOPT (fifth) reaches the signal handler after the solve, not as a CasADi
+    RuntimeError (``optcal identify`` exit 3 'internal error' without the deferral), and no chunk is
+    evaluated after it (IPOPT ran on to the end of its iteration: 6.5 s at 10⁶ measurements)."""
+    import signal
+
+    n = ident._IPOPT_CHUNK + 100
+    q = np.random.default_rng(6).uniform(-np.pi, np.pi, (n, 4))
+    meas = simulate_measurements(p4, q, _truth(p4, 2), rng=3, **PAPER)
+    chunk = ident._Data._chunk
+
+    def stop(signum, frame):
+        raise _Stop
+
+    for at in (1, 5):
+        calls = []
+
+        def counted(self, sl):
+            calls.append(sl)
+            if len(calls) == at:
+                signal.raise_signal(signal.SIGINT)
+            return chunk(self, sl)
+
+        monkeypatch.setattr(ident._Data, "_chunk", counted)
+        previous = signal.signal(signal.SIGINT, stop)
+        try:
+            with pytest.raises(_Stop):
+                oc.identify(p4, q, meas)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        assert len(calls) == at
+
+
 def test_bad_diagnostic_options(p4):
     q = np.radians(TABLE5_DEG)
     T = p4.model.fk_batch(q)
