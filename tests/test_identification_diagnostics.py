@@ -396,7 +396,7 @@ def test_a_signal_while_ipopt_sums_stops_it_within_one_chunk(p4, monkeypatch):
     for at in (1, 5):
         calls = []
 
-        def counted(self, sl):
+        def counted(self, sl, calls=calls, at=at):
             calls.append(sl)
             if len(calls) == at:
                 signal.raise_signal(signal.SIGINT)
