@@ -38,6 +38,7 @@ from .errors import OptcalError
 from .indices import WEAK_THRESHOLD, direction_members, directions_from_svd
 from .kinematics import KinematicModel
 from .rotations import angular_jacobian
+from .results import Result
 
 __all__ = ["IdentifiabilityResult", "analyse_identifiability", "identifiability_report", "identifiable_parameters",
            "preference_order", "SUBSET_RTOL"]
@@ -47,9 +48,10 @@ SUBSET_RTOL = 1e-3
 column-scaled stacked Jacobian exceeds ``SUBSET_RTOL`` times the largest one (module docstring)."""
 
 
-@dataclass(frozen=True)
-class IdentifiabilityResult:
-    """Outcome of an identifiability analysis.
+@dataclass(kw_only=True, repr=False)
+class IdentifiabilityResult(Result):
+    """Outcome of an identifiability analysis (a :class:`~optcal.results.Result`: ``success`` is the analysis
+    ran, not that the parameters are all identifiable: :attr:`full_rank` says that; ``nit`` is 0).
 
     Attributes
     ----------
@@ -75,6 +77,15 @@ class IdentifiabilityResult:
     rtol: float = 1e-8
     near_redundant: tuple = ()
     subset_rtol: float = SUBSET_RTOL
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("parameters", "identifiable", "redundant", "near_redundant"):
+            setattr(self, name, tuple(getattr(self, name)))
+        self.rank = int(self.rank)
+        self.singular_values = np.asarray(self.singular_values, dtype=float)
+        if self.right_vectors is not None:
+            self.right_vectors = np.asarray(self.right_vectors, dtype=float)
 
     @property
     def count(self):
@@ -174,7 +185,11 @@ def analyse_identifiability(robot, parameters=None, measurement="pose", *, prefe
     near = tuple(names[i] for i in sorted(set(kept) - set(well)))
     redundant = tuple(names[i] for i in range(len(names)) if i not in set(kept))
     _, sigma, Vt = np.linalg.svd(Xs)
-    return IdentifiabilityResult(names, rank, identifiable, redundant, sigma, Vt, rtol, near, float(subset_rtol))
+    return IdentifiabilityResult(parameters=names, rank=rank, identifiable=identifiable, redundant=redundant,
+                                 singular_values=sigma, right_vectors=Vt, rtol=rtol, near_redundant=near,
+                                 subset_rtol=float(subset_rtol),
+                                 message=f"rank {rank} of {len(names)} parameters"
+                                 + ("" if rank == len(names) else f"; redundant: {', '.join(redundant)}"))
 
 
 def preference_order(robot):

@@ -72,7 +72,7 @@ def default_kicks(n):
     return int(min(1000, max(100, 50_000 // max(n, 1))))
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class PlanResult(Result):
     """An ordered measurement plan (a :class:`~optcal.results.Result`; ``nit`` counts the improving moves).
 

@@ -47,7 +47,7 @@ def _jsonable(value):
     if isinstance(value, Result):
         return value.to_dict()
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _jsonable(value.tolist())  # NaN entries as null too
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, float) and not math.isfinite(value):
@@ -69,7 +69,21 @@ def _array_fields(cls):
     return out
 
 
-@dataclasses.dataclass(kw_only=True)
+def _short(value):
+    """A few characters standing for a field's value in a repr: scalars as they are, the rest by size."""
+    if isinstance(value, np.ndarray):
+        return f"array{value.shape}"
+    if isinstance(value, Result):
+        return type(value).__name__
+    if isinstance(value, (dict, list, tuple)):
+        return f"{type(value).__name__}({len(value)})"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+@dataclasses.dataclass(kw_only=True, repr=False)
 class Result:
     """Base of optcal's results (see the module docstring for the four common fields)."""
 
@@ -84,6 +98,15 @@ class Result:
         self.status = int(self.status)
         self.success = bool(self.success)
         self.nit = int(self.nit)
+
+    def __repr__(self):
+        """A few lines at most: the common fields, then the scalar fields; arrays and containers by size."""
+        common = ("success", "status", "message", "nit")
+        parts = [f"{k}={getattr(self, k)!r}" if k != "message" else f"message={_short(self.message)}" for k in common]
+        rest = [f.name for f in dataclasses.fields(self) if f.name not in common and f.repr]
+        parts += [f"{k}={_short(getattr(self, k))}" for k in rest]
+        text = f"{type(self).__name__}({', '.join(parts)})"
+        return text if len(text) <= 400 else text[:396] + "...)"
 
     @property
     def status_text(self):

@@ -55,7 +55,7 @@ from .identification import identify, min_measurements
 from .indices import observability_indices
 from .measurements import PAPER_ERRORS, noise_levels, noise_ppm, parameter_errors, simulate_measurements
 from .problem import Problem
-from .results import Result
+from .results import Result, _jsonable
 
 __all__ = ["StudySettings", "DesignStudy", "StudyResult", "simulate_study", "size_sweep", "SweepResult",
            "random_configurations"]
@@ -527,7 +527,7 @@ def _run_status(run_success):
                                                                            f" ({runs - ok} failed, left out)")}
 
 
-@dataclasses.dataclass(kw_only=True)
+@dataclasses.dataclass(kw_only=True, repr=False)
 class DesignStudy(Result):
     """Per-run results for one design (a :class:`~optcal.results.Result`: ``nit`` = runs, status 1 when some
     runs failed, -2 when all did).
@@ -573,20 +573,46 @@ class DesignStudy(Result):
         """``{metric: {mean, var, p5, p25, median, p75, p95}}`` over the successful runs."""
         return {k: _summary(getattr(self, k)) for k in _METRICS}
 
-    def to_dict(self, per_run=False):
+    def to_dict(self, per_run=True):
+        """A JSON-ready dict: the summary, and with ``per_run`` (the default; :meth:`from_dict` needs it) every
+        run's metrics, success flag and iterations (NaN as null)."""
         data = {"name": self.name, "n": self.n, "runs": int(self.run_success.size), "failures": self.failures,
                 "summary": self.summary(), "success": self.success, "status": self.status, "message": self.message,
                 "nit": self.nit}
         if self.indices is not None:
-            data["indices"] = {k: float(self.indices[k]) for k in ("O1", "O2", "O3", "O4", "O5")}
+            data["indices"] = {k: float(v) for k, v in self.indices.items()}
         if self.q is not None:
             data["configurations_deg"] = np.degrees(self.q).tolist()
         if per_run:
             data["per_run"] = {k: [None if not np.isfinite(v) else float(v) for v in getattr(self, k)]
                                for k in _METRICS}
+            data["per_run"].update(success=[bool(v) for v in self.run_success], nit=[int(v) for v in self.run_nit])
         if self.typical_delta is not None:
-            data["typical_run"] = {"delta_D_mm": self.typical_delta.tolist(), "P_percent": self.typical_p.tolist()}
-        return data
+            data["typical_run"] = {"delta_D_mm": self.typical_delta.tolist(),
+                                   "P_percent": None if self.typical_p is None else self.typical_p.tolist()}
+        return _jsonable(data)
+
+    @classmethod
+    def from_dict(cls, data):
+        """A design's study back from :meth:`to_dict` (written with ``per_run``); malformed is an OptcalError."""
+        if not isinstance(data, dict):
+            raise OptcalError(f"DesignStudy: expected a JSON object, got {type(data).__name__}")
+        runs = data.get("per_run")
+        if not isinstance(runs, dict) or "success" not in runs:
+            raise OptcalError(f"DesignStudy {data.get('name')!r}: no per-run results (written with per_run=False?)")
+        try:
+            typical = data.get("typical_run") or {}
+            q = data.get("configurations_deg")
+            arrays = {k: np.array(runs[k], dtype=float) for k in _METRICS}
+            return cls(name=data["name"], n=data["n"], q=None if q is None else np.radians(np.array(q, dtype=float)),
+                       run_success=np.array(runs["success"], dtype=bool), run_nit=np.array(runs["nit"], dtype=int),
+                       typical_delta=(None if typical.get("delta_D_mm") is None
+                                      else np.array(typical["delta_D_mm"], dtype=float)),
+                       typical_p=None if typical.get("P_percent") is None else np.array(typical["P_percent"], dtype=float),
+                       indices=data.get("indices"), success=data["success"], status=data["status"],
+                       message=data["message"], nit=data["nit"], **arrays)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OptcalError(f"DesignStudy: missing or malformed field ({exc})") from None
 
 
 def _collect(name, q, n, rows, indices):
@@ -599,7 +625,7 @@ def _collect(name, q, n, rows, indices):
                        **_run_status(ok), **arr)
 
 
-@dataclasses.dataclass(kw_only=True)
+@dataclasses.dataclass(kw_only=True, repr=False)
 class StudyResult(Result):
     """Result of :func:`simulate_study`: one :class:`DesignStudy` per design, plus the settings (a
     :class:`~optcal.results.Result` over all runs of all designs)."""
@@ -611,11 +637,25 @@ class StudyResult(Result):
     q_validation: np.ndarray
     parameters: tuple
 
-    def to_dict(self, per_run=False):
-        return {"problem": self.problem, "runs": self.runs, "n_validation": int(self.q_validation.shape[0]),
-                "settings": self.settings, "parameters": list(self.parameters),
-                "designs": [d.to_dict(per_run) for d in self.designs], "success": self.success,
-                "status": self.status, "message": self.message, "nit": self.nit}
+    def to_dict(self, per_run=True):
+        """A JSON-ready dict (``per_run``: see :meth:`DesignStudy.to_dict`; :meth:`from_dict` needs it)."""
+        return _jsonable({"problem": self.problem, "runs": self.runs, "n_validation": int(self.q_validation.shape[0]),
+                          "q_validation": self.q_validation, "settings": self.settings,
+                          "parameters": list(self.parameters), "designs": [d.to_dict(per_run) for d in self.designs],
+                          "success": self.success, "status": self.status, "message": self.message, "nit": self.nit})
+
+    @classmethod
+    def from_dict(cls, data):
+        """A study back from :meth:`to_dict`; malformed is an OptcalError."""
+        if not isinstance(data, dict):
+            raise OptcalError(f"StudyResult: expected a JSON object, got {type(data).__name__}")
+        try:
+            return cls(problem=data["problem"], runs=data["runs"], settings=dict(data["settings"]),
+                       parameters=tuple(data["parameters"]), q_validation=np.array(data["q_validation"], dtype=float),
+                       designs=[DesignStudy.from_dict(d) for d in data["designs"]], success=data["success"],
+                       status=data["status"], message=data["message"], nit=data["nit"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OptcalError(f"StudyResult: missing or malformed field ({exc})") from None
 
     def comparison(self, reference=None, *, z_significant=1.96):
         """Mean δ_D with its Monte-Carlo standard error, and paired differences against a reference design.
@@ -698,7 +738,7 @@ class StudyResult(Result):
         return "\n\n".join(blocks)
 
 
-@dataclasses.dataclass(kw_only=True)
+@dataclasses.dataclass(kw_only=True, repr=False)
 class SweepResult(Result):
     """Result of :func:`size_sweep`: random designs of each size (Figures 11–12; a
     :class:`~optcal.results.Result` over all runs)."""
@@ -710,10 +750,23 @@ class SweepResult(Result):
     runs: int
 
     def to_dict(self):
-        return {"problem": self.problem, "runs": self.runs, "settings": self.settings,
-                "sizes": [int(s) for s in self.sizes],
-                "results": [{"n": int(s.n), "failures": s.failures, "summary": s.summary()} for s in self.studies],
-                "success": self.success, "status": self.status, "message": self.message, "nit": self.nit}
+        """A JSON-ready dict: one entry of ``results`` per size (:meth:`DesignStudy.to_dict`, with its runs)."""
+        return _jsonable({"problem": self.problem, "runs": self.runs, "settings": self.settings,
+                          "sizes": [int(s) for s in self.sizes], "results": [s.to_dict() for s in self.studies],
+                          "success": self.success, "status": self.status, "message": self.message, "nit": self.nit})
+
+    @classmethod
+    def from_dict(cls, data):
+        """A sweep back from :meth:`to_dict`; malformed is an OptcalError."""
+        if not isinstance(data, dict):
+            raise OptcalError(f"SweepResult: expected a JSON object, got {type(data).__name__}")
+        try:
+            return cls(problem=data["problem"], runs=data["runs"], settings=dict(data["settings"]),
+                       sizes=np.array(data["sizes"], dtype=int),
+                       studies=[DesignStudy.from_dict(d) for d in data["results"]], success=data["success"],
+                       status=data["status"], message=data["message"], nit=data["nit"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OptcalError(f"SweepResult: missing or malformed field ({exc})") from None
 
     def table(self):
         lines = [f"random designs, {self.runs} runs per size (mean over runs; failed runs excluded)",

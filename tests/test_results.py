@@ -123,3 +123,165 @@ def test_identification_result_round_trip(p4):
     np.testing.assert_allclose(back.x, res.x, rtol=0, atol=0)
     np.testing.assert_allclose(back.cov, res.cov, rtol=1e-15)
     assert back.to_dict() == data and back.residuals is None
+
+
+# --- every Result subclass: JSON round trip, the common fields, a short repr -----------------------------
+
+def _import_all_modules():
+    import importlib
+    import pkgutil
+
+    for info in pkgutil.walk_packages(oc.__path__, "optcal."):
+        if not info.name.endswith("__main__"):
+            importlib.import_module(info.name)
+
+
+def _subclasses(cls):
+    for sub in cls.__subclasses__():
+        yield sub
+        yield from _subclasses(sub)
+
+
+_import_all_modules()
+_RESULT_CLASSES = sorted(set(_subclasses(Result)), key=lambda c: f"{c.__module__}.{c.__name__}")
+
+# fields a class's own JSON layout documents as not stored (they come back as None)
+_NOT_STORED = {"IdentificationResult": {"residuals", "jac"}}
+
+
+_BY_NAME = {"sizes": np.array([5, 6, 7]), "order": (2, 0, 1), "indices": np.array([4, 1, 2])}
+
+
+def _value(name, annotation, rng):
+    """A synthetic value of a field from its (string) annotation."""
+    text = str(annotation)
+    if name in _BY_NAME:
+        return _BY_NAME[name]
+    if "ndarray" in text:
+        return rng.normal(size=(3, 2))
+    for kind, value in (("dict", {"a": 1.5, "b": "x"}), ("list", ["a", "b"]), ("tuple", ("q1", "q2")),
+                        ("bool", True), ("int", 3), ("float", 0.25), ("str", f"{name} text")):
+        if text.startswith(kind):
+            return value
+    raise AssertionError(f"no synthetic value for {name}: {annotation}")
+
+
+def _certificate():
+    from optcal.doe.certificate import Certificate
+
+    return Certificate(O3_upper=0.5, O3_upper_nmax=0.6, O3_gap_percent=1.0, O1_upper=0.7, O1_gap_percent=2.0,
+                       O3_relaxed={"O3_relaxed": 0.49, "iterations": 3}, pool="a pool", mode="quick",
+                       covers={"O3_upper": "O3 over the pool"}, note="a note")
+
+
+def _design_study(rng, q=True):
+    from optcal.simulation import DesignStudy
+
+    runs = 4
+    return DesignStudy(name="d", q=rng.uniform(-1, 1, size=(5, 2)) if q else None, n=5,
+                       delta_mean=np.array([0.1, np.nan, 0.3, 0.2]), delta_var=rng.uniform(size=runs),
+                       p_mean=rng.uniform(size=runs), p_var=rng.uniform(size=runs),
+                       run_success=np.array([True, False, True, True]), run_nit=np.array([3, 0, 4, 5]),
+                       typical_delta=rng.uniform(size=6), typical_p=rng.uniform(size=3),
+                       indices={k: float(i) for i, k in enumerate(("O1", "O2", "O3", "O4", "O5"))},
+                       success=True, status=1, message="3 of 4 runs", nit=runs)
+
+
+def _instance(cls):
+    """A synthetic instance of ``cls`` with every field set (coherent where the class's JSON layout needs it)."""
+    rng = np.random.default_rng(0)
+    common = dict(success=True, status=1, message="something happened", nit=7)
+    name = cls.__name__
+    if name == "IdentificationResult":
+        names, all_names = ("a", "b"), ("a", "b", "c")
+        x, x_nom = np.array([1.0, 2.0]), np.array([0.5, 1.5])
+        cov = np.array([[2.0, 0.1], [0.1, 1.0]])
+        std = np.sqrt(np.diag(cov))
+        return cls(**common, method="lls", loss="linear", problem="p", names=names, all_names=all_names, x=x,
+                   p=np.array([1.0, 2.0, 3.0]), parameters=dict(zip(names, x)), errors=dict(zip(names, x - x_nom)),
+                   std=dict(zip(names, std)), x_nominal=x_nom, x_error=x - x_nom, x_std=std, cov=cov,
+                   cov_sigma=cov / 2.0, s2=2.0, dof=4, cost=1.5, residuals=None,
+                   residual_position_mm=np.array([0.1, 0.2, 0.3]), residual_rotation_deg=np.array([0.01, 0.0, 0.02]),
+                   rms_position_mm=0.2, rms_rotation_deg=0.013, jac=None, rank=2, sigma_pos=1e-5, sigma_rot=1e-4,
+                   f_scale=3.0, sigma_pos_ppm=1.0, sigma_position=np.array([1e-5, 2e-5, 3e-5]), warnings=["w"],
+                   sigma_factor={"position": 1.1}, outliers=[{"index": 1}], outlier_threshold=4.0,
+                   correlation=np.array([[1.0, 0.2], [0.2, 1.0]]), correlated_pairs=[{"a": "a", "b": "b"}],
+                   rho_threshold=0.95, weak_estimates=[{"name": "a"}])
+    if name == "DesignResult":
+        return cls(**common, problem="paper_3dof", method="proposed", seed=1, n=3, joint_names=("q1", "q2"),
+                   Q=rng.uniform(-1, 1, size=(3, 2)), indices={k: 0.1 * i for i, k in enumerate(("O1", "O2", "O3"))},
+                   o1_min=0.5, certificate=_certificate(), stages={"exchange": {"O3": 0.4}}, timings={"total": 1.0},
+                   size_selection={"n": 3}, settings={"method": "proposed"}, measurement="position",
+                   min_separation=0.08, collision={"checked": False}, criterion={"name": "O3"},
+                   weakest_direction={"ratio": 0.1})
+    if name == "DesignStudy":
+        return _design_study(rng)
+    if name == "StudyResult":
+        return cls(**common, problem="p", designs=[_design_study(rng), _design_study(rng, q=False)],
+                   settings={"runs": 4}, runs=4, q_validation=rng.uniform(size=(6, 2)), parameters=("a", "b", "c"))
+    if name == "SweepResult":
+        return cls(**common, problem="p", sizes=np.array([5, 6]), studies=[_design_study(rng), _design_study(rng)],
+                   settings={"runs": 4}, runs=4)
+    if name == "ValidationResult":
+        q = rng.uniform(size=(3, 2))
+        return cls(**common, problem="p", measurement="position", source="truth", sampled=True, q=q,
+                   error_before_mm=rng.uniform(size=3), error_after_mm=rng.uniform(size=3),
+                   before={"mean": 1.0, "max": 2.0}, after={"mean": 0.5, "max": 1.0}, n_drawn=3, seed=2)
+    if name == "CompensationResult":
+        n = 3
+        return cls(**common, problem="p", measurement="pose", kind="joints", frame="base", task="pose",
+                   orientation="kept", intended=rng.normal(size=(n, 4, 4)), q_program=rng.normal(size=(n, 2)),
+                   q=rng.normal(size=(n, 2)), correction=rng.normal(size=(n, 2)), residual_pos=rng.uniform(size=n),
+                   residual_rot=np.array([0.1, np.nan, 0.2]), target_status=["ok", "unreachable", "ok"],
+                   reasons=["", "out of reach", ""], labels=["target 1", "target 2", "target 3"])
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in common:
+            kwargs[f.name] = _value(f.name, f.type, rng)
+    return cls(**common, **kwargs)
+
+
+def _same(a, b):
+    """Equal field values: arrays elementwise (NaN equal, to rounding), containers recursively."""
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and all(_same(getattr(a, f.name), getattr(b, f.name))
+                                          for f in dataclasses.fields(a))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        return a.shape == b.shape and np.allclose(a, b, rtol=1e-12, atol=1e-15, equal_nan=True)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, (int, float)):
+        return (np.isnan(a) and np.isnan(b)) or a == pytest.approx(b, rel=1e-12)
+    return a == b
+
+
+def test_result_classes_are_discovered():
+    names = {c.__name__ for c in _RESULT_CLASSES}
+    assert {"DesignResult", "IdentificationResult", "IdentifiabilityResult", "StudyResult", "DesignStudy",
+            "CompensationResult", "ValidationResult", "PlanResult"} <= names
+
+
+@pytest.mark.parametrize("cls", _RESULT_CLASSES, ids=lambda c: c.__name__)
+def test_every_result_round_trips_through_json(cls):
+    r = _instance(cls)
+    text = json.dumps(r.to_dict(), allow_nan=False)
+    back = cls.from_dict(json.loads(text))
+    assert type(back) is cls
+    for f in dataclasses.fields(cls):
+        if f.name in _NOT_STORED.get(cls.__name__, ()):
+            assert getattr(back, f.name) is None
+            continue
+        assert _same(getattr(r, f.name), getattr(back, f.name)), f"{cls.__name__}.{f.name} differs after the round trip"
+    assert (back.success, back.status, back.message, back.nit) == (True, 1, "something happened"
+                                                                   if cls.__name__ != "DesignStudy" else "3 of 4 runs",
+                                                                   7 if cls.__name__ != "DesignStudy" else 4)
+
+
+@pytest.mark.parametrize("cls", _RESULT_CLASSES, ids=lambda c: c.__name__)
+def test_every_result_has_a_short_repr(cls):
+    text = repr(_instance(cls))
+    assert len(text) < 500, f"{cls.__name__} repr is {len(text)} characters"
+    assert text.startswith(cls.__name__)

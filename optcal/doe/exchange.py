@@ -70,7 +70,7 @@ INIT_METHODS = ("incremental", "decreasing", "random")
 _REL_TIE = 1e-12  # D/A/V removal scores within this relative distance of the best count as ties (D: at least 1e-12)
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class ExchangeResult(Result):
     """An n-point design from the pool (a :class:`~optcal.results.Result`; ``nit`` counts completed exchanges,
     over all tries for :func:`exchange_design`; ``success`` is False when O1 ≥ O1ˢ is not met, status -3).

@@ -286,7 +286,7 @@ class DesignSettings:
         return DEFAULT_MIN_SEPARATION
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class DesignResult(Result):
     """A measurement-configuration design (a :class:`~optcal.results.Result`).
 

@@ -64,7 +64,7 @@ from .criteria import RowWeights, apply_row_weights, make_criterion, row_weights
 __all__ = ["PolishResult", "polish_design"]
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class PolishResult(Result):
     """Outcome of :func:`polish_design` (a :class:`~optcal.results.Result`: ``success``/``status`` say how
     IPOPT ended, 0 solved, 1 solved to an acceptable level, -1 iteration limit, -3 infeasible, -2 other

@@ -34,7 +34,7 @@ from .criteria import apply_row_weights, make_criterion, row_weights_at
 __all__ = ["ShrinkResult", "shrink_design"]
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class ShrinkResult(Result):
     """Outcome of :func:`shrink_design` (a :class:`~optcal.results.Result`; ``nit`` = rounds):
     configurations Q (n, d) [rad], their λmin, log det, O1, O3 (of the unweighted rows), the number of

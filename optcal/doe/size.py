@@ -26,7 +26,7 @@ DEFAULT_THRESHOLD = 0.05
 DEFAULT_SETS = 30
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class SizeResult(Result):
     """Outcome of :func:`select_size` (a :class:`~optcal.results.Result`; ``nit`` = random sets evaluated).
 
