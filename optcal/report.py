@@ -27,6 +27,7 @@ from .errors import OptcalError
 from .indices import observability_indices
 from . import _checks
 from .io import atomic_write, read_configurations, read_json
+from .doe.certificate import Certificate
 
 __all__ = ["load_design", "load_size", "design_report", "write_report"]
 
@@ -245,7 +246,7 @@ def design_report(problem, design, *, title=None, figures=True, size=None):
     cert = meta.get("certificate")
     parts.append("<h2>Certificate</h2>")
     if cert:
-        parts += _certificate_html(cert, idx)
+        parts += _certificate_html(Certificate.from_dict(cert), idx)
     else:
         parts.append('<p class="muted">no certificate in the design file</p>')
 
@@ -294,14 +295,15 @@ _BOUNDS = (  # key, label, the design's value (from the indices or the entry), t
 
 
 def _certificate_html(cert, idx):
-    """The certificate as tables: one row per bound (value, the design's value, gap, what it covers), then
-    one small table per nested entry (relaxed designs, A/V bounds), then the remaining scalars."""
-    covers = cert.get("covers") if isinstance(cert.get("covers"), dict) else {}
+    """The certificate (a :class:`~optcal.doe.certificate.Certificate`) as tables: one row per bound (value,
+    the design's value, gap, what it covers), then one small table per nested entry (relaxed designs, A/V
+    bounds), then the remaining scalars."""
+    covers = cert.covers
     rows, used = [], {"covers", "pool", "note"}
     for key, label, index, gap in _BOUNDS:
-        if cert.get(key) is None:
+        if getattr(cert, key) is None:
             continue
-        rows.append([html.escape(label), _esc(cert[key]), _esc(idx.get(index)), _esc(cert.get(gap), 3),
+        rows.append([html.escape(label), _esc(getattr(cert, key)), _esc(idx.get(index)), _esc(getattr(cert, gap), 3),
                      html.escape(str(covers.get(key, "")))])
         used |= {key, gap}
     for key, label, value_key, bound_key, gap_key in (("A", "tr(M⁻¹) ≥", "design_trace", "trace_lower",
@@ -312,25 +314,24 @@ def _certificate_html(cert, idx):
                                                         "upper", None),
                                                        ("D_weighted", "log det M ≤ (weighted rows)", "design_value",
                                                         "upper", None)):
-        e = cert.get(key)
+        e = getattr(cert, key)
         if isinstance(e, dict) and bound_key in e:
             rows.append([html.escape(label), _esc(e[bound_key]), _esc(e.get(value_key)),
                          _esc(e.get(gap_key), 3) if gap_key else "–", html.escape(str(covers.get(key, "")))])
     out = [_table(["bound", "value", "this design", "gap [%]", "covers"], rows, left=(0, 4))]
-    for key, value in cert.items():
-        if isinstance(value, dict) and key != "covers":
-            used.add(key)
-            sub = [[html.escape(str(k)), _esc(v)] for k, v in value.items() if not isinstance(v, (dict, list))]
-            if key in covers:
-                sub.append(["covers", html.escape(str(covers[key]))])
-            out += [f'<h3 class="muted">{html.escape(key)}</h3>', _table(["", ""], sub, left=(0, 1))]
-    rest = [[html.escape(k), _esc(v)] for k, v in cert.items()
+    for key, value in cert.entries():
+        used.add(key)
+        sub = [[html.escape(str(k)), _esc(v)] for k, v in value.items() if not isinstance(v, (dict, list))]
+        if key in covers:
+            sub.append(["covers", html.escape(str(covers[key]))])
+        out += [f'<h3 class="muted">{html.escape(key)}</h3>', _table(["", ""], sub, left=(0, 1))]
+    rest = [[html.escape(k), _esc(v)] for k, v in cert.to_dict().items()
             if k not in used and not isinstance(v, (dict, list))]
     if rest:
         out.append(_table(["", ""], rest, left=(0,)))
-    for key in ("pool", "note"):
-        if cert.get(key):
-            out.append(f'<p class="muted">{html.escape(str(cert[key]))}</p>')
+    for text in (cert.pool, cert.note):
+        if text:
+            out.append(f'<p class="muted">{html.escape(str(text))}</p>')
     return out
 
 

@@ -201,7 +201,7 @@ def test_certificate_modes_and_bad_input(tiny):
     S = np.array([0, 21, 42])
     M = information(J[S])
     assert certify(J, n, M, 0.1, mode="none") is None
-    assert certify(J, n, M, 0.1, mode="QUICK")["mode"] == "quick"
+    assert certify(J, n, M, 0.1, mode="QUICK").mode == "quick"
     for bad in ("fast", "", None):
         with pytest.raises(oc.OptcalError, match="certificate mode"):
             certify(J, n, M, 0.1, mode=bad)
@@ -212,10 +212,10 @@ def test_certificate_modes_and_bad_input(tiny):
     with pytest.raises(oc.OptcalError, match="o1_min only with criterion O3"):
         relaxed_design(J, n, "D", o1_min=0.5)
     q = certify(J, n, M, 0.1, mode="quick", criterion="A", value=10.0)
-    assert "A" in q and "V" not in q and q["A"]["design_gap_percent"] == pytest.approx(
-        100 * (10.0 - q["A"]["trace_lower"]) / 10.0)
+    assert q.A is not None and q.V is None and q.A["design_gap_percent"] == pytest.approx(
+        100 * (10.0 - q.A["trace_lower"]) / 10.0)
     f = certify(J, n, M, 0.1, mode="full", W=W)
-    assert {"A", "V", "D_relaxed", "O3_relaxed"} <= set(f) and f["D_relaxed"]["gap_O1_percent"] <= 0.1
+    assert {"A", "V", "D_relaxed", "O3_relaxed"} <= set(f.to_dict()) and f.D_relaxed["gap_O1_percent"] <= 0.1
 
 
 def test_on_the_fly_scores_equal_the_packed_ones(tiny, monkeypatch):
@@ -274,3 +274,60 @@ def test_distance_weighted_v_bound_is_below_every_design(storage):
     const = certify(pool, n, M, 0.0, mode="quick", criterion="V", W=W,
                     J_weighted=weighted_blocks(pool, w.max(axis=0)))["V"]
     assert const["trace_lower"] < 0.9 * cert["trace_lower"]
+
+
+# a design file's certificate as versions before the Certificate class wrote it (a plain dict, every key)
+_OLD_CERTIFICATE = {
+    "O3_upper": 0.61, "O3_upper_nmax": 0.9, "O3_gap_percent": 1.5,
+    "O3_relaxed": {"O3_relaxed": 0.6, "O3_upper": 0.61, "gap_O3_percent": 0.4, "iterations": 40, "converged": True},
+    "O1_upper": 0.97, "O1_gap_percent": 0.8,
+    "D_relaxed": {"O1_relaxed": 0.96, "O1_upper": 0.98, "logdet_relaxed": -3.0, "logdet_upper": -2.9,
+                  "gap_O1_percent": 0.1, "iterations": 30, "support": 12, "converged": True},
+    "O3_upper_constrained": 0.0, "O3_constrained_gap_percent": None, "O1_min_infeasible": True,
+    "O3_relaxed_constrained": {"O3_relaxed": None, "O3_upper": 0.0, "gap_O3_percent": None, "iterations": 0,
+                               "converged": False, "multiplier": 0.0},
+    "V": {"trace_lower": 2e-9, "relaxed_trace": 2.1e-9, "gap_percent": 0.5, "iterations": 20, "converged": True,
+          "weighting": "sigma", "design_trace": 2.2e-9, "design_gap_percent": 9.0},
+    "pool": "grid of 4 096", "mode": "quick", "covers": {"O3_upper": "O3 over the pool", "V": "tr(W M^-1)"},
+    "note": "bounds hold for every n-point design",
+}
+
+
+def test_certificate_reads_the_old_dict_and_writes_its_keys():
+    from optcal.doe.certificate import Certificate
+
+    c = Certificate.from_dict(_OLD_CERTIFICATE)
+    assert (c.O3_upper, c.O1_gap_percent, c.O1_min_infeasible, c.mode) == (0.61, 0.8, True, "quick")
+    assert c.V["design_gap_percent"] == 9.0 and c.A is None and c.pool == "grid of 4 096"
+    out = c.to_dict()
+    # the same keys and values, except a None gap, which is left out now
+    assert out == {k: v for k, v in _OLD_CERTIFICATE.items() if v is not None}
+    assert Certificate.from_dict(out) == c and c["O1_upper"] == 0.97 and "A" not in c
+    assert len(repr(c)) < 200
+
+
+def test_old_design_json_with_a_certificate_dict_reads(tmp_path):
+    import json
+
+    problem = oc.load_problem("paper_3dof")
+    data = {"problem": "paper_3dof", "method": "proposed", "seed": 0, "n": 2, "joint_names": ["q1", "q2", "q3"],
+            "configurations_deg": [[10.0, 20.0, 30.0], [-10.0, 5.0, 40.0]],
+            "indices": {"O1": 0.5, "O2": 0.1, "O3": 0.6, "O4": 0.2, "O5": 0.3}, "certificate": _OLD_CERTIFICATE}
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(data))
+    d = oc.read_design(path, problem)
+    assert d.certificate.O3_upper == 0.61 and d.certificate.V["trace_lower"] == 2e-9
+    assert json.loads(json.dumps(d.to_dict()))["certificate"] == {k: v for k, v in _OLD_CERTIFICATE.items()
+                                                                   if v is not None}
+
+
+@pytest.mark.parametrize("bad, match", [({"O1_upper": 1.0}, "'O3_upper' bound is needed"),
+                                        ({"O3_upper": "0.5"}, "'O3_upper' must be a number"),
+                                        ({"O3_upper": 0.5, "V": [1]}, "'V' must be an object"),
+                                        ({"O3_upper": 0.5, "mode": 3}, "'mode' must be a string"),
+                                        ([1, 2], "expected a JSON object")])
+def test_malformed_certificate_is_one_clear_error(bad, match):
+    from optcal.doe.certificate import Certificate
+
+    with pytest.raises(oc.OptcalError, match=match):
+        Certificate.from_dict(bad)

@@ -103,7 +103,7 @@ def summary(result):
     from ..indices import format_direction
 
     d = result.to_dict()
-    c = d["certificate"] or {}
+    c = result.certificate
     crit = d.get("criterion")
     rows = [[str(i + 1)] + [f"{v:.2f}" for v in row] for i, row in enumerate(d["configurations_deg"])]
     lines = [f"problem {d['problem']}, method {d['method']}, n = {d['n']}, seed {d['seed']}"
@@ -135,10 +135,10 @@ def summary(result):
     if screening:
         lines.append(f"screening: {screening['rule']} ({screening['full_pool_exchanges']} exchanges over the whole "
                      "pool)")
-    if c:
-        lines.append(f"certificate ({c.get('mode', 'full')}, {c['pool']}):")
+    if c is not None:
+        lines.append(f"certificate ({c.mode}, {c.pool}):")
         lines += ["  " + ln for ln in certificate_lines(c)]
-        lines.append(f"  {c['note']}")
+        lines.append(f"  {c.note}")
     sep = d.get("min_separation")
     lines.append(f"distinct configurations: {d['n_distinct']} of {d['n']}"
                  + (f" (kept >= {np.degrees(sep):.3g}° apart)" if sep else " (replicates allowed)"))
@@ -152,23 +152,24 @@ def summary(result):
 
 
 def certificate_lines(c):
-    """One line per bound of a certificate dict: the bound, the design's gap, and what it covers."""
-    covers = c.get("covers") or {}
-    out = [f"O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %)"]
-    if c.get("O3_upper_constrained") is not None and "O3_upper_constrained" in covers:
-        gap = c.get("O3_constrained_gap_percent")
-        out.append(f"O3 <= {c['O3_upper_constrained']:.6g} with the O1 constraint"
+    """One line per bound of a :class:`~optcal.doe.certificate.Certificate`: the bound, the design's gap, and
+    what it covers."""
+    covers = c.covers
+    out = [f"O3 <= {c.O3_upper:.6g}" + (f" (gap {c.O3_gap_percent:.2f} %)" if c.O3_gap_percent is not None else "")]
+    if c.O3_upper_constrained is not None and "O3_upper_constrained" in covers:
+        gap = c.O3_constrained_gap_percent
+        out.append(f"O3 <= {c.O3_upper_constrained:.6g} with the O1 constraint"
                    + (f" (gap {gap:.2f} %)" if gap is not None else " (no design meets O1_min)"))
-    out.append(f"O1 <= {c['O1_upper']:.6g}" + (f" (gap {c['O1_gap_percent']:.2f} %)" if "O1_gap_percent" in c else ""))
-    for key in ("A", "V"):
-        e = c.get(key)
+    if c.O1_upper is not None:
+        out.append(f"O1 <= {c.O1_upper:.6g}" + (f" (gap {c.O1_gap_percent:.2f} %)" if c.O1_gap_percent is not None
+                                                else ""))
+    for key, e in (("A", c.A), ("V", c.V)):
         if isinstance(e, dict):
             line = f"{'tr(M^-1)' if key == 'A' else 'tr(W M^-1)'} >= {e['trace_lower']:.6g}"
             if "design_gap_percent" in e:
                 line += f" (design {e['design_trace']:.6g}, gap {e['design_gap_percent']:.2f} %)"
             out.append(line + (f" [{e['weighting']}]" if "weighting" in e else ""))
-    for key in ("O3_weighted", "D_weighted"):
-        e = c.get(key)
+    for key, e in (("O3_weighted", c.O3_weighted), ("D_weighted", c.D_weighted)):
         if isinstance(e, dict):
             what = "lambda_min(M)" if key.startswith("O3") else "log det M"
             out.append(f"{what} <= {e['upper']:.6g}"

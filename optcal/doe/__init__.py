@@ -4,7 +4,7 @@
     problem = oc.load_problem("paper_4dof")
     size = oc.select_size(problem)                  # n and O1ˢ from random-set O1 curves
     result = oc.design(problem, n_poses=10, o1_min=0.934, rng=0)
-    result.Q, result.indices["O3"], result.certificate["O3_gap_percent"]
+    result.Q, result.indices["O3"], result.certificate.O3_gap_percent
 
 Stages, one module each: :mod:`.size` (size selection, V_P), :mod:`.exchange` (initial sets, modified
 DETMAX with fast scoring), :mod:`.shrink` (set shrinking, eq. 30), :mod:`.polish` (IPOPT),

@@ -47,7 +47,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -57,7 +58,7 @@ from ._pool import as_blocks, logdet_threshold, o1_from_logdet, pd_factor
 from .criteria import criterion_name, make_criterion
 
 __all__ = ["o3_upper_bound", "o1_upper_bound", "relaxed_design", "RelaxedDesign", "trace_lower_bound", "certify",
-           "CERTIFICATE_MODES"]
+           "Certificate", "CERTIFICATE_MODES"]
 
 CERTIFICATE_MODES = ("full", "quick", "none")
 
@@ -840,6 +841,117 @@ def trace_lower_bound(J, n, M0, W=None):
 # ----------------------------------------------------------------------------------------------------------
 # The certificate
 
+_CERT_NUMBERS = ("O3_upper", "O3_upper_nmax", "O3_gap_percent", "O1_upper", "O1_gap_percent", "O3_upper_constrained",
+                 "O3_constrained_gap_percent")
+_CERT_ENTRIES = ("O3_relaxed", "D_relaxed", "O3_relaxed_constrained", "A", "V", "O3_weighted", "D_weighted")
+
+
+@dataclass(kw_only=True)
+class Certificate:
+    """Bounds over the pool for a design (:func:`certify`), written in the design JSON under ``certificate``.
+
+    The attributes are the JSON keys (:meth:`to_dict` / :meth:`from_dict`; a design file written before
+    this class existed reads the same). Bounds that were not computed are None and left out of the JSON.
+
+    Attributes
+    ----------
+    O3_upper : float                  O3 over the pool's n-point designs, no O1 constraint
+    O3_upper_nmax : float or None     the cruder n·λmax bound
+    O3_gap_percent : float or None    the design's O3 below ``O3_upper`` [%]
+    O1_upper, O1_gap_percent : float or None
+    O3_upper_constrained, O3_constrained_gap_percent : float or None   with O1 ≥ O1ˢ
+    O1_min_infeasible : bool          no design of the pool reaches O1ˢ
+    O3_relaxed, D_relaxed, O3_relaxed_constrained : dict or None   the relaxed designs (values, gaps, iterations)
+    A, V : dict or None               trace bounds (``trace_lower``, ``relaxed_trace``, ``design_trace``, …)
+    O3_weighted, D_weighted : dict or None   the design's criterion on the σ-weighted rows (``upper``, …)
+    covers : dict                     bound name → the problem it covers, in words
+    mode : str                        "quick" | "full"
+    pool : str                        the pool (``Pool.describe()``)
+    note : str
+    extra : dict                      keys of the JSON object this version does not know (kept, written back)
+    """
+
+    O3_upper: float
+    O3_upper_nmax: float | None = None
+    O3_gap_percent: float | None = None
+    O1_upper: float | None = None
+    O1_gap_percent: float | None = None
+    O3_upper_constrained: float | None = None
+    O3_constrained_gap_percent: float | None = None
+    O1_min_infeasible: bool = False
+    O3_relaxed: dict | None = None
+    D_relaxed: dict | None = None
+    O3_relaxed_constrained: dict | None = None
+    A: dict | None = None
+    V: dict | None = None
+    O3_weighted: dict | None = None
+    D_weighted: dict | None = None
+    covers: dict = field(default_factory=dict)
+    mode: str = "full"
+    pool: str = ""
+    note: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def __repr__(self):
+        gap = "" if self.O3_gap_percent is None else f", gap {self.O3_gap_percent:.3g} %"
+        return f"Certificate(mode={self.mode!r}, O3_upper={self.O3_upper:.6g}{gap}, O1_upper={self.O1_upper})"
+
+    def entries(self):
+        """``(name, dict)`` of the nested entries present (relaxed designs, trace and weighted bounds)."""
+        return [(k, getattr(self, k)) for k in _CERT_ENTRIES if getattr(self, k) is not None]
+
+    def to_dict(self):
+        """The design JSON's ``certificate`` object (keys as written since the first versions; None left out)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "extra" or value is None or (f.name == "O1_min_infeasible" and not value):
+                continue
+            out[f.name] = value
+        out.update(self.extra)
+        return out
+
+    @classmethod
+    def from_dict(cls, data):
+        """A certificate from its JSON object (any version's); malformed fields are an OptcalError."""
+        if isinstance(data, Certificate):
+            return data
+        if not isinstance(data, dict):
+            raise OptcalError(f"certificate: expected a JSON object, got {type(data).__name__}")
+        if "O3_upper" not in data:
+            raise OptcalError("certificate: an 'O3_upper' bound is needed")
+        names = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+        kwargs = {k: v for k, v in data.items() if k in names}
+        for k in _CERT_NUMBERS:
+            v = kwargs.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise OptcalError(f"certificate: {k!r} must be a number, got {v!r}"[:200])
+        for k in (*_CERT_ENTRIES, "covers"):
+            if kwargs.get(k) is not None and not isinstance(kwargs[k], dict):
+                raise OptcalError(f"certificate: {k!r} must be an object, got {type(kwargs[k]).__name__}")
+        for k in ("mode", "pool", "note"):
+            if kwargs.get(k) is not None and not isinstance(kwargs[k], str):
+                raise OptcalError(f"certificate: {k!r} must be a string, got {kwargs[k]!r}"[:200])
+        if not isinstance(kwargs.get("O1_min_infeasible", False), bool):
+            raise OptcalError(f"certificate: 'O1_min_infeasible' must be true or false, got "
+                              f"{kwargs['O1_min_infeasible']!r}")
+        kwargs = {k: v for k, v in kwargs.items() if v is not None}
+        return cls(**kwargs, extra={k: v for k, v in data.items() if k not in names})
+
+    # read-only mapping access by JSON key, for code written when the certificate was a dict
+    def __getitem__(self, key):
+        data = self.to_dict()
+        if key not in data:
+            raise KeyError(key)
+        return data[key]
+
+    def get(self, key, default=None):
+        return self.to_dict().get(key, default)
+
+    def __contains__(self, key):
+        return key in self.to_dict()
+
+
 _SETTINGS = {
     # per bound: (relative tolerance, Frank–Wolfe iterations at most, working-set size)
     "quick": {"E": (1e-3, 80, 1500), "E_con": (1e-3, 80, 1500), "D": (1e-2, 100, 3000), "trace": (1e-2, 150, 3000)},
@@ -894,7 +1006,7 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
 
     Returns
     -------
-    dict or None
+    Certificate or None
         ``O3_upper`` (no O1 constraint), ``O3_upper_nmax``, ``O3_gap_percent``, ``O1_upper``,
         ``O1_gap_percent``, ``O3_upper_constrained`` and ``O3_constrained_gap_percent`` (with ``o1_min``),
         ``O3_relaxed`` / ``O3_relaxed_constrained`` / ``D_relaxed`` / ``A`` / ``V`` (dicts with the relaxed
@@ -1022,4 +1134,4 @@ def certify(J, n, M_design, o3, o1=None, *, mode="quick", o1_min=None, criterion
         cert["note"] += ("; the pool's blocks are stored in float32 and every bound includes a rigorous margin "
                          "for that rounding")
     timings["total"] = time.perf_counter() - t0
-    return cert
+    return Certificate.from_dict(cert)

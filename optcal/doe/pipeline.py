@@ -44,7 +44,7 @@ from ..errors import OptcalError
 from ..indices import observability_indices, weakest_direction
 from ..results import Result
 from ._pool import Pool, information
-from .certificate import certify as _certify, o1_upper_bound
+from .certificate import Certificate, certify as _certify, o1_upper_bound
 from .exchange import exchange_design, random_subset
 from .polish import polish_design
 from .shrink import shrink_design
@@ -305,7 +305,7 @@ class DesignResult(Result):
     indices : dict                 O1 … O5 of the design
     o1_min : float or None         O1ˢ used
     n_distinct : int               distinct configurations (repeats within :data:`DISTINCT_TOL` count once)
-    certificate : dict or None     bounds over the pool (see :mod:`optcal.doe.certificate`)
+    certificate : Certificate or None  bounds over the pool (:class:`~optcal.doe.certificate.Certificate`)
     stages : dict                  per-stage indices and solver statuses
     timings : dict                 seconds per stage
     size_selection : dict or None  n / O1ˢ selection summary when it ran
@@ -330,7 +330,7 @@ class DesignResult(Result):
     indices: dict
     o1_min: float | None = None
     n_distinct: int | None = None
-    certificate: dict | None = None
+    certificate: Certificate | None = None
     stages: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     size_selection: dict | None = None
@@ -345,6 +345,8 @@ class DesignResult(Result):
         super().__post_init__()
         self.Q = np.asarray(self.Q, dtype=float)
         self.joint_names = tuple(self.joint_names)
+        if self.certificate is not None:
+            self.certificate = Certificate.from_dict(self.certificate)
         if self.n_distinct is None:
             self.n_distinct = distinct_count(self.Q)
 
@@ -371,7 +373,7 @@ class DesignResult(Result):
             "O1_min": self.o1_min,
             "criterion": self.criterion,
             "weakest_direction": self.weakest_direction,
-            "certificate": self.certificate,
+            "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "success": self.success,
             "status": self.status,
             "message": self.message,
