@@ -70,7 +70,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from . import _ipopt
+from . import _checks, _ipopt
 from ._compile import compile_function
 from .conventions import HESSIANS, IDENTIFICATION_METHODS, LOSSES
 from .errors import OptcalError, SolverError
@@ -343,11 +343,8 @@ def _measured_arrays(problem, measured, n):
 
 
 def _positive(value, what):
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise OptcalError(f"{what} must be a number, got {value!r}") from None
-    if not (math.isfinite(value) and value > 0):
+    value = _checks.finite(value, what)   # a real number: strings and booleans are refused, as in DesignSettings
+    if not value > 0:
         raise OptcalError(f"{what} must be positive and finite, got {value}")
     return value
 
@@ -821,12 +818,16 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         (:func:`min_measurements`), configurations that do not identify the parameters (rank-deficient
         identification matrix at the start point).
     """
-    if method not in METHODS:
-        raise OptcalError(f"unknown identification method {method!r}; expected one of {METHODS}")
-    if loss not in LOSSES:
-        raise OptcalError(f"unknown loss {loss!r}; expected one of {LOSSES}")
-    if hessian not in HESSIANS:
-        raise OptcalError(f"unknown hessian {hessian!r}; expected one of {HESSIANS}")
+    # names case-insensitively and numbers as real numbers, as DesignSettings checks them (optcal._checks)
+    method = _checks.choice(method, METHODS, "identification method")
+    loss = _checks.choice(loss, LOSSES, "loss")
+    hessian = _checks.choice(hessian, HESSIANS, "hessian")
+    if max_iter is not None:
+        max_iter = _checks.whole(max_iter, "max_iter", minimum=1)
+    xtol = _positive(xtol, "xtol")
+    for flag, value in (("check_limits", check_limits), ("raise_on_failure", raise_on_failure)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise OptcalError(f"{flag} must be True or False, got {value!r}")
     ipopt_options = _ipopt.user_options(ipopt_options)
     sigma_pos, sigma_rot, sigma_pos_ppm = _noise_sigmas(noise, sigma_pos, sigma_rot, sigma_pos_ppm)
     f_scale = _positive(f_scale, "f_scale")

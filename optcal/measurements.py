@@ -149,16 +149,12 @@ class Measurements:
 
 def noise_levels(noise="paper", sigma_pos=None, sigma_rot=None, sigma_enc=None):
     """Standard deviations ``(sigma_pos [m], sigma_rot [rad], sigma_enc [rad])`` from a preset and overrides."""
-    if noise not in NOISE_PRESETS:
-        raise OptcalError(f"unknown noise preset {noise!r}; expected one of {tuple(NOISE_PRESETS)}")
+    noise = _checks.choice(noise, tuple(NOISE_PRESETS), "noise preset")   # case-insensitive, like every name
     levels = dict(NOISE_PRESETS[noise])
     for key, value in (("sigma_pos", sigma_pos), ("sigma_rot", sigma_rot), ("sigma_enc", sigma_enc)):
         if value is not None:
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise OptcalError(f"{key} must be a number, got {value!r}") from None
-            if not (math.isfinite(value) and value >= 0):
+            value = _checks.finite(value, key)   # a real number: "1e-5" is refused
+            if not value >= 0:
                 raise OptcalError(f"{key} must be finite and non-negative, got {value}")
             if 0 < value < MIN_NOISE:
                 raise OptcalError(f"{key} = {value:g} is below {MIN_NOISE:g} (no instrument is that precise, and the "
@@ -181,8 +177,7 @@ def noise_ppm(noise="paper", sigma_pos_ppm=None):
     -------
     float
     """
-    if noise not in NOISE_PRESETS:
-        raise OptcalError(f"unknown noise preset {noise!r}; expected one of {tuple(NOISE_PRESETS)}")
+    noise = _checks.choice(noise, tuple(NOISE_PRESETS), "noise preset")
     if sigma_pos_ppm is None:
         return float(NOISE_PRESETS[noise]["sigma_pos_ppm"])
     value = _checks.non_negative(sigma_pos_ppm, "sigma_pos_ppm")

@@ -362,3 +362,52 @@ def test_cli_identifies_exact_measurements(tmp_path, capsys):
         assert got["success"]
         for name, value in got["parameters"].items():
             assert value == pytest.approx(p_true.get(name, got["nominal"][name]), abs=1e-9), name
+
+
+# --- one validation dialect: identify and DesignSettings accept and refuse the same things -------------
+
+# (keyword, value, what the message says): refused by both identify and DesignSettings
+_SHARED_BAD = [("sigma_pos", "1e-5", "sigma_pos must be a number"),
+               ("sigma_rot", True, "sigma_rot must be a number"),
+               ("sigma_pos_ppm", "5", "sigma_pos_ppm must be a number"),
+               ("noise", "bogus", "unknown noise preset 'bogus'"),
+               ("noise", 3, "unknown noise preset 3"),
+               ("method", "bogus", "unknown .*method 'bogus'"),
+               ("method", None, "unknown .*method None")]
+
+
+@pytest.fixture(scope="module")
+def p4_measured(p4):
+    q = random_configurations(p4, 12, rng=5)
+    return q, simulate_measurements(p4, q, p4.model.nominal, sigma_pos=1e-6, sigma_rot=1e-3, rng=6)
+
+
+@pytest.mark.parametrize("key, value, match", _SHARED_BAD, ids=[f"{k}={v!r}" for k, v, _ in _SHARED_BAD])
+def test_identify_and_design_settings_refuse_the_same_input(p4, p4_measured, key, value, match):
+    from optcal.doe import DesignSettings
+
+    q, meas = p4_measured
+    with pytest.raises(oc.OptcalError, match=match):
+        identify(p4, q, meas, **{key: value})
+    with pytest.raises(oc.OptcalError, match=match):
+        DesignSettings(**{key: value})
+
+
+@pytest.mark.parametrize("key, value", [("f_scale", "3"), ("chi2_factor", "3"), ("xtol", "1e-10"), ("max_iter", "5"),
+                                        ("max_iter", 2.5), ("loss", "bogus"), ("hessian", None),
+                                        ("raise_on_failure", "yes")])
+def test_identify_refuses_strings_for_numbers_and_flags(p4, p4_measured, key, value):
+    q, meas = p4_measured
+    with pytest.raises(oc.OptcalError, match=key if key not in ("loss", "hessian") else f"unknown {key}"):
+        identify(p4, q, meas, **{key: value})
+
+
+def test_names_are_case_insensitive_in_identify_and_design_settings(p4, p4_measured):
+    from optcal.doe import DesignSettings
+
+    q, meas = p4_measured
+    upper = identify(p4, q, meas, method="LLS", loss="Linear", noise="PAPER")
+    lower = identify(p4, q, meas, method="lls", loss="linear", noise="paper")
+    assert upper.method == "lls" and upper.loss == "linear" and np.array_equal(upper.x, lower.x)
+    s = DesignSettings(method="PROPOSED", noise="Tracker", certificate="QUICK")
+    assert (s.method, s.noise, s.certificate) == ("proposed", "tracker", "quick")

@@ -172,6 +172,12 @@ class DesignSettings:
             raise OptcalError(f"threshold must be between 0 and 1, got {threshold:g}")
         set_("threshold", threshold)
         set_("certificate", _checks.choice(self.certificate, CERTIFICATE_MODES, "certificate mode"))
+        from ..measurements import NOISE_PRESETS
+
+        set_("noise", _checks.choice(self.noise, tuple(NOISE_PRESETS), "noise preset"))   # as identify checks it
+        for key in ("sigma_pos", "sigma_rot", "sigma_pos_ppm"):
+            if getattr(self, key) is not None:
+                set_(key, _checks.non_negative(getattr(self, key), key))
         if self.min_separation is not None:
             set_("min_separation", _checks.non_negative(self.min_separation, "min_separation [rad, m]"))
         self._check_criterion(set_)
