@@ -424,7 +424,7 @@ CASES = [
     ("simulate-random-huge", "simulate " + P4 + " --random 1000000 --runs 1 --plot {old_png}", "a random design needs 1 <= n <= 20736"),
     ("simulate-runs-huge", "simulate " + P4 + " --random 10 --runs 99999999999999999999 --plot {old_png}",
      "runs must be at most 1000000"),
-    ("simulate-validation", "simulate " + P4 + " --random 10 --validation 0", "argument --validation: value must be at least 1"),
+    ("simulate-validation", "simulate " + P4 + " --random 10 --n-validation 0", "argument --n-validation: value must be at least 1"),
     ("simulate-sizes", "simulate " + P4 + " --sweep --sizes 5:3 --plot {old_png}", "--sizes must look like"),
     ("simulate-sizes-small", "simulate " + P4 + " --sweep --sizes 1:4 --runs 2 --plot {old_png}",
      "sizes must lie between 3 (the fewest configurations with more rows than the 16 parameters)"),

@@ -377,7 +377,7 @@ def test_measurement_option_changes_the_loaded_model(capsys, tmp_path, measureme
                                 str(meas_csv), "--method", "lls", "--json"))
         assert len(ident["parameters"]) == problem.n_params
         sim = json.loads(_cli(capsys, "simulate", name, "--measurement", measurement, "--designs", str(design_json),
-                              "--runs", "2", "--validation", "5", "--workers", "1", "--json"))
+                              "--runs", "2", "--n-validation", "5", "--workers", "1", "--json"))
         assert len(sim["study"]["parameters"]) == problem.n_params
         page = tmp_path / f"{measurement}.html"
         _cli(capsys, "report", name, "--measurement", measurement, "--design", str(design_json), "--out", str(page))

@@ -94,3 +94,17 @@ def test_pareto_flag_json(tmp_path, capsys):
         idx = oc.observability_indices(problem.model.jacobian_batch(np.radians(p["configurations_deg"])))
         assert idx["O3"] == pytest.approx(p["O3"], rel=1e-9)
     assert d["max_O1_at_best_O3"]["O3"] >= max(o3) * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("option, bad, listed", [("--method", "lls", "proposed, detmax-o1, random"),
+                                                 ("--noise", "loud", "paper, paper-variance, tracker, none"),
+                                                 ("--criterion", "E", "O3, D, A, V, O1"),
+                                                 ("--weighting", "both", "sigma, unweighted"),
+                                                 ("--certificate", "fast", "full, quick, none")])
+def test_design_options_with_fixed_values_list_them(option, bad, listed, capsys):
+    from optcal.cli import main
+
+    assert main(["design", "paper_3dof", option, bad]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"argument {option}: invalid choice: {bad!r}" in err
+    assert all(f"'{v}'" in err for v in listed.split(", "))

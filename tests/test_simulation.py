@@ -138,6 +138,26 @@ def test_cli_simulate(tmp_path, capsys):
         api.designs[0].summary()["delta_mean"]["mean"], rel=1e-12)
 
 
+def test_cli_simulate_n_validation_and_its_deprecated_spelling(capsys):
+    base = ["simulate", "paper_4dof", "--random", "10", "--runs", "2", "--workers", "1", "--json"]
+    assert main(base + ["--n-validation", "7"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["study"]["n_validation"] == 7 and out.err == ""
+    assert main(base + ["--validation", "6"]) == 0   # the old spelling still works, with a one-line warning
+    out = capsys.readouterr()
+    assert json.loads(out.out)["study"]["n_validation"] == 6
+    assert out.err.count("\n") == 1 and "--validation N is deprecated, use --n-validation N" in out.err
+
+
+def test_cli_study_json_reads_back(capsys):
+    from optcal.simulation import StudyResult
+
+    assert main(["simulate", "paper_4dof", "--random", "10", "--runs", "3", "--n-validation", "5", "--workers", "1",
+                 "--json"]) == 0
+    back = StudyResult.from_dict(json.loads(capsys.readouterr().out)["study"])
+    assert back.runs == 3 and back.q_validation.shape[0] == 5 and back.designs[0].run_success.size == 3
+
+
 @pytest.mark.parametrize("args, expect", [
     (["--designs", "MISSING.json"], "design file not found"),
     ([], "nothing to simulate"),

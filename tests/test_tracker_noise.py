@@ -242,11 +242,11 @@ def test_study_with_tracker_noise(p4pos):
 
 def test_cli_simulate_with_sigma_ppm(capsys):
     assert main(["simulate", "paper_4dof", "--measurement", "position", "--random", "12", "--runs", "4",
-                 "--validation", "20", "--noise", "tracker", "--sigma-ppm", "50", "--workers", "1", "--json"]) == 0
+                 "--n-validation", "20", "--noise", "tracker", "--sigma-ppm", "50", "--workers", "1", "--json"]) == 0
     settings = json.loads(capsys.readouterr().out)["study"]["settings"]
     assert settings["sigma_pos_ppm"] == 50.0 and settings["weight_pos_ppm"] == 50.0 and settings["sigma_pos"] == 2e-5
     assert main(["simulate", "paper_4dof", "--measurement", "position", "--random", "12", "--runs", "4",
-                 "--validation", "20", "--noise", "tracker", "--workers", "1"]) == 0
+                 "--n-validation", "20", "--noise", "tracker", "--workers", "1"]) == 0
     assert "sigma_pos 2e-05 m + 5 ppm" in capsys.readouterr().out
 
 

@@ -9,7 +9,8 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import configurations_csv, to_json, write_outputs
-from ..measurements import MAX_PPM
+from ..doe import CERTIFICATE_MODES, CRITERIA, METHODS, WEIGHTINGS
+from ..measurements import MAX_PPM, NOISE_PRESETS
 from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
                       integer, number, outputs, pool_from_args, problem_from_args, table)
 
@@ -48,16 +49,16 @@ def register(sub):
     add_measurement_argument(p)
     p.add_argument("--n-poses", metavar="N", help="number of configurations (default: size selection)")
     p.add_argument("--o1-min", metavar="X", help="O1 lower limit O1s (default: size selection)")
-    p.add_argument("--method", default="proposed",
+    p.add_argument("--method", default="proposed", type=str.lower, choices=METHODS,
                    help="proposed (max O3 s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
-    p.add_argument("--criterion", metavar="C",
+    p.add_argument("--criterion", type=str.upper, choices=CRITERIA + ("O1",),
                    help="what the design maximises: O3 (default for proposed: the smallest singular value), D "
                         "(log det; O1 is an alias; detmax-o1's), A (-trace of M^-1), V (-mean predicted "
                         "end-effector position variance over validation configurations); any case")
-    p.add_argument("--weighting", metavar="W",
+    p.add_argument("--weighting", type=str.lower, choices=WEIGHTINGS,
                    help="sigma | unweighted: divide the criterion's rows by the measurement sigma (default: "
                         "unweighted for O3 and D, sigma for A and V); O1 and its constraint stay unweighted")
-    p.add_argument("--noise", default="paper", metavar="PRESET",
+    p.add_argument("--noise", default="paper", type=str.lower, choices=tuple(NOISE_PRESETS),
                    help="noise preset giving the sigma of --weighting sigma: paper (1e-6 m, 1e-3 rad; default) | "
                         "paper-variance | tracker (20 um + 5 ppm of each configuration's distance from the "
                         "tracker frame's origin, 0.01 deg)")
@@ -74,7 +75,7 @@ def register(sub):
                         "seeded sample inside the joint limits")
     p.add_argument("--n-validation", type=integer(minimum=1), metavar="N",
                    help="criterion V: size of the default sample (default 200)")
-    p.add_argument("--certificate", default=None, metavar="MODE",
+    p.add_argument("--certificate", default=None, type=str.lower, choices=CERTIFICATE_MODES,
                    help="optimality certificate: quick (default) | full (long relaxed-design runs) | none")
     p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
     p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")

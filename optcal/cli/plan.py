@@ -33,7 +33,7 @@ def register(sub):
                         "joint range); default: anywhere")
     p.add_argument("--return", dest="return_to_start", action="store_true",
                    help="end the plan back at --start")
-    p.add_argument("--metric", default="time", metavar="time|distance",
+    p.add_argument("--metric", default="time", type=str.lower, choices=("time", "distance"),
                    help="what the order keeps short: synchronous move time, max_j |dq_j| / v (default), or "
                         "the summed joint motion")
     p.add_argument("--speed", type=number(positive=True), default=None, metavar="DEG_S",

@@ -29,8 +29,10 @@ def register(sub):
                    help="also run the size sweep (random designs of each size, Figures 11-12)")
     p.add_argument("--sizes", metavar="A:B[:STEP]", help="sweep sizes (default n_min:n_max of the problem)")
     p.add_argument("--runs", type=integer(minimum=1), default=500, help="runs per design / size (default 500)")
-    p.add_argument("--validation", type=integer(minimum=1), default=100, metavar="N",
+    p.add_argument("--n-validation", type=integer(minimum=1), default=100, metavar="N",
                    help="validation configurations from the pool (default 100)")
+    p.add_argument("--validation", dest="n_validation", type=integer(minimum=1), action=_DeprecatedValidation,
+                   help=argparse.SUPPRESS)   # the old spelling ('design --validation' is a file)
     p.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=_workers, default="auto", metavar="N|auto",
                    help="worker processes, at most the CPUs available (default auto: one process unless the "
@@ -46,6 +48,15 @@ def register(sub):
                          "the sweep still come from the grid)")
     add_json_argument(p)
     p.set_defaults(func=run)
+
+
+class _DeprecatedValidation(argparse.Action):
+    """``simulate --validation N``: the old spelling of ``--n-validation N``; works, and says so in one line."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print("optcal simulate: --validation N is deprecated, use --n-validation N ('design --validation' is a file)",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
 
 
 def _workers(text):
@@ -97,7 +108,7 @@ def run(args):
         seen.add(name)
         designs.append((name, random_configurations(problem, n, rng, pool=pool_Q)))
     sizes = _sizes(args.sizes, problem) if args.sweep else None
-    common = dict(runs=args.runs, n_validation=args.validation, rng=args.seed, workers=args.workers,
+    common = dict(runs=args.runs, n_validation=args.n_validation, rng=args.seed, workers=args.workers,
                   noise=args.noise, sigma_pos=args.sigma_pos, sigma_rot=args.sigma_rot, sigma_enc=args.sigma_enc,
                   sigma_pos_ppm=args.sigma_ppm,
                   angle_error=args.angle_error * deg, length_error=args.length_error,
@@ -126,7 +137,7 @@ def run(args):
     out = []
     if study is not None:
         s = study.settings
-        out.append(f"{_checks.printable(problem.name)}: {args.runs} runs, {args.validation} validation configurations, noise "
+        out.append(f"{_checks.printable(problem.name)}: {args.runs} runs, {args.n_validation} validation configurations, noise "
                    f"sigma_pos {s['sigma_pos']:g} m" + (f" + {s['sigma_pos_ppm']:g} ppm" if s['sigma_pos_ppm'] else "")
                    + f", sigma_rot {s['sigma_rot']:g} rad, sigma_enc {s['sigma_enc']:g} rad, "
                    f"errors {args.angle_error:g} deg / {args.length_error:g} m ({args.error_distribution}), "
