@@ -54,7 +54,7 @@ def test_design_json_on_stdout_and_methods(capsys):
     (["--n-poses", "1"], "below n_L = 2"),
     (["--n-poses", "-4"], "positive number"),
     (["--n-poses", "2.5"], "whole number"),
-    (["--n-poses", "5", "--method", "greedy"], "unknown method 'greedy'"),
+    (["--n-poses", "5", "--method", "greedy"], "argument --method: invalid choice: 'greedy'"),
     (["--n-poses", "5", "--o1-min", "3"], "cannot be met with n = 5"),
     (["--n-poses", "5", "--o1-min", "abc"], "--o1-min must be a number"),
 ])
