@@ -79,6 +79,8 @@ def _short(value):
         return f"{type(value).__name__}({len(value)})"
     if isinstance(value, float):
         return f"{value:.4g}"
+    if isinstance(value, str):
+        return repr(value if len(value) <= 40 else value[:37] + "...")
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
 

@@ -316,7 +316,7 @@ CASES = [
     ("design-n-poses-text", "design " + P4 + " --n-poses ten", "--n-poses must be a whole number"),
     ("design-o1-nan", "design " + P4 + " --o1-min nan", "--o1-min must be finite"),
     ("design-o1-negative", "design " + P4 + " --o1-min -1", "--o1-min must be non-negative"),
-    ("design-method", "design " + P4 + " --method best", "unknown method 'best'"),
+    ("design-method", "design " + P4 + " --method best", "argument --method: invalid choice: 'best'"),
     ("design-out-directory", "design " + P4 + " --out {outdir}", "it is a directory"),
     ("design-out-dev-null", "design " + P4 + " --out /dev/null", "it exists and is not a regular file"),
     ("design-out-too-long", "design " + P4 + " --out {long}.json", "file name too long"),

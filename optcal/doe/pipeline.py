@@ -356,6 +356,14 @@ class DesignResult(Result):
         if self.n_distinct is None:
             self.n_distinct = distinct_count(self.Q)
 
+    def __repr__(self):
+        crit = (self.criterion or {}).get("name")
+        gap = "" if self.certificate is None or self.certificate.O3_gap_percent is None else \
+            f", O3 gap {self.certificate.O3_gap_percent:.3g} %"
+        o = ", ".join(f"{k}={self.indices[k]:.4g}" for k in ("O1", "O3") if k in self.indices)
+        return (f"DesignResult(problem={self.problem!r}, method={self.method!r}" + (f", criterion={crit}" if crit else "")
+                + f", n={self.n}, {o}{gap}, success={self.success}, status={self.status}, nit={self.nit})")
+
     @property
     def q_deg(self):
         return np.degrees(self.Q)
