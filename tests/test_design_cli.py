@@ -108,3 +108,11 @@ def test_design_options_with_fixed_values_list_them(option, bad, listed, capsys)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"argument {option}: invalid choice: {bad!r}" in err
     assert all(f"'{v}'" in err for v in listed.split(", "))
+
+
+def test_design_option_values_are_the_library_ones():
+    from optcal import doe
+    from optcal.cli import design as cli_design
+
+    assert cli_design.METHODS == doe.METHODS and cli_design.CRITERIA == doe.CRITERIA
+    assert cli_design.WEIGHTINGS == doe.WEIGHTINGS and cli_design.CERTIFICATE_MODES == doe.CERTIFICATE_MODES

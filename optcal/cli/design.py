@@ -9,7 +9,6 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import configurations_csv, to_json, write_outputs
-from ..doe import CERTIFICATE_MODES, CRITERIA, METHODS, WEIGHTINGS
 from ..measurements import MAX_PPM, NOISE_PRESETS
 from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
                       integer, number, outputs, pool_from_args, problem_from_args, table)
@@ -41,6 +40,14 @@ def _degrees(text):
     if not np.isfinite(value) or value < 0:
         raise OptcalError(f"--min-separation must be a non-negative number of degrees, got {text}")
     return value
+
+
+# the fixed values of the options (optcal.doe's METHODS, CRITERIA, WEIGHTINGS, CERTIFICATE_MODES, spelled out so that
+# building the parser loads no numerics library; tests/test_design_cli.py checks they match)
+METHODS = ("proposed", "detmax-o1", "random")
+CRITERIA = ("O3", "D", "A", "V")
+WEIGHTINGS = ("sigma", "unweighted")
+CERTIFICATE_MODES = ("full", "quick", "none")
 
 
 def register(sub):
