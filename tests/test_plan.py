@@ -462,7 +462,7 @@ def test_cli_plan_writes_every_format(ur5e, design_json, tmp_path, capsys):
     (["--start", "0,-90,0,0,0,x"], r"--start must be 'home' or 6 comma-separated joint values \(q1_deg"),
     (["--start", "0,45,0,0,0,0"], "start configuration 1: joint q2 = 45° is outside its limits"),
     (["--return"], "--return needs --start"),
-    (["--metric", "fast"], "unknown --metric 'fast'; expected one of time, distance"),
+    (["--metric", "fast"], r"argument --metric: invalid choice: 'fast' \(choose from 'time', 'distance'\)"),
     (["--speed", "0"], "argument --speed: value must be positive, got 0"),
     (["--dwell", "-1"], "argument --dwell: value must be at least 0"),
     (["--seed", "-3"], "argument --seed: value must be at least 0"),
