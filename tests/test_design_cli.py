@@ -116,3 +116,18 @@ def test_design_option_values_are_the_library_ones():
 
     assert cli_design.METHODS == doe.METHODS and cli_design.CRITERIA == doe.CRITERIA
     assert cli_design.WEIGHTINGS == doe.WEIGHTINGS and cli_design.CERTIFICATE_MODES == doe.CERTIFICATE_MODES
+
+
+@pytest.mark.parametrize("argv, dest, value", [
+    (["design", "paper_3dof", "--method", "DETMAX-O1"], "method", "detmax-o1"),
+    (["design", "paper_3dof", "--criterion", "v"], "criterion", "V"),
+    (["design", "paper_3dof", "--noise", "Tracker"], "noise", "tracker"),
+    (["identify", "paper_4dof", "--measurements", "m.csv", "--method", "LLS"], "method", "lls"),
+    (["identify", "paper_4dof", "--measurements", "m.csv", "--loss", "Huber"], "loss", "huber"),
+    (["simulate", "paper_4dof", "--method", "IPOPT"], "method", "ipopt"),
+    (["design", "paper_3dof", "--measurement", "POSITION"], "measurement", "position"),
+])
+def test_cli_names_are_matched_in_any_case_like_the_library(argv, dest, value):
+    from optcal.cli import build_parser
+
+    assert getattr(build_parser().parse_args(argv), dest) == value

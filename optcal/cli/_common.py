@@ -64,7 +64,7 @@ def add_json_argument(parser):
 
 def add_measurement_argument(parser):
     """``--measurement pose|position``: load the problem's variant for that measurement model."""
-    parser.add_argument("--measurement", choices=["pose", "position"],
+    parser.add_argument("--measurement", type=str.lower, choices=["pose", "position"],
                         help="measurement model: load the problem's variant for it (default: the problem's own)")
     parser.set_defaults(load_measurement=True)
 

@@ -15,7 +15,7 @@ def register(sub):
     p.add_argument("--params", metavar="FILE",
                    help='identification result JSON {"parameters": {name: value}} (SI, all or some '
                         "parameters): its vector goes into parameters.h and is what the demo uses")
-    p.add_argument("--measurement", choices=["pose", "position"],
+    p.add_argument("--measurement", type=str.lower, choices=["pose", "position"],
                    help="measurement model (default: the problem's)")
     p.add_argument("--force", action="store_true",
                    help="write into an existing non-empty directory, replacing files of the same names")

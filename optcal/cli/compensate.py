@@ -37,14 +37,14 @@ def register(sub):
                    help="the program's targets: a configuration CSV (q1_deg, ...: the joints the nominal controller "
                         "uses) or a design JSON; or a pose CSV with columns x,y,z [m],qw,qx,qy,qz (in --frame; "
                         "optional q1_deg, ... columns are the seeds of the inverse kinematics)")
-    p.add_argument("--frame", choices=["base", "measurement"], default="base",
+    p.add_argument("--frame", type=str.lower, choices=["base", "measurement"], default="base",
                    help="the frame of the targets: the robot's base frame (default; the controller's: where the "
                         "tracker stood changes nothing) or the tracker's measurement frame (the tracker's placement "
                         "is corrected too)")
     p.add_argument("--out", required=True, metavar="FILE", help="write the compensated targets here (atomically)")
     p.add_argument("--format", metavar="csv|json|urscript",
                    help="output format (default from the --out suffix: .csv, .json, .script)")
-    p.add_argument("--move", choices=["movej", "movel"], default="movej",
+    p.add_argument("--move", type=str.lower, choices=["movej", "movel"], default="movej",
                    help="URScript: joint moves to the compensated joints (default) or linear moves to the compensated "
                         "poses (robot base frame, TCP = the problem's tool frame)")
     p.add_argument("--speed", type=number(positive=True), default=None, metavar="V",

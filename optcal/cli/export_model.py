@@ -15,7 +15,7 @@ def register(sub):
     p.add_argument("--params", required=True, metavar="params.json",
                    help="the calibrated parameters (optcal identify --out; 'parameters' {name: value SI}, all or "
                         "some: the others stay nominal)")
-    p.add_argument("--format", required=True, choices=FORMATS,
+    p.add_argument("--format", required=True, type=str.lower, choices=FORMATS,
                    help="urdf: a URDF problem's own file with the calibrated joint origins (a DH/MDH problem: a "
                         "URDF built from the calibrated table), the base and tool frames as fixed joints "
                         "optcal_base_joint and optcal_tool_joint; ur-yaml: the six joint transforms in the UR ROS "

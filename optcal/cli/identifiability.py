@@ -8,7 +8,7 @@ from ._common import SEED, add_json_argument, add_problem_argument, emit, proble
 def register(sub):
     p = sub.add_parser("identifiability", help="find redundant kinematic parameters")
     add_problem_argument(p)
-    p.add_argument("--measurement", choices=["pose", "position"],
+    p.add_argument("--measurement", type=str.lower, choices=["pose", "position"],
                    help="measurement model: loads the problem's variant for it, with its declared set (default: "
                         "the problem's own)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the random configurations (default 0)")

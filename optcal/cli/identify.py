@@ -20,10 +20,10 @@ def register(sub):
     add_measurement_argument(p)
     p.add_argument("--measurements", required=True, metavar="FILE.csv",
                    help="header q1_deg..qd_deg,x,y,z[,qw,qx,qy,qz] (degrees, metres, unit quaternion)")
-    p.add_argument("--method", choices=("ipopt", "lls"), default="ipopt",
+    p.add_argument("--method", type=str.lower, choices=("ipopt", "lls"), default="ipopt",
                    help="IPOPT nonlinear least squares (default) or the paper's iterated linearised LS")
     paper = NOISE_PRESETS["paper"]
-    p.add_argument("--noise", choices=tuple(k for k, v in NOISE_PRESETS.items() if v["sigma_pos"] > 0),
+    p.add_argument("--noise", type=str.lower, choices=tuple(k for k, v in NOISE_PRESETS.items() if v["sigma_pos"] > 0),
                    default="paper",
                    help=f"noise preset giving the default sigmas, as in 'optcal measure' (default paper: "
                         f"{paper['sigma_pos']:g} m, {paper['sigma_rot']:g} rad)")
@@ -35,10 +35,10 @@ def register(sub):
                         "* distance) (default: the --noise preset's, 0 except 'tracker': 5)")
     p.add_argument("--sigma-rot", type=number(positive=True), metavar="RAD",
                    help="standard deviation of measured orientations [rad] (default: the --noise preset's)")
-    p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss (default linear)")
+    p.add_argument("--loss", type=str.lower, choices=LOSSES, default="linear", help="robust loss (default linear)")
     p.add_argument("--f-scale", type=number(positive=True), default=3.0, metavar="K",
                    help="robust-loss threshold in units of sigma (default 3)")
-    p.add_argument("--hessian", choices=HESSIANS, default="gauss-newton",
+    p.add_argument("--hessian", type=str.lower, choices=HESSIANS, default="gauss-newton",
                    help="IPOPT: Gauss-Newton (default) or exact Hessian")
     p.add_argument("--sigma-factor", type=number(minimum=1), default=3.0, metavar="K",
                    help="warn when the residuals say the sigmas are off by more than this factor (default 3)")

@@ -13,7 +13,7 @@ import numpy as np
 
 
 def add_noise_arguments(p, default="paper"):
-    p.add_argument("--noise", choices=tuple(NOISE_PRESETS), default=default,
+    p.add_argument("--noise", type=str.lower, choices=tuple(NOISE_PRESETS), default=default,
                    help="noise preset: 'paper' = sigma 1e-6 m, 1e-3 rad, encoder 1e-8 rad (the paper's N(0, 1e-3) "
                         "read as a standard deviation); 'paper-variance' = read as a variance; 'tracker' = a laser "
                         "tracker, 2e-5 m + 5 ppm of the distance, 0.01 deg, encoder 5e-6 rad; 'none'")
@@ -34,7 +34,7 @@ def add_error_arguments(p):
     p.add_argument("--length-error", type=number(minimum=0, maximum=MAX_ERRORS["length"][0], why=MAX_ERRORS["length"][1]),
                    default=PAPER_ERRORS["length"], metavar="M",
                    help="size of length parameter errors [m] (default 0.01)")
-    p.add_argument("--error-distribution", choices=("sign", "normal"), default="sign",
+    p.add_argument("--error-distribution", type=str.lower, choices=("sign", "normal"), default="sign",
                    help="'sign': exactly +-size with random sign (default); 'normal': N(0, size^2)")
 
 
@@ -46,7 +46,7 @@ def register(sub):
                    help="design JSON with configurations_deg, or a CSV of joint angles in degrees")
     truth = p.add_mutually_exclusive_group(required=True)
     truth.add_argument("--truth", metavar="truth.json", help="JSON with 'parameters' {name: value SI}")
-    truth.add_argument("--truth-errors", choices=("paper",),
+    truth.add_argument("--truth-errors", type=str.lower, choices=("paper",),
                        help="draw the true parameters: nominal + errors of --angle-error / --length-error")
     add_error_arguments(p)
     p.add_argument("--truth-out", metavar="truth.json", help="with --truth-errors: write the drawn truth here")

@@ -39,9 +39,9 @@ def register(sub):
                         "study is long enough for a pool to pay for its ~1 s start-up per worker)")
     add_noise_arguments(p)
     add_error_arguments(p)
-    p.add_argument("--method", choices=("lls", "ipopt"), default="lls",
+    p.add_argument("--method", type=str.lower, choices=("lls", "ipopt"), default="lls",
                    help="identification method in each run (default lls)")
-    p.add_argument("--weighting", choices=("sigma", "unweighted"), default="sigma",
+    p.add_argument("--weighting", type=str.lower, choices=("sigma", "unweighted"), default="sigma",
                    help="identification weights: the noise sigmas (default) or 1 m / 1 rad")
     p.add_argument("--plot", metavar="FILE.png", help="write Figures 13-16 style plots (sweep: FILE_sweep.png)")
     add_pool_argument(p, "the candidate pool the --random designs are drawn from (validation configurations and "
