@@ -53,7 +53,7 @@ from . import _checks, _signals
 from .errors import OptcalError, SolverError, WorkerError
 from .identification import identify, min_measurements
 from .indices import observability_indices
-from .measurements import PAPER_ERRORS, noise_levels, noise_ppm, parameter_errors, simulate_measurements
+from .measurements import NOISE_PRESETS, PAPER_ERRORS, noise_levels, noise_ppm, parameter_errors, simulate_measurements
 from .problem import Problem
 from .results import Result, _jsonable
 
@@ -95,20 +95,17 @@ def _settings(noise, sigma_pos, sigma_rot, sigma_enc, angle_error, length_error,
               weighting, sigma_pos_ppm=None):
     s_pos, s_rot, s_enc = noise_levels(noise, sigma_pos, sigma_rot, sigma_enc)
     ppm = noise_ppm(noise, sigma_pos_ppm)
-    if method not in ("lls", "ipopt"):
-        raise OptcalError(f"unknown identification method {method!r}; expected 'lls' or 'ipopt'")
+    method = _checks.choice(method, ("lls", "ipopt"), "identification method")   # any case, as identify
+    weighting = _checks.choice(weighting, ("sigma", "unweighted"), "weighting")
+    error_distribution = _checks.choice(error_distribution, ("sign", "normal"), "error distribution")
     if weighting == "sigma":
         w_pos = s_pos if s_pos > 0 else 1e-6
         w_rot = s_rot if s_rot > 0 else 1e-3
         w_ppm = ppm
     elif weighting == "unweighted":
         w_pos, w_rot, w_ppm = 1.0, 1.0, 0.0
-    else:
-        raise OptcalError(f"unknown weighting {weighting!r}; expected 'sigma' or 'unweighted'")
-    if error_distribution not in ("sign", "normal"):
-        raise OptcalError(f"unknown error distribution {error_distribution!r}; expected 'sign' or 'normal'")
     for what, v in (("angle error", angle_error), ("length error", length_error)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise OptcalError(f"{what} must be a positive number, got {v!r}")
     return _Settings(s_pos, s_rot, s_enc, float(angle_error), float(length_error), error_distribution, method,
                      w_pos, w_rot, ppm, w_ppm)
@@ -817,7 +814,11 @@ class StudySettings:
     def __post_init__(self):
         object.__setattr__(self, "runs", _checks.whole(self.runs, "runs", minimum=1, maximum=MAX_RUNS))
         object.__setattr__(self, "n_validation", _checks.whole(self.n_validation, "n_validation", minimum=1))
-        self.resolved()  # validates noise, errors, method and weighting
+        r = self.resolved()  # validates noise, errors, method and weighting
+        object.__setattr__(self, "method", r.method)   # the canonical spellings (names match in any case)
+        object.__setattr__(self, "error_distribution", r.error_distribution)
+        object.__setattr__(self, "weighting", _checks.choice(self.weighting, ("sigma", "unweighted"), "weighting"))
+        object.__setattr__(self, "noise", _checks.choice(self.noise, tuple(NOISE_PRESETS), "noise preset"))
 
     def resolved(self):
         """The noise levels and identification weights the runs use (an internal, picklable record)."""

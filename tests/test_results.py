@@ -285,3 +285,13 @@ def test_every_result_has_a_short_repr(cls):
     text = repr(_instance(cls))
     assert len(text) < 500, f"{cls.__name__} repr is {len(text)} characters"
     assert text.startswith(cls.__name__)
+
+
+def test_study_settings_match_names_in_any_case_and_refuse_strings_for_numbers():
+    s = oc.StudySettings(runs=3, method="IPOPT", weighting="Sigma", noise="Tracker", error_distribution="NORMAL")
+    assert (s.method, s.weighting, s.noise, s.error_distribution) == ("ipopt", "sigma", "tracker", "normal")
+    for bad, message in [({"sigma_pos": "1e-5"}, "sigma_pos must be a number"),
+                         ({"angle_error": "0.1"}, "angle error must be a positive number"),
+                         ({"method": "gauss"}, "unknown identification method 'gauss'")]:
+        with pytest.raises(oc.OptcalError, match=message):
+            oc.StudySettings(**bad)

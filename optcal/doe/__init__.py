@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from ._pool import Pool
 from .candidates import POOL_SPECS, candidate_pool, parse_pool_spec, sample_configurations
-from .certificate import CERTIFICATE_MODES, RelaxedDesign, certify, o1_upper_bound, o3_upper_bound, relaxed_design
+from .certificate import (CERTIFICATE_MODES, Certificate, RelaxedDesign, certify, o1_upper_bound, o3_upper_bound,
+                          relaxed_design)
 from .criteria import (CRITERIA, Criterion, RowWeights, criterion_name, make_criterion, validation_weight,
                        weight_rows)
 from .exchange import ExchangeResult, detmax, exchange_design, random_subset
@@ -28,7 +29,7 @@ from .polish import PolishResult, polish_design
 from .shrink import ShrinkResult, shrink_design
 from .size import SizeResult, select_size, size_spread
 
-__all__ = ["Pool", "candidate_pool", "parse_pool_spec", "sample_configurations", "POOL_SPECS", "certify", "o1_upper_bound", "o3_upper_bound", "relaxed_design", "RelaxedDesign",
+__all__ = ["Pool", "candidate_pool", "parse_pool_spec", "sample_configurations", "POOL_SPECS", "certify", "Certificate", "o1_upper_bound", "o3_upper_bound", "relaxed_design", "RelaxedDesign",
            "CERTIFICATE_MODES", "CRITERIA", "Criterion", "RowWeights", "criterion_name", "make_criterion", "validation_weight",
            "weight_rows", "ExchangeResult", "detmax", "exchange_design", "random_subset", "max_o1_at_best_o3",
            "pareto_front", "METHODS", "WEIGHTINGS", "validation_configurations", "DesignResult", "DesignSettings", "check_size", "design", "read_design",
