@@ -764,6 +764,8 @@ def identify(problem: Problem, q, measured=None, *, method="ipopt", sigma_pos=No
         quaternion], shape (n, 7). ``position`` problems: positions [m], shape (n, 3) (or transforms).
         A :class:`~optcal.measurements.Measurements` object is accepted too.
     method : {"ipopt", "lls"}
+        Names here (``method``, ``loss``, ``hessian``, ``noise``) match in any case, as in
+        :class:`~optcal.doe.DesignSettings`; numbers must be real numbers (``"3"`` is refused).
     sigma_pos : float, optional
         Standard deviation of a measured position coordinate [m] (default: the ``noise`` preset's), the
         distance-independent part.
