@@ -191,10 +191,10 @@ shrinking / IPOPT polish), which the bound does not strictly cover; it is still 
     ("code", '''\
 for name, d in designs.items():
     c = d.certificate
-    print(f"{name:10s} O3 = {d.indices['O3']:.4f} <= {c['O3_upper']:.4f} (gap {c['O3_gap_percent']:5.1f} %)   "
-          f"O1 = {d.indices['O1']:.4f} <= {c['O1_upper']:.4f} (gap {c['O1_gap_percent']:5.1f} %)")
+    print(f"{name:10s} O3 = {d.indices['O3']:.4f} <= {c.O3_upper:.4f} (gap {c.O3_gap_percent:5.1f} %)   "
+          f"O1 = {d.indices['O1']:.4f} <= {c.O1_upper:.4f} (gap {c.O1_gap_percent:5.1f} %)")
 print()
-print(designs["proposed"].certificate["note"])'''),
+print(designs["proposed"].certificate.note)'''),
     ("md", """\
 ### The O1–O3 trade-off (beyond the paper)
 Raising O1ˢ forces the exchange towards D-optimal sets and lowers the best O3 reachable. `pareto_front`
