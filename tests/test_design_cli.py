@@ -54,7 +54,7 @@ def test_design_json_on_stdout_and_methods(capsys):
     (["--n-poses", "1"], "below n_L = 2"),
     (["--n-poses", "-4"], "positive number"),
     (["--n-poses", "2.5"], "whole number"),
-    (["--n-poses", "5", "--method", "greedy"], "unknown method 'greedy'"),
+    (["--n-poses", "5", "--method", "greedy"], "argument --method: invalid choice: 'greedy'"),
     (["--n-poses", "5", "--o1-min", "3"], "cannot be met with n = 5"),
     (["--n-poses", "5", "--o1-min", "abc"], "--o1-min must be a number"),
 ])
@@ -94,3 +94,40 @@ def test_pareto_flag_json(tmp_path, capsys):
         idx = oc.observability_indices(problem.model.jacobian_batch(np.radians(p["configurations_deg"])))
         assert idx["O3"] == pytest.approx(p["O3"], rel=1e-9)
     assert d["max_O1_at_best_O3"]["O3"] >= max(o3) * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("option, bad, listed", [("--method", "lls", "proposed, detmax-o1, random"),
+                                                 ("--noise", "loud", "paper, paper-variance, tracker, none"),
+                                                 ("--criterion", "E", "O3, D, A, V, O1"),
+                                                 ("--weighting", "both", "sigma, unweighted"),
+                                                 ("--certificate", "fast", "full, quick, none")])
+def test_design_options_with_fixed_values_list_them(option, bad, listed, capsys):
+    from optcal.cli import main
+
+    assert main(["design", "paper_3dof", option, bad]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"argument {option}: invalid choice: {bad!r}" in err
+    assert all(f"'{v}'" in err for v in listed.split(", "))
+
+
+def test_design_option_values_are_the_library_ones():
+    from optcal import doe
+    from optcal.cli import design as cli_design
+
+    assert cli_design.METHODS == doe.METHODS and cli_design.CRITERIA == doe.CRITERIA
+    assert cli_design.WEIGHTINGS == doe.WEIGHTINGS and cli_design.CERTIFICATE_MODES == doe.CERTIFICATE_MODES
+
+
+@pytest.mark.parametrize("argv, dest, value", [
+    (["design", "paper_3dof", "--method", "DETMAX-O1"], "method", "detmax-o1"),
+    (["design", "paper_3dof", "--criterion", "v"], "criterion", "V"),
+    (["design", "paper_3dof", "--noise", "Tracker"], "noise", "tracker"),
+    (["identify", "paper_4dof", "--measurements", "m.csv", "--method", "LLS"], "method", "lls"),
+    (["identify", "paper_4dof", "--measurements", "m.csv", "--loss", "Huber"], "loss", "huber"),
+    (["simulate", "paper_4dof", "--method", "IPOPT"], "method", "ipopt"),
+    (["design", "paper_3dof", "--measurement", "POSITION"], "measurement", "position"),
+])
+def test_cli_names_are_matched_in_any_case_like_the_library(argv, dest, value):
+    from optcal.cli import build_parser
+
+    assert getattr(build_parser().parse_args(argv), dest) == value

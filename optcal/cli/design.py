@@ -9,7 +9,7 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import configurations_csv, to_json, write_outputs
-from ..measurements import MAX_PPM
+from ..measurements import MAX_PPM, NOISE_PRESETS
 from ._common import (SEED, add_json_argument, add_measurement_argument, add_pool_argument, add_problem_argument,
                       integer, number, outputs, pool_from_args, problem_from_args, table)
 
@@ -42,22 +42,30 @@ def _degrees(text):
     return value
 
 
+# the fixed values of the options (optcal.doe's METHODS, CRITERIA, WEIGHTINGS, CERTIFICATE_MODES, spelled out so that
+# building the parser loads no numerics library; tests/test_design_cli.py checks they match)
+METHODS = ("proposed", "detmax-o1", "random")
+CRITERIA = ("O3", "D", "A", "V")
+WEIGHTINGS = ("sigma", "unweighted")
+CERTIFICATE_MODES = ("full", "quick", "none")
+
+
 def register(sub):
     p = sub.add_parser("design", help="design the measurement configurations (modified DETMAX)")
     add_problem_argument(p)
     add_measurement_argument(p)
     p.add_argument("--n-poses", metavar="N", help="number of configurations (default: size selection)")
     p.add_argument("--o1-min", metavar="X", help="O1 lower limit O1s (default: size selection)")
-    p.add_argument("--method", default="proposed",
+    p.add_argument("--method", default="proposed", type=str.lower, choices=METHODS,
                    help="proposed (max O3 s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
-    p.add_argument("--criterion", metavar="C",
+    p.add_argument("--criterion", type=str.upper, choices=CRITERIA + ("O1",),
                    help="what the design maximises: O3 (default for proposed: the smallest singular value), D "
                         "(log det; O1 is an alias; detmax-o1's), A (-trace of M^-1), V (-mean predicted "
                         "end-effector position variance over validation configurations); any case")
-    p.add_argument("--weighting", metavar="W",
+    p.add_argument("--weighting", type=str.lower, choices=WEIGHTINGS,
                    help="sigma | unweighted: divide the criterion's rows by the measurement sigma (default: "
                         "unweighted for O3 and D, sigma for A and V); O1 and its constraint stay unweighted")
-    p.add_argument("--noise", default="paper", metavar="PRESET",
+    p.add_argument("--noise", default="paper", type=str.lower, choices=tuple(NOISE_PRESETS),
                    help="noise preset giving the sigma of --weighting sigma: paper (1e-6 m, 1e-3 rad; default) | "
                         "paper-variance | tracker (20 um + 5 ppm of each configuration's distance from the "
                         "tracker frame's origin, 0.01 deg)")
@@ -74,7 +82,7 @@ def register(sub):
                         "seeded sample inside the joint limits")
     p.add_argument("--n-validation", type=integer(minimum=1), metavar="N",
                    help="criterion V: size of the default sample (default 200)")
-    p.add_argument("--certificate", default=None, metavar="MODE",
+    p.add_argument("--certificate", default=None, type=str.lower, choices=CERTIFICATE_MODES,
                    help="optimality certificate: quick (default) | full (long relaxed-design runs) | none")
     p.add_argument("--no-polish", action="store_true", help="skip the IPOPT polish")
     p.add_argument("--no-shrink", action="store_true", help="skip set shrinking")
@@ -103,7 +111,7 @@ def summary(result):
     from ..indices import format_direction
 
     d = result.to_dict()
-    c = d["certificate"] or {}
+    c = result.certificate
     crit = d.get("criterion")
     rows = [[str(i + 1)] + [f"{v:.2f}" for v in row] for i, row in enumerate(d["configurations_deg"])]
     lines = [f"problem {d['problem']}, method {d['method']}, n = {d['n']}, seed {d['seed']}"
@@ -135,10 +143,10 @@ def summary(result):
     if screening:
         lines.append(f"screening: {screening['rule']} ({screening['full_pool_exchanges']} exchanges over the whole "
                      "pool)")
-    if c:
-        lines.append(f"certificate ({c.get('mode', 'full')}, {c['pool']}):")
+    if c is not None:
+        lines.append(f"certificate ({c.mode}, {c.pool}):")
         lines += ["  " + ln for ln in certificate_lines(c)]
-        lines.append(f"  {c['note']}")
+        lines.append(f"  {c.note}")
     sep = d.get("min_separation")
     lines.append(f"distinct configurations: {d['n_distinct']} of {d['n']}"
                  + (f" (kept >= {np.degrees(sep):.3g}° apart)" if sep else " (replicates allowed)"))
@@ -152,23 +160,24 @@ def summary(result):
 
 
 def certificate_lines(c):
-    """One line per bound of a certificate dict: the bound, the design's gap, and what it covers."""
-    covers = c.get("covers") or {}
-    out = [f"O3 <= {c['O3_upper']:.6g} (gap {c['O3_gap_percent']:.2f} %)"]
-    if c.get("O3_upper_constrained") is not None and "O3_upper_constrained" in covers:
-        gap = c.get("O3_constrained_gap_percent")
-        out.append(f"O3 <= {c['O3_upper_constrained']:.6g} with the O1 constraint"
+    """One line per bound of a :class:`~optcal.doe.certificate.Certificate`: the bound, the design's gap, and
+    what it covers."""
+    covers = c.covers
+    out = [f"O3 <= {c.O3_upper:.6g}" + (f" (gap {c.O3_gap_percent:.2f} %)" if c.O3_gap_percent is not None else "")]
+    if c.O3_upper_constrained is not None and "O3_upper_constrained" in covers:
+        gap = c.O3_constrained_gap_percent
+        out.append(f"O3 <= {c.O3_upper_constrained:.6g} with the O1 constraint"
                    + (f" (gap {gap:.2f} %)" if gap is not None else " (no design meets O1_min)"))
-    out.append(f"O1 <= {c['O1_upper']:.6g}" + (f" (gap {c['O1_gap_percent']:.2f} %)" if "O1_gap_percent" in c else ""))
-    for key in ("A", "V"):
-        e = c.get(key)
+    if c.O1_upper is not None:
+        out.append(f"O1 <= {c.O1_upper:.6g}" + (f" (gap {c.O1_gap_percent:.2f} %)" if c.O1_gap_percent is not None
+                                                else ""))
+    for key, e in (("A", c.A), ("V", c.V)):
         if isinstance(e, dict):
             line = f"{'tr(M^-1)' if key == 'A' else 'tr(W M^-1)'} >= {e['trace_lower']:.6g}"
             if "design_gap_percent" in e:
                 line += f" (design {e['design_trace']:.6g}, gap {e['design_gap_percent']:.2f} %)"
             out.append(line + (f" [{e['weighting']}]" if "weighting" in e else ""))
-    for key in ("O3_weighted", "D_weighted"):
-        e = c.get(key)
+    for key, e in (("O3_weighted", c.O3_weighted), ("D_weighted", c.D_weighted)):
         if isinstance(e, dict):
             what = "lambda_min(M)" if key.startswith("O3") else "log det M"
             out.append(f"{what} <= {e['upper']:.6g}"

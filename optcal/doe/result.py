@@ -14,6 +14,7 @@ from .. import _checks
 from ..errors import OptcalError
 from .._files import read_json
 from ..results import Result
+from .certificate import Certificate
 
 __all__ = ["DesignResult", "read_design", "design_for", "distinct_count", "DISTINCT_TOL"]
 
@@ -33,7 +34,7 @@ def distinct_count(Q, tol=DISTINCT_TOL):
     return len(kept)
 
 
-@dataclass(kw_only=True)
+@dataclass(kw_only=True, repr=False)
 class DesignResult(Result):
     """A measurement-configuration design (a :class:`~optcal.results.Result`).
 
@@ -52,7 +53,7 @@ class DesignResult(Result):
     indices : dict                 O1 … O5 of the design
     o1_min : float or None         O1ˢ used
     n_distinct : int               distinct configurations (repeats within :data:`DISTINCT_TOL` count once)
-    certificate : dict or None     bounds over the pool (see :mod:`optcal.doe.certificate`)
+    certificate : Certificate or None  bounds over the pool (:class:`~optcal.doe.certificate.Certificate`)
     stages : dict                  per-stage indices and solver statuses
     timings : dict                 seconds per stage
     size_selection : dict or None  n / O1ˢ selection summary when it ran
@@ -77,7 +78,7 @@ class DesignResult(Result):
     indices: dict
     o1_min: float | None = None
     n_distinct: int | None = None
-    certificate: dict | None = None
+    certificate: Certificate | None = None
     stages: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     size_selection: dict | None = None
@@ -92,8 +93,18 @@ class DesignResult(Result):
         super().__post_init__()
         self.Q = np.asarray(self.Q, dtype=float)
         self.joint_names = tuple(self.joint_names)
+        if self.certificate is not None:
+            self.certificate = Certificate.from_dict(self.certificate)
         if self.n_distinct is None:
             self.n_distinct = distinct_count(self.Q)
+
+    def __repr__(self):
+        crit = (self.criterion or {}).get("name")
+        gap = "" if self.certificate is None or self.certificate.O3_gap_percent is None else \
+            f", O3 gap {self.certificate.O3_gap_percent:.3g} %"
+        o = ", ".join(f"{k}={self.indices[k]:.4g}" for k in ("O1", "O3") if k in self.indices)
+        return (f"DesignResult(problem={self.problem!r}, method={self.method!r}" + (f", criterion={crit}" if crit else "")
+                + f", n={self.n}, {o}{gap}, success={self.success}, status={self.status}, nit={self.nit})")
 
     @property
     def q_deg(self):
@@ -118,7 +129,7 @@ class DesignResult(Result):
             "O1_min": self.o1_min,
             "criterion": self.criterion,
             "weakest_direction": self.weakest_direction,
-            "certificate": self.certificate,
+            "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "success": self.success,
             "status": self.status,
             "message": self.message,
