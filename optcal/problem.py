@@ -25,6 +25,9 @@ _JOINT_PARAMS, _TABLE_PARAMS, _FRAME_PARAMS, _UNITS = JOINT_PARAMS, TABLE_PARAMS
 _finite = _checks.finite
 
 
+DESIGN_CRITERIA = ("O3", "D", "A", "V")
+"""The criteria a problem may ask ``optcal.design`` for by default (those of :data:`optcal.doe.criteria.CRITERIA`)."""
+
 MAX_GRID_VALUES = 1_000_000
 """Most candidate values one joint's grid may have (:meth:`Joint.grid`)."""
 
@@ -315,6 +318,14 @@ class Problem:
         The measurement cell (tracker range, floor, acceptance cone, cell joint limits, configuration
         separation, collision geometry; see :mod:`optcal.cell`): the candidate pool and every design stage
         respect it. None: only the joint limits.
+    design_criterion : {"V", "O3", "D", "A"}
+        The criterion ``optcal.design`` maximises when none is given (method "proposed"): ``"V"`` (the
+        default: the mean predicted position variance, the most accurate calibrated robot) or ``"O3"``
+        for a problem that reproduces the paper's max-O3 method (``problems/paper_*.py``).
+    design_noise : str
+        The noise preset (:data:`optcal.measurements.NOISE_PRESETS`) whose σ weights the default
+        design's criterion (σ weighting of V and A): ``"paper"`` (default) or e.g. ``"tracker"``
+        (0.02 mm + 5 ppm, 0.01°) for a laser-tracker cell.
     """
 
     name: str
@@ -326,6 +337,8 @@ class Problem:
     n_max: int = 50
     source: str = ""
     cell: object = None
+    design_criterion: str = "V"
+    design_noise: str = "paper"
 
     def __post_init__(self):
         if not isinstance(self.robot, Robot):
@@ -367,6 +380,14 @@ class Problem:
             if not isinstance(self.cell, Cell):
                 raise OptcalError(f"problem cell must be an optcal.Cell or None, got {type(self.cell).__name__}")
             self.cell.validate(self)
+        crit = self.design_criterion.upper() if isinstance(self.design_criterion, str) else None
+        crit = {"O1": "D"}.get(crit, crit)
+        if crit not in DESIGN_CRITERIA:
+            raise OptcalError(f"design_criterion must be one of {', '.join(DESIGN_CRITERIA)}, got "
+                              f"{self.design_criterion!r}")
+        object.__setattr__(self, "design_criterion", crit)
+        if not isinstance(self.design_noise, str) or not self.design_noise:
+            raise OptcalError(f"design_noise must be the name of a noise preset, got {self.design_noise!r}")
 
     def replace(self, **changes):
         """A copy with some fields changed (validated again)."""

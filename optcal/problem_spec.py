@@ -161,6 +161,8 @@ class ProblemSpec:
     source: str = ""
     cell: object = None
     kinematics: str | None = None
+    design_criterion: str = "V"
+    design_noise: str = "paper"
 
     def __post_init__(self):
         if (self.table is None) == (self.urdf is None):
@@ -251,4 +253,4 @@ class ProblemSpec:
             source = f"nominal kinematics from {spec.kinematics} (UR kinematics file)" + (f"; {source}" if source else "")
         return Problem(name=spec.name, robot=robot, parameters=spec.declared(robot), measurement=spec.measurement,
                        grid_step=step, n_min=spec.n_min, n_max=spec.n_max, source=source,
-                       cell=spec.cell)
+                       cell=spec.cell, design_criterion=spec.design_criterion, design_noise=spec.design_noise)

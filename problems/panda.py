@@ -43,7 +43,8 @@ TRACKER = ((1.5, 0.5, -0.4), (0.0, 0.0, 180 * deg))
 REFLECTOR = (0.04, 0.0, 0.02)
 
 SPEC = oc.ProblemSpec("panda", TABLE, convention="mdh", limits=LIMITS, tool=FLANGE, tracker=TRACKER,
-                      reflector=REFLECTOR, parameters="auto", grid_step=60 * deg, source=__doc__)
+                      reflector=REFLECTOR, parameters="auto", grid_step=60 * deg, source=__doc__,
+                      design_noise="tracker")  # design: criterion V weighted by the tracker's 0.02 mm + 5 ppm
 
 # make_problem(measurement="position" | parameters=[...] | limits=[...] | grid_step=... | tracker=... | ...)
 make_problem = SPEC.make_problem

@@ -25,7 +25,8 @@ REMOVED = ('beta1', 'd2', 'd3', 'beta4', 'beta5')  # marked "-" in Table 3: not 
 REMOVED_POSITION = ('alpha4', 'theta4', 'd4', 'alpha5', 'theta5')
 
 SPEC = oc.ProblemSpec("paper_5dof", TABLE, convention="mdh", limits=(-180 * deg, 180 * deg), removed=REMOVED,
-                      removed_position=REMOVED_POSITION, grid_step=30 * deg, n_max=50, source=__doc__)
+                      removed_position=REMOVED_POSITION, grid_step=30 * deg, n_max=50, source=__doc__,
+                      design_criterion="O3")  # the paper's method: max O3 (keeps the study reproducible)
 
 # make_problem(measurement="position" | grid_step=15 * deg | limits=[(lo, hi), ...] | parameters=[...] | n_min=...):
 # n_min=None gives ceil(m / rows) (paper eq. 8), which is Table 4's n_L for pose measurement.

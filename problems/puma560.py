@@ -41,7 +41,8 @@ TRACKER = ((2.0, -0.3, -0.2), (0.0, 0.0, 180 * deg))
 REFLECTOR = (0.04, 0.0, 0.06)
 
 SPEC = oc.ProblemSpec("puma560", TABLE, convention="dh", limits=LIMITS, tracker=TRACKER, reflector=REFLECTOR,
-                      parameters="auto", grid_step=60 * deg, source=__doc__)
+                      parameters="auto", grid_step=60 * deg, source=__doc__,
+                      design_noise="tracker")  # design: criterion V weighted by the tracker's 0.02 mm + 5 ppm
 
 # make_problem(measurement="position" | parameters=[...] | limits=[...] | grid_step=... | tracker=... | ...)
 make_problem = SPEC.make_problem

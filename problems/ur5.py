@@ -52,7 +52,8 @@ CELL = oc.Cell(collision_urdf=Path(__file__).parent / "urdf" / "ur5.urdf")
 
 SPEC = oc.ProblemSpec("ur5", TABLE, convention="dh", limits=LIMITS, tracker=TRACKER, reflector=REFLECTOR,
                       parameters="auto", grid_step=(60 * deg, 45 * deg, 80 * deg, 60 * deg, 60 * deg, 60 * deg),
-                      cell=CELL, source=__doc__)
+                      cell=CELL, source=__doc__,
+                      design_noise="tracker")  # design: criterion V weighted by the tracker's 0.02 mm + 5 ppm
 
 # make_problem(measurement="position" | parameters=[...] | limits=[...] | grid_step=... | tracker=... | ...)
 make_problem = SPEC.make_problem

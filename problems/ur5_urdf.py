@@ -36,7 +36,8 @@ REFLECTOR = (0.05, 0.0, 0.03)  # in the tool0 frame (z along the last axis) [m],
 
 SPEC = oc.ProblemSpec("ur5_urdf", urdf=URDF, base_link="base_link", tip_link="tool0", limits=LIMITS,
                       tracker=TRACKER, reflector=REFLECTOR, parameters="auto",
-                      grid_step=(60 * deg, 45 * deg, 80 * deg, 60 * deg, 60 * deg, 60 * deg), source=__doc__)
+                      grid_step=(60 * deg, 45 * deg, 80 * deg, 60 * deg, 60 * deg, 60 * deg), source=__doc__,
+                      design_noise="tracker")  # design: criterion V weighted by the tracker's 0.02 mm + 5 ppm
 
 # make_problem(measurement="position" | parameters=[...] | limits=[...] | grid_step=... | tracker=... | ...)
 make_problem = SPEC.make_problem

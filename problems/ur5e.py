@@ -45,7 +45,8 @@ REFLECTOR = (0.05, 0.0, 0.03)
 
 SPEC = oc.ProblemSpec("ur5e", TABLE, convention="dh", limits=LIMITS, tracker=TRACKER, reflector=REFLECTOR,
                       parameters="auto", grid_step=(60 * deg, 45 * deg, 80 * deg, 60 * deg, 60 * deg, 60 * deg),
-                      source=__doc__)
+                      source=__doc__,
+                      design_noise="tracker")  # design: criterion V weighted by the tracker's 0.02 mm + 5 ppm
 
 # make_problem(measurement="position" | parameters=[...] | limits=[...] | grid_step=... | tracker=... | ...)
 make_problem = SPEC.make_problem

@@ -402,3 +402,39 @@ def test_distance_weights_without_a_distance_term_change_nothing(p3, pool3):
         r2 = fn(p3, Q0, None, criterion="A", row_weights=ROWS, **kw)
         np.testing.assert_array_equal(r1.Q, r2.Q)
         assert r1.value == r2.value
+
+
+_TINY = dict(o1_min=0.0, rng=0, n_tries=1, shrink=False, polish=False, certificate="none", n_validation=20)
+
+
+@pytest.mark.parametrize("name, crit, s_pos, ppm", [("ur5e", "V", 2e-5, 5.0), ("ur5_urdf", "V", 2e-5, 5.0),
+                                                    ("paper_4dof", "O3", None, None)])
+def test_the_default_criterion_is_the_problems_v_weighted_by_its_noise_or_the_papers_o3(name, crit, s_pos, ppm):
+    problem = oc.load_problem(name)
+    pool = oc.candidate_pool(problem, "sample:1500", rng=1) if name != "paper_4dof" else None
+    r = design(problem, problem.n_min + 2, pool=pool, **_TINY)
+    assert r.criterion["name"] == crit and r.settings["criterion"] == crit
+    if crit == "V":  # the tracker preset's 0.02 mm + 5 ppm, 0.01 deg
+        assert r.criterion["weighting"] == "sigma" and r.settings["noise"] == "tracker"
+        assert r.criterion["sigma_pos"] == pytest.approx(s_pos) and r.criterion["sigma_pos_ppm"] == pytest.approx(ppm)
+        assert r.criterion["sigma_rot"] == pytest.approx(math.radians(0.01))
+        explicit = design(problem, problem.n_min + 2, pool=pool, criterion="O3", noise="paper", **_TINY)
+        assert (explicit.criterion["name"], explicit.criterion["weighting"]) == ("O3", "unweighted")
+        assert explicit.settings["noise"] == "paper"
+    else:
+        assert r.criterion["weighting"] == "unweighted"
+        with pytest.raises(oc.OptcalError, match="criterion V only, not by O3"):
+            design(problem, 5, validation=np.zeros((3, 4)), **_TINY)
+
+
+def test_every_paper_problem_keeps_o3_and_the_others_ask_for_v():
+    for name in ("paper_3dof", "paper_4dof", "paper_5dof"):
+        assert oc.load_problem(name).design_criterion == "O3"
+        assert oc.load_problem(name, measurement="position").design_criterion == "O3"
+    for name in ("ur5", "ur5e", "ur5_urdf", "ur5_cell", "ur5e_cell", "panda", "puma560"):
+        problem = oc.load_problem(name)
+        assert (problem.design_criterion, problem.design_noise) == ("V", "tracker")
+    p3 = oc.load_problem("paper_3dof")
+    assert p3.replace(design_criterion="o1").design_criterion == "D"
+    with pytest.raises(oc.OptcalError, match="design_criterion must be one of O3, D, A, V, got 'E'"):
+        p3.replace(design_criterion="E")

@@ -94,3 +94,27 @@ def test_pareto_flag_json(tmp_path, capsys):
         idx = oc.observability_indices(problem.model.jacobian_batch(np.radians(p["configurations_deg"])))
         assert idx["O3"] == pytest.approx(p["O3"], rel=1e-9)
     assert d["max_O1_at_best_O3"]["O3"] >= max(o3) * (1 - 1e-9)
+
+
+TINY = ["--o1-min", "0", "--tries", "1", "--no-shrink", "--no-polish", "--certificate", "none", "--n-validation",
+        "20", "--pool", "sample:1500", "--json"]
+
+
+def test_design_default_criterion_follows_the_problem_and_criterion_wins(capsys):
+    from pathlib import Path
+
+    urdf = Path(__file__).resolve().parents[1] / "problems" / "urdf" / "ur5.urdf"
+    # a URDF on the command line: V, sigma-weighted with the paper preset (1e-6 m, 1e-3 rad, no ppm)
+    cases = [(["ur5e"], ("V", "sigma", 2e-5, 5.0)), ([f"{urdf}:base_link:tool0"], ("V", "sigma", 1e-6, 0.0)),
+             (["paper_4dof"], ("O3", "unweighted", None, None)),
+             (["ur5e", "--criterion", "o3"], ("O3", "unweighted", None, None)),
+             (["ur5e", "--noise", "paper"], ("V", "sigma", 1e-6, 0.0))]
+    for args, (name, weighting, s_pos, ppm) in cases:
+        assert main(["design", *args, "--n-poses", "12", *TINY]) == 0
+        c = json.loads(capsys.readouterr().out)["criterion"]
+        got = (c["name"], c["weighting"], c.get("sigma_pos"), c.get("sigma_pos_ppm"))
+        assert got == (name, weighting, s_pos, ppm), args
+    assert main(["design", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "Default criterion (method proposed): V" in text and "keep the paper's max-O3" in text
+    assert "1.10-1.20x V's" in text

@@ -42,23 +42,36 @@ def _degrees(text):
     return value
 
 
+DESCRIPTION = (
+    "Choose the configurations to measure. Default criterion (method proposed): V, the mean predicted "
+    "position variance, sigma-weighted with the problem's noise preset (a tracker cell's 20 um + 5 ppm), for "
+    "every problem whose file does not ask for the paper's method; the paper's problems (paper_3dof, "
+    "paper_4dof, paper_5dof) keep the paper's max-O3 so that its study stays reproducible. Why: on a UR5 "
+    "in a tracker cell (one pool, 100 simulated robots, 1 000 held-out configurations) V gave the most "
+    "accurate calibrated robot and the max-O3 design's position error was 1.10-1.20x V's. --criterion "
+    "overrides the default.")
+
+
 def register(sub):
-    p = sub.add_parser("design", help="design the measurement configurations (modified DETMAX)")
+    p = sub.add_parser("design", help="design the measurement configurations (modified DETMAX)",
+                       description=DESCRIPTION)
     add_problem_argument(p)
     add_measurement_argument(p)
     p.add_argument("--n-poses", metavar="N", help="number of configurations (default: size selection)")
     p.add_argument("--o1-min", metavar="X", help="O1 lower limit O1s (default: size selection)")
     p.add_argument("--method", default="proposed",
-                   help="proposed (max O3 s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
+                   help="proposed (max the criterion s.t. O1 >= O1s, shrinking, IPOPT polish) | detmax-o1 | random")
     p.add_argument("--criterion", metavar="C",
-                   help="what the design maximises: O3 (default for proposed: the smallest singular value), D "
-                        "(log det; O1 is an alias; detmax-o1's), A (-trace of M^-1), V (-mean predicted "
-                        "end-effector position variance over validation configurations); any case")
+                   help="what the design maximises: V (-mean predicted end-effector position variance over "
+                        "validation configurations; the default for proposed unless the problem asks for the "
+                        "paper's method), O3 (the smallest singular value; the paper's problems' default), D "
+                        "(log det; O1 is an alias; detmax-o1's), A (-trace of M^-1); any case")
     p.add_argument("--weighting", metavar="W",
                    help="sigma | unweighted: divide the criterion's rows by the measurement sigma (default: "
                         "unweighted for O3 and D, sigma for A and V); O1 and its constraint stay unweighted")
-    p.add_argument("--noise", default="paper", metavar="PRESET",
-                   help="noise preset giving the sigma of --weighting sigma: paper (1e-6 m, 1e-3 rad; default) | "
+    p.add_argument("--noise", default=None, metavar="PRESET",
+                   help="noise preset giving the sigma of --weighting sigma (default: the problem's: tracker for "
+                        "the shipped tracker-cell problems, else paper): paper (1e-6 m, 1e-3 rad) | "
                         "paper-variance | tracker (20 um + 5 ppm of each configuration's distance from the "
                         "tracker frame's origin, 0.01 deg)")
     p.add_argument("--sigma-pos", type=number(positive=True), metavar="M",

@@ -4,8 +4,9 @@
 followed by set shrinking and the IPOPT polish; ``"detmax-o1"`` is DETMAX maximising O1 only and
 ``"random"`` a random n-point set (the paper's two control groups).
 
-Criteria (``criterion``, :mod:`optcal.doe.criteria`): the proposed method maximises O3 by default, or D,
-A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean predicted variance of the end-effector position over validation
+Criteria (``criterion``, :mod:`optcal.doe.criteria`): the proposed method maximises the problem's
+``design_criterion`` by default (V, σ-weighted with the problem's ``design_noise`` preset; O3, the paper's
+criterion, for the paper's problems), or the one given: O3, D, A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean predicted variance of the end-effector position over validation
 configurations), always subject to O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set
 shrinking, polish) optimises the chosen criterion. ``weighting="sigma"`` divides the criterion's
 Jacobian rows by the measurement standard deviations (position [m], rotation [rad]; the ``noise``
@@ -96,12 +97,14 @@ class DesignSettings:
     n_tries : int                 initial-set tries, alternating incremental / decreasing (≥ 1)
     n_sets : int                  random sets per size in size selection (≥ 1)
     threshold : float             size-selection convergence tolerance (0 < threshold < 1)
-    criterion : str or None       "O3", "D" (alias "O1"), "A", "V" in any case (None: O3 for "proposed", D
-                                  for "detmax-o1"; "detmax-o1" takes only D, "random" none)
+    criterion : str or None       "O3", "D" (alias "O1"), "A", "V" in any case (None: the problem's
+                                  ``design_criterion`` for "proposed", i.e. V unless its file asks for the
+                                  paper's O3; D for "detmax-o1"; "detmax-o1" takes only D, "random" none)
     weighting : str or None       "sigma" | "unweighted": rows of the criterion's information matrix
                                   divided by the measurement σ, or not (None: unweighted for O3 and D,
                                   sigma for A and V)
-    noise : str                   noise preset giving the σ of σ weighting (default "paper": 1e-6 m, 1e-3 rad;
+    noise : str or None           noise preset giving the σ of σ weighting (None: the problem's ``design_noise``,
+                                  "paper" (1e-6 m, 1e-3 rad) unless its file says e.g. "tracker";
                                   :data:`optcal.measurements.NOISE_PRESETS`)
     sigma_pos, sigma_rot : float  σ overrides [m], [rad] for σ weighting
     sigma_pos_ppm : float         distance-dependent position σ [ppm] for σ weighting (default: the
@@ -140,7 +143,7 @@ class DesignSettings:
     threshold: float = DEFAULT_THRESHOLD
     criterion: str | None = None
     weighting: str | None = None
-    noise: str = "paper"
+    noise: str | None = None
     sigma_pos: float | None = None
     sigma_rot: float | None = None
     sigma_pos_ppm: float | None = None
@@ -202,7 +205,7 @@ class DesignSettings:
             raise OptcalError(f"method 'detmax-o1' maximises O1 (criterion D), not {self.criterion}; for criterion "
                               f"{self.criterion} use method 'proposed' (o1_min=0 for no O1 constraint)")
         if self.validation is not None:
-            if self.resolved_criterion() != "V":
+            if self.resolved_criterion() not in (None, "V"):  # None: the problem's, checked by for_problem
                 raise OptcalError(f"validation configurations are used by criterion V only, not by "
                                   f"{self.resolved_criterion()}")
             if isinstance(self.validation, (str, Path)):
@@ -221,11 +224,22 @@ class DesignSettings:
             self.sigma()  # validates the noise preset and σ
             self.sigma_ppm()
 
+    def for_problem(self, problem):
+        """These settings with ``problem``'s defaults filled in: its ``design_criterion`` when method "proposed"
+        has no criterion, its ``design_noise`` when no noise preset is given (validated again)."""
+        changes = {}
+        if self.criterion is None and self.method == "proposed":
+            changes["criterion"] = problem.design_criterion
+        if self.noise is None:
+            changes["noise"] = problem.design_noise
+        return self.replace(**changes) if changes else self
+
     def resolved_criterion(self):
-        """The criterion the design maximises: the given one, else O3 ("proposed"), D ("detmax-o1"), None ("random")."""
+        """The criterion the design maximises: the given one, else D ("detmax-o1"); None for "random", and for
+        "proposed" before :meth:`for_problem` gives it the problem's ``design_criterion``."""
         if self.criterion is not None:
             return self.criterion
-        return {"proposed": "O3", "detmax-o1": "D"}.get(self.method)
+        return {"detmax-o1": "D"}.get(self.method)
 
     def resolved_weighting(self):
         """"sigma" or "unweighted" (None for "random"): the given one, else unweighted for O3 and D, sigma for A and V."""
@@ -240,7 +254,7 @@ class DesignSettings:
         """(σ_pos [m], σ_rot [rad]) of σ weighting: the ``noise`` preset's, overridden by ``sigma_pos``/``sigma_rot``."""
         from ..measurements import noise_levels
 
-        s_pos, s_rot, _ = noise_levels(self.noise, self.sigma_pos, self.sigma_rot)
+        s_pos, s_rot, _ = noise_levels(self.noise or "paper", self.sigma_pos, self.sigma_rot)
         if not (s_pos > 0 and s_rot > 0):
             raise OptcalError(f"sigma weighting needs positive standard deviations; noise {self.noise!r} gives "
                               f"sigma_pos = {s_pos:g} m, sigma_rot = {s_rot:g} rad")
@@ -250,7 +264,7 @@ class DesignSettings:
         """The distance-dependent position σ [ppm] of σ weighting: ``sigma_pos_ppm``, else the ``noise`` preset's."""
         from ..measurements import noise_ppm
 
-        return noise_ppm(self.noise, self.sigma_pos_ppm)
+        return noise_ppm(self.noise or "paper", self.sigma_pos_ppm)
 
     def row_weights(self, problem):
         """The :class:`optcal.doe.RowWeights` of σ weighting for ``problem`` (None when unweighted)."""
@@ -562,7 +576,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         redundant parameters); an O1ˢ that no design found meets (the message gives the best O1 reached and
         a certified upper bound on O1 for the pool); a validation file that does not fit the problem.
     """
-    s = _settings(settings, n_poses=n_poses, o1_min=o1_min, method=method, **options)
+    s = _settings(settings, n_poses=n_poses, o1_min=o1_min, method=method, **options).for_problem(problem)
     _checks.seed(rng)
     seed = int(rng) if isinstance(rng, (int, np.integer)) else None
     gen = np.random.default_rng(rng)
