@@ -385,19 +385,25 @@ def geometry(problem, Q):
 # -- designs: separation and admissibility ------------------------------------------------------------
 
 
-def min_distance(Q):
-    """Smallest Euclidean distance between two rows of Q (n, d) [rad, m]; inf for fewer than two rows."""
+def min_distance(Q, revolute=None):
+    """Smallest Euclidean distance between two rows of Q (n, d) [rad, m]; inf for fewer than two rows.
+
+    The joints marked in ``revolute`` (bool (d,), e.g. ``problem.robot.revolute``) count modulo a turn."""
+    from .problem import wrap_differences
+
     Q = np.asarray(Q, dtype=float)
     if Q.shape[0] < 2:
         return math.inf
-    D = np.linalg.norm(Q[:, None, :] - Q[None, :, :], axis=2)
+    diff = Q[:, None, :] - Q[None, :, :]
+    D = np.linalg.norm(diff if revolute is None else wrap_differences(diff, revolute), axis=2)
     D[np.diag_indices(Q.shape[0])] = np.inf
     return float(D.min())
 
 
-def separation_ok(Q, delta, rel=1e-9):
-    """True when every two rows of Q are at least ``delta`` apart (up to a relative ``rel``)."""
-    return delta <= 0 or min_distance(Q) >= delta * (1 - rel)
+def separation_ok(Q, delta, rel=1e-9, revolute=None):
+    """True when every two rows of Q are at least ``delta`` apart (up to a relative ``rel``; ``revolute``
+    joints modulo a turn, :func:`min_distance`)."""
+    return delta <= 0 or min_distance(Q, revolute) >= delta * (1 - rel)
 
 
 def admissible(problem, Q, delta, collisions=True):
@@ -413,8 +419,10 @@ def admissible(problem, Q, delta, collisions=True):
         lims = problem.robot.limits
         if np.any((Q < lims[:, 0] - TOL) | (Q > lims[:, 1] + TOL)):
             why.append("configurations outside the joint limits")
-    if not separation_ok(Q, delta):
-        why.append(f"two configurations are {min_distance(Q):.3g} apart, less than the minimum separation {delta:.3g}")
+    revolute = problem.robot.revolute
+    if not separation_ok(Q, delta, revolute=revolute):
+        why.append(f"two configurations are {min_distance(Q, revolute):.3g} apart, less than the minimum separation "
+                   f"{delta:.3g}")
     if collisions:
         from .collision import collision_free
 

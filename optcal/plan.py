@@ -539,7 +539,7 @@ def order_plan(problem: Problem, Q, *, start=None, return_to_start=False, metric
     if after[metric][0] > before[metric][0]:  # cannot happen (the design order is a candidate); kept as a guard
         order, Q_after, after = list(range(n)), Q, before
     saving = 100.0 * (1 - after[metric][0] / before[metric][0]) if before[metric][0] > 0 else 0.0
-    n_distinct = distinct_count(Q)
+    n_distinct = distinct_count(Q, revolute=problem.robot.revolute)  # q and q + 2π: one pose
     message = (f"{n} configurations ({n_distinct} distinct) ordered by {metric}: travel {before[metric][0]:.6g} → "
                f"{after[metric][0]:.6g} {unit} ({saving:.1f} % shorter)")
     return PlanResult(problem=problem.name, metric=metric, unit=unit if metric == "time" else "rad",

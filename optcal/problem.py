@@ -18,7 +18,8 @@ from .conventions import CONVENTIONS, FRAME_PARAMS, JOINT_PARAMS, MEASUREMENTS, 
 from .errors import OptcalError
 from .rotations import origin_from_matrix, origin_matrix
 
-__all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "MEASUREMENTS", "CONVENTIONS", "deg"]
+__all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "wrap_differences", "MEASUREMENTS", "CONVENTIONS",
+           "deg"]
 
 _FULL_TURN = 2.0 * math.pi
 _JOINT_PARAMS, _TABLE_PARAMS, _FRAME_PARAMS, _UNITS = JOINT_PARAMS, TABLE_PARAMS, FRAME_PARAMS, UNITS
@@ -33,6 +34,27 @@ MAX_GRID_VALUES = 1_000_000
 
 _IDENTITY3 = (0.0, 0.0, 0.0)
 _DEFAULT_AXIS = (1.0, 0.0, 0.0)  # URDF's default joint axis
+
+
+def wrap_differences(D, revolute):
+    """Joint-space differences ``D`` (..., d) with each revolute joint's (``revolute``: bool (d,)) taken
+    modulo a turn, into [-π, π]: the distance between two poses, not two angle readings [rad, m]."""
+    D = np.array(D, dtype=float)
+    r = np.asarray(revolute, dtype=bool)
+    if r.any():
+        D[..., r] -= _FULL_TURN * np.round(D[..., r] / _FULL_TURN)
+    return D
+
+
+def _one_per_turn(values, tol=1e-9):
+    """Sorted angles in one turn with those within ``tol`` of a kept one (around the circle) dropped."""
+    kept = []
+    for v in sorted(float(v) for v in values):
+        if not kept or v - kept[-1] > tol:
+            kept.append(v)
+    if len(kept) > 1 and kept[0] + _FULL_TURN - kept[-1] <= tol:
+        kept.pop()
+    return kept
 
 
 @dataclass(frozen=True)
@@ -127,6 +149,22 @@ class Joint:
         lo, hi = self.limits
         return self.kind == "revolute" and hi - lo >= _FULL_TURN - 1e-9
 
+    @property
+    def wraps(self):
+        """True for a revolute joint whose range exceeds one turn: two angles of it can be the same pose."""
+        lo, hi = self.limits
+        return self.kind == "revolute" and hi - lo > _FULL_TURN + 1e-9
+
+    def wrap(self, q):
+        """Angles ``q`` moved by whole turns to the one nearest the middle of the limits, in
+        ``(mid - π, mid + π]`` (inside the limits): one angle per pose. Unchanged unless :attr:`wraps`."""
+        q = np.asarray(q, dtype=float)
+        if not self.wraps:
+            return q
+        top = 0.5 * sum(self.limits) + math.pi
+        below = np.mod(top - q, _FULL_TURN)
+        return top - np.where(below > _FULL_TURN - 1e-9, 0.0, below)  # a rounding below a whole turn is none
+
     def grid(self, step):
         """Candidate values of this joint at spacing ``step`` inside its limits, ascending."""
         step = _finite(step, "grid step")
@@ -141,6 +179,8 @@ class Joint:
         if self.full_turn:
             # (lo, hi]: hi, hi - step, ... down to just above lo.
             values = [hi - k * step for k in range(count) if hi - k * step > lo + 1e-12]
+            if self.wraps:  # more than a turn: one angle per pose (q and q + 2π are one configuration)
+                values = _one_per_turn(self.wrap(values))
             return np.array(sorted(values))
         return np.array([lo + k * step for k in range(count + 1)])
 
@@ -270,6 +310,20 @@ class Robot:
     def limits(self):
         """Joint limits, shape (d, 2)."""
         return np.array([j.limits for j in self.joints])
+
+    @property
+    def revolute(self):
+        """Which joints are revolute: bool (d,) (their angles count modulo a turn, :func:`wrap_differences`)."""
+        return np.array([j.kind == "revolute" for j in self.joints], dtype=bool)
+
+    def wrap(self, Q):
+        """Configurations Q (n, d) with each joint of a range beyond one turn at its one angle per pose
+        (:meth:`Joint.wrap`); the other joints unchanged [rad, m]."""
+        Q = np.array(Q, dtype=float)
+        for k, joint in enumerate(self.joints):
+            if joint.wraps:
+                Q[..., k] = joint.wrap(Q[..., k])
+        return Q
 
     @functools.cached_property
     def parameters(self):

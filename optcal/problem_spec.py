@@ -34,7 +34,8 @@ MAX_POOL = 100_000
 def auto_grid_step(robot, max_pool=MAX_POOL):
     """Per-joint grid steps giving every joint the same number of values k, the largest k with k^d ≤ max_pool.
 
-    A joint whose range is a full turn gets k values over ``(q_min, q_max]`` (step = range / k), any other
+    A joint whose range is a full turn gets k values over ``(q_min, q_max]`` (step = range / k; a range beyond
+    one turn, e.g. ±360°: step = 2π / k, as its grid holds one angle per pose), any other
     joint k values from ``q_min`` to ``q_max`` inclusive (step = range / (k - 1)); k ≥ 2.
     For d = 6 joints and the default 100 000 this is k = 6 (46 656 candidates), for d = 7 k = 5 (78 125).
 
@@ -50,7 +51,8 @@ def auto_grid_step(robot, max_pool=MAX_POOL):
     steps = []
     for joint in robot.joints:
         lo, hi = joint.limits
-        steps.append((hi - lo) / (k if joint.full_turn else k - 1))
+        span = min(hi - lo, 2 * math.pi) if joint.full_turn else hi - lo  # beyond a turn: the same poses again
+        steps.append(span / (k if joint.full_turn else k - 1))
     return tuple(steps)
 
 

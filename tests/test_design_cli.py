@@ -115,6 +115,6 @@ def test_design_default_criterion_follows_the_problem_and_criterion_wins(capsys)
         got = (c["name"], c["weighting"], c.get("sigma_pos"), c.get("sigma_pos_ppm"))
         assert got == (name, weighting, s_pos, ppm), args
     assert main(["design", "--help"]) == 0
-    text = " ".join(capsys.readouterr().out.split())
-    assert "Default criterion (method proposed): V" in text and "keep the paper's max-O3" in text
-    assert "1.10-1.20x V's" in text
+    text = "".join(capsys.readouterr().out.split())   # argparse wraps lines (and at hyphens)
+    assert "Defaultcriterion(methodproposed):V" in text and "keepthepaper'smax-O3" in text
+    assert "1.10-1.20xV's" in text

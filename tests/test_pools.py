@@ -7,6 +7,7 @@ stratification property of scrambled Sobol points; the CSV values themselves for
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -497,3 +498,87 @@ def test_pool_with_given_blocks_still_works(p4):
     assert pool.storage == "given" and np.array_equal(pool.J, J) and pool.describe().startswith("user pool of 415")
     assert isinstance(_pool.as_blocks(J), ArrayBlocks)
     np.testing.assert_allclose(pool.M([3, 1]), information(J[[1, 3]]))
+
+
+# Full-turn joints: a range beyond one turn (±360°) holds every pose twice; pools, distinctness and the
+# separation count q and q + 2π as one configuration.
+
+TURN = 2 * math.pi
+
+
+def _one_turn_keys(Q, revolute):
+    """Rows of Q with the revolute joints reduced modulo a turn, rounded (an independent reduction)."""
+    R = np.where(revolute, np.mod(np.asarray(Q, dtype=float), TURN), Q)
+    R = np.where(np.isclose(R, TURN, atol=1e-9) & revolute, 0.0, R)
+    return np.round(R, 9)
+
+
+def test_a_full_turn_urdf_grid_holds_each_pose_once():
+    urdf = oc.load_problem(str(Path(__file__).resolve().parents[1] / "problems" / "urdf" / "ur5.urdf")
+                           + ":base_link:tool0")
+    lims = urdf.robot.limits
+    assert np.allclose(np.degrees(lims[:, 1]), [360, 360, 180, 360, 360, 360])   # the file's ±360° (elbow ±180°)
+    for step, distinct_per_joint in ((120, 3), (None, 6)):   # the issue's 120° grid; the automatic grid
+        problem = urdf if step is None else urdf.replace(grid_step=math.radians(step))
+        Q = problem.candidates()
+        keys = _one_turn_keys(Q, problem.robot.revolute)
+        assert len(np.unique(keys, axis=0)) == len(Q) == distinct_per_joint ** 6  # 729 (was 46 656) / 46 656
+        assert np.all((Q > -math.pi + 1e-9) & (Q <= math.pi + 1e-9))  # the representatives nearest the middle
+        assert np.all((Q >= lims[:, 0]) & (Q <= lims[:, 1]))
+    pool = candidate_pool(urdf, "sample:3000", rng=2)
+    assert np.all(np.abs(pool.Q) <= math.pi + 1e-12) and pool.size > 2000   # (self-collisions dropped)
+
+
+def test_the_grids_of_the_shipped_one_turn_problems_are_unchanged():
+    sizes = {"paper_3dof": 12 ** 3, "paper_4dof": 12 ** 4, "paper_5dof": 12 ** 5, "ur5": 32_400, "ur5e": 32_400,
+             "ur5_urdf": 32_400, "panda": 62_208, "puma560": 18_000}   # the problem files' docstrings
+    for name, size in sizes.items():
+        assert oc.load_problem(name).pool_size == size, name
+    p3 = oc.load_problem("paper_3dof")
+    wide = oc.load_problem("paper_3dof", limits=(-TURN, TURN))
+    np.testing.assert_allclose(wide.candidates(), p3.candidates(), atol=1e-12)   # ±360°: the (-180°, 180°] grid
+
+
+def test_prismatic_joints_do_not_wrap():
+    slide = oc.Joint(kind="prismatic", limits=(-10.0, 10.0))
+    assert not slide.wraps and np.allclose(slide.grid(2.5), np.arange(-10.0, 10.01, 2.5))
+    assert np.allclose(slide.wrap([9.0, -9.0]), [9.0, -9.0])
+    spin = oc.Joint(limits=(-TURN, TURN))
+    assert spin.wraps and np.allclose(spin.wrap([TURN, 1.5 * math.pi, -math.pi]), [0.0, -0.5 * math.pi, math.pi])
+    from optcal.doe.pipeline import distinct_count
+
+    Q = np.array([[0.3, 1.0], [0.3 + TURN, 1.0], [0.3, 1.0 + TURN]])
+    assert distinct_count(Q, revolute=[True, False]) == 2      # the second row is the first one's pose
+    assert distinct_count(Q, revolute=[False, False]) == 3
+    assert distinct_count(Q, revolute=[True, True]) == 1
+
+
+def test_q_and_q_plus_a_turn_are_one_configuration_for_the_separation():
+    from optcal.cell import min_distance
+    from optcal.doe.exchange import separated
+
+    Q = np.array([[0.0, 0.0], [TURN + 0.01, 0.0], [math.pi, 0.5]])
+    assert min_distance(Q[:2], [True, True]) == pytest.approx(0.01)
+    assert min_distance(Q[:2]) == pytest.approx(TURN + 0.01)
+    assert separated(Q, [0], math.radians(5), np.array([True, True])).tolist() == [False, False, True]
+    assert separated(Q, [0], math.radians(5)).tolist() == [False, True, True]
+
+
+def test_a_design_never_takes_q_and_q_plus_a_turn():
+    problem = oc.load_problem("paper_3dof", limits=(-TURN, TURN))
+    Q = problem.candidates()[np.random.default_rng(0).choice(12 ** 3, 8, replace=False)]
+    twice = np.vstack([Q, Q + [TURN, 0.0, 0.0] * (Q[:, :1] <= 0) - [TURN, 0.0, 0.0] * (Q[:, :1] > 0)])
+    pool = oc.Pool(problem, Q=twice, kind="user", label="8 configurations twice, a turn apart on joint 1")
+    for method in ("detmax-o1", "random"):
+        kw = dict(method=method, pool=pool, rng=0, certificate="none", **({} if method == "random" else {"n_tries": 2}))
+        r = oc.design(problem, 8, **kw)
+        keys = _one_turn_keys(r.Q, np.ones(3, dtype=bool))
+        assert len(np.unique(keys, axis=0)) == 8 and r.n_distinct == 8, method   # each pose once
+        D = np.abs(r.Q[:, None] - r.Q[None]) % TURN
+        D = np.minimum(D, TURN - D)
+        dist = np.sqrt((D ** 2).sum(axis=2)) + np.diag(np.full(8, np.inf))
+        assert dist.min() >= math.radians(5) * (1 - 1e-9), method
+        with pytest.raises(oc.OptcalError, match="no 9 candidates of the pool are 0.0873 apart"):
+            oc.design(problem, 9, **kw)   # 16 candidates, 8 poses
+        r9 = oc.design(problem, 9, replicates=True, **kw)   # replicates allowed: a pose twice is counted once
+        assert r9.n_distinct == len(np.unique(_one_turn_keys(r9.Q, np.ones(3, dtype=bool)), axis=0)) < 9, method

@@ -35,7 +35,7 @@ def run(args):
     rank = int(np.sum(sigma > sigma[0] * max(J.shape[0] * J.shape[1], J.shape[2]) * np.finfo(float).eps)) \
         if sigma[0] > 0 else 0
     if rank < J.shape[2]:
-        k = distinct_count(q)
+        k = distinct_count(q, revolute=problem.robot.revolute)
         warnings.warn(f"the identification matrix has rank {rank} of {J.shape[2]} ({k} distinct configuration"
                       f"{'s' if k != 1 else ''} of {q.shape[0]}): the indices describe a singular matrix; these "
                       "configurations cannot identify all the parameters", RuntimeWarning)

@@ -47,7 +47,11 @@ def _group(n):
 
 def sample_configurations(problem, n, method="uniform", rng=0):
     """``n`` configurations within the joint limits, shape (n, d) [rad, m]: ``"uniform"`` random or a
-    scrambled ``"sobol"`` sequence (n must then be a power of two); same ``rng``, same configurations."""
+    scrambled ``"sobol"`` sequence (n must then be a power of two); same ``rng``, same configurations.
+
+    A joint whose range exceeds one turn (e.g. ±360°) gets each angle's one representative per pose
+    (:meth:`optcal.Robot.wrap`: the angle nearest the middle of its limits), so that q and q + 2π never
+    both appear."""
     n = _checks.whole(n, "the number of sampled configurations", minimum=1)
     lims = np.asarray(problem.robot.limits, dtype=float)
     lo, width = lims[:, 0], lims[:, 1] - lims[:, 0]
@@ -67,7 +71,7 @@ def sample_configurations(problem, n, method="uniform", rng=0):
         U = engine.random_base2(int(round(math.log2(n))))
     else:
         raise OptcalError(f"unknown sampling method {method!r}; expected uniform or sobol")
-    return lo + width * U
+    return problem.robot.wrap(lo + width * U)
 
 
 def candidate_pool(problem, source="grid", *, rng=0, storage="auto"):

@@ -384,12 +384,39 @@ def _random_start(method, N, n, rng, n_start, n_start_decreasing):
     return np.sort(rng.choice(N, size=n, replace=False))
 
 
-def separated(Q, S, delta):
-    """Candidates (rows of Q, (N, d)) at least ``delta`` [rad, m] from every member of ``S``: bool (N,)."""
+def separated(Q, S, delta, revolute=None):
+    """Candidates (rows of Q, (N, d)) at least ``delta`` [rad, m] from every member of ``S``: bool (N,).
+
+    The joints marked in ``revolute`` (bool (d,)) count modulo a turn (q and q + 2π are one pose)."""
     ok = np.ones(Q.shape[0], dtype=bool)
     for i in np.asarray(S, dtype=int):
-        ok &= np.einsum("kj,kj->k", Q - Q[i], Q - Q[i]) >= delta * delta * (1 - 1e-9)
+        D = _differences(Q, Q[i], revolute)
+        ok &= np.einsum("kj,kj->k", D, D) >= delta * delta * (1 - 1e-9)
     return ok
+
+
+def _differences(Q, q, revolute):
+    """Q - q, with the ``revolute`` joints' differences modulo a turn, into [-π, π] (None: none)."""
+    D = Q - q
+    if revolute is None or not np.any(revolute):
+        return D
+    from ..problem import wrap_differences
+
+    return wrap_differences(D, revolute)
+
+
+def _allowed(separation, S):
+    """The candidates far enough from every member of S (:func:`separated`), None without a separation."""
+    if separation is None:
+        return None
+    Q, delta, revolute = _unpack(separation)
+    return separated(Q, S, delta, revolute)
+
+
+def _unpack(separation):
+    """``(Q, delta, revolute)`` of a ``separation`` given as ``(Q, delta)`` or ``(Q, delta, revolute)``."""
+    Q, delta, *rest = separation
+    return Q, delta, (rest[0] if rest else None)
 
 
 def _spread(J, S, n, separation):
@@ -399,15 +426,15 @@ def _spread(J, S, n, separation):
     """
     if separation is None:
         return S
-    Q, delta = separation
+    Q, delta, revolute = _unpack(separation)
     kept = []
     for i in np.asarray(S, dtype=int):   # keep the members that are far enough from those kept before them
-        if all(np.sum((Q[i] - Q[k]) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
+        if all(np.sum(_differences(Q[i], Q[k], revolute) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
             kept.append(int(i))
     crit = make_criterion("D")
     while len(kept) < n:
         i, _ = best_addition(J, kept, information(as_blocks(J).exact(np.array(kept, dtype=int))), crit,
-                             allowed=separated(Q, kept, delta))
+                             allowed=separated(Q, kept, delta, revolute))
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
         kept.append(i)
@@ -420,7 +447,7 @@ def _complete_incremental(J, n, start, separation=None):
     M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
     while len(S) < n:
-        allowed = None if separation is None else separated(separation[0], S, separation[1])
+        allowed = _allowed(separation, S)
         i, _ = best_addition(src, S, M, crit, allowed=allowed)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
@@ -504,7 +531,7 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
     Mc = information(csrc.exact(S)) if sep else M
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit, Mc)
-        allowed = None if separation is None else separated(separation[0], S, separation[1])
+        allowed = _allowed(separation, S)
         if feasible:
             a, _ = best_addition(src, S, M, crit, thr_n1, prune=prune, p=p, stats=stats, allowed=allowed,
                                  J_o1=csrc if sep else None, M_o1=Mc if sep else None)
@@ -635,8 +662,10 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
     J_o1 : like ``J``, optional         blocks on which O1 ≥ O1ˢ is evaluated (and the initial sets are
                                         built), e.g. the unweighted blocks of a σ-weighted criterion;
                                         default ``J``
-    separation : (Q, delta), optional   pool configurations (N, d) and the minimum separation [rad, m] of the
-                                        design's configurations (None: distinct pool indices only)
+    separation : (Q, delta[, revolute]), optional
+                                        pool configurations (N, d) and the minimum separation [rad, m] of the
+                                        design's configurations (None: distinct pool indices only); the
+                                        joints marked in ``revolute`` (bool (d,)) count modulo a turn
     screen : int, optional              pools larger than this: the tries run on a seeded random sub-sample
                                         of ``screen`` candidates, then one exchange over the whole pool
                                         starts from the best design found (``result.screening`` says so)
@@ -680,7 +709,7 @@ def exchange_design(J, n, o1_min=None, criterion="O3", *, W=None, n_tries=6, ini
         sub = np.sort(rng.choice(N, size=screen, replace=False))
         work = src.subset(sub)
         work_o1 = None if csrc is None else csrc.subset(sub)
-        work_separation = None if separation is None else (np.asarray(separation[0])[sub], separation[1])
+        work_separation = None if separation is None else (np.asarray(separation[0])[sub], *separation[1:])
     else:
         sub, work, work_o1, work_separation = None, src, csrc, separation
     methods = [init[t % len(init)] for t in range(n_tries)]
@@ -752,10 +781,10 @@ def random_subset(J, n, o1_min=None, rng=None, separation=None):
     if separation is None:
         S = np.sort(rng.choice(N, size=n, replace=False))
     else:
-        Q, delta = separation
+        Q, delta, revolute = _unpack(separation)
         kept = []
         for i in rng.permutation(N):
-            if all(np.sum((Q[i] - Q[k]) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
+            if all(np.sum(_differences(Q[i], Q[k], revolute) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
                 kept.append(int(i))
                 if len(kept) == n:
                     break

@@ -72,13 +72,17 @@ DISTINCT_TOL = 1e-6
 """Two configurations closer than this in every joint [rad or m] count as one (see :func:`distinct_count`)."""
 
 
-def distinct_count(Q, tol=DISTINCT_TOL):
+def distinct_count(Q, tol=DISTINCT_TOL, revolute=None):
     """Number of distinct configurations among the rows of ``Q`` (n, d): rows within ``tol`` in every joint
-    of an earlier row are repeats."""
+    of an earlier row are repeats; the joints marked in ``revolute`` (bool (d,), e.g.
+    ``problem.robot.revolute``) compare modulo a turn (q and q + 2π are one configuration)."""
+    from ..problem import wrap_differences
+
     Q = np.asarray(Q, dtype=float)
+    rev = np.zeros(Q.shape[-1], dtype=bool) if revolute is None else np.asarray(revolute, dtype=bool)
     kept = np.empty((0,) + Q.shape[1:])
     for row in Q:  # one vectorised comparison per row against the kept ones (was a Python loop per pair)
-        if not len(kept) or not np.any(np.all(np.abs(kept - row) <= tol, axis=-1)):
+        if not len(kept) or not np.any(np.all(np.abs(wrap_differences(kept - row, rev)) <= tol, axis=-1)):
             kept = np.concatenate([kept, row[None]])
     return len(kept)
 
@@ -667,7 +671,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
                         message="; ".join(messages), nit=ex.nit, stages=stages, timings=st.timings,
                         size_selection=size_info, settings=s.to_dict(), measurement=problem.measurement,
                         min_separation=delta, collision=stages["pool"]["collision"], criterion=criterion,
-                        weakest_direction=weakest)
+                        weakest_direction=weakest, n_distinct=distinct_count(Q, revolute=problem.robot.revolute))
 
 
 def validation_configurations(problem, n=DEFAULT_N_VALIDATION, rng=0):
@@ -908,24 +912,38 @@ def _stage_size(problem, pool, s, rng):
 
 
 def _separation(problem, pool, delta):
-    """``(Q, delta)`` for the exchange when the pool has two candidates closer than delta, else None.
+    """``(Q, delta, revolute)`` for the exchange when the pool has two candidates closer than delta, else None.
 
-    Two points of a grid differ by at least one grid step in some joint, so a grid pool needs nothing when its
-    smallest step is at least delta; other pools are checked by nearest neighbours.
+    Distances take revolute joints modulo a turn (``revolute = problem.robot.revolute``). Two points of a grid
+    differ in some joint by at least that joint's smallest gap between grid values (around the circle for a
+    revolute joint), so a grid pool needs nothing when the smallest gap is at least delta; other pools are
+    checked by nearest neighbours (a periodic k-d tree).
     """
     if delta <= 0 or pool.size < 2:
         return None
-    steps = [s for s, g in zip(problem.steps, problem.joint_grids()) if len(g) > 1]
-    if steps and min(steps) >= delta and _on_grid(pool.Q, problem):
+    revolute = problem.robot.revolute
+    gaps = [_grid_gap(g, r) for g, r in zip(problem.joint_grids(), revolute) if len(g) > 1]
+    if gaps and min(gaps) >= delta * (1 - 1e-9) and _on_grid(pool.Q, problem):
         return None
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(pool.Q)
+    turn = 2 * math.pi
+    box = np.where(revolute, turn, 0.0)  # 0: not periodic
+    X = np.where(revolute, np.mod(pool.Q, turn), pool.Q)
+    tree = cKDTree(np.where(X >= turn, 0.0, X), boxsize=box)
     for start in range(0, pool.size, 65536):  # stop at the first close pair (a large sample has one early)
-        dist, _ = tree.query(pool.Q[start:start + 65536], k=2, distance_upper_bound=delta)
+        dist, _ = tree.query(tree.data[start:start + 65536], k=2, distance_upper_bound=delta)
         if dist[:, 1].min() < delta * (1 - 1e-9):
-            return pool.Q, delta
+            return pool.Q, delta, revolute
     return None
+
+
+def _grid_gap(values, revolute):
+    """Smallest difference between two of a joint's grid values, modulo a turn for a revolute joint."""
+    from ..problem import wrap_differences
+
+    D = np.abs(wrap_differences((values[:, None] - values[None, :])[..., None], [revolute]))[..., 0]
+    return float(np.min(D[~np.eye(len(values), dtype=bool)]))
 
 
 def _on_grid(Q, problem):

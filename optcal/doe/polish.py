@@ -355,6 +355,7 @@ def _repair(problem, Q0, Q1, min_separation):
     """Q1 with each inadmissible configuration moved back towards its start Q0 (the start if need be), and
     configurations that end up too close to another reverted to their (separated) starts."""
     from ..cell import separation_ok
+    from ..problem import wrap_differences
 
     Q = Q1.copy()
     for i in np.flatnonzero(~_rows_ok(problem, Q1)):
@@ -365,8 +366,10 @@ def _repair(problem, Q0, Q1, min_separation):
                 Q[i] = row
                 break
     moved = np.any(Q != Q0, axis=1)
-    while min_separation > 0 and not separation_ok(Q, min_separation):
-        d2 = np.einsum("ikj,ikj->ik", Q[:, None] - Q[None], Q[:, None] - Q[None])
+    revolute = problem.robot.revolute
+    while min_separation > 0 and not separation_ok(Q, min_separation, revolute=revolute):
+        diff = wrap_differences(Q[:, None] - Q[None], revolute)
+        d2 = np.einsum("ikj,ikj->ik", diff, diff)
         d2[np.diag_indices(len(Q))] = np.inf
         close = np.argwhere(d2 < min_separation ** 2 * (1 - 1e-9))
         i = next(int(k) for pair in close for k in pair if moved[k])  # a moved one: the starts are apart

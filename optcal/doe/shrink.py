@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..problem import wrap_differences
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
 from .criteria import apply_row_weights, make_criterion, row_weights_at
@@ -95,6 +96,7 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
     cell = getattr(problem, "cell", None)
     lims = problem.robot.limits if cell is None else cell.joint_limits(problem)
     sep = float(min_separation) * (1 + 1e-9)
+    revolute = problem.robot.revolute   # the separation takes revolute joints modulo a turn
     delta = problem.steps if delta is None else np.broadcast_to(np.asarray(delta, dtype=float), (d,))
     J = jac(Q)
     m = J.shape[2]
@@ -128,7 +130,7 @@ def shrink_design(problem, Q0, o1_min=None, *, K=4, pieces=10, delta=None, crite
             score[~cell.feasible(problem, Qc, tol=TOL / 10)] = -np.inf
         if sep > 0 and n > 1:
             owner = np.repeat(ii, P)
-            dist = np.linalg.norm(Qc[:, None, :] - Q[None, :, :], axis=2)   # (A·P, n)
+            dist = np.linalg.norm(wrap_differences(Qc[:, None, :] - Q[None, :, :], revolute), axis=2)   # (A·P, n)
             dist[np.arange(Qc.shape[0]), owner] = np.inf
             score[dist.min(axis=1) < sep] = -np.inf
         gain = val + _gain_tol(crit, val, Mw)
