@@ -6,11 +6,12 @@ followed by set shrinking and the IPOPT polish; ``"detmax-o1"`` is DETMAX maximi
 
 Criteria (``criterion``, :mod:`optcal.doe.criteria`): the proposed method maximises the problem's
 ``design_criterion`` by default (V, σ-weighted with the problem's ``design_noise`` preset; O3, the paper's
-criterion, for the paper's problems), or the one given: O3, D, A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean predicted variance of the end-effector position over validation
-configurations), always subject to O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set
-shrinking, polish) optimises the chosen criterion. ``weighting="sigma"`` divides the criterion's
-Jacobian rows by the measurement standard deviations (position [m], rotation [rad]; the ``noise``
-preset's σ unless ``sigma_pos``/``sigma_rot``/``sigma_pos_ppm`` are given), so M⁻¹ is the covariance of
+criterion, for the paper's problems), or the one given: O3, D, A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean
+predicted variance of the end-effector position over validation configurations), always subject to
+O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set shrinking, polish) optimises the chosen
+criterion. ``weighting="sigma"`` divides the criterion's Jacobian rows by the measurement standard
+deviations (position [m], rotation [rad]; the ``noise`` preset's σ, by default the problem's
+``design_noise``, unless ``sigma_pos``/``sigma_rot``/``sigma_pos_ppm`` are given), so M⁻¹ is the covariance of
 the σ-weighted least-squares estimate; the O1 constraint and the reported O1–O5 always use the
 unweighted rows (the paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices),
 ``"sigma"`` for A and V (variances).
