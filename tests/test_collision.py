@@ -124,7 +124,8 @@ def test_a_folded_configuration_collides_and_an_upright_one_does_not(reference_c
 @pytest.mark.parametrize("name", ["ur5_urdf", "ur5"])
 def test_designs_contain_no_colliding_configuration(name, reference_checker, capsys, tmp_path):
     problem = oc.load_problem(name, measurement="position", parameters=SMALL)
-    result = oc.design(problem, n_poses=10, rng=0, n_tries=2, o1_min=0, certificate="none")
+    # the criterion does not matter here: O3 (the default before V) keeps this test's time; the next test runs V
+    result = oc.design(problem, n_poses=10, rng=0, n_tries=2, o1_min=0, certificate="none", criterion="O3")
     assert result.stages["pool"]["removed"]["self-collision"] > 5000
     assert not any(reference_checker.colliding(q) for q in result.Q)
     assert result.collision["checked"] and result.n_distinct == 10
