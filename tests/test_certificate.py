@@ -274,3 +274,14 @@ def test_distance_weighted_v_bound_is_below_every_design(storage):
     const = certify(pool, n, M, 0.0, mode="quick", criterion="V", W=W,
                     J_weighted=weighted_blocks(pool, w.max(axis=0)))["V"]
     assert const["trace_lower"] < 0.9 * cert["trace_lower"]
+
+
+def test_a_full_turn_problem_is_certified_over_one_angle_per_pose(p3):
+    """±360° on every joint: the grid, hence the pool the certificate bounds, is the ±180° one (1 728 poses),
+    not 13 824 candidates of which each pose eight times; the bounds are the ±180° problem's."""
+    wide = oc.load_problem("paper_3dof", limits=(-2 * np.pi, 2 * np.pi))
+    kw = dict(rng=0, n_tries=1, shrink=False, polish=False)
+    a, b = oc.design(p3, 6, 0.0, **kw), oc.design(wide, 6, 0.0, **kw)
+    assert b.stages["pool"]["size"] == 12 ** 3 and "1728 candidate" in b.certificate["pool"]
+    np.testing.assert_allclose(b.Q, a.Q, atol=1e-12)
+    assert b.certificate["O3_upper"] == pytest.approx(a.certificate["O3_upper"], rel=1e-9)
