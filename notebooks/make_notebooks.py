@@ -533,11 +533,13 @@ print(f"complete rank {c['formula']} = {c['rank']}: reached = {c['reached']}")
 print("not identifiable (fixed at nominal):", ", ".join(report["full"]["redundant"]))"""),
     ("md", """\
 ### 3. Design: position-only, and with a pose probe
-Size selection (random sets, O1 against the size), then the paper's exchange (max O3 subject to O1 ≥ O1ˢ),
-set shrinking and the IPOPT polish. The candidate pool is the problem's grid filtered by the cell: the
-acceptance cone removes most of it. The certificate bounds O3 of *every* n-configuration design from that
-pool; the gap says how far the design can be from the best one (a design moved off the grid by shrinking
-and polishing is not covered and may exceed the bound)."""),
+Size selection (random sets, O1 against the size), then the exchange maximising the problem's default
+criterion V (the mean predicted position variance, weighted by the tracker's 0.02 mm + 5 ppm; the paper's
+problems keep its max O3) subject to O1 ≥ O1ˢ, set shrinking and the IPOPT polish. The candidate pool is
+the problem's grid filtered by the cell: the acceptance cone removes most of it. The certificate bounds O3
+(and V) of *every* n-configuration design from that pool; the gap says how far the design can be from the
+best one (a design moved off the grid by shrinking and polishing is not covered and may exceed the
+bound)."""),
     ("code", """\
 def show(name, d):
     c = d.certificate
