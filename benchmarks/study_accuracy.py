@@ -56,7 +56,7 @@ def make_designs(problem, seed, tries, log, only=None):
     pool = oc.Pool(problem)
     out = {}
     t, c = time.perf_counter(), _cpu()
-    prop = oc.design(problem, rng=seed, pool=pool, certificate="none", n_tries=tries)
+    prop = oc.design(problem, rng=seed, pool=pool, certificate="none", n_tries=tries, criterion="O3")
     n, o1s = prop.n, prop.o1_min
     log(f"  proposed (O3): n = {n}, O1s = {o1s:.4f}, O1 = {prop.indices['O1']:.4f}, O3 = {prop.indices['O3']:.4f} "
         f"({time.perf_counter() - t:.1f} s wall, {_cpu() - c:.1f} s CPU, with size selection)")
@@ -64,10 +64,10 @@ def make_designs(problem, seed, tries, log, only=None):
              ("DETMAX-O1", dict(method="detmax-o1")),
              ("proposed (O3)", None),
              ("D", dict(criterion="D", o1_min=0)),
-             ("A", dict(criterion="A", o1_min=0)),
-             ("A, O1>=O1s", dict(criterion="A", o1_min=o1s)),
-             ("V", dict(criterion="V", o1_min=0)),
-             ("V, O1>=O1s", dict(criterion="V", o1_min=o1s))]
+             ("A", dict(criterion="A", o1_min=0, noise="paper")),   # the paper σ (ur5e's own preset is tracker)
+             ("A, O1>=O1s", dict(criterion="A", o1_min=o1s, noise="paper")),
+             ("V", dict(criterion="V", o1_min=0, noise="paper")),
+             ("V, O1>=O1s", dict(criterion="V", o1_min=o1s, noise="paper"))]
     keep = None if not only else set(only) | {"DETMAX-O1", "proposed (O3)"}
     for name, kw in specs:
         if keep is not None and name not in keep:
