@@ -19,18 +19,43 @@ from .errors import OptcalError
 from .rotations import origin_from_matrix, origin_matrix
 from ._checks import memory_fits
 
-__all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "MEASUREMENTS", "CONVENTIONS", "deg"]
+__all__ = ["Joint", "Frame", "Robot", "Problem", "robot_from_table", "wrap_differences", "MEASUREMENTS", "CONVENTIONS",
+           "deg"]
 
 _FULL_TURN = 2.0 * math.pi
 _JOINT_PARAMS, _TABLE_PARAMS, _FRAME_PARAMS, _UNITS = JOINT_PARAMS, TABLE_PARAMS, FRAME_PARAMS, UNITS
 _finite = _checks.finite
 
 
+DESIGN_CRITERIA = ("O3", "D", "A", "V")
+"""The criteria a problem may ask ``optcal.design`` for by default (those of :data:`optcal.doe.criteria.CRITERIA`)."""
+
 MAX_GRID_VALUES = 1_000_000
 """Most candidate values one joint's grid may have (:meth:`Joint.grid`)."""
 
 _IDENTITY3 = (0.0, 0.0, 0.0)
 _DEFAULT_AXIS = (1.0, 0.0, 0.0)  # URDF's default joint axis
+
+
+def wrap_differences(D, revolute):
+    """Joint-space differences ``D`` (..., d) with each revolute joint's (``revolute``: bool (d,)) taken
+    modulo a turn, into [-π, π]: the distance between two poses, not two angle readings [rad, m]."""
+    D = np.array(D, dtype=float)
+    r = np.asarray(revolute, dtype=bool)
+    if r.any():
+        D[..., r] -= _FULL_TURN * np.round(D[..., r] / _FULL_TURN)
+    return D
+
+
+def _one_per_turn(values, tol=1e-9):
+    """Sorted angles in one turn with those within ``tol`` of a kept one (around the circle) dropped."""
+    kept = []
+    for v in sorted(float(v) for v in values):
+        if not kept or v - kept[-1] > tol:
+            kept.append(v)
+    if len(kept) > 1 and kept[0] + _FULL_TURN - kept[-1] <= tol:
+        kept.pop()
+    return kept
 
 
 @dataclass(frozen=True)
@@ -125,6 +150,22 @@ class Joint:
         lo, hi = self.limits
         return self.kind == "revolute" and hi - lo >= _FULL_TURN - 1e-9
 
+    @property
+    def wraps(self):
+        """True for a revolute joint whose range exceeds one turn: two angles of it can be the same pose."""
+        lo, hi = self.limits
+        return self.kind == "revolute" and hi - lo > _FULL_TURN + 1e-9
+
+    def wrap(self, q):
+        """Angles ``q`` moved by whole turns to the one nearest the middle of the limits, in
+        ``(mid - π, mid + π]`` (inside the limits): one angle per pose. Unchanged unless :attr:`wraps`."""
+        q = np.asarray(q, dtype=float)
+        if not self.wraps:
+            return q
+        top = 0.5 * sum(self.limits) + math.pi
+        below = np.mod(top - q, _FULL_TURN)
+        return top - np.where(below > _FULL_TURN - 1e-9, 0.0, below)  # a rounding below a whole turn is none
+
     def grid(self, step):
         """Candidate values of this joint at spacing ``step`` inside its limits, ascending."""
         step = _finite(step, "grid step")
@@ -139,6 +180,8 @@ class Joint:
         if self.full_turn:
             # (lo, hi]: hi, hi - step, ... down to just above lo.
             values = [hi - k * step for k in range(count) if hi - k * step > lo + 1e-12]
+            if self.wraps:  # more than a turn: one angle per pose (q and q + 2π are one configuration)
+                values = _one_per_turn(self.wrap(values))
             return np.array(sorted(values))
         return np.array([lo + k * step for k in range(count + 1)])
 
@@ -269,6 +312,20 @@ class Robot:
         """Joint limits, shape (d, 2)."""
         return np.array([j.limits for j in self.joints])
 
+    @property
+    def revolute(self):
+        """Which joints are revolute: bool (d,) (their angles count modulo a turn, :func:`wrap_differences`)."""
+        return np.array([j.kind == "revolute" for j in self.joints], dtype=bool)
+
+    def wrap(self, Q):
+        """Configurations Q (n, d) with each joint of a range beyond one turn at its one angle per pose
+        (:meth:`Joint.wrap`); the other joints unchanged [rad, m]."""
+        Q = np.array(Q, dtype=float)
+        for k, joint in enumerate(self.joints):
+            if joint.wraps:
+                Q[..., k] = joint.wrap(Q[..., k])
+        return Q
+
     @functools.cached_property
     def parameters(self):
         """All kinematic parameters as ``((name, nominal, unit), ...)`` in model order."""
@@ -316,6 +373,14 @@ class Problem:
         The measurement cell (tracker range, floor, acceptance cone, cell joint limits, configuration
         separation, collision geometry; see :mod:`optcal.cell`): the candidate pool and every design stage
         respect it. None: only the joint limits.
+    design_criterion : {"V", "O3", "D", "A"}
+        The criterion ``optcal.design`` maximises when none is given (method "proposed"): ``"V"`` (the
+        default: the mean predicted position variance, the most accurate calibrated robot) or ``"O3"``
+        for a problem that reproduces the paper's max-O3 method (``problems/paper_*.py``).
+    design_noise : str
+        The noise preset (:data:`optcal.measurements.NOISE_PRESETS`) whose σ weights the default
+        design's criterion (σ weighting of V and A): ``"paper"`` (default) or e.g. ``"tracker"``
+        (0.02 mm + 5 ppm, 0.01°) for a laser-tracker cell.
     """
 
     name: str
@@ -327,6 +392,8 @@ class Problem:
     n_max: int = 50
     source: str = ""
     cell: object = None
+    design_criterion: str = "V"
+    design_noise: str = "paper"
 
     def __post_init__(self):
         if not isinstance(self.robot, Robot):
@@ -368,6 +435,14 @@ class Problem:
             if not isinstance(self.cell, Cell):
                 raise OptcalError(f"problem cell must be an optcal.Cell or None, got {type(self.cell).__name__}")
             self.cell.validate(self)
+        crit = self.design_criterion.upper() if isinstance(self.design_criterion, str) else None
+        crit = {"O1": "D"}.get(crit, crit)
+        if crit not in DESIGN_CRITERIA:
+            raise OptcalError(f"design_criterion must be one of {', '.join(DESIGN_CRITERIA)}, got "
+                              f"{self.design_criterion!r}")
+        object.__setattr__(self, "design_criterion", crit)
+        if not isinstance(self.design_noise, str) or not self.design_noise:
+            raise OptcalError(f"design_noise must be the name of a noise preset, got {self.design_noise!r}")
 
     def replace(self, **changes):
         """A copy with some fields changed (validated again)."""

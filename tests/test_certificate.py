@@ -331,3 +331,14 @@ def test_malformed_certificate_is_one_clear_error(bad, match):
 
     with pytest.raises(oc.OptcalError, match=match):
         Certificate.from_dict(bad)
+
+
+def test_a_full_turn_problem_is_certified_over_one_angle_per_pose(p3):
+    """±360° on every joint: the grid, hence the pool the certificate bounds, is the ±180° one (1 728 poses),
+    not 13 824 candidates of which each pose eight times; the bounds are the ±180° problem's."""
+    wide = oc.load_problem("paper_3dof", limits=(-2 * np.pi, 2 * np.pi))
+    kw = dict(rng=0, n_tries=1, shrink=False, polish=False)
+    a, b = oc.design(p3, 6, 0.0, **kw), oc.design(wide, 6, 0.0, **kw)
+    assert b.stages["pool"]["size"] == 12 ** 3 and "1728 candidate" in b.certificate["pool"]
+    np.testing.assert_allclose(b.Q, a.Q, atol=1e-12)
+    assert b.certificate["O3_upper"] == pytest.approx(a.certificate["O3_upper"], rel=1e-9)

@@ -4,12 +4,14 @@
 followed by set shrinking and the IPOPT polish; ``"detmax-o1"`` is DETMAX maximising O1 only and
 ``"random"`` a random n-point set (the paper's two control groups).
 
-Criteria (``criterion``, :mod:`optcal.doe.criteria`): the proposed method maximises O3 by default, or D,
-A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean predicted variance of the end-effector position over validation
-configurations), always subject to O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set
-shrinking, polish) optimises the chosen criterion. ``weighting="sigma"`` divides the criterion's
-Jacobian rows by the measurement standard deviations (position [m], rotation [rad]; the ``noise``
-preset's σ unless ``sigma_pos``/``sigma_rot``/``sigma_pos_ppm`` are given), so M⁻¹ is the covariance of
+Criteria (``criterion``, :mod:`optcal.doe.criteria`): the proposed method maximises the problem's
+``design_criterion`` by default (V, σ-weighted with the problem's ``design_noise`` preset; O3, the paper's
+criterion, for the paper's problems), or the one given: O3, D, A (−tr M⁻¹) or V (−tr(W M⁻¹), the mean
+predicted variance of the end-effector position over validation configurations), always subject to
+O1 ≥ O1ˢ (``o1_min=0``: no constraint); every stage (exchange, set shrinking, polish) optimises the chosen
+criterion. ``weighting="sigma"`` divides the criterion's Jacobian rows by the measurement standard
+deviations (position [m], rotation [rad]; the ``noise`` preset's σ, by default the problem's
+``design_noise``, unless ``sigma_pos``/``sigma_rot``/``sigma_pos_ppm`` are given), so M⁻¹ is the covariance of
 the σ-weighted least-squares estimate; the O1 constraint and the reported O1–O5 always use the
 unweighted rows (the paper's indices). Default: ``"unweighted"`` for O3 and D (the paper's indices),
 ``"sigma"`` for A and V (variances).
@@ -145,7 +147,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
         redundant parameters); an O1ˢ that no design found meets (the message gives the best O1 reached and
         a certified upper bound on O1 for the pool); a validation file that does not fit the problem.
     """
-    s = _settings(settings, n_poses=n_poses, o1_min=o1_min, method=method, **options)
+    s = _settings(settings, n_poses=n_poses, o1_min=o1_min, method=method, **options).for_problem(problem)
     _checks.seed(rng)
     seed = int(rng) if isinstance(rng, (int, np.integer)) else None
     gen = np.random.default_rng(rng)
@@ -236,7 +238,7 @@ def design(problem, n_poses=None, o1_min=None, method=None, *, settings=None, rn
                         message="; ".join(messages), nit=ex.nit, stages=stages, timings=st.timings,
                         size_selection=size_info, settings=s.to_dict(), measurement=problem.measurement,
                         min_separation=delta, collision=stages["pool"]["collision"], criterion=criterion,
-                        weakest_direction=weakest)
+                        weakest_direction=weakest, n_distinct=distinct_count(Q, revolute=problem.robot.revolute))
 
 
 def validation_configurations(problem, n=DEFAULT_N_VALIDATION, rng=0):
@@ -477,24 +479,38 @@ def _stage_size(problem, pool, s, rng):
 
 
 def _separation(problem, pool, delta):
-    """``(Q, delta)`` for the exchange when the pool has two candidates closer than delta, else None.
+    """``(Q, delta, revolute)`` for the exchange when the pool has two candidates closer than delta, else None.
 
-    Two points of a grid differ by at least one grid step in some joint, so a grid pool needs nothing when its
-    smallest step is at least delta; other pools are checked by nearest neighbours.
+    Distances take revolute joints modulo a turn (``revolute = problem.robot.revolute``). Two points of a grid
+    differ in some joint by at least that joint's smallest gap between grid values (around the circle for a
+    revolute joint), so a grid pool needs nothing when the smallest gap is at least delta; other pools are
+    checked by nearest neighbours (a periodic k-d tree).
     """
     if delta <= 0 or pool.size < 2:
         return None
-    steps = [s for s, g in zip(problem.steps, problem.joint_grids()) if len(g) > 1]
-    if steps and min(steps) >= delta and _on_grid(pool.Q, problem):
+    revolute = problem.robot.revolute
+    gaps = [_grid_gap(g, r) for g, r in zip(problem.joint_grids(), revolute) if len(g) > 1]
+    if gaps and min(gaps) >= delta * (1 - 1e-9) and _on_grid(pool.Q, problem):
         return None
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(pool.Q)
+    turn = 2 * math.pi
+    box = np.where(revolute, turn, 0.0)  # 0: not periodic
+    X = np.where(revolute, np.mod(pool.Q, turn), pool.Q)
+    tree = cKDTree(np.where(X >= turn, 0.0, X), boxsize=box)
     for start in range(0, pool.size, 65536):  # stop at the first close pair (a large sample has one early)
-        dist, _ = tree.query(pool.Q[start:start + 65536], k=2, distance_upper_bound=delta)
+        dist, _ = tree.query(tree.data[start:start + 65536], k=2, distance_upper_bound=delta)
         if dist[:, 1].min() < delta * (1 - 1e-9):
-            return pool.Q, delta
+            return pool.Q, delta, revolute
     return None
+
+
+def _grid_gap(values, revolute):
+    """Smallest difference between two of a joint's grid values, modulo a turn for a revolute joint."""
+    from ..problem import wrap_differences
+
+    D = np.abs(wrap_differences((values[:, None] - values[None, :])[..., None], [revolute]))[..., 0]
+    return float(np.min(D[~np.eye(len(values), dtype=bool)]))
 
 
 def _on_grid(Q, problem):

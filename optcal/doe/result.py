@@ -23,13 +23,17 @@ DISTINCT_TOL = 1e-6
 """Two configurations closer than this in every joint [rad or m] count as one (see :func:`distinct_count`)."""
 
 
-def distinct_count(Q, tol=DISTINCT_TOL):
+def distinct_count(Q, tol=DISTINCT_TOL, revolute=None):
     """Number of distinct configurations among the rows of ``Q`` (n, d): rows within ``tol`` in every joint
-    of an earlier row are repeats."""
+    of an earlier row are repeats; the joints marked in ``revolute`` (bool (d,), e.g.
+    ``problem.robot.revolute``) compare modulo a turn (q and q + 2π are one configuration)."""
+    from ..problem import wrap_differences
+
     Q = np.asarray(Q, dtype=float)
+    rev = np.zeros(Q.shape[-1], dtype=bool) if revolute is None else np.asarray(revolute, dtype=bool)
     kept = np.empty((0,) + Q.shape[1:])
     for row in Q:  # one vectorised comparison per row against the kept ones (was a Python loop per pair)
-        if not len(kept) or not np.any(np.all(np.abs(kept - row) <= tol, axis=-1)):
+        if not len(kept) or not np.any(np.all(np.abs(wrap_differences(kept - row, rev)) <= tol, axis=-1)):
             kept = np.concatenate([kept, row[None]])
     return len(kept)
 
