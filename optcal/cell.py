@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from . import _checks
+from .conventions import wrap_differences
 from .errors import OptcalError
 
 __all__ = ["Cell", "DEFAULT_MIN_SEPARATION", "filter_pool", "separation_ok", "min_distance", "admissible"]
@@ -389,8 +390,6 @@ def min_distance(Q, revolute=None):
     """Smallest Euclidean distance between two rows of Q (n, d) [rad, m]; inf for fewer than two rows.
 
     The joints marked in ``revolute`` (bool (d,), e.g. ``problem.robot.revolute``) count modulo a turn."""
-    from .problem import wrap_differences
-
     Q = np.asarray(Q, dtype=float)
     if Q.shape[0] < 2:
         return math.inf

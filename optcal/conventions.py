@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 __all__ = ["deg", "CONVENTIONS", "MEASUREMENTS", "JOINT_PARAMS", "TABLE_PARAMS", "FRAME_PARAMS", "UNITS", "LOSSES",
            "IDENTIFICATION_METHODS", "HESSIANS"]
 
@@ -45,3 +47,13 @@ IDENTIFICATION_METHODS = ("lls", "ipopt")
 
 HESSIANS = ("gauss-newton", "exact")
 """Hessians of the IPOPT identification: Gauss–Newton JᵀJ, or exact second derivatives."""
+
+
+def wrap_differences(D, revolute):
+    """Joint-space differences ``D`` (..., d) with each revolute joint's (``revolute``: bool (d,)) taken
+    modulo a turn, into [-π, π]: the distance between two poses, not two angle readings [rad, m]."""
+    D = np.array(D, dtype=float)
+    r = np.asarray(revolute, dtype=bool)
+    if r.any():
+        D[..., r] -= (2.0 * math.pi) * np.round(D[..., r] / (2.0 * math.pi))
+    return D

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _checks
-from .conventions import CONVENTIONS, FRAME_PARAMS, JOINT_PARAMS, MEASUREMENTS, TABLE_PARAMS, UNITS, deg
+from .conventions import (CONVENTIONS, FRAME_PARAMS, JOINT_PARAMS, MEASUREMENTS, TABLE_PARAMS, UNITS, deg,
+                          wrap_differences)
 from .errors import OptcalError
 from .rotations import origin_from_matrix, origin_matrix
 from ._checks import memory_fits
@@ -35,16 +36,6 @@ MAX_GRID_VALUES = 1_000_000
 
 _IDENTITY3 = (0.0, 0.0, 0.0)
 _DEFAULT_AXIS = (1.0, 0.0, 0.0)  # URDF's default joint axis
-
-
-def wrap_differences(D, revolute):
-    """Joint-space differences ``D`` (..., d) with each revolute joint's (``revolute``: bool (d,)) taken
-    modulo a turn, into [-π, π]: the distance between two poses, not two angle readings [rad, m]."""
-    D = np.array(D, dtype=float)
-    r = np.asarray(revolute, dtype=bool)
-    if r.any():
-        D[..., r] -= _FULL_TURN * np.round(D[..., r] / _FULL_TURN)
-    return D
 
 
 def _one_per_turn(values, tol=1e-9):

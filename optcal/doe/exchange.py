@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _checks
+from ..conventions import wrap_differences
 from ..errors import OptcalError
 from ..results import Result
 from . import _pool
@@ -400,8 +401,6 @@ def _differences(Q, q, revolute):
     D = Q - q
     if revolute is None or not np.any(revolute):
         return D
-    from ..problem import wrap_differences
-
     return wrap_differences(D, revolute)
 
 

@@ -40,6 +40,7 @@ import warnings
 import numpy as np
 
 from .. import _checks
+from ..conventions import wrap_differences
 from ..errors import OptcalError
 from ..indices import observability_indices, weakest_direction
 from ._pool import Pool, information
@@ -507,8 +508,6 @@ def _separation(problem, pool, delta):
 
 def _grid_gap(values, revolute):
     """Smallest difference between two of a joint's grid values, modulo a turn for a revolute joint."""
-    from ..problem import wrap_differences
-
     D = np.abs(wrap_differences((values[:, None] - values[None, :])[..., None], [revolute]))[..., 0]
     return float(np.min(D[~np.eye(len(values), dtype=bool)]))
 

@@ -56,6 +56,7 @@ import casadi as ca
 import numpy as np
 
 from .. import _ipopt
+from ..conventions import wrap_differences
 from ..errors import OptcalError
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, pd_factor, slogdet_pd
@@ -355,8 +356,6 @@ def _repair(problem, Q0, Q1, min_separation):
     """Q1 with each inadmissible configuration moved back towards its start Q0 (the start if need be), and
     configurations that end up too close to another reverted to their (separated) starts."""
     from ..cell import separation_ok
-    from ..problem import wrap_differences
-
     Q = Q1.copy()
     for i in np.flatnonzero(~_rows_ok(problem, Q1)):
         Q[i] = Q0[i]

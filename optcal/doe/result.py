@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import _checks
+from ..conventions import wrap_differences
 from ..errors import OptcalError
 from .._files import read_json
 from ..results import Result
@@ -27,8 +28,6 @@ def distinct_count(Q, tol=DISTINCT_TOL, revolute=None):
     """Number of distinct configurations among the rows of ``Q`` (n, d): rows within ``tol`` in every joint
     of an earlier row are repeats; the joints marked in ``revolute`` (bool (d,), e.g.
     ``problem.robot.revolute``) compare modulo a turn (q and q + 2π are one configuration)."""
-    from ..problem import wrap_differences
-
     Q = np.asarray(Q, dtype=float)
     rev = np.zeros(Q.shape[-1], dtype=bool) if revolute is None else np.asarray(revolute, dtype=bool)
     kept = np.empty((0,) + Q.shape[1:])

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..problem import wrap_differences
+from ..conventions import wrap_differences
 from ..results import Result
 from ._pool import information, logdet_threshold, o1_from_logdet, slogdet_pd
 from .criteria import apply_row_weights, make_criterion, row_weights_at
