@@ -284,6 +284,12 @@ def test_an_unconverged_fit_is_not_a_stationary_point(name):
 # ------------------------------------------------------------------------------------ chunked factorisation (issue 14)
 
 
+def _chunk_by(monkeypatch, n):
+    """Chunks of ``n`` measurements, where they are read: the LLS factorisation and the result's (kept or not) X_w."""
+    for module in (ident.lls, ident.diagnostics):
+        monkeypatch.setattr(module, "CHUNK_MEASUREMENTS", n)
+
+
 @pytest.mark.parametrize("loss", ["linear", "huber"])
 def test_chunked_factorisation_matches_the_stacked_matrix(p4, monkeypatch, loss):
     """Chunks of 7 measurements (the last one partial) give what the stacked weighted identification matrix gives
@@ -292,7 +298,7 @@ def test_chunked_factorisation_matches_the_stacked_matrix(p4, monkeypatch, loss)
     meas = simulate_measurements(p4, q, _truth(p4, 1, seed=22), rng=23, noise="tracker")
     meas.position[4] += 2e-4   # an outlier, so that the huber weights differ from 1
     whole = identify(p4, q, meas, method="lls", noise="tracker", loss=loss)
-    monkeypatch.setattr(ident, "CHUNK_MEASUREMENTS", 7, raising=False)
+    _chunk_by(monkeypatch, 7)
     res = identify(p4, q, meas, method="lls", noise="tracker", loss=loss)
     assert res.success and whole.success and res.jac is None and whole.jac is not None
     np.testing.assert_allclose(res.x, whole.x, rtol=0, atol=1e-9 * np.max(whole.x_std))
@@ -327,7 +333,7 @@ def test_lls_never_holds_the_stacked_matrix(monkeypatch):
     q = _full_range(p5, n, seed=31)
     meas = simulate_measurements(p5, q, _truth(p5, 1, seed=32), rng=33, noise="paper")
     identify(p5, q[:50], p5.model.fk_batch(q[:50]), method="lls")   # compile and cache outside the measured run
-    monkeypatch.setattr(ident, "CHUNK_MEASUREMENTS", 250, raising=False)
+    _chunk_by(monkeypatch, 250)
     stacked = n * 6 * p5.n_params * 8
     tracemalloc.start()
     try:
