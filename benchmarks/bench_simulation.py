@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 import optcal as oc
+import optcal._workers as _workers
 import optcal.simulation as sim
 
 TABLE5_DEG = [[143.4, 68, -122, 90], [96, -60, 169.5, -36], [-105, 150, 30, -30], [40, 90, 178, 70],
@@ -39,8 +40,8 @@ def main():
     sim.simulate_study(problem, designs, runs=4, rng=0)  # warm-up: compiled kernels built / loaded
 
     chosen = []
-    choose = sim._choose_workers
-    sim._choose_workers = lambda *a: chosen.append(choose(*a)) or chosen[-1]
+    choose = _workers._choose_workers   # patched where the engine reads it
+    _workers._choose_workers = lambda *a: chosen.append(choose(*a)) or chosen[-1]
 
     print(f"paper_4dof, Table 5 design, LLS, 100 validation configurations, {sim._available_cpus()} CPUs available, "
           f"load average {os.getloadavg()[0]:.2f} at start")

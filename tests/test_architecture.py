@@ -22,8 +22,8 @@ LAZY_ALLOWED = {
     ("*", "optcal"): "`from .. import __version__`: the package's __init__ imports nothing at module level",
     ("*", "optcal.collision"): "callers look the self-collision check up when they call it: tests replace "
                                "optcal.collision.collision_free to plant collisions (test_cell, test_collision)",
-    ("optcal.simulation", "optcal.cli"): "a process-pool worker prints warnings as the CLI does; the "
-                                         "simulation engine does not load the CLI in the main process",
+    ("optcal._workers", "optcal.cli"): "a process-pool worker prints warnings as the CLI does; the "
+                                       "simulation engine does not load the CLI in the main process",
     # Files edited in parallel (issue 15: design defaults; result convention) at the time of the split:
     # hoist these after that merge.
     ("optcal.doe.pipeline", "optcal.columns"): "hoist after the issue-15 merge",

@@ -193,7 +193,7 @@ def test_worker_choice_rule():
 
 
 def test_auto_workers_and_chunks_do_not_change_results(p4, designs, monkeypatch):
-    import optcal.simulation as sim
+    import optcal._workers as sim   # the engine: where the worker choice reads these names
 
     serial = simulate_study(p4, designs, runs=40, rng=7, workers=1)
     chosen = []
