@@ -19,10 +19,6 @@ from .measurements import parameter_errors, simulate_measurements
 _METRICS = ("delta_mean", "delta_var", "p_mean", "p_var")
 
 
-# ----------------------------------------------------------------------------------------------
-# one run, and chunks of runs (the unit of work sent to an executor)
-
-
 def _portable(problem):
     """A copy of the problem without its cached CasADi model (so it pickles)."""
     return dataclasses.replace(problem)
