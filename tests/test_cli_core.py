@@ -147,3 +147,24 @@ def test_atomic_write_follows_the_umask(tmp_path):
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "x.txt").stat().st_mode) == 0o644
     assert [p.name for p in tmp_path.iterdir()] == ["x.txt"]
+
+
+def test_every_problem_command_lists_the_problem_forms():
+    """`--help` of every command that takes PROBLEM names each way to give it (name, file, URDF chain)."""
+    import argparse
+
+    from optcal.cli import COMMANDS, build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(COMMANDS)
+    forms = ["problems/", "problem file", "make_problem", "arm.urdf ", "arm.urdf:TIP", "arm.urdf:BASE:TIP"]
+    with_problem = []
+    for name in COMMANDS:
+        text = " ".join(sub.choices[name].format_help().split())  # argparse wraps lines at spaces
+        if "PROBLEM" not in text:
+            continue
+        with_problem.append(name)
+        missing = [form for form in forms if form not in text]
+        assert not missing, f"optcal {name} --help does not mention {missing}"
+    assert set(with_problem) == set(COMMANDS)  # every command takes PROBLEM today
