@@ -65,3 +65,9 @@ def test_first_lines_are_the_two_commands():
     lines = README.read_text(encoding="utf-8").split("\n")
     assert lines[:6] == ["# optcal", "", "```bash", "pip install -e . && optcal design paper_4dof",
                          'pip install -e ".[test]" && python -m pytest -q', "```"]
+
+
+def test_ci_runs_the_readme_test_command():
+    command = README.read_text(encoding="utf-8").split("\n")[4]
+    ci = (README.parent / ".ci" / "run").read_text(encoding="utf-8").strip().split("\n")
+    assert ci[-1] == command
