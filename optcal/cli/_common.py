@@ -17,8 +17,8 @@ def add_problem_argument(parser):
                         help="the robot and its cell, one of: a name in problems/ (e.g. paper_4dof, ur5e_cell; also "
                              "./problems and $OPTCAL_PROBLEMS); a path to a problem file (a Python file defining "
                              "make_problem, e.g. ./my_cell.py); a URDF file: arm.urdf (the root link to its only leaf), "
-                             "arm.urdf:TIP or arm.urdf:BASE:TIP (the chain between those links; pose measurement, "
-                             "with --tracker/--reflector for a tracker cell)")
+                             "arm.urdf:TIP or arm.urdf:BASE:TIP (the chain between those links; pose measurement by "
+                             "default, --measurement position --tracker ... --reflector ... for a laser tracker)")
     cell = parser.add_argument_group("the cell and the nominal model (override the problem's)")
     cell.add_argument("--tracker", type=_numbers(6, "x,y,z,roll,pitch,yaw"), metavar="X,Y,Z,ROLL,PITCH,YAW",
                       help="the base frame: the robot's base seen from the measurement (laser-tracker) frame, "
