@@ -636,3 +636,17 @@ def test_a_plan_too_large_for_memory_is_refused(ur5e, monkeypatch):
     monkeypatch.setattr(_checks, "available_memory", lambda: 1000)
     with pytest.raises(oc.OptcalError, match="the travel table of 6 configurations would take .* split the design"):
         order_plan(ur5e, Q)
+
+
+def test_plan_takes_the_measurement_option_like_every_problem_command(tmp_path, capsys):
+    """One set of PROBLEM options for every command (README's recipe keeps them in one variable): ``plan``
+    refused ``--measurement``; it takes it now, and the plan of a position design is the same either way."""
+    d = tmp_path / "d.csv"
+    d.write_text("q1_deg,q2_deg,q3_deg,q4_deg,q5_deg,q6_deg\n0,-90,90,0,90,0\n30,-60,60,10,80,5\n-40,-120,100,0,60,0\n")
+    outs = []
+    for extra in ([], ["--measurement", "position"]):
+        out = tmp_path / f"p{len(outs)}.csv"
+        assert main(["plan", "ur5e_cell", *extra, "--design", str(d), "--out", str(out)]) == 0
+        outs.append(out.read_text())
+    capsys.readouterr()
+    assert outs[0] == outs[1]

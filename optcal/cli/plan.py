@@ -11,8 +11,8 @@ import numpy as np
 from .. import _checks
 from ..errors import OptcalError
 from ..io import joint_columns, read_configurations, to_json, write_outputs
-from ._common import (SEED, add_json_argument, add_problem_argument, number, outputs, plot_output, problem_from_args,
-                      table)
+from ._common import (SEED, add_json_argument, add_measurement_argument, add_problem_argument, number, outputs,
+                      plot_output, problem_from_args, table)
 
 _DEFAULT_SPEED_DEG = 30.0
 
@@ -21,6 +21,7 @@ def register(sub):
     p = sub.add_parser("plan", help="order a design's configurations for short joint travel and export the plan "
                                     "(CSV, JSON, URScript)")
     add_problem_argument(p)
+    add_measurement_argument(p)  # as every command that takes PROBLEM: a design is read with its own model
     p.add_argument("--design", required=True, metavar="FILE",
                    help="a design JSON (optcal design --out) or a CSV of configurations in degrees")
     p.add_argument("--out", required=True, metavar="FILE", help="write the ordered plan here (atomically)")
