@@ -404,12 +404,50 @@ def _differences(Q, q, revolute):
     return wrap_differences(D, revolute)
 
 
-def _allowed(separation, S):
-    """The candidates far enough from every member of S (:func:`separated`), None without a separation."""
-    if separation is None:
-        return None
-    Q, delta, revolute = _unpack(separation)
-    return separated(Q, S, delta, revolute)
+class _SeparationMask:
+    """The candidates at least delta from every member of a changing set (:func:`separated` of that set),
+    kept up to date as configurations enter and leave it.
+
+    Per candidate, the count of members closer than delta; a configuration entering the set adds one to the
+    candidates near it (one distance pass over the pool), one leaving takes it off again (its near
+    candidates are kept from its entry). The same distances and threshold as :func:`separated`, so the same
+    mask, at one pass per change instead of one per member and call. ``separation`` None: every candidate.
+    """
+
+    def __init__(self, separation, S=()):
+        self.off = separation is None
+        if self.off:
+            return
+        self.Q, delta, self.revolute = _unpack(separation)
+        self.thr = delta * delta * (1 - 1e-9)
+        self.count = np.zeros(self.Q.shape[0], dtype=np.int32)
+        self._near = {}
+        for i in np.asarray(S, dtype=int).tolist():
+            self.add(i)
+
+    def _nearby(self, i):
+        D = _differences(self.Q, self.Q[i], self.revolute)
+        return np.flatnonzero(~(np.einsum("kj,kj->k", D, D) >= self.thr))
+
+    def add(self, i):
+        """Configuration ``i`` (pool index) enters the set."""
+        if self.off:
+            return
+        near = self._near.get(i)
+        if near is None:
+            near = self._near[i] = self._nearby(i)
+        self.count[near] += 1
+
+    def remove(self, i):
+        """Configuration ``i`` leaves the set (it was added before)."""
+        if self.off:
+            return
+        self.count[self._near[i]] -= 1
+
+    @property
+    def allowed(self):
+        """bool (N,): the candidates at least delta from every member (None without a separation)."""
+        return None if self.off else self.count == 0
 
 
 def _unpack(separation):
@@ -431,12 +469,14 @@ def _spread(J, S, n, separation):
         if all(np.sum(_differences(Q[i], Q[k], revolute) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
             kept.append(int(i))
     crit = make_criterion("D")
+    mask = _SeparationMask(separation, kept)
     while len(kept) < n:
         i, _ = best_addition(J, kept, information(as_blocks(J).exact(np.array(kept, dtype=int))), crit,
-                             allowed=separated(Q, kept, delta, revolute))
+                             allowed=mask.allowed)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
         kept.append(i)
+        mask.add(i)
     return np.sort(np.array(kept, dtype=int))
 
 
@@ -445,12 +485,13 @@ def _complete_incremental(J, n, start, separation=None):
     S = list(_spread(src, start, len(start), separation))
     M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
+    mask = _SeparationMask(separation, S)
     while len(S) < n:
-        allowed = _allowed(separation, S)
-        i, _ = best_addition(src, S, M, crit, allowed=allowed)
+        i, _ = best_addition(src, S, M, crit, allowed=mask.allowed)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
         S.append(i)
+        mask.add(i)
         Ji = src.exact([i])[0]
         M = M + Ji.T @ Ji
     return np.sort(np.array(S, dtype=int))
@@ -528,9 +569,10 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
     iterations = 0
     M = information(src.exact(S))
     Mc = information(csrc.exact(S)) if sep else M
+    mask = _SeparationMask(separation, S)
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit, Mc)
-        allowed = _allowed(separation, S)
+        allowed = mask.allowed
         if feasible:
             a, _ = best_addition(src, S, M, crit, thr_n1, prune=prune, p=p, stats=stats, allowed=allowed,
                                  J_o1=csrc if sep else None, M_o1=Mc if sep else None)
@@ -553,6 +595,8 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
         if r is None or r == a:
             break  # converged (or, in the feasibility phase, O1ˢ not reached from this start)
         S = S1[S1 != r]
+        mask.add(a)
+        mask.remove(r)
         M = information(src.exact(S))
         Mc = information(csrc.exact(S)) if sep else M
         iterations += 1
