@@ -298,3 +298,88 @@ def test_rank_deficient_start_uses_the_ridge_not_full_determinants(pool4, monkey
     direct[S] = -np.inf
     assert i == int(np.argmax(direct))
     assert r.feasible and np.isfinite(r.logdet)
+
+
+# --- the minimum-separation mask, kept up to date as configurations enter and leave -----------------------
+
+from optcal.doe import exchange as exchange_module  # noqa: E402
+
+
+def _brute_separated(Q, members, delta, revolute):
+    """Reference: every pair by hand, a revolute joint's difference wrapped by the complex angle."""
+    ok = np.ones(len(Q), dtype=bool)
+    for k in range(len(Q)):
+        for i in members:
+            d = Q[k] - Q[i]
+            d = np.where(revolute, np.angle(np.exp(1j * d)), d)
+            if float(d @ d) < delta * delta * (1 - 1e-9):
+                ok[k] = False
+    return ok
+
+
+def test_separation_mask_follows_additions_and_removals():
+    rng = np.random.default_rng(3)
+    Q = rng.uniform(-2 * np.pi, 2 * np.pi, (300, 4))
+    Q[:, 3] = rng.uniform(0.0, 0.5, 300)  # a prismatic joint [m]
+    revolute = np.array([True, True, True, False])
+    delta = 1.5
+    members = list(rng.choice(300, 3, replace=False))
+    mask = exchange_module._SeparationMask((Q, delta, revolute), members)
+    for step in range(12):  # exchanges: one in, one out
+        if step % 3 == 2:
+            out = members.pop(int(rng.integers(len(members))))
+            mask.remove(out)
+        else:
+            i = int(rng.integers(300))
+            members.append(i)
+            mask.add(i)
+        expected = _brute_separated(Q, members, delta, revolute)
+        assert 0 < expected.sum() < 300  # the separation excludes some candidates, not all
+        np.testing.assert_array_equal(mask.allowed, expected)
+    assert exchange_module._SeparationMask(None).allowed is None
+
+
+class _RecomputedMask:
+    """The mask as it was: recomputed from every member at every call (:func:`separated`)."""
+
+    def __init__(self, separation, S=()):
+        self.separation, self.members = separation, [int(i) for i in np.asarray(S, dtype=int)]
+
+    def add(self, i):
+        if self.separation is not None:
+            self.members.append(int(i))
+
+    def remove(self, i):
+        if self.separation is not None:
+            self.members.remove(int(i))
+
+    @property
+    def allowed(self):
+        if self.separation is None:
+            return None
+        Q, delta, revolute = exchange_module._unpack(self.separation)
+        return exchange_module.separated(Q, self.members, delta, revolute)
+
+
+@pytest.fixture(scope="module")
+def sampled_ur5e():
+    problem = oc.load_problem("ur5e")
+    return problem, oc.candidate_pool(problem, "sample:1500", rng=2)
+
+
+@pytest.mark.parametrize("criterion, delta, seed", [("D", 2.5, 0), ("D", 3.0, 2), ("O3", 2.0, 1)])
+def test_exchange_with_separation_same_design_as_the_recomputed_mask(sampled_ur5e, monkeypatch, criterion, delta,
+                                                                      seed):
+    problem, pool = sampled_ur5e
+    separation = (pool.Q, delta, problem.robot.revolute)
+    kw = dict(n_tries=2, init=("incremental", "decreasing"), rng=seed)
+    free = exchange_design(pool, 12, None, criterion, **kw)
+    new = exchange_design(pool, 12, None, criterion, separation=separation, **kw)
+    monkeypatch.setattr(exchange_module, "_SeparationMask", _RecomputedMask)
+    old = exchange_design(pool, 12, None, criterion, separation=separation, **kw)
+    assert new.indices.tolist() == old.indices.tolist() and new.nit == old.nit
+    assert free.indices.tolist() != new.indices.tolist()  # the separation changes the design here
+    for a, b in itertools.combinations(new.indices, 2):  # and the design keeps it (reference distances)
+        d = pool.Q[a] - pool.Q[b]
+        d = np.where(problem.robot.revolute, np.angle(np.exp(1j * d)), d)
+        assert d @ d >= delta * delta * (1 - 1e-9)
