@@ -127,11 +127,42 @@ def _pool_rows(pool, Q):
     return np.array(out)
 
 
+def mask_microbenchmark(problem, N=1_000_000, n=17, repeat=5, seed=0):
+    """ms per exchange of the minimum-separation mask: recomputed from the n members (:func:`separated`, as
+    before) against kept up to date (one configuration in, one out: ``_SeparationMask``), on N random
+    configurations within ``problem``'s joint limits; checks that both give the same mask."""
+    from optcal.doe.exchange import _SeparationMask, separated
+    from optcal.doe.settings import DesignSettings
+
+    rng = np.random.default_rng(seed)
+    lo, hi = problem.robot.limits.T
+    Q = rng.uniform(lo, hi, (N, len(lo)))
+    delta, revolute = DesignSettings().separation(problem), problem.robot.revolute
+    S = list(rng.choice(N, n, replace=False))
+    mask = _SeparationMask((Q, delta, revolute), S)
+    t_old, t_new = [], []
+    for _ in range(repeat):
+        a = int(rng.integers(N))
+        t = time.perf_counter()
+        mask.add(a)
+        mask.remove(S[0])
+        allowed = mask.allowed
+        t_new.append(time.perf_counter() - t)
+        S = S[1:] + [a]
+        t = time.perf_counter()
+        expected = separated(Q, S, delta, revolute)
+        t_old.append(time.perf_counter() - t)
+        assert np.array_equal(allowed, expected)
+    return {"N": N, "n": n, "recomputed_ms": round(1e3 * min(t_old), 1), "incremental_ms": round(1e3 * min(t_new), 1),
+            "speedup": round(min(t_old) / min(t_new), 1), "identical": True}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-pool", type=int, default=100_000)
     ap.add_argument("--n-poses", type=int, default=17)
     ap.add_argument("--out", help="write the JSON summary here")
+    ap.add_argument("--mask-only", action="store_true", help="the mask micro-benchmark only")
     ap.add_argument("--skip-design", action="store_true", help="time the exchange alone, not oc.design")
     args = ap.parse_args(argv)
 
@@ -153,6 +184,12 @@ def main(argv=None):
     info["separation_applies"] = separation is not None
     print(f"pool: {pool.describe()} ({pool.storage}); {t_pool['cpu_s']} s CPU; separation "
           f"{'on' if separation is not None else 'off'} ({math.degrees(delta):.3g} deg); load {info['load_before']}")
+
+    info["mask"] = mask_microbenchmark(problem)
+    print(f"separation mask, {info['mask']['N']} candidates, n = {info['mask']['n']}: recomputed "
+          f"{info['mask']['recomputed_ms']} ms, incremental {info['mask']['incremental_ms']} ms per exchange")
+    if args.mask_only:
+        return
 
     runs = {}
     idx, t = _timed(lambda: greedy_d_optimal(J, args.n_poses, pool.Q, delta if separation is not None else 0.0,

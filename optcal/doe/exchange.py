@@ -419,6 +419,7 @@ class _SeparationMask:
         if self.off:
             return
         self.Q, delta, self.revolute = _unpack(separation)
+        self.revolute = None if self.revolute is None else np.asarray(self.revolute, dtype=bool)
         self.thr = delta * delta * (1 - 1e-9)
         self.count = np.zeros(self.Q.shape[0], dtype=np.int32)
         self._near = {}
@@ -426,8 +427,13 @@ class _SeparationMask:
             self.add(i)
 
     def _nearby(self, i):
-        D = _differences(self.Q, self.Q[i], self.revolute)
-        return np.flatnonzero(~(np.einsum("kj,kj->k", D, D) >= self.thr))
+        # a candidate within delta is within delta in its first joint: that one column first, then the
+        # distances of the few left exactly as :func:`separated` computes them
+        q = self.Q[i]
+        d0 = _differences(self.Q[:, :1], q[:1], None if self.revolute is None else self.revolute[:1])[:, 0]
+        near = np.flatnonzero(~(d0 * d0 >= self.thr))
+        D = _differences(self.Q[near], q, self.revolute)
+        return near[~(np.einsum("kj,kj->k", D, D) >= self.thr)]
 
     def add(self, i):
         """Configuration ``i`` (pool index) enters the set."""
