@@ -383,3 +383,26 @@ def test_exchange_with_separation_same_design_as_the_recomputed_mask(sampled_ur5
         d = pool.Q[a] - pool.Q[b]
         d = np.where(problem.robot.revolute, np.angle(np.exp(1j * d)), d)
         assert d @ d >= delta * delta * (1 - 1e-9)
+
+
+def _incremental_by_full_passes(J, n, start, separation=None):
+    """Reference: the incremental initial set with a full best_addition pass (and a recomputed mask) per step."""
+    S = [int(i) for i in start]
+    while len(S) < n:
+        allowed = None if separation is None else exchange_module.separated(separation[0], S, *separation[1:])
+        i, _ = best_addition(J, S, information(J[np.array(S)]), "D", allowed=allowed)
+        S.append(i)
+    return np.sort(np.array(S))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lazy_incremental_start_equals_full_passes(seed):
+    """The lazy greedy (stale gains as bounds) makes the choices of a full pass per step, ties included."""
+    rng = np.random.default_rng(seed)
+    J = rng.standard_normal((3000, 3, 12))
+    J[2000:2500] = J[100:600]  # exact duplicates: ties go to the smallest index
+    Q = rng.uniform(-np.pi, np.pi, (3000, 3))
+    start = rng.choice(3000, 2, replace=False)  # 6 rows < 12 parameters: the first steps need the ridge
+    for separation in (None, (Q, 0.8, np.array([True, True, False]))):
+        lazy = exchange_module._complete_incremental(J, 15, start, separation)
+        assert lazy.tolist() == _incremental_by_full_passes(J, 15, start, separation).tolist()

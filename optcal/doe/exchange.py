@@ -492,8 +492,12 @@ def _complete_incremental(J, n, start, separation=None):
     M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
     mask = _SeparationMask(separation, S)
+    gains = None
     while len(S) < n:
-        i, _ = best_addition(src, S, M, crit, allowed=mask.allowed)
+        if src.rounding:
+            i, _ = best_addition(src, S, M, crit, allowed=mask.allowed)
+        else:
+            i, gains = _greedy_addition(src, S, M, mask.allowed, gains)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
         S.append(i)
@@ -501,6 +505,45 @@ def _complete_incremental(J, n, start, separation=None):
         Ji = src.exact([i])[0]
         M = M + Ji.T @ Ji
     return np.sort(np.array(S, dtype=int))
+
+
+def _greedy_addition(src, S, M, allowed, gains):
+    """:func:`best_addition` of criterion D without constraint (float64 blocks), lazily: ``(index, gains)``.
+
+    ``gains`` (N,): log det(M' + B_c) − log det M' of an earlier, smaller set M' ⪯ M of this greedy
+    construction (None: none yet), computed without a ridge. log det is concave, so these stale gains bound
+    the present ones from above: the candidates are evaluated exactly in decreasing stale gain, in growing
+    batches, until the next bound is below the best value found (less a margin for round-off); a candidate
+    that could tie or beat it is always evaluated. The scores are those of the full pass bit for bit (same
+    kernel, per candidate), so the choice is :func:`best_addition`'s, smallest index among equal scores.
+    Returns the updated gains (None when M needed a ridge: the next step then makes a full pass).
+    """
+    F = _factor(M)
+    mask = np.ones(src.size, dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
+    mask[np.asarray(S, dtype=int)] = False
+    if gains is None or F.ridge > 0:
+        vals = _scan(src, lambda s, e, Jc: _update_terms(F, Jc, 1.0)[0])
+        ok = mask & np.isfinite(vals)
+        if not np.any(ok):
+            return None, None
+        i = int(np.argmax(np.where(ok, vals, -np.inf)))
+        return i, (np.where(np.isfinite(vals), vals - F.logdet, np.inf) if F.ridge == 0 else None)
+    cand = np.flatnonzero(mask)
+    order = cand[np.argsort(-gains[cand], kind="stable")]
+    best_i, best_v = None, -math.inf
+    pos, batch = 0, 256
+    while pos < order.size:
+        if best_i is not None and gains[order[pos]] + F.logdet < best_v - 1e-9 * max(1.0, abs(best_v)):
+            break
+        chunk = np.sort(order[pos:pos + batch])
+        pos, batch = pos + batch, min(2 * batch, 65536)
+        v = np.concatenate([_update_terms(F, src.exact(chunk[k:k + _pool._CHUNK]), 1.0)[0]
+                            for k in range(0, chunk.size, _pool._CHUNK)])
+        gains[chunk] = np.where(np.isfinite(v), v - F.logdet, np.inf)
+        for i, x in zip(chunk.tolist(), v.tolist()):
+            if math.isfinite(x) and (x > best_v or (x == best_v and i < best_i)):
+                best_i, best_v = i, x
+    return best_i, gains
 
 
 def initial_incremental(J, n, rng, n_start):
