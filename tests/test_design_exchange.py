@@ -372,7 +372,7 @@ def test_exchange_with_separation_same_design_as_the_recomputed_mask(sampled_ur5
                                                                       seed):
     problem, pool = sampled_ur5e
     separation = (pool.Q, delta, problem.robot.revolute)
-    kw = dict(n_tries=2, init=("incremental", "decreasing"), rng=seed)
+    kw = {"n_tries": 2, "init": ("incremental", "decreasing"), "rng": seed}
     free = exchange_design(pool, 12, None, criterion, **kw)
     new = exchange_design(pool, 12, None, criterion, separation=separation, **kw)
     monkeypatch.setattr(exchange_module, "_SeparationMask", _RecomputedMask)
