@@ -404,12 +404,56 @@ def _differences(Q, q, revolute):
     return wrap_differences(D, revolute)
 
 
-def _allowed(separation, S):
-    """The candidates far enough from every member of S (:func:`separated`), None without a separation."""
-    if separation is None:
-        return None
-    Q, delta, revolute = _unpack(separation)
-    return separated(Q, S, delta, revolute)
+class _SeparationMask:
+    """The candidates at least delta from every member of a changing set (:func:`separated` of that set),
+    kept up to date as configurations enter and leave it.
+
+    Per candidate, the count of members closer than delta; a configuration entering the set adds one to the
+    candidates near it (one distance pass over the pool), one leaving takes it off again (its near
+    candidates are kept from its entry). The same distances and threshold as :func:`separated`, so the same
+    mask, at one pass per change instead of one per member and call. ``separation`` None: every candidate.
+    """
+
+    def __init__(self, separation, S=()):
+        self.off = separation is None
+        if self.off:
+            return
+        self.Q, delta, self.revolute = _unpack(separation)
+        self.revolute = None if self.revolute is None else np.asarray(self.revolute, dtype=bool)
+        self.thr = delta * delta * (1 - 1e-9)
+        self.count = np.zeros(self.Q.shape[0], dtype=np.int32)
+        self._near = {}
+        for i in np.asarray(S, dtype=int).tolist():
+            self.add(i)
+
+    def _nearby(self, i):
+        # a candidate within delta is within delta in its first joint: that one column first, then the
+        # distances of the few left exactly as :func:`separated` computes them
+        q = self.Q[i]
+        d0 = _differences(self.Q[:, :1], q[:1], None if self.revolute is None else self.revolute[:1])[:, 0]
+        near = np.flatnonzero(~(d0 * d0 >= self.thr))
+        D = _differences(self.Q[near], q, self.revolute)
+        return near[~(np.einsum("kj,kj->k", D, D) >= self.thr)]
+
+    def add(self, i):
+        """Configuration ``i`` (pool index) enters the set."""
+        if self.off:
+            return
+        near = self._near.get(i)
+        if near is None:
+            near = self._near[i] = self._nearby(i)
+        self.count[near] += 1
+
+    def remove(self, i):
+        """Configuration ``i`` leaves the set (it was added before)."""
+        if self.off:
+            return
+        self.count[self._near[i]] -= 1
+
+    @property
+    def allowed(self):
+        """bool (N,): the candidates at least delta from every member (None without a separation)."""
+        return None if self.off else self.count == 0
 
 
 def _unpack(separation):
@@ -431,12 +475,14 @@ def _spread(J, S, n, separation):
         if all(np.sum(_differences(Q[i], Q[k], revolute) ** 2) >= delta * delta * (1 - 1e-9) for k in kept):
             kept.append(int(i))
     crit = make_criterion("D")
+    mask = _SeparationMask(separation, kept)
     while len(kept) < n:
         i, _ = best_addition(J, kept, information(as_blocks(J).exact(np.array(kept, dtype=int))), crit,
-                             allowed=separated(Q, kept, delta, revolute))
+                             allowed=mask.allowed)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {delta:.3g} apart (the minimum separation)")
         kept.append(i)
+        mask.add(i)
     return np.sort(np.array(kept, dtype=int))
 
 
@@ -445,15 +491,59 @@ def _complete_incremental(J, n, start, separation=None):
     S = list(_spread(src, start, len(start), separation))
     M = information(src.exact(np.array(S, dtype=int)))
     crit = make_criterion("D")
+    mask = _SeparationMask(separation, S)
+    gains = None
     while len(S) < n:
-        allowed = _allowed(separation, S)
-        i, _ = best_addition(src, S, M, crit, allowed=allowed)
+        if src.rounding:
+            i, _ = best_addition(src, S, M, crit, allowed=mask.allowed)
+        else:
+            i, gains = _greedy_addition(src, S, M, mask.allowed, gains)
         if i is None:
             raise OptcalError(f"no {n} candidates of the pool are {separation[1]:.3g} apart (the minimum separation)")
         S.append(i)
+        mask.add(i)
         Ji = src.exact([i])[0]
         M = M + Ji.T @ Ji
     return np.sort(np.array(S, dtype=int))
+
+
+def _greedy_addition(src, S, M, allowed, gains):
+    """:func:`best_addition` of criterion D without constraint (float64 blocks), lazily: ``(index, gains)``.
+
+    ``gains`` (N,): log det(M' + B_c) − log det M' of an earlier, smaller set M' ⪯ M of this greedy
+    construction (None: none yet), computed without a ridge. log det is concave, so these stale gains bound
+    the present ones from above: the candidates are evaluated exactly in decreasing stale gain, in growing
+    batches, until the next bound is below the best value found (less a margin for round-off); a candidate
+    that could tie or beat it is always evaluated. The scores are those of the full pass bit for bit (same
+    kernel, per candidate), so the choice is :func:`best_addition`'s, smallest index among equal scores.
+    Returns the updated gains (None when M needed a ridge: the next step then makes a full pass).
+    """
+    F = _factor(M)
+    mask = np.ones(src.size, dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
+    mask[np.asarray(S, dtype=int)] = False
+    if gains is None or F.ridge > 0:
+        vals = _scan(src, lambda s, e, Jc: _update_terms(F, Jc, 1.0)[0])
+        ok = mask & np.isfinite(vals)
+        if not np.any(ok):
+            return None, None
+        i = int(np.argmax(np.where(ok, vals, -np.inf)))
+        return i, (np.where(np.isfinite(vals), vals - F.logdet, np.inf) if F.ridge == 0 else None)
+    cand = np.flatnonzero(mask)
+    order = cand[np.argsort(-gains[cand], kind="stable")]
+    best_i, best_v = None, -math.inf
+    pos, batch = 0, 256
+    while pos < order.size:
+        if best_i is not None and gains[order[pos]] + F.logdet < best_v - 1e-9 * max(1.0, abs(best_v)):
+            break
+        chunk = np.sort(order[pos:pos + batch])
+        pos, batch = pos + batch, min(2 * batch, 65536)
+        v = np.concatenate([_update_terms(F, src.exact(chunk[k:k + _pool._CHUNK]), 1.0)[0]
+                            for k in range(0, chunk.size, _pool._CHUNK)])
+        gains[chunk] = np.where(np.isfinite(v), v - F.logdet, np.inf)
+        for i, x in zip(chunk.tolist(), v.tolist()):
+            if math.isfinite(x) and (x > best_v or (x == best_v and i < best_i)):
+                best_i, best_v = i, x
+    return best_i, gains
 
 
 def initial_incremental(J, n, rng, n_start):
@@ -528,9 +618,10 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
     iterations = 0
     M = information(src.exact(S))
     Mc = information(csrc.exact(S)) if sep else M
+    mask = _SeparationMask(separation, S)
     for _ in range(max_iter):
         feasible = _feasible(M, thr_n, crit, Mc)
-        allowed = _allowed(separation, S)
+        allowed = mask.allowed
         if feasible:
             a, _ = best_addition(src, S, M, crit, thr_n1, prune=prune, p=p, stats=stats, allowed=allowed,
                                  J_o1=csrc if sep else None, M_o1=Mc if sep else None)
@@ -553,6 +644,8 @@ def detmax(J, S0, o1_min=None, criterion="O3", *, W=None, prune=True, p=1, max_i
         if r is None or r == a:
             break  # converged (or, in the feasibility phase, O1ˢ not reached from this start)
         S = S1[S1 != r]
+        mask.add(a)
+        mask.remove(r)
         M = information(src.exact(S))
         Mc = information(csrc.exact(S)) if sep else M
         iterations += 1
