@@ -95,7 +95,8 @@ from .rotations import angular_jacobian, quaternion_to_matrix, rotation_vector
 from ._files import read_csv_rows, read_csv_table, read_json, to_json
 from .columns import (_fmt, _joints_from_columns, _joints_to_columns, compensated_columns, joint_columns,
                       read_configurations, read_parameter_file)
-from .export import _UR_LIMIT, _comment, _urnum, is_universal_robot, urscript_linear_options, urscript_options
+from .export import (_UR_LIMIT, _comment, _register, _urnum, is_universal_robot, urscript_linear_options,
+                     urscript_options)
 from .model_export import model_transforms
 from .validation import _full_vector as _validated_full_vector, error_summary
 
@@ -923,12 +924,7 @@ SUFFIXES = {".csv": "csv", ".json": "json", ".script": "urscript", ".urscript": 
 
 def register_exporter(name, fn):
     """Add (or replace) a compensated-program format: ``fn(problem, result, **options)`` returns the text."""
-    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_-]*", name):
-        raise OptcalError(f"an exporter name must be lower-case letters, digits, '-' or '_', got {name!r}")
-    if not callable(fn):
-        raise OptcalError(f"exporter {name!r} must be callable, got {type(fn).__name__}")
-    EXPORTERS[name] = fn
-    return fn
+    return _register(EXPORTERS, name, fn)
 
 
 def export_compensation(problem, result, fmt, **options):

@@ -267,11 +267,16 @@ SUFFIXES = {".csv": "csv", ".json": "json", ".script": "urscript", ".urscript": 
 
 def register_exporter(name, fn):
     """Add (or replace) an export format: ``fn(problem, plan, **options)`` returns the file's text."""
+    return _register(EXPORTERS, name, fn)
+
+
+def _register(registry, name, fn):
+    """``registry[name] = fn`` for a lower-case format name and a callable (else one OptcalError line)."""
     if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_-]*", name):
         raise OptcalError(f"an exporter name must be lower-case letters, digits, '-' or '_', got {name!r}")
     if not callable(fn):
         raise OptcalError(f"exporter {name!r} must be callable, got {type(fn).__name__}")
-    EXPORTERS[name] = fn
+    registry[name] = fn
     return fn
 
 

@@ -181,3 +181,17 @@ def table(rows, header):
     lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip()]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     return "\n".join(lines)
+
+
+def output_format(fmt, out, exporters, suffixes, what="export"):
+    """``--format`` (any case), else the format ``--out``'s suffix names: a key of ``exporters`` or one line."""
+    from pathlib import Path
+
+    name = fmt if fmt is not None else suffixes.get(Path(out).suffix.lower())
+    if name is None:
+        raise OptcalError(f"cannot tell the {what} format from {out!r}: give --format "
+                          f"({', '.join(sorted(exporters))}) or an .csv/.json/.script file")
+    name = name.lower()
+    if name not in exporters:
+        raise OptcalError(f"unknown --format {fmt!r}; expected one of {', '.join(sorted(exporters))}")
+    return name

@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
 from ..errors import OptcalError
 from . import _say
-from ._common import (add_json_argument, add_measurement_argument, add_problem_argument, number, outputs,
-                      problem_from_args)
+from ._common import (add_json_argument, add_measurement_argument, add_problem_argument, number, output_format,
+                      outputs, problem_from_args)
 
 
 def register(sub):
@@ -75,14 +74,7 @@ def register(sub):
 def _format(args):
     from ..compensation import EXPORTERS, SUFFIXES
 
-    fmt = args.format or SUFFIXES.get(Path(args.out).suffix.lower())
-    if fmt is None:
-        raise OptcalError(f"cannot tell the output format from {args.out!r}: give --format "
-                          f"({', '.join(sorted(EXPORTERS))}) or an .csv/.json/.script file")
-    fmt = fmt.lower()
-    if fmt not in EXPORTERS:
-        raise OptcalError(f"unknown --format {args.format!r}; expected one of {', '.join(sorted(EXPORTERS))}")
-    return fmt
+    return output_format(args.format, args.out, EXPORTERS, SUFFIXES, what="output")
 
 
 def _seed(text, problem):

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from .. import _checks
 from ..errors import OptcalError
 from ..io import joint_columns, read_configurations, to_json, write_outputs
-from ._common import (SEED, add_json_argument, add_measurement_argument, add_problem_argument, number, outputs,
-                      plot_output, problem_from_args, table)
+from ._common import (SEED, add_json_argument, add_measurement_argument, add_problem_argument, number, output_format,
+                      outputs, plot_output, problem_from_args, table)
 
 _DEFAULT_SPEED_DEG = 30.0
 
@@ -73,16 +72,7 @@ def _start(text, problem):
 def _format(args):
     from ..export import EXPORTERS, SUFFIXES
 
-    fmt = args.format
-    if fmt is None:
-        fmt = SUFFIXES.get(Path(args.out).suffix.lower())
-        if fmt is None:
-            raise OptcalError(f"cannot tell the export format from {args.out!r}: give --format "
-                              f"({', '.join(sorted(EXPORTERS))}) or an .csv/.json/.script file")
-    fmt = fmt.lower()
-    if fmt not in EXPORTERS:
-        raise OptcalError(f"unknown --format {args.format!r}; expected one of {', '.join(sorted(EXPORTERS))}")
-    return fmt
+    return output_format(args.format, args.out, EXPORTERS, SUFFIXES)
 
 
 def _figure(plan, path):
