@@ -98,7 +98,7 @@ from .columns import (_fmt, _joints_from_columns, _joints_to_columns, compensate
 from .export import (_UR_LIMIT, _comment, _register, _urnum, is_universal_robot, urscript_linear_options,
                      urscript_options)
 from .model_export import model_transforms
-from .validation import _full_vector as _validated_full_vector, error_summary
+from .validation import _full_vector, error_summary
 
 __all__ = ["CompensationResult", "compensate", "compensation_errors", "measured_errors", "read_targets",
            "read_params", "STATUSES", "FRAMES", "TOL_POS", "TOL_ROT", "EXPORTERS", "export_compensation",
@@ -345,10 +345,6 @@ class CompensationResult(Result):
         shown = "; ".join(f"{lab}: {s}: {r}" for lab, s, r in self.failures(limit))
         more = f"; and {self.n_failed - limit} more" if self.n_failed > limit else ""
         return f"{self.n_failed} of {self.n} targets cannot be compensated: {shown}{more}"
-
-
-def _full_vector(problem, p, what):
-    return _validated_full_vector(problem, p, what)
 
 
 def _base(problem, p):
