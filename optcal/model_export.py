@@ -75,6 +75,7 @@ import hashlib
 import math
 import re
 from pathlib import Path
+from xml.sax.saxutils import escape as xml_escape
 
 import numpy as np
 
@@ -296,7 +297,8 @@ def _urdf_from_file(problem, tf):
 
 
 def _escape(text):
-    return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
+    """Text safe inside an XML attribute value in double quotes."""
+    return xml_escape(str(text), {'"': "&quot;"})
 
 
 def _urdf_from_table(problem, tf):
